@@ -1,0 +1,36 @@
+//! `isorl`: the command line. Thin: it parses arguments and dispatches to `isorl-lab`.
+
+mod bench;
+mod diagnose;
+
+use clap::{Parser, Subcommand};
+
+/// Stable deep reinforcement learning through isotropic Gaussian representations (SIGReg).
+#[derive(Parser)]
+#[command(name = "isorl", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure how far a batch of embeddings is from an isotropic Gaussian, and how collapsed
+    /// it is: SIGReg, ranks, spectrum, conditioning, dormancy.
+    Diagnose(diagnose::Args),
+    /// Time parts of isorl on this machine.
+    #[command(subcommand)]
+    Bench(bench::Command),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Diagnose(args) => diagnose::run(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,9 @@
+//! The experiments room of isorl: everything between a user's command and the library.
+//!
+//! - [`device`]: the one place a compute device is chosen.
+//! - [`matrix_file`]: 2-D `.npy` / `.csv` files of embeddings, checked with clear errors.
+//! - [`bench`]: timing benchmarks (`isorl bench ...`).
+
+pub mod bench;
+pub mod device;
+pub mod matrix_file;
