@@ -2,6 +2,7 @@
 
 mod bench;
 mod diagnose;
+mod toy;
 
 use clap::{Parser, Subcommand};
 
@@ -21,6 +22,9 @@ enum Command {
     /// Time parts of isorl on this machine.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// The paper's toy linear-tracking study (SGD under Gaussian / Laplace features).
+    #[command(subcommand)]
+    Toy(toy::Command),
 }
 
 fn main() {
@@ -28,6 +32,7 @@ fn main() {
     let result = match cli.command {
         Command::Diagnose(args) => diagnose::run(args),
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Toy(cmd) => toy::run(cmd),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -3,7 +3,12 @@
 //! - [`device`]: the one place a compute device is chosen.
 //! - [`matrix_file`]: 2-D `.npy` / `.csv` files of embeddings, checked with clear errors.
 //! - [`bench`]: timing benchmarks (`isorl bench ...`).
+//! - [`toy`]: the toy linear-tracking study (`isorl toy ...`).
+//! - [`output`], [`plot`]: atomic result files and shared plotting set-up.
 
 pub mod bench;
 pub mod device;
 pub mod matrix_file;
+pub mod output;
+pub mod plot;
+pub mod toy;

@@ -1,0 +1,73 @@
+//! `isorl toy tracking --json`: the summary interface.
+
+use std::process::Command;
+
+#[test]
+fn tracking_json_has_one_object_per_case_with_the_documented_keys() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args([
+            "toy",
+            "tracking",
+            "--json",
+            "--no-plots",
+            "--dims",
+            "2,8",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let cases = v.as_array().unwrap();
+    assert_eq!(cases.len(), 2 * 3 * 2 * 3); // distributions × κ × d × seeds
+    for c in cases {
+        let mut keys: Vec<&str> = c.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        keys.sort();
+        assert_eq!(
+            keys,
+            [
+                "dim",
+                "distribution",
+                "final_error",
+                "increase_steps",
+                "kappa",
+                "reconverge_steps",
+                "seed"
+            ]
+        );
+        assert!(["gaussian", "laplace"].contains(&c["distribution"].as_str().unwrap()));
+        let rc = c["reconverge_steps"].as_array().unwrap();
+        assert_eq!(rc.len(), 3);
+        assert!(rc.iter().all(|r| r.is_null() || r.is_u64()));
+    }
+    // κ = 100 at d = 2 never gets back within 0.01 in the third phase: null, not a number.
+    let hard = cases
+        .iter()
+        .find(|c| c["kappa"] == 100.0 && c["dim"] == 2)
+        .unwrap();
+    assert!(hard["reconverge_steps"][2].is_null());
+    assert!(dir.path().join("summary.md").exists());
+}
+
+#[test]
+fn bad_flags_are_refused_by_name() {
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args([
+            "toy",
+            "tracking",
+            "--switches",
+            "50,400",
+            "--out",
+            "/tmp/isorl-unused",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--switches"));
+}

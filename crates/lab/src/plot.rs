@@ -1,0 +1,67 @@
+//! Shared plotting set-up: an embedded font (so PNGs have text on any machine, no system
+//! fonts needed) and the symmetric-log transform.
+
+use std::sync::Once;
+
+/// Font family name every plot uses.
+pub const FONT: &str = "sans-serif";
+
+/// Registers the embedded DejaVu Sans as [`FONT`]; call before drawing text.
+pub fn init_fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // DejaVu Sans is a valid TrueType font, so registration cannot fail.
+        let _ = plotters::style::register_font(
+            FONT,
+            plotters::style::FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// Symmetric log (as matplotlib's `symlog`): linear within `±c`, one unit per decade
+/// outside, continuous and odd. Integer values land on `0, ±c, ±10c, ±100c, ...`.
+pub fn symlog(x: f64, c: f64) -> f64 {
+    if x.abs() <= c {
+        x / c
+    } else {
+        x.signum() * (1.0 + (x.abs() / c).log10())
+    }
+}
+
+/// Inverse of [`symlog`].
+pub fn symlog_inverse(y: f64, c: f64) -> f64 {
+    if y.abs() <= 1.0 {
+        y * c
+    } else {
+        y.signum() * c * 10f64.powf(y.abs() - 1.0)
+    }
+}
+
+/// Short tick label for a value shown on a symlog axis.
+pub fn symlog_label(y: f64, c: f64) -> String {
+    let x = symlog_inverse(y, c);
+    if x.abs() < c * 1e-3 {
+        "0".into()
+    } else {
+        format!("{x:.0e}")
+    }
+}
+
+/// Maps a plotters error to a message naming the file.
+pub fn plot_error(path: &std::path::Path, e: impl std::fmt::Display) -> String {
+    format!("cannot draw '{}': {e}", path.display())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn symlog_is_odd_and_inverts() {
+        for x in [-3.0, -1e-4, 0.0, 2e-3, 5.0] {
+            assert!((symlog_inverse(symlog(x, 1e-3), 1e-3) - x).abs() < 1e-12 * x.abs().max(1.0));
+            assert_eq!(symlog(-x, 1e-3), -symlog(x, 1e-3));
+        }
+    }
+}
