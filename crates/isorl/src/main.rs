@@ -2,6 +2,7 @@
 
 mod bench;
 mod diagnose;
+mod envs;
 mod toy;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +20,9 @@ enum Command {
     /// Measure how far a batch of embeddings is from an isotropic Gaussian, and how collapsed
     /// it is: SIGReg, ranks, spectrum, conditioning, dormancy.
     Diagnose(diagnose::Args),
+    /// Environments: list them, benchmark them.
+    #[command(subcommand)]
+    Envs(envs::Command),
     /// Time parts of isorl on this machine.
     #[command(subcommand)]
     Bench(bench::Command),
@@ -31,6 +35,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Diagnose(args) => diagnose::run(args),
+        Command::Envs(cmd) => envs::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Toy(cmd) => toy::run(cmd),
     };

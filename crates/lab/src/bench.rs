@@ -102,3 +102,79 @@ pub fn sigreg(
     }
     Ok(rows)
 }
+
+/// Random-action throughput of one environment id through the vector env.
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvBenchResult {
+    /// Environment id.
+    pub env: String,
+    /// Number of environments stepped together.
+    pub num_envs: usize,
+    /// Environment steps taken (a multiple of `num_envs`).
+    pub steps: usize,
+    /// Environment steps per second, observations included.
+    pub steps_per_second: f64,
+    /// Episodes finished.
+    pub episodes: usize,
+    /// Mean raw return of the finished episodes (NaN, serialised null, if none).
+    pub mean_return: f64,
+    /// Mean length of the finished episodes (NaN if none).
+    pub mean_length: f64,
+}
+
+/// Steps `num_envs` copies of `id` with uniform random actions for at least `steps`
+/// environment steps.
+pub fn envs(id: &str, num_envs: usize, steps: usize, seed: u64) -> Result<EnvBenchResult, String> {
+    use isorl_envs::{make, Actions, Space, SyncVecEnv, VecEnv};
+    use rand::{rngs::SmallRng, RngExt, SeedableRng};
+
+    make(id).map_err(|e| e.to_string())?;
+    if num_envs == 0 {
+        return Err("--num-envs must be at least 1".into());
+    }
+    let mut v = SyncVecEnv::new(num_envs, || make(id).expect("checked above"));
+    let space = v.action_space();
+    let mut rng = SmallRng::seed_from_u64(seed ^ 0xbe4c);
+    v.reset(seed);
+    let iterations = steps.div_ceil(num_envs).max(1);
+    let mut discrete = vec![0u32; num_envs];
+    let mut continuous = Vec::new();
+    // Actions are drawn up front per iteration but outside the timed region's inner loop cost
+    // is negligible next to stepping; they are part of what a random policy costs.
+    let start = Instant::now();
+    let mut episodes = Vec::new();
+    for _ in 0..iterations {
+        match &space {
+            Space::Discrete(n) => {
+                for a in discrete.iter_mut() {
+                    *a = rng.random_range(0..*n as u32);
+                }
+                v.step(Actions::Discrete(&discrete))
+                    .map_err(|e| e.to_string())?;
+            }
+            Space::Box { low, high, .. } => {
+                continuous.clear();
+                for _ in 0..num_envs {
+                    for (l, h) in low.iter().zip(high) {
+                        continuous.push(l + (h - l) * rng.random::<f32>());
+                    }
+                }
+                v.step(Actions::Continuous(&continuous))
+                    .map_err(|e| e.to_string())?;
+            }
+        }
+        episodes.extend(v.drain_episodes());
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    let n = episodes.len() as f64;
+    let total = iterations * num_envs;
+    Ok(EnvBenchResult {
+        env: id.to_string(),
+        num_envs,
+        steps: total,
+        steps_per_second: total as f64 / elapsed,
+        episodes: episodes.len(),
+        mean_return: episodes.iter().map(|e| e.episode_return).sum::<f64>() / n,
+        mean_length: episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,
+    })
+}

@@ -1,0 +1,53 @@
+//! Typed errors of the environments.
+
+use thiserror::Error;
+
+/// What can go wrong when making or stepping an environment.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum EnvError {
+    /// No environment has this id.
+    #[error("unknown environment '{id}'{}", suggestion(.close))]
+    UnknownId { id: String, close: Vec<String> },
+    /// An action outside the action space.
+    #[error("action {action} is outside the action space {space}{}", at_env(.env_index))]
+    InvalidAction {
+        action: String,
+        space: String,
+        env_index: Option<usize>,
+    },
+    /// `step` before `reset`, or after the episode ended without a reset.
+    #[error("step called on an environment that needs a reset{}", at_env(.env_index))]
+    NeedsReset { env_index: Option<usize> },
+    /// The actions given to a vector env do not match its size.
+    #[error("expected {expected} actions (one per environment), got {got}")]
+    ActionCount { expected: usize, got: usize },
+}
+
+fn suggestion(close: &[String]) -> String {
+    if close.is_empty() {
+        "; `isorl envs list` shows every id".to_string()
+    } else {
+        format!("; did you mean {}?", close.join(", "))
+    }
+}
+
+fn at_env(i: &Option<usize>) -> String {
+    i.map(|i| format!(" (environment {i})")).unwrap_or_default()
+}
+
+impl EnvError {
+    /// The same error, naming the environment of a vector env it happened in.
+    pub fn in_env(self, index: usize) -> Self {
+        match self {
+            EnvError::InvalidAction { action, space, .. } => EnvError::InvalidAction {
+                action,
+                space,
+                env_index: Some(index),
+            },
+            EnvError::NeedsReset { .. } => EnvError::NeedsReset {
+                env_index: Some(index),
+            },
+            other => other,
+        }
+    }
+}

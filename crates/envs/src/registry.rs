@@ -1,0 +1,109 @@
+//! Environments by id, as Gymnasium's `gym.make`.
+
+use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
+use crate::env::Env;
+use crate::error::EnvError;
+
+/// One registered environment.
+pub struct EnvSpec {
+    /// Its id.
+    pub id: &'static str,
+    /// What it is, one line.
+    pub summary: &'static str,
+    /// Builds a fresh instance.
+    pub make: fn() -> Box<dyn Env>,
+}
+
+/// Every environment isorl ships.
+pub const REGISTRY: &[EnvSpec] = &[
+    EnvSpec {
+        id: "CartPole-v1",
+        summary: "balance a pole on a cart (Gymnasium)",
+        make: || Box::new(Classic::new(CartPole)),
+    },
+    EnvSpec {
+        id: "Acrobot-v1",
+        summary: "swing a two-link arm above the bar (Gymnasium)",
+        make: || Box::new(Classic::new(Acrobot)),
+    },
+    EnvSpec {
+        id: "MountainCar-v0",
+        summary: "drive an under-powered car up a hill (Gymnasium)",
+        make: || Box::new(Classic::new(MountainCar)),
+    },
+    EnvSpec {
+        id: "Pendulum-v1",
+        summary: "swing up a pendulum, continuous torque (Gymnasium)",
+        make: || Box::new(Classic::new(Pendulum)),
+    },
+];
+
+/// Makes the environment registered as `id`; an unknown id lists the close matches.
+pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    REGISTRY
+        .iter()
+        .find(|s| s.id == id)
+        .map(|s| (s.make)())
+        .ok_or_else(|| EnvError::UnknownId {
+            id: id.to_string(),
+            close: close_matches(id),
+        })
+}
+
+/// Registered ids within a small edit distance of `id` (case-insensitive), closest first.
+pub fn close_matches(id: &str) -> Vec<String> {
+    let want = id.to_ascii_lowercase();
+    let mut scored: Vec<(usize, &str)> = REGISTRY
+        .iter()
+        .map(|s| {
+            let have = s.id.to_ascii_lowercase();
+            let d = levenshtein(&want, &have);
+            // A shared stem ("cartpole" in "CartPole-v0") counts as close too.
+            let stem = have.split('-').next().unwrap_or("");
+            let d = if !stem.is_empty() && want.contains(stem) {
+                d.min(2)
+            } else {
+                d
+            };
+            (d, s.id)
+        })
+        .filter(|(d, id)| *d <= 3.max(id.len() / 3))
+        .collect();
+    scored.sort();
+    scored
+        .into_iter()
+        .map(|(_, id)| id.to_string())
+        .take(3)
+        .collect()
+}
+
+fn levenshtein(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            cur[j + 1] = (prev[j] + usize::from(ca != *cb))
+                .min(prev[j + 1] + 1)
+                .min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_ids_list_close_matches() {
+        let err = make("CartPole-v0").err().unwrap().to_string();
+        assert!(err.contains("did you mean CartPole-v1"), "{err}");
+        let err = make("cartpol-v1").err().unwrap().to_string();
+        assert!(err.contains("CartPole-v1"), "{err}");
+        let err = make("Zork").err().unwrap().to_string();
+        assert!(err.contains("isorl envs list"), "{err}");
+        assert!(make("Pendulum-v1").is_ok());
+    }
+}

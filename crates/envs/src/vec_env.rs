@@ -1,0 +1,308 @@
+//! Vector environments: many [`Env`]s stepped as one, Gymnasium's `SyncVectorEnv` with
+//! same-step autoreset.
+//!
+//! After `step`, for each environment whose episode ended (`terminated || truncated`) the
+//! environment has already been reset: `observations()` holds the first observation of the
+//! next episode and `final_observation(i)` the last one of the finished episode, so an agent
+//! can bootstrap through truncation. Finished episodes' raw return and length accumulate
+//! until [`VecEnv::drain_episodes`].
+
+use rayon::prelude::*;
+
+use crate::env::{Action, Env};
+use crate::error::EnvError;
+use crate::space::Space;
+
+/// When a finished environment is reset. Agents assert the mode they support.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AutoresetMode {
+    /// Reset inside the step that ended the episode; the final observation is kept aside.
+    SameStep,
+}
+
+/// One batch of actions, one per environment.
+#[derive(Debug, Clone, Copy)]
+pub enum Actions<'a> {
+    /// Indices, `num_envs` of them.
+    Discrete(&'a [u32]),
+    /// Vectors, `num_envs × action_dim`, row-major.
+    Continuous(&'a [f32]),
+}
+
+/// A finished episode: raw (unclipped, undiscounted) return and length.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeStats {
+    /// Which environment it ran in.
+    pub env_index: usize,
+    /// Sum of raw rewards.
+    pub episode_return: f64,
+    /// Number of steps.
+    pub length: usize,
+}
+
+/// Many environments stepped together.
+pub trait VecEnv {
+    /// Number of environments.
+    fn num_envs(&self) -> usize;
+    /// Observation space of one environment.
+    fn observation_space(&self) -> Space;
+    /// Action space of one environment.
+    fn action_space(&self) -> Space;
+    /// The autoreset mode.
+    fn autoreset_mode(&self) -> AutoresetMode;
+    /// Resets every environment; environment `i` is seeded with `seed + i`.
+    fn reset(&mut self, seed: u64);
+    /// Steps every environment with its action.
+    fn step(&mut self, actions: Actions<'_>) -> Result<(), EnvError>;
+    /// Current observations, `num_envs × obs_size`, row-major.
+    fn observations(&self) -> &[f32];
+    /// Rewards of the last step.
+    fn rewards(&self) -> &[f32];
+    /// `terminated` flags of the last step.
+    fn terminated(&self) -> &[bool];
+    /// `truncated` flags of the last step.
+    fn truncated(&self) -> &[bool];
+    /// The last observation of the episode environment `i` finished on the last step.
+    fn final_observation(&self, i: usize) -> Option<&[f32]>;
+    /// Takes the episodes finished since the last call.
+    fn drain_episodes(&mut self) -> Vec<EpisodeStats>;
+}
+
+struct Slot {
+    env: Box<dyn Env>,
+    episode_return: f64,
+    length: usize,
+}
+
+/// The vector env over boxed [`Env`]s; steps them on rayon's pool when there are enough.
+pub struct SyncVecEnv {
+    slots: Vec<Slot>,
+    obs_size: usize,
+    action_size: usize,
+    obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    has_final: Vec<bool>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    episodes: Vec<EpisodeStats>,
+    parallel_from: usize,
+}
+
+impl SyncVecEnv {
+    /// `n` instances from `make`.
+    pub fn new(n: usize, make: impl Fn() -> Box<dyn Env>) -> Self {
+        assert!(n > 0, "a vector env needs at least one environment");
+        let slots: Vec<Slot> = (0..n)
+            .map(|_| Slot {
+                env: make(),
+                episode_return: 0.0,
+                length: 0,
+            })
+            .collect();
+        let obs_size = slots[0].env.observation_space().flat_size();
+        let action_size = slots[0].env.action_space().flat_size();
+        Self {
+            slots,
+            obs_size,
+            action_size,
+            obs: vec![0.0; n * obs_size],
+            final_obs: vec![0.0; n * obs_size],
+            has_final: vec![false; n],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            episodes: Vec::new(),
+            parallel_from: 64,
+        }
+    }
+
+    /// Steps on the thread pool only with at least `n` environments (default 64: below that
+    /// the pool's hand-off costs more than cheap environments' steps).
+    pub fn with_parallel_threshold(mut self, n: usize) -> Self {
+        self.parallel_from = n;
+        self
+    }
+
+    /// The environments (read-only), e.g. to inspect their ids.
+    pub fn env(&self, i: usize) -> &dyn Env {
+        self.slots[i].env.as_ref()
+    }
+}
+
+/// Per-environment outputs of one step, laid out as the batch buffers.
+struct Out<'a> {
+    obs: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    has_final: &'a mut bool,
+    reward: &'a mut f32,
+    terminated: &'a mut bool,
+    truncated: &'a mut bool,
+}
+
+fn step_one(
+    i: usize,
+    slot: &mut Slot,
+    action: Action<'_>,
+    out: Out<'_>,
+) -> Result<Option<EpisodeStats>, EnvError> {
+    let step = slot.env.step(action, out.obs).map_err(|e| e.in_env(i))?;
+    slot.episode_return += step.reward;
+    slot.length += 1;
+    *out.reward = step.reward as f32;
+    *out.terminated = step.terminated;
+    *out.truncated = step.truncated;
+    *out.has_final = step.terminated || step.truncated;
+    if *out.has_final {
+        out.final_obs.copy_from_slice(out.obs);
+        slot.env.reset(None, out.obs);
+        let done = EpisodeStats {
+            env_index: i,
+            episode_return: slot.episode_return,
+            length: slot.length,
+        };
+        slot.episode_return = 0.0;
+        slot.length = 0;
+        return Ok(Some(done));
+    }
+    Ok(None)
+}
+
+impl VecEnv for SyncVecEnv {
+    fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+
+    fn observation_space(&self) -> Space {
+        self.slots[0].env.observation_space()
+    }
+
+    fn action_space(&self) -> Space {
+        self.slots[0].env.action_space()
+    }
+
+    fn autoreset_mode(&self) -> AutoresetMode {
+        AutoresetMode::SameStep
+    }
+
+    fn reset(&mut self, seed: u64) {
+        for (i, (slot, obs)) in self
+            .slots
+            .iter_mut()
+            .zip(self.obs.chunks_mut(self.obs_size))
+            .enumerate()
+        {
+            slot.env.reset(Some(seed.wrapping_add(i as u64)), obs);
+            slot.episode_return = 0.0;
+            slot.length = 0;
+        }
+        self.has_final.fill(false);
+        self.episodes.clear();
+    }
+
+    fn step(&mut self, actions: Actions<'_>) -> Result<(), EnvError> {
+        let n = self.slots.len();
+        let got = match actions {
+            Actions::Discrete(a) => a.len(),
+            Actions::Continuous(a) => a.len() / self.action_size.max(1),
+        };
+        if got != n
+            || matches!(actions, Actions::Continuous(a) if a.len() % self.action_size.max(1) != 0)
+        {
+            return Err(EnvError::ActionCount { expected: n, got });
+        }
+        let action_size = self.action_size;
+        let action_of = |i: usize| match actions {
+            Actions::Discrete(a) => Action::Discrete(a[i] as usize),
+            Actions::Continuous(a) => {
+                Action::Continuous(&a[i * action_size..(i + 1) * action_size])
+            }
+        };
+        let os = self.obs_size;
+        let run = |(
+            i,
+            (((((slot, obs), final_obs), has_final), reward), (terminated, truncated)),
+        ): (usize, _)| {
+            step_one(
+                i,
+                slot,
+                action_of(i),
+                Out {
+                    obs,
+                    final_obs,
+                    has_final,
+                    reward,
+                    terminated,
+                    truncated,
+                },
+            )
+        };
+        // Both paths visit the environments in index order, so errors and episodes are
+        // reported the same way whichever runs.
+        let results: Vec<Result<Option<EpisodeStats>, EnvError>> = if n >= self.parallel_from {
+            self.slots
+                .par_iter_mut()
+                .zip(self.obs.par_chunks_mut(os))
+                .zip(self.final_obs.par_chunks_mut(os))
+                .zip(self.has_final.par_iter_mut())
+                .zip(self.rewards.par_iter_mut())
+                .zip(
+                    self.terminated
+                        .par_iter_mut()
+                        .zip(self.truncated.par_iter_mut()),
+                )
+                .enumerate()
+                .map(run)
+                .collect()
+        } else {
+            self.slots
+                .iter_mut()
+                .zip(self.obs.chunks_mut(os))
+                .zip(self.final_obs.chunks_mut(os))
+                .zip(self.has_final.iter_mut())
+                .zip(self.rewards.iter_mut())
+                .zip(self.terminated.iter_mut().zip(self.truncated.iter_mut()))
+                .enumerate()
+                .map(run)
+                .collect()
+        };
+        let mut first_error = None;
+        for r in results {
+            match r {
+                Ok(Some(ep)) => self.episodes.push(ep),
+                Ok(None) => {}
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    fn rewards(&self) -> &[f32] {
+        &self.rewards
+    }
+
+    fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    fn final_observation(&self, i: usize) -> Option<&[f32]> {
+        self.has_final[i].then(|| &self.final_obs[i * self.obs_size..(i + 1) * self.obs_size])
+    }
+
+    fn drain_episodes(&mut self) -> Vec<EpisodeStats> {
+        std::mem::take(&mut self.episodes)
+    }
+}

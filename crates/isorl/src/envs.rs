@@ -1,0 +1,70 @@
+//! `isorl envs list` and `isorl envs bench`.
+
+use anyhow::{anyhow, Result};
+use isorl_envs::REGISTRY;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Every environment id with its observation shape and action space.
+    List,
+    /// Uniform random actions through the vector env: steps per second and episode statistics.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Environment id (see `isorl envs list`).
+    env: String,
+    /// Environments stepped together.
+    #[arg(long, default_value_t = 128)]
+    num_envs: usize,
+    /// Total environment steps.
+    #[arg(long, default_value_t = 1_000_000)]
+    steps: usize,
+    /// Seed of the environments and of the random actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(cmd: Command) -> Result<()> {
+    match cmd {
+        Command::List => {
+            println!(
+                "{:<18} {:<18} {:<28} {}",
+                "id", "observation", "action space", ""
+            );
+            for spec in REGISTRY {
+                let env = (spec.make)();
+                let shape: Vec<String> = env
+                    .observation_space()
+                    .shape()
+                    .iter()
+                    .map(|d| d.to_string())
+                    .collect();
+                println!(
+                    "{:<18} {:<18} {:<28} {}",
+                    spec.id,
+                    format!("({})", shape.join(", ")),
+                    env.action_space().to_string(),
+                    spec.summary
+                );
+            }
+        }
+        Command::Bench(a) => {
+            let r = isorl_lab::bench::envs(&a.env, a.num_envs, a.steps, a.seed)
+                .map_err(|e| anyhow!(e))?;
+            if a.json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{}: {} envs, {} steps, {:.0} steps/s; {} episodes, mean return {:.2}, mean length {:.1}",
+                    r.env, r.num_envs, r.steps, r.steps_per_second, r.episodes, r.mean_return, r.mean_length
+                );
+            }
+        }
+    }
+    Ok(())
+}
