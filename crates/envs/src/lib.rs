@@ -8,11 +8,13 @@
 //!   bootstrapping, and the raw return and length of every finished episode.
 //! - [`classic`]: CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1 with Gymnasium's
 //!   dynamics and limits.
+//! - [`minatar`]: MinAtar games in both settings (`MinAtar/Breakout`, `Breakout-MinAtar`).
 //! - [`registry`]: environments by id (`make("CartPole-v1")`), with close matches for typos.
 
 pub mod classic;
 pub mod env;
 pub mod error;
+pub mod minatar;
 pub mod registry;
 pub mod space;
 pub mod vec_env;

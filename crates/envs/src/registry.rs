@@ -3,6 +3,7 @@
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
+use crate::minatar::{Breakout, MinAtar, Setting};
 
 /// One registered environment.
 pub struct EnvSpec {
@@ -35,6 +36,16 @@ pub const REGISTRY: &[EnvSpec] = &[
         id: "Pendulum-v1",
         summary: "swing up a pendulum, continuous torque (Gymnasium)",
         make: || Box::new(Classic::new(Pendulum)),
+    },
+    EnvSpec {
+        id: "MinAtar/Breakout",
+        summary: "MinAtar Breakout, minatar's rules: 6 actions, sticky 0.1",
+        make: || Box::new(MinAtar::<Breakout>::new(Setting::Original)),
+    },
+    EnvSpec {
+        id: "Breakout-MinAtar",
+        summary: "MinAtar Breakout, gymnax's variant: 3 actions, 1000-step cap",
+        make: || Box::new(MinAtar::<Breakout>::new(Setting::Gymnax)),
     },
 ];
 

@@ -1,0 +1,186 @@
+//! MinAtar (Young & Tian 2019): miniature Atari games on a 10 × 10 grid with C binary
+//! channels, written from the game rules.
+//!
+//! Two settings, under the names each ecosystem uses:
+//! - `MinAtar/<Game>`: the `minatar` package's defaults — all 6 actions
+//!   (`noop, left, up, right, down, fire`), sticky actions with probability 0.1 (the previous
+//!   executed action repeats, across episode boundaries too), difficulty ramping, no time
+//!   limit.
+//! - `<Game>-MinAtar`: gymnax's variant, which PQN's reference code trains on — the game's
+//!   minimal action set, no sticky actions, truncation after 1000 steps (2500 for Freeway).
+//!
+//! Observations are `f32` 0/1 in height × width × channel order (`[y][x][c]`), as both
+//! packages lay them out.
+
+mod breakout;
+
+pub use breakout::Breakout;
+
+use rand::rngs::SmallRng;
+use rand::{RngExt, SeedableRng};
+
+use crate::env::{check_discrete, Action, Env, Step};
+use crate::error::EnvError;
+use crate::space::Space;
+
+/// Grid side.
+pub const SIZE: usize = 10;
+
+/// The full MinAtar action set, in its index order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Move {
+    /// Do nothing.
+    Noop = 0,
+    /// Left.
+    Left = 1,
+    /// Up.
+    Up = 2,
+    /// Right.
+    Right = 3,
+    /// Down.
+    Down = 4,
+    /// Fire.
+    Fire = 5,
+}
+
+impl Move {
+    /// All six, by index.
+    pub const ALL: [Move; 6] = [
+        Move::Noop,
+        Move::Left,
+        Move::Up,
+        Move::Right,
+        Move::Down,
+        Move::Fire,
+    ];
+}
+
+/// The rules of one game.
+pub trait Game: Send + Clone {
+    /// Game name as in the ids (`Breakout`).
+    const NAME: &'static str;
+    /// Number of observation channels.
+    const CHANNELS: usize;
+    /// The game's minimal action set (gymnax's action space).
+    const MINIMAL: &'static [Move];
+    /// gymnax's episode cap.
+    const GYMNAX_MAX_STEPS: usize = 1000;
+    /// A fresh game.
+    fn new(rng: &mut SmallRng, ramping: bool) -> Self;
+    /// One frame under `m`: (reward, terminal).
+    fn act(&mut self, m: Move, rng: &mut SmallRng) -> (f64, bool);
+    /// Writes the 10 × 10 × C observation (every value, 0 or 1).
+    fn observe(&self, obs: &mut [f32]);
+}
+
+/// Which ecosystem's setting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Setting {
+    /// The `minatar` package: 6 actions, sticky 0.1, ramping, no cap.
+    Original,
+    /// gymnax: minimal actions, no sticky actions, capped episodes.
+    Gymnax,
+}
+
+/// Probability the previous action repeats in the original setting.
+pub const STICKY_ACTION_PROB: f64 = 0.1;
+
+/// A MinAtar game in one setting.
+#[derive(Clone)]
+pub struct MinAtar<G: Game> {
+    game: Option<G>,
+    setting: Setting,
+    rng: SmallRng,
+    last_move: Move,
+    elapsed: usize,
+    needs_reset: bool,
+    id: String,
+}
+
+impl<G: Game> MinAtar<G> {
+    /// The game in `setting`; the generator starts from seed 0 until `reset(Some(seed))`.
+    pub fn new(setting: Setting) -> Self {
+        let id = match setting {
+            Setting::Original => format!("MinAtar/{}", G::NAME),
+            Setting::Gymnax => format!("{}-MinAtar", G::NAME),
+        };
+        Self {
+            game: None,
+            setting,
+            rng: SmallRng::seed_from_u64(0),
+            last_move: Move::Noop,
+            elapsed: 0,
+            needs_reset: true,
+            id,
+        }
+    }
+
+    fn actions(&self) -> &'static [Move] {
+        match self.setting {
+            Setting::Original => &Move::ALL,
+            Setting::Gymnax => G::MINIMAL,
+        }
+    }
+
+    /// The game state (for rule tests and the terminal view).
+    pub fn game(&self) -> Option<&G> {
+        self.game.as_ref()
+    }
+}
+
+impl<G: Game> Env for MinAtar<G> {
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn observation_space(&self) -> Space {
+        Space::uniform_box(&[SIZE, SIZE, G::CHANNELS], 0.0, 1.0)
+    }
+
+    fn action_space(&self) -> Space {
+        Space::Discrete(self.actions().len())
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(seed) = seed {
+            self.rng = SmallRng::seed_from_u64(seed);
+        }
+        let game = G::new(&mut self.rng, self.setting == Setting::Original);
+        game.observe(obs);
+        self.game = Some(game);
+        self.elapsed = 0;
+        self.needs_reset = false;
+    }
+
+    fn step(&mut self, action: Action<'_>, obs: &mut [f32]) -> Result<Step, EnvError> {
+        let actions = self.actions();
+        let mut m = actions[check_discrete(action, actions.len())?];
+        let game = match (&mut self.game, self.needs_reset) {
+            (Some(g), false) => g,
+            _ => return Err(EnvError::NeedsReset { env_index: None }),
+        };
+        if self.setting == Setting::Original {
+            if self.rng.random::<f64>() < STICKY_ACTION_PROB {
+                m = self.last_move;
+            }
+            self.last_move = m;
+        }
+        let (reward, terminated) = game.act(m, &mut self.rng);
+        self.elapsed += 1;
+        let truncated =
+            !terminated && self.setting == Setting::Gymnax && self.elapsed >= G::GYMNAX_MAX_STEPS;
+        self.needs_reset = terminated || truncated;
+        game.observe(obs);
+        Ok(Step {
+            reward,
+            terminated,
+            truncated,
+        })
+    }
+}
+
+/// Index of cell (y, x), channel c in a `[y][x][c]` observation.
+#[inline]
+pub(crate) fn cell(y: usize, x: usize, c: usize, channels: usize) -> usize {
+    (y * SIZE + x) * channels + c
+}
