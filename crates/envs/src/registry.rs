@@ -3,7 +3,7 @@
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
-use crate::minatar::{Breakout, MinAtar, Setting};
+use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Setting, SpaceInvaders};
 
 /// One registered environment.
 pub struct EnvSpec {
@@ -46,6 +46,36 @@ pub const REGISTRY: &[EnvSpec] = &[
         id: "Breakout-MinAtar",
         summary: "MinAtar Breakout, gymnax's variant: 3 actions, 1000-step cap",
         make: || Box::new(MinAtar::<Breakout>::new(Setting::Gymnax)),
+    },
+    EnvSpec {
+        id: "MinAtar/Asterix",
+        summary: "MinAtar Asterix, minatar's rules: 6 actions, sticky 0.1",
+        make: || Box::new(MinAtar::<Asterix>::new(Setting::Original)),
+    },
+    EnvSpec {
+        id: "Asterix-MinAtar",
+        summary: "MinAtar Asterix, gymnax's variant: 5 actions, 1000-step cap",
+        make: || Box::new(MinAtar::<Asterix>::new(Setting::Gymnax)),
+    },
+    EnvSpec {
+        id: "MinAtar/Freeway",
+        summary: "MinAtar Freeway, minatar's rules: 6 actions, sticky 0.1",
+        make: || Box::new(MinAtar::<Freeway>::new(Setting::Original)),
+    },
+    EnvSpec {
+        id: "Freeway-MinAtar",
+        summary: "MinAtar Freeway, gymnax's variant: 3 actions, 2500-step cap",
+        make: || Box::new(MinAtar::<Freeway>::new(Setting::Gymnax)),
+    },
+    EnvSpec {
+        id: "MinAtar/SpaceInvaders",
+        summary: "MinAtar SpaceInvaders, minatar's rules: 6 actions, sticky 0.1",
+        make: || Box::new(MinAtar::<SpaceInvaders>::new(Setting::Original)),
+    },
+    EnvSpec {
+        id: "SpaceInvaders-MinAtar",
+        summary: "MinAtar SpaceInvaders, gymnax's variant: 4 actions, 1000-step cap",
+        make: || Box::new(MinAtar::<SpaceInvaders>::new(Setting::Gymnax)),
     },
 ];
 

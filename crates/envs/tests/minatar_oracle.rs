@@ -1,5 +1,5 @@
 //! MinAtar against the `minatar` package: for each game and setting, random-policy mean
-//! return and mean episode length over 4000 episodes agree with the reference.
+//! return and mean episode length over 2000 episodes agree with the reference.
 //!
 //! The test: Welch's two-sample z statistic `(m₁ − m₂) / sqrt(s₁²/n₁ + s₂²/n₂)` must be
 //! below 4 in absolute value for both the return and the length (a false alarm has
@@ -14,7 +14,8 @@ use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
 
-const EPISODES: usize = 4000;
+/// Episodes per side: at least the 2000 the issue asks for.
+const EPISODES: usize = 2000;
 
 fn stats(v: &[f64]) -> (f64, f64, usize) {
     let n = v.len() as f64;
@@ -102,4 +103,24 @@ fn check(game: &str, id_original: &str, id_gymnax: &str, gymnax_cap: usize) {
 #[test]
 fn breakout_matches_minatar_in_both_settings() {
     check("breakout", "MinAtar/Breakout", "Breakout-MinAtar", 1000);
+}
+
+#[test]
+fn asterix_matches_minatar_in_both_settings() {
+    check("asterix", "MinAtar/Asterix", "Asterix-MinAtar", 1000);
+}
+
+#[test]
+fn freeway_matches_minatar_in_both_settings() {
+    check("freeway", "MinAtar/Freeway", "Freeway-MinAtar", 2500);
+}
+
+#[test]
+fn space_invaders_matches_minatar_in_both_settings() {
+    check(
+        "space_invaders",
+        "MinAtar/SpaceInvaders",
+        "SpaceInvaders-MinAtar",
+        1000,
+    );
 }

@@ -234,7 +234,7 @@ mod tests {
         let mut g = game();
         g.bricks = [[false; SIZE]; SIZE];
         // Keep the ball mid-air so the game does not end while the paddle moves.
-        let mut act = |g: &mut Breakout, m| {
+        let act = |g: &mut Breakout, m| {
             g.ball_y = 5;
             g.act(m, &mut rng());
         };

@@ -7,14 +7,21 @@
 //!   executed action repeats, across episode boundaries too), difficulty ramping, no time
 //!   limit.
 //! - `<Game>-MinAtar`: gymnax's variant, which PQN's reference code trains on — the game's
-//!   minimal action set, no sticky actions, truncation after 1000 steps (2500 for Freeway).
+//!   minimal action set, no sticky actions, truncation after 1000 steps (2500 for Freeway);
+//!   difficulty ramps as in the original.
 //!
 //! Observations are `f32` 0/1 in height × width × channel order (`[y][x][c]`), as both
 //! packages lay them out.
 
+mod asterix;
 mod breakout;
+mod freeway;
+mod space_invaders;
 
+pub use asterix::Asterix;
 pub use breakout::Breakout;
+pub use freeway::Freeway;
+pub use space_invaders::SpaceInvaders;
 
 use rand::rngs::SmallRng;
 use rand::{RngExt, SeedableRng};
@@ -145,7 +152,8 @@ impl<G: Game> Env for MinAtar<G> {
         if let Some(seed) = seed {
             self.rng = SmallRng::seed_from_u64(seed);
         }
-        let game = G::new(&mut self.rng, self.setting == Setting::Original);
+        // Both settings ramp difficulty (gymnax ports minatar's ramping with the same defaults).
+        let game = G::new(&mut self.rng, true);
         game.observe(obs);
         self.game = Some(game);
         self.elapsed = 0;

@@ -1,0 +1,273 @@
+//! SpaceInvaders: a cannon on the bottom row against a descending block of aliens.
+//!
+//! Rules (Young & Tian 2019): the cannon starts at column 5 and moves left or right, or
+//! fires (at most once every 5 frames) a bullet that rises one row per frame. Aliens start as
+//! a 4 × 6 block (rows 0–3, columns 2–7) moving left; every `min(aliens, interval)` frames
+//! (interval 12 at first) the block shifts one column, or, at an edge, drops one row and turns
+//! around. Every 10 frames the alien nearest the cannon's column (the lowest in that column)
+//! fires a bullet that falls one row per frame. A bullet on an alien kills both (+1). An alien
+//! bullet or an alien on the cannon, or the block dropping from the bottom row, ends the
+//! game. A cleared wave respawns; with ramping each new wave moves one frame faster (down to
+//! 6). Channels: cannon, alien, alien moving left, alien moving right, friendly bullet, enemy
+//! bullet.
+
+use rand::rngs::SmallRng;
+
+use super::{cell, Game, Move, SIZE};
+
+const CANNON: usize = 0;
+const ALIEN: usize = 1;
+const ALIEN_LEFT: usize = 2;
+const ALIEN_RIGHT: usize = 3;
+const FRIENDLY_BULLET: usize = 4;
+const ENEMY_BULLET: usize = 5;
+const SHOT_COOL_DOWN: i32 = 5;
+const ENEMY_MOVE_INTERVAL: i32 = 12;
+const ENEMY_SHOT_INTERVAL: i32 = 10;
+
+type Grid = [[bool; SIZE]; SIZE];
+
+/// Game state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpaceInvaders {
+    /// Cannon column (row 9).
+    pub pos: i32,
+    /// The player's bullets, `[row][column]`.
+    pub friendly: Grid,
+    /// The aliens' bullets.
+    pub enemy: Grid,
+    /// The aliens.
+    pub aliens: Grid,
+    /// −1 moving left, +1 right.
+    pub dir: i32,
+    /// Frames between block moves for this wave.
+    pub move_interval: i32,
+    /// Frames until the block moves.
+    pub move_timer: i32,
+    /// Frames until an alien fires.
+    pub shot_timer_aliens: i32,
+    /// Frames until the cannon may fire.
+    pub shot_timer: i32,
+    /// Difficulty ramping on.
+    pub ramping: bool,
+    /// The cannon was hit.
+    pub over: bool,
+}
+
+fn wave() -> Grid {
+    let mut g = [[false; SIZE]; SIZE];
+    for row in g.iter_mut().take(4) {
+        for c in row.iter_mut().take(8).skip(2) {
+            *c = true;
+        }
+    }
+    g
+}
+
+fn count(g: &Grid) -> i32 {
+    g.iter().flatten().filter(|b| **b).count() as i32
+}
+
+impl SpaceInvaders {
+    /// The lowest alien of the occupied column nearest `pos` (ties: the left one).
+    fn nearest_alien(&self) -> Option<(usize, usize)> {
+        let mut columns: Vec<usize> = (0..SIZE).collect();
+        columns.sort_by_key(|&c| (c as i32 - self.pos).abs());
+        columns
+            .into_iter()
+            .find_map(|c| (0..SIZE).rev().find(|&r| self.aliens[r][c]).map(|r| (r, c)))
+    }
+}
+
+impl Game for SpaceInvaders {
+    const NAME: &'static str = "SpaceInvaders";
+    const CHANNELS: usize = 6;
+    const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Right, Move::Fire];
+
+    fn new(_rng: &mut SmallRng, ramping: bool) -> Self {
+        SpaceInvaders {
+            pos: 5,
+            friendly: [[false; SIZE]; SIZE],
+            enemy: [[false; SIZE]; SIZE],
+            aliens: wave(),
+            dir: -1,
+            move_interval: ENEMY_MOVE_INTERVAL,
+            move_timer: ENEMY_MOVE_INTERVAL,
+            shot_timer_aliens: ENEMY_SHOT_INTERVAL,
+            shot_timer: 0,
+            ramping,
+            over: false,
+        }
+    }
+
+    fn act(&mut self, m: Move, _rng: &mut SmallRng) -> (f64, bool) {
+        if self.over {
+            return (0.0, true);
+        }
+        let p = self.pos as usize;
+        match m {
+            Move::Fire if self.shot_timer == 0 => {
+                self.friendly[9][p] = true;
+                self.shot_timer = SHOT_COOL_DOWN;
+            }
+            Move::Left => self.pos = (self.pos - 1).max(0),
+            Move::Right => self.pos = (self.pos + 1).min(9),
+            _ => {}
+        }
+        let p = self.pos as usize;
+        // Friendly bullets rise a row (leaving from the top), enemy bullets fall (leaving from the bottom).
+        self.friendly.rotate_left(1);
+        self.friendly[9] = [false; SIZE];
+        self.enemy.rotate_right(1);
+        self.enemy[0] = [false; SIZE];
+        if self.enemy[9][p] || self.aliens[9][p] {
+            self.over = true;
+        }
+        if self.move_timer == 0 {
+            self.move_timer = count(&self.aliens).min(self.move_interval);
+            let at_left = self.aliens.iter().any(|r| r[0]);
+            let at_right = self.aliens.iter().any(|r| r[9]);
+            if (at_left && self.dir < 0) || (at_right && self.dir > 0) {
+                self.dir = -self.dir;
+                if self.aliens[9].iter().any(|b| *b) {
+                    self.over = true;
+                }
+                self.aliens.rotate_right(1);
+            } else if self.dir < 0 {
+                self.aliens.iter_mut().for_each(|r| r.rotate_left(1));
+            } else {
+                self.aliens.iter_mut().for_each(|r| r.rotate_right(1));
+            }
+            if self.aliens[9][p] {
+                self.over = true;
+            }
+        }
+        if self.shot_timer_aliens == 0 {
+            self.shot_timer_aliens = ENEMY_SHOT_INTERVAL;
+            if let Some((r, c)) = self.nearest_alien() {
+                self.enemy[r][c] = true;
+            }
+        }
+        let mut reward = 0.0;
+        for r in 0..SIZE {
+            for c in 0..SIZE {
+                if self.aliens[r][c] && self.friendly[r][c] {
+                    self.aliens[r][c] = false;
+                    self.friendly[r][c] = false;
+                    reward += 1.0;
+                }
+            }
+        }
+        if self.shot_timer > 0 {
+            self.shot_timer -= 1;
+        }
+        self.move_timer -= 1;
+        self.shot_timer_aliens -= 1;
+        if count(&self.aliens) == 0 {
+            if self.move_interval > 6 && self.ramping {
+                self.move_interval -= 1;
+            }
+            self.aliens = wave();
+        }
+        (reward, self.over)
+    }
+
+    fn observe(&self, obs: &mut [f32]) {
+        obs.fill(0.0);
+        let ch = Self::CHANNELS;
+        obs[cell(9, self.pos as usize, CANNON, ch)] = 1.0;
+        let heading = if self.dir < 0 {
+            ALIEN_LEFT
+        } else {
+            ALIEN_RIGHT
+        };
+        for r in 0..SIZE {
+            for c in 0..SIZE {
+                if self.aliens[r][c] {
+                    obs[cell(r, c, ALIEN, ch)] = 1.0;
+                    obs[cell(r, c, heading, ch)] = 1.0;
+                }
+                if self.friendly[r][c] {
+                    obs[cell(r, c, FRIENDLY_BULLET, ch)] = 1.0;
+                }
+                if self.enemy[r][c] {
+                    obs[cell(r, c, ENEMY_BULLET, ch)] = 1.0;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn rng() -> SmallRng {
+        SmallRng::seed_from_u64(3)
+    }
+
+    #[test]
+    fn a_bullet_kills_an_alien_for_a_point() {
+        let mut g = SpaceInvaders::new(&mut rng(), false);
+        g.shot_timer_aliens = 1000;
+        g.move_timer = 1000;
+        g.pos = 3;
+        g.aliens = [[false; SIZE]; SIZE];
+        g.aliens[3][3] = true;
+        g.aliens[0][0] = true; // keeps the wave alive after the kill
+        g.act(Move::Fire, &mut rng());
+        let mut total = 0.0;
+        for _ in 0..6 {
+            total += g.act(Move::Noop, &mut rng()).0;
+        }
+        assert_eq!(total, 1.0);
+        assert!(!g.aliens[3][3]);
+        assert_eq!(count(&g.friendly), 0);
+    }
+
+    #[test]
+    fn the_block_turns_and_drops_at_an_edge() {
+        let mut g = SpaceInvaders::new(&mut rng(), false);
+        g.shot_timer_aliens = 1000;
+        g.aliens = [[false; SIZE]; SIZE];
+        g.aliens[2][0] = true;
+        g.aliens[2][1] = true;
+        g.move_timer = 0;
+        g.act(Move::Noop, &mut rng());
+        assert!(g.aliens[3][0] && g.aliens[3][1]);
+        assert_eq!(g.dir, 1);
+        // Two aliens left: the block now moves every two frames.
+        assert_eq!(g.move_timer, 1);
+    }
+
+    #[test]
+    fn alien_bullets_fall_from_the_nearest_alien_and_hit_the_cannon() {
+        let mut g = SpaceInvaders::new(&mut rng(), false);
+        g.move_timer = 1000;
+        g.aliens = [[false; SIZE]; SIZE];
+        g.aliens[2][8] = true;
+        g.aliens[5][5] = true;
+        g.shot_timer_aliens = 0;
+        g.act(Move::Noop, &mut rng());
+        assert!(g.enemy[5][5], "the alien above the cannon fires");
+        let mut done = false;
+        for _ in 0..4 {
+            done = g.act(Move::Noop, &mut rng()).1;
+        }
+        assert!(done);
+    }
+
+    #[test]
+    fn a_cleared_wave_respawns_faster_with_ramping() {
+        let mut g = SpaceInvaders::new(&mut rng(), true);
+        g.aliens = [[false; SIZE]; SIZE];
+        g.aliens[4][4] = true;
+        g.friendly[5][4] = true;
+        g.shot_timer_aliens = 1000;
+        g.move_timer = 1000;
+        assert_eq!(g.act(Move::Noop, &mut rng()).0, 1.0);
+        assert_eq!(g.aliens, wave());
+        assert_eq!(g.move_interval, 11);
+    }
+}
