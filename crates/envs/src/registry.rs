@@ -3,7 +3,7 @@
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
-use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Setting, SpaceInvaders};
+use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Seaquest, Setting, SpaceInvaders};
 
 /// One registered environment.
 pub struct EnvSpec {
@@ -76,6 +76,16 @@ pub const REGISTRY: &[EnvSpec] = &[
         id: "SpaceInvaders-MinAtar",
         summary: "MinAtar SpaceInvaders, gymnax's variant: 4 actions, 1000-step cap",
         make: || Box::new(MinAtar::<SpaceInvaders>::new(Setting::Gymnax)),
+    },
+    EnvSpec {
+        id: "MinAtar/Seaquest",
+        summary: "MinAtar Seaquest, minatar's rules: 6 actions, sticky 0.1",
+        make: || Box::new(MinAtar::<Seaquest>::new(Setting::Original)),
+    },
+    EnvSpec {
+        id: "Seaquest-MinAtar",
+        summary: "MinAtar Seaquest, gymnax's variant: 6 actions, 1000-step cap",
+        make: || Box::new(MinAtar::<Seaquest>::new(Setting::Gymnax)),
     },
 ];
 

@@ -124,3 +124,8 @@ fn space_invaders_matches_minatar_in_both_settings() {
         1000,
     );
 }
+
+#[test]
+fn seaquest_matches_minatar_in_both_settings() {
+    check("seaquest", "MinAtar/Seaquest", "Seaquest-MinAtar", 1000);
+}
