@@ -37,6 +37,14 @@ pub trait Env: Send {
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]);
     /// Advances one step. An action outside the space is an error, never a panic.
     fn step(&mut self, action: Action<'_>, obs: &mut [f32]) -> Result<Step, EnvError>;
+    /// Names of the discrete actions, by index (empty where they have none).
+    fn action_names(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
+    /// Names of the observation channels of grid observations (empty otherwise).
+    fn channel_names(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
 }
 
 /// Checks a discrete action against `n` actions.

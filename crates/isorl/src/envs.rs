@@ -9,6 +9,14 @@ pub enum Command {
     List,
     /// Uniform random actions through the vector env: steps per second and episode statistics.
     Bench(BenchArgs),
+    /// Play a MinAtar game in the terminal, one frame per key press.
+    Play {
+        /// A MinAtar id, e.g. MinAtar/Breakout or Breakout-MinAtar.
+        env: String,
+        /// Seed of the game.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 #[derive(clap::Args)]
@@ -53,6 +61,7 @@ pub fn run(cmd: Command) -> Result<()> {
                 );
             }
         }
+        Command::Play { env, seed } => crate::play::run(&env, seed)?,
         Command::Bench(a) => {
             let r = isorl_lab::bench::envs(&a.env, a.num_envs, a.steps, a.seed)
                 .map_err(|e| anyhow!(e))?;

@@ -3,6 +3,7 @@
 mod bench;
 mod diagnose;
 mod envs;
+mod play;
 mod toy;
 
 use clap::{Parser, Subcommand};

@@ -98,6 +98,7 @@ impl Asterix {
 impl Game for Asterix {
     const NAME: &'static str = "Asterix";
     const CHANNELS: usize = 4;
+    const CHANNEL_NAMES: &'static [&'static str] = &["player", "enemy", "trail", "gold"];
     const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Up, Move::Right, Move::Down];
 
     fn new(_rng: &mut SmallRng, ramping: bool) -> Self {

@@ -61,6 +61,7 @@ fn full_wall() -> [[bool; SIZE]; SIZE] {
 impl Game for Breakout {
     const NAME: &'static str = "Breakout";
     const CHANNELS: usize = 4;
+    const CHANNEL_NAMES: &'static [&'static str] = &["paddle", "ball", "trail", "brick"];
     const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Right];
 
     fn new(rng: &mut SmallRng, _ramping: bool) -> Self {

@@ -70,6 +70,9 @@ impl Freeway {
 impl Game for Freeway {
     const NAME: &'static str = "Freeway";
     const CHANNELS: usize = 7;
+    const CHANNEL_NAMES: &'static [&'static str] = &[
+        "chicken", "car", "speed1", "speed2", "speed3", "speed4", "speed5",
+    ];
     const MINIMAL: &'static [Move] = &[Move::Noop, Move::Up, Move::Down];
     const GYMNAX_MAX_STEPS: usize = 2500;
 

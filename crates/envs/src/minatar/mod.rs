@@ -64,12 +64,21 @@ impl Move {
     ];
 }
 
+impl Move {
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        ["noop", "left", "up", "right", "down", "fire"][self as usize]
+    }
+}
+
 /// The rules of one game.
 pub trait Game: Send + Clone {
     /// Game name as in the ids (`Breakout`).
     const NAME: &'static str;
     /// Number of observation channels.
     const CHANNELS: usize;
+    /// Their names, in channel order.
+    const CHANNEL_NAMES: &'static [&'static str];
     /// The game's minimal action set (gymnax's action space).
     const MINIMAL: &'static [Move];
     /// gymnax's episode cap.
@@ -186,6 +195,14 @@ impl<G: Game> Env for MinAtar<G> {
             terminated,
             truncated,
         })
+    }
+
+    fn action_names(&self) -> Vec<&'static str> {
+        self.actions().iter().map(|m| m.name()).collect()
+    }
+
+    fn channel_names(&self) -> Vec<&'static str> {
+        G::CHANNEL_NAMES.to_vec()
     }
 }
 

@@ -197,6 +197,18 @@ impl Seaquest {
 impl Game for Seaquest {
     const NAME: &'static str = "Seaquest";
     const CHANNELS: usize = 10;
+    const CHANNEL_NAMES: &'static [&'static str] = &[
+        "sub_front",
+        "sub_back",
+        "friendly_bullet",
+        "trail",
+        "enemy_bullet",
+        "enemy_fish",
+        "enemy_sub",
+        "oxygen_gauge",
+        "diver_gauge",
+        "diver",
+    ];
     const MINIMAL: &'static [Move] = &Move::ALL;
 
     fn new(_rng: &mut SmallRng, ramping: bool) -> Self {

@@ -82,6 +82,14 @@ impl SpaceInvaders {
 impl Game for SpaceInvaders {
     const NAME: &'static str = "SpaceInvaders";
     const CHANNELS: usize = 6;
+    const CHANNEL_NAMES: &'static [&'static str] = &[
+        "cannon",
+        "alien",
+        "alien_left",
+        "alien_right",
+        "friendly_bullet",
+        "enemy_bullet",
+    ];
     const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Right, Move::Fire];
 
     fn new(_rng: &mut SmallRng, ramping: bool) -> Self {

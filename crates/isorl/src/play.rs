@@ -1,0 +1,185 @@
+//! `isorl envs play ENV`: a MinAtar game in the terminal, one frame per key press, so a person
+//! can check that it plays as it should.
+
+use std::io::{stdout, Write};
+
+use anyhow::{anyhow, bail, Result};
+use crossterm::event::{read, Event, KeyCode, KeyEventKind};
+use crossterm::{cursor, execute, queue, style, terminal};
+use isorl_envs::{make, Action, Env};
+
+/// Restores the terminal however `play` ends.
+struct RawMode;
+
+impl RawMode {
+    fn enter() -> Result<Self> {
+        terminal::enable_raw_mode()?;
+        execute!(stdout(), terminal::EnterAlternateScreen, cursor::Hide)?;
+        Ok(RawMode)
+    }
+}
+
+impl Drop for RawMode {
+    fn drop(&mut self) {
+        let _ = execute!(stdout(), cursor::Show, terminal::LeaveAlternateScreen);
+        let _ = terminal::disable_raw_mode();
+    }
+}
+
+/// One glyph per channel, in the order games list them; the first channel set in a cell wins.
+fn glyph(name: &str) -> char {
+    match name {
+        "paddle" | "cannon" | "player" | "chicken" | "sub_front" => '@',
+        "sub_back" => 'o',
+        "ball" => 'O',
+        "brick" => '#',
+        "gold" => '$',
+        "enemy" | "alien" | "enemy_fish" => 'X',
+        "enemy_sub" => 'S',
+        "car" => '=',
+        "diver" => 'd',
+        "friendly_bullet" => '|',
+        "enemy_bullet" => '!',
+        "oxygen_gauge" => '~',
+        "diver_gauge" => '+',
+        "alien_left" => '<',
+        "alien_right" => '>',
+        _ => '.',
+    }
+}
+
+/// The grid as text lines, `[y][x][c]` observation of `channels` names.
+pub fn render(obs: &[f32], channels: &[&str]) -> Vec<String> {
+    let c = channels.len();
+    (0..10)
+        .map(|y| {
+            (0..10)
+                .map(|x| {
+                    let set: Vec<usize> = (0..c)
+                        .filter(|&k| obs[(y * 10 + x) * c + k] > 0.5)
+                        .collect();
+                    // Objects before trails and direction markers: those draw only when alone.
+                    let pick = set
+                        .iter()
+                        .copied()
+                        .find(|&k| !matches!(glyph(channels[k]), '.' | '<' | '>'))
+                        .or(set.first().copied());
+                    match pick {
+                        Some(k) => glyph(channels[k]),
+                        None => ' ',
+                    }
+                })
+                .flat_map(|ch| [ch, ' '])
+                .collect()
+        })
+        .collect()
+}
+
+fn key_action(code: KeyCode) -> Option<&'static str> {
+    Some(match code {
+        KeyCode::Left | KeyCode::Char('a') => "left",
+        KeyCode::Right | KeyCode::Char('d') => "right",
+        KeyCode::Up | KeyCode::Char('w') => "up",
+        KeyCode::Down | KeyCode::Char('s') => "down",
+        KeyCode::Char(' ') | KeyCode::Char('f') => "fire",
+        KeyCode::Char('.') | KeyCode::Char('n') | KeyCode::Enter => "noop",
+        _ => return None,
+    })
+}
+
+pub fn run(id: &str, seed: u64) -> Result<()> {
+    let mut env: Box<dyn Env> = make(id)?;
+    let channels = env.channel_names();
+    if channels.is_empty() {
+        bail!("'{id}' has no grid to show; `isorl envs play` plays the MinAtar games (e.g. MinAtar/Breakout)");
+    }
+    let actions = env.action_names();
+    let mut obs = vec![0f32; env.observation_space().flat_size()];
+    env.reset(Some(seed), &mut obs);
+    let _raw = RawMode::enter()?;
+    let (mut steps, mut total, mut done, mut episode) = (0usize, 0.0f64, false, 1usize);
+    let mut message = String::new();
+    loop {
+        let mut out = stdout();
+        queue!(
+            out,
+            terminal::Clear(terminal::ClearType::All),
+            cursor::MoveTo(0, 0)
+        )?;
+        let mut lines = vec![
+            format!("{id}  episode {episode}  step {steps}  return {total}"),
+            "+".to_string() + &"-".repeat(20) + "+",
+        ];
+        lines.extend(
+            render(&obs, &channels)
+                .into_iter()
+                .map(|l| format!("|{l}|")),
+        );
+        lines.push("+".to_string() + &"-".repeat(20) + "+");
+        lines.push(format!("actions: {}", actions.join(", ")));
+        lines.push("keys: arrows/wasd move, space fire, . wait, r restart, q quit".into());
+        lines.push(message.clone());
+        for (row, line) in lines.iter().enumerate() {
+            queue!(out, cursor::MoveTo(0, row as u16), style::Print(line))?;
+        }
+        out.flush()?;
+        let Event::Key(key) = read()? else { continue };
+        if key.kind != KeyEventKind::Press {
+            continue;
+        }
+        match key.code {
+            KeyCode::Char('q') | KeyCode::Esc => break,
+            KeyCode::Char('r') => {
+                env.reset(None, &mut obs);
+                (steps, total, done, message) = (0, 0.0, false, String::new());
+                episode += 1;
+            }
+            code if !done => {
+                let Some(name) = key_action(code) else {
+                    continue;
+                };
+                let Some(index) = actions.iter().position(|a| *a == name) else {
+                    message = format!("'{name}' is not in this game's action set");
+                    continue;
+                };
+                let step = env
+                    .step(Action::Discrete(index), &mut obs)
+                    .map_err(|e| anyhow!(e))?;
+                steps += 1;
+                total += step.reward;
+                done = step.terminated || step.truncated;
+                message = match (step.terminated, step.truncated, step.reward) {
+                    (true, _, _) => "game over — r to restart, q to quit".into(),
+                    (_, true, _) => "time limit reached — r to restart, q to quit".into(),
+                    (_, _, r) if r != 0.0 => format!("reward {r}"),
+                    _ => String::new(),
+                };
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn breakout_renders_its_start_position() {
+        let mut env = make("MinAtar/Breakout").unwrap();
+        let mut obs = vec![0f32; 400];
+        env.reset(Some(0), &mut obs);
+        let lines = render(&obs, &env.channel_names());
+        assert_eq!(lines.len(), 10, "{lines:?}");
+        eprintln!("{lines:#?}");
+        assert_eq!(lines[1].trim(), "# # # # # # # # # #");
+        assert_eq!(
+            lines[9].chars().nth(8),
+            Some('@'),
+            "paddle at column 4: {:?}",
+            lines[9]
+        );
+        assert!(lines[3].contains('O'), "ball on row 3: {:?}", lines[3]);
+    }
+}
