@@ -23,4 +23,4 @@ pub use env::{Action, Env, Step};
 pub use error::EnvError;
 pub use registry::{make, EnvSpec, REGISTRY};
 pub use space::Space;
-pub use vec_env::{Actions, AutoresetMode, EpisodeStats, SyncVecEnv, VecEnv};
+pub use vec_env::{Actions, AutoresetMode, EpisodeStats, Parallelism, SyncVecEnv, VecEnv};

@@ -86,8 +86,28 @@ pub struct SyncVecEnv {
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     episodes: Vec<EpisodeStats>,
-    parallel_from: usize,
+    parallel: Parallelism,
+    /// Moving averages of a batch step, serial and on the pool, in ns ([`Parallelism::Auto`]).
+    batch_ns: [f64; 2],
+    batches: u64,
 }
+
+/// Whether a batch step runs on rayon's pool.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Parallelism {
+    /// Measure both ways and use the faster: the first 64 batch steps alternate, then every
+    /// 1024th step re-measures the way not in use. Measured here (2 cores, 128 envs): Breakout
+    /// (≈ 18 µs a batch) and CartPole step about 2× faster serially, since the pool's hand-off
+    /// costs ≈ 10–15 µs; SpaceInvaders (≈ 70–90 µs a batch) steps ≈ 1.3× faster on the pool.
+    Auto,
+    /// The pool whenever there are at least this many environments.
+    From(usize),
+}
+
+/// Batch steps [`Parallelism::Auto`] alternates over before choosing.
+const PROBE_STEPS: u64 = 64;
+/// How often it re-measures the way not in use.
+const REPROBE_EVERY: u64 = 1024;
 
 impl SyncVecEnv {
     /// `n` instances from `make`.
@@ -113,20 +133,45 @@ impl SyncVecEnv {
             terminated: vec![false; n],
             truncated: vec![false; n],
             episodes: Vec::new(),
-            parallel_from: 64,
+            parallel: Parallelism::Auto,
+            batch_ns: [0.0; 2],
+            batches: 0,
         }
     }
 
-    /// Steps on the thread pool only with at least `n` environments (default 64: below that
-    /// the pool's hand-off costs more than cheap environments' steps).
+    /// Steps on the thread pool whenever there are at least `n` environments, instead of
+    /// deciding by measured cost ([`Parallelism::Auto`], the default).
     pub fn with_parallel_threshold(mut self, n: usize) -> Self {
-        self.parallel_from = n;
+        self.parallel = Parallelism::From(n);
         self
     }
 
-    /// The environments (read-only), e.g. to inspect their ids.
-    pub fn env(&self, i: usize) -> &dyn Env {
-        self.slots[i].env.as_ref()
+    fn use_pool(&self) -> bool {
+        let n = self.slots.len();
+        match self.parallel {
+            Parallelism::From(k) => n >= k,
+            Parallelism::Auto if n < 2 || rayon::current_num_threads() < 2 => false,
+            Parallelism::Auto => {
+                let faster_on_pool = self.batch_ns[1] < self.batch_ns[0];
+                if self.batches < PROBE_STEPS {
+                    self.batches % 2 == 1
+                } else if self.batches % REPROBE_EVERY == 0 {
+                    !faster_on_pool
+                } else {
+                    faster_on_pool
+                }
+            }
+        }
+    }
+
+    fn record(&mut self, pool: bool, ns: f64) {
+        let avg = &mut self.batch_ns[usize::from(pool)];
+        *avg = if *avg == 0.0 {
+            ns
+        } else {
+            0.8 * *avg + 0.2 * ns
+        };
+        self.batches += 1;
     }
 }
 
@@ -239,7 +284,9 @@ impl VecEnv for SyncVecEnv {
         };
         // Both paths visit the environments in index order, so errors and episodes are
         // reported the same way whichever runs.
-        let results: Vec<Result<Option<EpisodeStats>, EnvError>> = if n >= self.parallel_from {
+        let pool = self.use_pool();
+        let started = std::time::Instant::now();
+        let results: Vec<Result<Option<EpisodeStats>, EnvError>> = if pool {
             self.slots
                 .par_iter_mut()
                 .zip(self.obs.par_chunks_mut(os))
@@ -266,6 +313,7 @@ impl VecEnv for SyncVecEnv {
                 .map(run)
                 .collect()
         };
+        self.record(pool, started.elapsed().as_nanos() as f64);
         let mut first_error = None;
         for r in results {
             match r {

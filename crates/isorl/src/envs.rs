@@ -32,6 +32,9 @@ pub struct BenchArgs {
     /// Seed of the environments and of the random actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Thread pool: auto (chosen by measured step cost), serial, or pool.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "serial", "pool"])]
+    parallel: String,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -63,7 +66,12 @@ pub fn run(cmd: Command) -> Result<()> {
         }
         Command::Play { env, seed } => crate::play::run(&env, seed)?,
         Command::Bench(a) => {
-            let r = isorl_lab::bench::envs(&a.env, a.num_envs, a.steps, a.seed)
+            let parallel = match a.parallel.as_str() {
+                "serial" => Some(isorl_envs::Parallelism::From(usize::MAX)),
+                "pool" => Some(isorl_envs::Parallelism::From(1)),
+                _ => None,
+            };
+            let r = isorl_lab::bench::envs(&a.env, a.num_envs, a.steps, a.seed, parallel)
                 .map_err(|e| anyhow!(e))?;
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);

@@ -123,9 +123,15 @@ pub struct EnvBenchResult {
 }
 
 /// Steps `num_envs` copies of `id` with uniform random actions for at least `steps`
-/// environment steps.
-pub fn envs(id: &str, num_envs: usize, steps: usize, seed: u64) -> Result<EnvBenchResult, String> {
-    use isorl_envs::{make, Actions, Space, SyncVecEnv, VecEnv};
+/// environment steps; `parallel` overrides the vector env's automatic choice.
+pub fn envs(
+    id: &str,
+    num_envs: usize,
+    steps: usize,
+    seed: u64,
+    parallel: Option<isorl_envs::Parallelism>,
+) -> Result<EnvBenchResult, String> {
+    use isorl_envs::{make, Actions, Parallelism, Space, SyncVecEnv, VecEnv};
     use rand::{rngs::SmallRng, RngExt, SeedableRng};
 
     make(id).map_err(|e| e.to_string())?;
@@ -133,6 +139,9 @@ pub fn envs(id: &str, num_envs: usize, steps: usize, seed: u64) -> Result<EnvBen
         return Err("--num-envs must be at least 1".into());
     }
     let mut v = SyncVecEnv::new(num_envs, || make(id).expect("checked above"));
+    if let Some(Parallelism::From(k)) = parallel {
+        v = v.with_parallel_threshold(k);
+    }
     let space = v.action_space();
     let mut rng = SmallRng::seed_from_u64(seed ^ 0xbe4c);
     v.reset(seed);

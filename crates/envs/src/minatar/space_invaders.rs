@@ -13,7 +13,7 @@
 
 use rand::rngs::SmallRng;
 
-use super::{cell, Game, Move, SIZE};
+use super::{Game, Move, SIZE};
 
 const CANNON: usize = 0;
 const ALIEN: usize = 1;
@@ -171,7 +171,8 @@ impl Game for SpaceInvaders {
         }
         self.move_timer -= 1;
         self.shot_timer_aliens -= 1;
-        if count(&self.aliens) == 0 {
+        // `any` stops at the first alien, usually in the top rows: cheaper than a count.
+        if !self.aliens.iter().flatten().any(|a| *a) {
             if self.move_interval > 6 && self.ramping {
                 self.move_interval -= 1;
             }
@@ -181,26 +182,21 @@ impl Game for SpaceInvaders {
     }
 
     fn observe(&self, obs: &mut [f32]) {
-        obs.fill(0.0);
+        // Every value of every cell is written, branch-free: this runs on each step and was
+        // half of the step's time when written as fill + scattered stores.
         let ch = Self::CHANNELS;
-        obs[cell(9, self.pos as usize, CANNON, ch)] = 1.0;
-        let heading = if self.dir < 0 {
-            ALIEN_LEFT
-        } else {
-            ALIEN_RIGHT
-        };
-        for r in 0..SIZE {
-            for c in 0..SIZE {
-                if self.aliens[r][c] {
-                    obs[cell(r, c, ALIEN, ch)] = 1.0;
-                    obs[cell(r, c, heading, ch)] = 1.0;
-                }
-                if self.friendly[r][c] {
-                    obs[cell(r, c, FRIENDLY_BULLET, ch)] = 1.0;
-                }
-                if self.enemy[r][c] {
-                    obs[cell(r, c, ENEMY_BULLET, ch)] = 1.0;
-                }
+        let left = self.dir < 0;
+        let b = |x: bool| if x { 1.0f32 } else { 0.0 };
+        for (r, row) in obs.chunks_exact_mut(ch * SIZE).enumerate().take(SIZE) {
+            let (aliens, friendly, enemy) = (&self.aliens[r], &self.friendly[r], &self.enemy[r]);
+            for (c, out) in row.chunks_exact_mut(ch).enumerate() {
+                let alien = aliens[c];
+                out[CANNON] = b(r == 9 && c == self.pos as usize);
+                out[ALIEN] = b(alien);
+                out[ALIEN_LEFT] = b(alien && left);
+                out[ALIEN_RIGHT] = b(alien && !left);
+                out[FRIENDLY_BULLET] = b(friendly[c]);
+                out[ENEMY_BULLET] = b(enemy[c]);
             }
         }
     }
