@@ -25,14 +25,34 @@ const SHOT_COOL_DOWN: i32 = 5;
 const ENEMY_MOVE_INTERVAL: i32 = 12;
 const ENEMY_SHOT_INTERVAL: i32 = 10;
 
-type Grid = [[bool; SIZE]; SIZE];
+/// A 10 × 10 grid of flags as one bit mask per row (bit `c` is column `c`): the block moves,
+/// bullets travel and kills resolve with a handful of bit operations per row.
+pub type Grid = [u16; SIZE];
+
+const FULL_ROW: u16 = (1 << SIZE) - 1;
+
+/// Whether cell (r, c) is set.
+#[inline]
+pub fn get(g: &Grid, r: usize, c: usize) -> bool {
+    g[r] >> c & 1 == 1
+}
+
+/// Sets or clears cell (r, c).
+#[inline]
+pub fn put(g: &mut Grid, r: usize, c: usize, on: bool) {
+    if on {
+        g[r] |= 1 << c;
+    } else {
+        g[r] &= !(1 << c);
+    }
+}
 
 /// Game state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SpaceInvaders {
     /// Cannon column (row 9).
     pub pos: i32,
-    /// The player's bullets, `[row][column]`.
+    /// The player's bullets.
     pub friendly: Grid,
     /// The aliens' bullets.
     pub enemy: Grid,
@@ -54,28 +74,37 @@ pub struct SpaceInvaders {
     pub over: bool,
 }
 
-fn wave() -> Grid {
-    let mut g = [[false; SIZE]; SIZE];
+/// A fresh 4 × 6 block: rows 0–3, columns 2–7.
+pub fn wave() -> Grid {
+    let mut g = [0; SIZE];
     for row in g.iter_mut().take(4) {
-        for c in row.iter_mut().take(8).skip(2) {
-            *c = true;
-        }
+        *row = 0b00_1111_1100;
     }
     g
 }
 
 fn count(g: &Grid) -> i32 {
-    g.iter().flatten().filter(|b| **b).count() as i32
+    g.iter().map(|r| r.count_ones() as i32).sum()
 }
 
 impl SpaceInvaders {
     /// The lowest alien of the occupied column nearest `pos` (ties: the left one).
     fn nearest_alien(&self) -> Option<(usize, usize)> {
-        let mut columns: Vec<usize> = (0..SIZE).collect();
-        columns.sort_by_key(|&c| (c as i32 - self.pos).abs());
-        columns
-            .into_iter()
-            .find_map(|c| (0..SIZE).rev().find(|&r| self.aliens[r][c]).map(|r| (r, c)))
+        let occupied = self.aliens.iter().fold(0u16, |a, r| a | r);
+        let p = self.pos;
+        for d in 0..SIZE as i32 {
+            for c in [p - d, p + d] {
+                if (0..SIZE as i32).contains(&c) && occupied >> c & 1 == 1 {
+                    let c = c as usize;
+                    let r = (0..SIZE)
+                        .rev()
+                        .find(|&r| get(&self.aliens, r, c))
+                        .expect("occupied column");
+                    return Some((r, c));
+                }
+            }
+        }
+        None
     }
 }
 
@@ -95,8 +124,8 @@ impl Game for SpaceInvaders {
     fn new(_rng: &mut SmallRng, ramping: bool) -> Self {
         SpaceInvaders {
             pos: 5,
-            friendly: [[false; SIZE]; SIZE],
-            enemy: [[false; SIZE]; SIZE],
+            friendly: [0; SIZE],
+            enemy: [0; SIZE],
             aliens: wave(),
             dir: -1,
             move_interval: ENEMY_MOVE_INTERVAL,
@@ -112,10 +141,9 @@ impl Game for SpaceInvaders {
         if self.over {
             return (0.0, true);
         }
-        let p = self.pos as usize;
         match m {
             Move::Fire if self.shot_timer == 0 => {
-                self.friendly[9][p] = true;
+                put(&mut self.friendly, 9, self.pos as usize, true);
                 self.shot_timer = SHOT_COOL_DOWN;
             }
             Move::Left => self.pos = (self.pos - 1).max(0),
@@ -125,54 +153,53 @@ impl Game for SpaceInvaders {
         let p = self.pos as usize;
         // Friendly bullets rise a row (leaving from the top), enemy bullets fall (leaving from the bottom).
         self.friendly.rotate_left(1);
-        self.friendly[9] = [false; SIZE];
+        self.friendly[9] = 0;
         self.enemy.rotate_right(1);
-        self.enemy[0] = [false; SIZE];
-        if self.enemy[9][p] || self.aliens[9][p] {
+        self.enemy[0] = 0;
+        if get(&self.enemy, 9, p) || get(&self.aliens, 9, p) {
             self.over = true;
         }
         if self.move_timer == 0 {
             self.move_timer = count(&self.aliens).min(self.move_interval);
-            let at_left = self.aliens.iter().any(|r| r[0]);
-            let at_right = self.aliens.iter().any(|r| r[9]);
+            let columns = self.aliens.iter().fold(0u16, |a, r| a | r);
+            let (at_left, at_right) = (columns & 1 != 0, columns >> 9 & 1 != 0);
             if (at_left && self.dir < 0) || (at_right && self.dir > 0) {
                 self.dir = -self.dir;
-                if self.aliens[9].iter().any(|b| *b) {
+                if self.aliens[9] != 0 {
                     self.over = true;
                 }
                 self.aliens.rotate_right(1);
             } else if self.dir < 0 {
-                self.aliens.iter_mut().for_each(|r| r.rotate_left(1));
+                // No alien in column 0, so nothing wraps (the reference rolls the grid).
+                self.aliens.iter_mut().for_each(|r| *r >>= 1);
             } else {
-                self.aliens.iter_mut().for_each(|r| r.rotate_right(1));
+                self.aliens
+                    .iter_mut()
+                    .for_each(|r| *r = (*r << 1) & FULL_ROW);
             }
-            if self.aliens[9][p] {
+            if get(&self.aliens, 9, p) {
                 self.over = true;
             }
         }
         if self.shot_timer_aliens == 0 {
             self.shot_timer_aliens = ENEMY_SHOT_INTERVAL;
             if let Some((r, c)) = self.nearest_alien() {
-                self.enemy[r][c] = true;
+                put(&mut self.enemy, r, c, true);
             }
         }
         let mut reward = 0.0;
-        for r in 0..SIZE {
-            for c in 0..SIZE {
-                if self.aliens[r][c] && self.friendly[r][c] {
-                    self.aliens[r][c] = false;
-                    self.friendly[r][c] = false;
-                    reward += 1.0;
-                }
-            }
+        for (a, f) in self.aliens.iter_mut().zip(self.friendly.iter_mut()) {
+            let kills = *a & *f;
+            reward += kills.count_ones() as f64;
+            *a &= !kills;
+            *f &= !kills;
         }
         if self.shot_timer > 0 {
             self.shot_timer -= 1;
         }
         self.move_timer -= 1;
         self.shot_timer_aliens -= 1;
-        // `any` stops at the first alien, usually in the top rows: cheaper than a count.
-        if !self.aliens.iter().flatten().any(|a| *a) {
+        if self.aliens.iter().all(|r| *r == 0) {
             if self.move_interval > 6 && self.ramping {
                 self.move_interval -= 1;
             }
@@ -188,15 +215,15 @@ impl Game for SpaceInvaders {
         let left = self.dir < 0;
         let b = |x: bool| if x { 1.0f32 } else { 0.0 };
         for (r, row) in obs.chunks_exact_mut(ch * SIZE).enumerate().take(SIZE) {
-            let (aliens, friendly, enemy) = (&self.aliens[r], &self.friendly[r], &self.enemy[r]);
+            let (aliens, friendly, enemy) = (self.aliens[r], self.friendly[r], self.enemy[r]);
             for (c, out) in row.chunks_exact_mut(ch).enumerate() {
-                let alien = aliens[c];
+                let alien = aliens >> c & 1 == 1;
                 out[CANNON] = b(r == 9 && c == self.pos as usize);
                 out[ALIEN] = b(alien);
                 out[ALIEN_LEFT] = b(alien && left);
                 out[ALIEN_RIGHT] = b(alien && !left);
-                out[FRIENDLY_BULLET] = b(friendly[c]);
-                out[ENEMY_BULLET] = b(enemy[c]);
+                out[FRIENDLY_BULLET] = b(friendly >> c & 1 == 1);
+                out[ENEMY_BULLET] = b(enemy >> c & 1 == 1);
             }
         }
     }
@@ -217,16 +244,16 @@ mod tests {
         g.shot_timer_aliens = 1000;
         g.move_timer = 1000;
         g.pos = 3;
-        g.aliens = [[false; SIZE]; SIZE];
-        g.aliens[3][3] = true;
-        g.aliens[0][0] = true; // keeps the wave alive after the kill
+        g.aliens = [0; SIZE];
+        put(&mut g.aliens, 3, 3, true);
+        put(&mut g.aliens, 0, 0, true); // keeps the wave alive after the kill
         g.act(Move::Fire, &mut rng());
         let mut total = 0.0;
         for _ in 0..6 {
             total += g.act(Move::Noop, &mut rng()).0;
         }
         assert_eq!(total, 1.0);
-        assert!(!g.aliens[3][3]);
+        assert!(!get(&g.aliens, 3, 3));
         assert_eq!(count(&g.friendly), 0);
     }
 
@@ -234,12 +261,12 @@ mod tests {
     fn the_block_turns_and_drops_at_an_edge() {
         let mut g = SpaceInvaders::new(&mut rng(), false);
         g.shot_timer_aliens = 1000;
-        g.aliens = [[false; SIZE]; SIZE];
-        g.aliens[2][0] = true;
-        g.aliens[2][1] = true;
+        g.aliens = [0; SIZE];
+        put(&mut g.aliens, 2, 0, true);
+        put(&mut g.aliens, 2, 1, true);
         g.move_timer = 0;
         g.act(Move::Noop, &mut rng());
-        assert!(g.aliens[3][0] && g.aliens[3][1]);
+        assert!(get(&g.aliens, 3, 0) && get(&g.aliens, 3, 1));
         assert_eq!(g.dir, 1);
         // Two aliens left: the block now moves every two frames.
         assert_eq!(g.move_timer, 1);
@@ -249,12 +276,12 @@ mod tests {
     fn alien_bullets_fall_from_the_nearest_alien_and_hit_the_cannon() {
         let mut g = SpaceInvaders::new(&mut rng(), false);
         g.move_timer = 1000;
-        g.aliens = [[false; SIZE]; SIZE];
-        g.aliens[2][8] = true;
-        g.aliens[5][5] = true;
+        g.aliens = [0; SIZE];
+        put(&mut g.aliens, 2, 8, true);
+        put(&mut g.aliens, 5, 5, true);
         g.shot_timer_aliens = 0;
         g.act(Move::Noop, &mut rng());
-        assert!(g.enemy[5][5], "the alien above the cannon fires");
+        assert!(get(&g.enemy, 5, 5), "the alien above the cannon fires");
         let mut done = false;
         for _ in 0..4 {
             done = g.act(Move::Noop, &mut rng()).1;
@@ -265,9 +292,9 @@ mod tests {
     #[test]
     fn a_cleared_wave_respawns_faster_with_ramping() {
         let mut g = SpaceInvaders::new(&mut rng(), true);
-        g.aliens = [[false; SIZE]; SIZE];
-        g.aliens[4][4] = true;
-        g.friendly[5][4] = true;
+        g.aliens = [0; SIZE];
+        put(&mut g.aliens, 4, 4, true);
+        put(&mut g.friendly, 5, 4, true);
         g.shot_timer_aliens = 1000;
         g.move_timer = 1000;
         assert_eq!(g.act(Move::Noop, &mut rng()).0, 1.0);
