@@ -11,6 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
@@ -18,6 +19,37 @@ use super::{DivergenceConfig, DivergenceRun, FeatureDistribution, TrackingCase, 
 use crate::plot::{init_fonts, plot_error, symlog, symlog_label, FONT};
 
 const FLOOR: f64 = 1e-12;
+
+type ErrorChart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, LogCoord<f64>>>;
+
+/// A panel of ‖e_t‖ (log axis) against the step, with its axes drawn.
+fn error_norm_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    caption: String,
+    steps: usize,
+    (lo, hi): (f64, f64),
+    path: &Path,
+) -> Result<ErrorChart<'a, 'b>, String> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, 15))
+        .margin(8)
+        .x_label_area_size(28)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0f64..steps as f64, (lo..hi).log_scale())
+        .map_err(|e| plot_error(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc("step t")
+        .y_desc("‖e_t‖")
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .label_style((FONT, 11))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(|e| plot_error(path, e))?;
+    Ok(chart)
+}
 
 fn kappa_tag(kappa: f64) -> String {
     format!("{kappa}").replace('.', "p")
@@ -92,23 +124,13 @@ fn norm_figure(
                 .max(FLOOR)
                 / 2.0;
             let hi = norms.iter().cloned().fold(0.0, f64::max) * 2.0;
-            let mut chart = ChartBuilder::on(area)
-                .caption(format!("d = {dim}, seed {seed}"), (FONT, 15))
-                .margin(8)
-                .x_label_area_size(28)
-                .y_label_area_size(52)
-                .build_cartesian_2d(0f64..cfg.steps as f64, (lo..hi).log_scale())
-                .map_err(|e| plot_error(path, e))?;
-            chart
-                .configure_mesh()
-                .x_desc("step t")
-                .y_desc("‖e_t‖")
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .y_label_formatter(&|v| format!("{v:.0e}"))
-                .label_style((FONT, 11))
-                .light_line_style(WHITE.mix(0.0))
-                .draw()
-                .map_err(|e| plot_error(path, e))?;
+            let mut chart = error_norm_chart(
+                area,
+                format!("d = {dim}, seed {seed}"),
+                cfg.steps,
+                (lo, hi),
+                path,
+            )?;
             let inc = RED.mix(0.35);
             chart
                 .draw_series(case.steps.iter().filter(|s| s.increased()).map(|s| {
@@ -295,23 +317,13 @@ fn draw_divergence(
     });
     let (lo, hi) = (lo / 2.0, hi * 2.0);
     for (k, &kappa) in cfg.kappas.iter().enumerate() {
-        let mut chart = ChartBuilder::on(&panels[k])
-            .caption(format!("κ = {kappa}"), (FONT, 15))
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(52)
-            .build_cartesian_2d(0f64..cfg.steps as f64, (lo..hi).log_scale())
-            .map_err(|e| plot_error(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc("step t")
-            .y_desc("‖e_t‖")
-            .x_label_formatter(&|v| format!("{v:.0}"))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
-            .label_style((FONT, 11))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(|e| plot_error(path, e))?;
+        let mut chart = error_norm_chart(
+            &panels[k],
+            format!("κ = {kappa}"),
+            cfg.steps,
+            (lo, hi),
+            path,
+        )?;
         for (b, &beta) in cfg.betas.iter().enumerate() {
             let group: Vec<&DivergenceRun> = runs
                 .iter()
