@@ -43,6 +43,7 @@ fn error_norm_chart<'a, 'b>(
         .x_desc("step t")
         .y_desc("‖e_t‖")
         .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_labels(5)
         .y_label_formatter(&|v| format!("{v:.0e}"))
         .label_style((FONT, 11))
         .light_line_style(WHITE.mix(0.0))
