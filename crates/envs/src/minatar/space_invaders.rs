@@ -13,7 +13,7 @@
 
 use rand::rngs::SmallRng;
 
-use super::{Game, Move, SIZE};
+use super::{cell, Game, Move, SIZE};
 
 const CANNON: usize = 0;
 const ALIEN: usize = 1;
@@ -209,23 +209,35 @@ impl Game for SpaceInvaders {
     }
 
     fn observe(&self, obs: &mut [f32]) {
-        // Every value of every cell is written, branch-free: this runs on each step and was
-        // half of the step's time when written as fill + scattered stores.
+        // Clear, then visit only the set bits of each row: a frame has a few dozen objects
+        // among 600 values, and a per-cell loop was three quarters of the step's time.
+        obs.fill(0.0);
         let ch = Self::CHANNELS;
-        let left = self.dir < 0;
-        let b = |x: bool| if x { 1.0f32 } else { 0.0 };
-        for (r, row) in obs.chunks_exact_mut(ch * SIZE).enumerate().take(SIZE) {
-            let (aliens, friendly, enemy) = (self.aliens[r], self.friendly[r], self.enemy[r]);
-            for (c, out) in row.chunks_exact_mut(ch).enumerate() {
-                let alien = aliens >> c & 1 == 1;
-                out[CANNON] = b(r == 9 && c == self.pos as usize);
-                out[ALIEN] = b(alien);
-                out[ALIEN_LEFT] = b(alien && left);
-                out[ALIEN_RIGHT] = b(alien && !left);
-                out[FRIENDLY_BULLET] = b(friendly >> c & 1 == 1);
-                out[ENEMY_BULLET] = b(enemy >> c & 1 == 1);
-            }
+        obs[cell(9, self.pos as usize, CANNON, ch)] = 1.0;
+        let heading = if self.dir < 0 {
+            ALIEN_LEFT
+        } else {
+            ALIEN_RIGHT
+        };
+        for r in 0..SIZE {
+            for_each_bit(self.aliens[r], |c| {
+                obs[cell(r, c, ALIEN, ch)] = 1.0;
+                obs[cell(r, c, heading, ch)] = 1.0;
+            });
+            for_each_bit(self.friendly[r], |c| {
+                obs[cell(r, c, FRIENDLY_BULLET, ch)] = 1.0
+            });
+            for_each_bit(self.enemy[r], |c| obs[cell(r, c, ENEMY_BULLET, ch)] = 1.0);
         }
+    }
+}
+
+/// Calls `f` with the index of every set bit of `bits`, lowest first.
+#[inline]
+fn for_each_bit(mut bits: u16, mut f: impl FnMut(usize)) {
+    while bits != 0 {
+        f(bits.trailing_zeros() as usize);
+        bits &= bits - 1;
     }
 }
 
