@@ -285,7 +285,9 @@ impl VecEnv for SyncVecEnv {
         // Both paths visit the environments in index order, so errors and episodes are
         // reported the same way whichever runs.
         let pool = self.use_pool();
-        let started = std::time::Instant::now();
+        // Timing costs ~50 ns a batch: only pay it where the choice is being made.
+        let timed = self.parallel == Parallelism::Auto && n > 1 && rayon::current_num_threads() > 1;
+        let started = timed.then(std::time::Instant::now);
         let results: Vec<Result<Option<EpisodeStats>, EnvError>> = if pool {
             self.slots
                 .par_iter_mut()
@@ -313,7 +315,9 @@ impl VecEnv for SyncVecEnv {
                 .map(run)
                 .collect()
         };
-        self.record(pool, started.elapsed().as_nanos() as f64);
+        if let Some(started) = started {
+            self.record(pool, started.elapsed().as_nanos() as f64);
+        }
         let mut first_error = None;
         for r in results {
             match r {
