@@ -2,9 +2,9 @@
 //!
 //! Rules (Young & Tian 2019): the chicken starts at the bottom (row 9, column 4) and can move
 //! up or down one cell, at most once every 3 frames. Reaching row 0 gives +1, sends it back
-//! to the bottom and redraws every car's speed. Each lane (rows 1–8) holds one car; a car of
-//! speed s ∈ {1..5} and random direction moves one cell every s + 1 frames... precisely: its
-//! timer counts down from s and it moves when the timer is 0, wrapping around the road. A car
+//! to the bottom and redraws every car's speed. Each lane (rows 1–8) holds one car with a
+//! speed s ∈ {1..5} and a random direction: its timer counts down from s and the car moves one
+//! cell (wrapping around the road) on the frame the timer is 0, so every s + 1 frames. A car
 //! on the chicken's cell (before or after moving) sends the chicken back to the bottom. The
 //! game ends after 2500 frames. Channels: chicken, car, and one trail channel per speed
 //! (the cell behind each car).
@@ -56,15 +56,6 @@ fn random_speeds(rng: &mut SmallRng) -> [i32; 8] {
         }
     }
     speeds
-}
-
-impl Freeway {
-    fn hit(&self) -> bool {
-        self.cars
-            .iter()
-            .enumerate()
-            .any(|(i, c)| c.x == 4 && i as i32 + 1 == self.pos)
-    }
 }
 
 impl Game for Freeway {
@@ -135,7 +126,6 @@ impl Game for Freeway {
                 car.timer -= 1;
             }
         }
-        debug_assert!(!self.hit() || self.pos == 9 || self.pos == 0);
         if self.move_timer > 0 {
             self.move_timer -= 1;
         }

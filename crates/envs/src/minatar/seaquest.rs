@@ -188,6 +188,32 @@ impl Seaquest {
         reward
     }
 
+    /// One frame of a fish or enemy sub (a copy, written back by the caller): contact with
+    /// the player before and after its move, leaving the screen, meeting a bullet. Returns
+    /// whether it is gone and the reward.
+    fn advance_enemy(&mut self, e: &mut Mover) -> (bool, f64) {
+        if self.at_sub(e.x, e.y) {
+            self.over = true;
+        }
+        if e.move_timer > 0 {
+            e.move_timer -= 1;
+            return (false, 0.0);
+        }
+        e.move_timer = self.move_speed;
+        e.step();
+        if e.out() {
+            (true, 0.0)
+        } else if self.at_sub(e.x, e.y) {
+            self.over = true;
+            (false, 0.0)
+        } else if let Some(j) = self.bullet_at(e.x, e.y) {
+            self.friendly.remove(j);
+            (true, 1.0)
+        } else {
+            (false, 0.0)
+        }
+    }
+
     /// Index of a friendly bullet on (x, y).
     fn bullet_at(&self, x: i32, y: i32) -> Option<usize> {
         self.friendly.iter().position(|b| b.x == x && b.y == y)
@@ -308,25 +334,8 @@ impl Game for Seaquest {
         }
         for i in (0..self.subs.len()).rev() {
             let mut s = self.subs[i];
-            if self.at_sub(s.x, s.y) {
-                self.over = true;
-            }
-            let mut removed = false;
-            if s.move_timer == 0 {
-                s.move_timer = self.move_speed;
-                s.step();
-                if s.out() {
-                    removed = true;
-                } else if self.at_sub(s.x, s.y) {
-                    self.over = true;
-                } else if let Some(j) = self.bullet_at(s.x, s.y) {
-                    self.friendly.remove(j);
-                    reward += 1.0;
-                    removed = true;
-                }
-            } else {
-                s.move_timer -= 1;
-            }
+            let (removed, r) = self.advance_enemy(&mut s);
+            reward += r;
             // The firing timer runs even for a sub removed this frame (the reference's quirk).
             if s.shot_timer == 0 {
                 s.shot_timer = ENEMY_SHOT_INTERVAL;
@@ -360,25 +369,8 @@ impl Game for Seaquest {
         }
         for i in (0..self.fish.len()).rev() {
             let mut f = self.fish[i];
-            if self.at_sub(f.x, f.y) {
-                self.over = true;
-            }
-            let mut removed = false;
-            if f.move_timer == 0 {
-                f.move_timer = self.move_speed;
-                f.step();
-                if f.out() {
-                    removed = true;
-                } else if self.at_sub(f.x, f.y) {
-                    self.over = true;
-                } else if let Some(j) = self.bullet_at(f.x, f.y) {
-                    self.friendly.remove(j);
-                    reward += 1.0;
-                    removed = true;
-                }
-            } else {
-                f.move_timer -= 1;
-            }
+            let (removed, r) = self.advance_enemy(&mut f);
+            reward += r;
             if removed {
                 self.fish.remove(i);
             } else {
