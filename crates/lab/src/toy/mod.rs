@@ -98,6 +98,24 @@ pub fn covariance_eigenvalues(dim: usize, kappa: f64) -> Vec<f64> {
     raw.iter().map(|x| x * dim as f64 / sum).collect()
 }
 
+/// The step size both studies share: positive and finite.
+fn check_lr(lr: f64) -> Result<(), String> {
+    if lr.is_finite() && lr > 0.0 {
+        Ok(())
+    } else {
+        Err("--lr must be a positive number".into())
+    }
+}
+
+/// Condition numbers both studies share: finite and at least 1.
+fn check_kappas(kappas: &[f64]) -> Result<(), String> {
+    if kappas.iter().all(|k| k.is_finite() && *k >= 1.0) {
+        Ok(())
+    } else {
+        Err("every --kappas value must be a finite number ≥ 1".into())
+    }
+}
+
 /// Settings of the tracking study. Defaults are what `isorl toy tracking` uses.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrackingConfig {
@@ -143,15 +161,11 @@ impl Default for TrackingConfig {
 impl TrackingConfig {
     /// Checks the settings; the message names the offending flag.
     pub fn check(&self) -> Result<(), String> {
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err("--lr must be a positive number".into());
-        }
+        check_lr(self.lr)?;
         if self.batch == Some(0) {
             return Err("--batch must be at least 1".into());
         }
-        if self.kappas.iter().any(|k| !(k.is_finite() && *k >= 1.0)) {
-            return Err("every --kappas value must be a finite number ≥ 1".into());
-        }
+        check_kappas(&self.kappas)?;
         if self.dims.contains(&0) {
             return Err("every --dims value must be at least 1".into());
         }
@@ -430,15 +444,11 @@ impl Default for DivergenceConfig {
 impl DivergenceConfig {
     /// Checks the settings; the message names the offending flag.
     pub fn check(&self) -> Result<(), String> {
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err("--lr must be a positive number".into());
-        }
+        check_lr(self.lr)?;
         if !(self.drift.is_finite() && self.drift >= 0.0) {
             return Err("--drift must be a non-negative number".into());
         }
-        if self.kappas.iter().any(|k| !(k.is_finite() && *k >= 1.0)) {
-            return Err("every --kappas value must be a finite number ≥ 1".into());
-        }
+        check_kappas(&self.kappas)?;
         if self.betas.iter().any(|b| !(b.is_finite() && *b > 0.0)) {
             return Err("every --betas value must be a positive number".into());
         }
