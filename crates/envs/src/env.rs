@@ -37,6 +37,11 @@ pub trait Env: Send {
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]);
     /// Advances one step. An action outside the space is an error, never a panic.
     fn step(&mut self, action: Action<'_>, obs: &mut [f32]) -> Result<Step, EnvError>;
+    /// The whole state (physics or game, generator, step counter) as JSON, so a checkpoint
+    /// can continue the episode exactly where it was.
+    fn save_state(&self) -> serde_json::Value;
+    /// Restores a state written by [`Env::save_state`] of the same environment id.
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError>;
     /// Names of the discrete actions, by index (empty where they have none).
     fn action_names(&self) -> Vec<&'static str> {
         Vec::new()

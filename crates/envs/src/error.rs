@@ -21,6 +21,9 @@ pub enum EnvError {
     /// The actions given to a vector env do not match its size.
     #[error("expected {expected} actions (one per environment), got {got}")]
     ActionCount { expected: usize, got: usize },
+    /// A saved state (from a checkpoint) that does not fit the environment.
+    #[error("saved state of '{id}' does not load: {reason}")]
+    BadState { id: String, reason: String },
 }
 
 fn suggestion(close: &[String]) -> String {

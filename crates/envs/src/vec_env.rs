@@ -30,7 +30,7 @@ pub enum Actions<'a> {
 }
 
 /// A finished episode: raw (unclipped, undiscounted) return and length.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeStats {
     /// Which environment it ran in.
     pub env_index: usize,
@@ -66,6 +66,12 @@ pub trait VecEnv {
     fn final_observation(&self, i: usize) -> Option<&[f32]>;
     /// Takes the episodes finished since the last call.
     fn drain_episodes(&mut self) -> Vec<EpisodeStats>;
+    /// Everything that decides what later steps return (each environment's state, the
+    /// current observations, running episode returns) as JSON, for checkpoints.
+    fn save_state(&self) -> serde_json::Value;
+    /// Restores a state written by [`VecEnv::save_state`] of a vector env of the same
+    /// environments and size.
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError>;
 }
 
 struct Slot {
@@ -356,5 +362,80 @@ impl VecEnv for SyncVecEnv {
 
     fn drain_episodes(&mut self) -> Vec<EpisodeStats> {
         std::mem::take(&mut self.episodes)
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        let envs: Vec<serde_json::Value> = self.slots.iter().map(|s| s.env.save_state()).collect();
+        let returns: Vec<f64> = self.slots.iter().map(|s| s.episode_return).collect();
+        let lengths: Vec<usize> = self.slots.iter().map(|s| s.length).collect();
+        serde_json::json!({
+            "envs": envs,
+            "episode_returns": returns,
+            "episode_lengths": lengths,
+            "obs": self.obs,
+            "final_obs": self.final_obs,
+            "has_final": self.has_final,
+            "rewards": self.rewards,
+            "terminated": self.terminated,
+            "truncated": self.truncated,
+            "episodes": self.episodes,
+        })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        #[derive(serde::Deserialize)]
+        struct Saved {
+            envs: Vec<serde_json::Value>,
+            episode_returns: Vec<f64>,
+            episode_lengths: Vec<usize>,
+            obs: Vec<f32>,
+            final_obs: Vec<f32>,
+            has_final: Vec<bool>,
+            rewards: Vec<f32>,
+            terminated: Vec<bool>,
+            truncated: Vec<bool>,
+            episodes: Vec<EpisodeStats>,
+        }
+        let id = self.slots[0].env.id().to_string();
+        let bad = |reason: String| EnvError::BadState {
+            id: id.clone(),
+            reason,
+        };
+        let saved: Saved = serde_json::from_value(state.clone()).map_err(|e| bad(e.to_string()))?;
+        let n = self.slots.len();
+        if saved.envs.len() != n
+            || saved.obs.len() != self.obs.len()
+            || saved.final_obs.len() != self.final_obs.len()
+            || [
+                saved.episode_returns.len(),
+                saved.episode_lengths.len(),
+                saved.has_final.len(),
+                saved.rewards.len(),
+                saved.terminated.len(),
+                saved.truncated.len(),
+            ]
+            .iter()
+            .any(|&len| len != n)
+        {
+            return Err(bad(format!(
+                "it holds {} environments with {} observation values, this vector env has {n} with {}",
+                saved.envs.len(),
+                saved.obs.len(),
+                self.obs.len()
+            )));
+        }
+        for (i, (slot, env_state)) in self.slots.iter_mut().zip(&saved.envs).enumerate() {
+            slot.env.load_state(env_state).map_err(|e| e.in_env(i))?;
+            slot.episode_return = saved.episode_returns[i];
+            slot.length = saved.episode_lengths[i];
+        }
+        self.obs = saved.obs;
+        self.final_obs = saved.final_obs;
+        self.has_final = saved.has_final;
+        self.rewards = saved.rewards;
+        self.terminated = saved.terminated;
+        self.truncated = saved.truncated;
+        self.episodes = saved.episodes;
+        Ok(())
     }
 }

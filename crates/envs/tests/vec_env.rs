@@ -96,3 +96,75 @@ fn seeds_make_resets_reproducible() {
     b.reset(4);
     assert_ne!(a.observations(), b.observations());
 }
+
+/// Runs `steps` random-but-fixed actions and returns every observation, reward and flag seen.
+fn trace(
+    env: &mut SyncVecEnv,
+    steps: usize,
+    actions: usize,
+) -> Vec<(Vec<f32>, Vec<f32>, Vec<bool>, Vec<bool>)> {
+    let n = env.num_envs();
+    (0..steps)
+        .map(|t| {
+            let a: Vec<u32> = (0..n).map(|i| ((t * 7 + i * 3) % actions) as u32).collect();
+            env.step(Actions::Discrete(&a)).unwrap();
+            (
+                env.observations().to_vec(),
+                env.rewards().to_vec(),
+                env.terminated().to_vec(),
+                env.truncated().to_vec(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_saved_state_continues_exactly_where_it_was() {
+    for id in [
+        "CartPole-v1",
+        "Acrobot-v1",
+        "Breakout-MinAtar",
+        "MinAtar/Asterix",
+        "MinAtar/Freeway",
+        "Seaquest-MinAtar",
+        "SpaceInvaders-MinAtar",
+    ] {
+        let make = || SyncVecEnv::new(4, || isorl_envs::make(id).unwrap());
+        let mut a = make();
+        a.reset(11);
+        let actions = match a.action_space() {
+            isorl_envs::Space::Discrete(k) => k,
+            other => panic!("{other:?}"),
+        };
+        trace(&mut a, 300, actions);
+        // Through JSON text, as a checkpoint stores it.
+        let saved = serde_json::to_string(&a.save_state()).unwrap();
+        let mut b = make();
+        b.reset(999);
+        b.load_state(&serde_json::from_str(&saved).unwrap())
+            .unwrap();
+        assert_eq!(a.drain_episodes(), b.drain_episodes(), "{id}");
+        assert_eq!(
+            trace(&mut a, 500, actions),
+            trace(&mut b, 500, actions),
+            "{id}"
+        );
+        assert_eq!(a.drain_episodes(), b.drain_episodes(), "{id}");
+    }
+}
+
+#[test]
+fn a_state_of_another_shape_is_refused_with_the_reason() {
+    let mut a = SyncVecEnv::new(4, || isorl_envs::make("CartPole-v1").unwrap());
+    a.reset(0);
+    let saved = a.save_state();
+    let mut small = SyncVecEnv::new(2, || isorl_envs::make("CartPole-v1").unwrap());
+    let err = small.load_state(&saved).unwrap_err().to_string();
+    assert!(
+        err.contains("4 environments") && err.contains("has 2"),
+        "{err}"
+    );
+    let mut other = SyncVecEnv::new(4, || isorl_envs::make("Breakout-MinAtar").unwrap());
+    let err = other.load_state(&saved).unwrap_err().to_string();
+    assert!(err.contains("Breakout"), "{err}");
+}

@@ -4,7 +4,7 @@
 
 use std::f64::consts::PI;
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 
 use super::{uniform, Dynamics};
 use crate::env::{check_discrete, Action};

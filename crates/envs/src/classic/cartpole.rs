@@ -1,7 +1,7 @@
 //! CartPole-v1 (Barto, Sutton & Anderson 1983) as Gymnasium integrates it: Euler steps of
 //! 0.02 s, reward 1 on every step including the terminating one.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 
 use super::{uniform, Dynamics};
 use crate::env::{check_discrete, Action};

@@ -15,7 +15,7 @@ pub use cartpole::CartPole;
 pub use mountain_car::MountainCar;
 pub use pendulum::Pendulum;
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::SeedableRng;
 
 use crate::env::{Action, Env, Step};
@@ -99,6 +99,42 @@ impl<D: Dynamics> Classic<D> {
 impl<D: Dynamics> Env for Classic<D> {
     fn id(&self) -> &str {
         D::ID
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({
+            "rng": self.rng,
+            "state": self.state,
+            "elapsed": self.elapsed,
+            "needs_reset": self.needs_reset,
+        })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        #[derive(serde::Deserialize)]
+        struct Saved {
+            rng: SmallRng,
+            state: Vec<f64>,
+            elapsed: usize,
+            needs_reset: bool,
+        }
+        let bad = |reason: String| EnvError::BadState {
+            id: D::ID.to_string(),
+            reason,
+        };
+        let saved: Saved = serde_json::from_value(state.clone()).map_err(|e| bad(e.to_string()))?;
+        if saved.state.len() != D::STATE {
+            return Err(bad(format!(
+                "{} state variables, expected {}",
+                saved.state.len(),
+                D::STATE
+            )));
+        }
+        self.rng = saved.rng;
+        self.state = saved.state;
+        self.elapsed = saved.elapsed;
+        self.needs_reset = saved.needs_reset;
+        Ok(())
     }
 
     fn observation_space(&self) -> Space {

@@ -1,7 +1,7 @@
 //! MountainCar-v0 (Moore 1990) as Gymnasium steps it: reward −1 per step until the car
 //! reaches the flag at x ≥ 0.5.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 
 use super::{uniform, Dynamics};
 use crate::env::{check_discrete, Action};

@@ -10,7 +10,7 @@
 //! interval too (both floored at 1). Channels: player, enemy, trail (the cell behind each
 //! object), gold.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::RngExt;
 
 use super::{cell, Game, Move};
@@ -25,7 +25,7 @@ const INIT_MOVE_INTERVAL: i32 = 5;
 const LANES: usize = 8;
 
 /// An object in lane `i` (row `i + 1`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Object {
     /// Column.
     pub x: i32,
@@ -36,7 +36,7 @@ pub struct Object {
 }
 
 /// Game state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Asterix {
     /// Player column.
     pub x: i32,

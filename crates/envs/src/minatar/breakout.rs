@@ -10,7 +10,7 @@
 //! ball reaches the bottom row. Channels: paddle, ball, trail (the ball's previous cell),
 //! brick. Actions that matter: left, right.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::RngExt;
 
 use super::{cell, Game, Move, SIZE};
@@ -30,7 +30,7 @@ const DOWN_RIGHT: (i32, i32) = (1, 1);
 const DOWN_LEFT: (i32, i32) = (-1, 1);
 
 /// Game state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Breakout {
     /// Paddle column (row 9).
     pub paddle: i32,

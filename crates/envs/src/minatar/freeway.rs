@@ -9,7 +9,7 @@
 //! game ends after 2500 frames. Channels: chicken, car, and one trail channel per speed
 //! (the cell behind each car).
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::RngExt;
 
 use super::{cell, Game, Move};
@@ -20,7 +20,7 @@ const PLAYER_SPEED: i32 = 3;
 const TIME_LIMIT: i32 = 2500;
 
 /// A car in lane `i` (row `i + 1`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Car {
     /// Column.
     pub x: i32,
@@ -31,7 +31,7 @@ pub struct Car {
 }
 
 /// Game state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Freeway {
     /// Chicken row (column 4).
     pub pos: i32,

@@ -25,8 +25,9 @@ pub use freeway::Freeway;
 pub use seaquest::Seaquest;
 pub use space_invaders::SpaceInvaders;
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::{RngExt, SeedableRng};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 use crate::env::{check_discrete, Action, Env, Step};
 use crate::error::EnvError;
@@ -36,7 +37,7 @@ use crate::space::Space;
 pub const SIZE: usize = 10;
 
 /// The full MinAtar action set, in its index order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Move {
     /// Do nothing.
     Noop = 0,
@@ -72,7 +73,7 @@ impl Move {
 }
 
 /// The rules of one game.
-pub trait Game: Send + Clone {
+pub trait Game: Send + Clone + Serialize + DeserializeOwned {
     /// Game name as in the ids (`Breakout`).
     const NAME: &'static str;
     /// Number of observation channels.
@@ -195,6 +196,39 @@ impl<G: Game> Env for MinAtar<G> {
             terminated,
             truncated,
         })
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({
+            "game": self.game,
+            "rng": self.rng,
+            "last_move": self.last_move,
+            "elapsed": self.elapsed,
+            "needs_reset": self.needs_reset,
+        })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), EnvError> {
+        #[derive(Deserialize)]
+        #[serde(bound = "")]
+        struct Saved<G: Game> {
+            game: Option<G>,
+            rng: SmallRng,
+            last_move: Move,
+            elapsed: usize,
+            needs_reset: bool,
+        }
+        let saved: Saved<G> =
+            serde_json::from_value(state.clone()).map_err(|e| EnvError::BadState {
+                id: self.id.clone(),
+                reason: e.to_string(),
+            })?;
+        self.game = saved.game;
+        self.rng = saved.rng;
+        self.last_move = saved.last_move;
+        self.elapsed = saved.elapsed;
+        self.needs_reset = saved.needs_reset;
+        Ok(())
     }
 
     fn action_names(&self) -> Vec<&'static str> {

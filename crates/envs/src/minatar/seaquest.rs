@@ -19,7 +19,7 @@
 //! removed on a frame still runs its firing timer that frame (so a shot sub can leave a bullet
 //! where it was), and surfacing with all six divers leaves the count at −1.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::RngExt;
 
 use super::{cell, Game, Move};
@@ -44,7 +44,7 @@ const ENEMY_SHOT_INTERVAL: i32 = 10;
 const DIVER_MOVE_INTERVAL: i32 = 5;
 
 /// A bullet.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Bullet {
     /// Column.
     pub x: i32,
@@ -55,7 +55,7 @@ pub struct Bullet {
 }
 
 /// A fish, an enemy sub or a diver.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Mover {
     /// Column.
     pub x: i32,
@@ -80,7 +80,7 @@ impl Mover {
 }
 
 /// Game state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Seaquest {
     /// Sub column.
     pub x: i32,

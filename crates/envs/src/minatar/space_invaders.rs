@@ -11,7 +11,7 @@
 //! 6). Channels: cannon, alien, alien moving left, alien moving right, friendly bullet, enemy
 //! bullet.
 
-use rand::rngs::SmallRng;
+use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 
 use super::{cell, Game, Move, SIZE};
 
@@ -48,7 +48,7 @@ pub fn put(g: &mut Grid, r: usize, c: usize, on: bool) {
 }
 
 /// Game state.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SpaceInvaders {
     /// Cannon column (row 9).
     pub pos: i32,
