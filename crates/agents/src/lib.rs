@@ -1,6 +1,22 @@
-//! Networks, optimizers and agents. An agent takes a config and a vector environment and
-//! reports through an observer; it never prints or writes files (that is `lab`'s job).
+//! Networks, optimizers and agents. An agent takes a config and a vector environment, and
+//! returns what happened from each call; it never prints or writes files (that is `lab`'s job).
 //!
-//! - [`nets`]: the trunk MLP whose output is the embedding the regularizers act on.
+//! - [`nets`]: the trunk MLP and the orthogonal-init Linear.
+//! - [`encoders`]: observation encoders (MinAtar conv, Atari CNN) and input preparation.
+//! - [`torso`]: encoder → trunk, whose output is the embedding the regularizers act on, and
+//!   the Q-network on top of it.
+//! - [`params`]: a module's parameters as one flat host vector, and back.
+//! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
+//! - [`pqn`]: the PQN agent (SPEC §4).
 
+pub mod encoders;
+pub mod error;
 pub mod nets;
+pub mod optim;
+pub mod params;
+pub mod pqn;
+pub mod torso;
+
+pub use error::AgentError;
+pub use pqn::{Pqn, PqnConfig};
+pub use torso::{NetworkConfig, QNetwork};

@@ -95,6 +95,26 @@ impl MlpTrunk {
     pub fn weights(&self) -> Vec<Tensor<2>> {
         self.layers.iter().map(|l| l.weight.val()).collect()
     }
+
+    /// Like [`MlpTrunk::forward`], also returning every post-ReLU activation (the last one is
+    /// `relu(embedding)`, what a head sees), for dormancy.
+    pub fn forward_with_activations(&self, x: Tensor<2>) -> (Tensor<2>, Vec<Tensor<2>>) {
+        let last = self.layers.len().saturating_sub(1);
+        let mut h = x;
+        let mut acts = Vec::with_capacity(self.layers.len());
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(h);
+            if let Some(norm) = self.norms.get(i) {
+                h = norm.forward(h);
+            }
+            if i < last {
+                h = relu(h);
+                acts.push(h.clone());
+            }
+        }
+        acts.push(relu(h.clone()));
+        (h, acts)
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,439 @@
+//! Observation encoders (SPEC §4) and the host-side preparation of their inputs.
+//!
+//! - flat vectors (classic control) go straight to the trunk;
+//! - MinAtar grids (`10 × 10 × C`, HWC) go through one 3×3 convolution with SAME padding and
+//!   LayerNorm over the channels of each cell (as the reference PQN's flax code). The
+//!   convolution is written as a Linear over 3×3 patches that the host cuts out of the
+//!   observations: the network's first layer needs no gradient with respect to its input, so
+//!   the unfold costs one pass over memory, and a matmul is ≈ 3.5× faster than burn-flex's
+//!   Conv2d on this shape (measured, DESIGN notes);
+//! - Atari frames (`4 × 84 × 84`, CHW, raw 0–255 values) go through the Nature CNN, each conv
+//!   followed by LayerNorm over (C, H, W) when it is on; the division by 255 is on the network
+//!   side.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::nets::orthogonal_linear;
+
+/// Which encoder a network uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderKind {
+    /// Chosen from the observation shape: 1-D → flat, `10 × 10 × C` → minatar,
+    /// `C × 84 × 84` → atari.
+    Auto,
+    /// No encoder: the observation vector is the trunk's input.
+    Flat,
+    /// One 3×3 convolution (SAME padding) over a HWC grid.
+    Minatar,
+    /// The Nature CNN over CHW frames.
+    Atari,
+}
+
+/// How observations become network input, fixed by the encoder and the observation shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputLayout {
+    /// A vector of `size` values.
+    Flat {
+        /// Values per observation.
+        size: usize,
+    },
+    /// A `height × width × channels` grid, cut into 3×3 patches.
+    Grid {
+        /// Rows.
+        height: usize,
+        /// Columns.
+        width: usize,
+        /// Channels.
+        channels: usize,
+    },
+    /// A `channels × height × width` image.
+    Image {
+        /// Channels (stacked frames).
+        channels: usize,
+        /// Rows.
+        height: usize,
+        /// Columns.
+        width: usize,
+    },
+}
+
+/// Why an encoder does not fit an observation space.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("the {encoder:?} encoder does not fit observations of shape {shape:?}: {reason}")]
+pub struct EncoderMismatch {
+    /// The encoder asked for.
+    pub encoder: EncoderKind,
+    /// The observation shape.
+    pub shape: Vec<usize>,
+    /// What it needs.
+    pub reason: &'static str,
+}
+
+impl InputLayout {
+    /// The layout for `encoder` on observations of `shape`.
+    pub fn new(encoder: EncoderKind, shape: &[usize]) -> Result<Self, EncoderMismatch> {
+        let mismatch = |reason| EncoderMismatch {
+            encoder,
+            shape: shape.to_vec(),
+            reason,
+        };
+        let encoder = match encoder {
+            EncoderKind::Auto => match shape {
+                [_] => EncoderKind::Flat,
+                [_, _, _] if shape[0] == 84 || shape[1] == 84 => EncoderKind::Atari,
+                [_, _, _] => EncoderKind::Minatar,
+                _ => EncoderKind::Flat,
+            },
+            other => other,
+        };
+        Ok(match (encoder, shape) {
+            (EncoderKind::Flat, _) => InputLayout::Flat {
+                size: shape.iter().product(),
+            },
+            (EncoderKind::Minatar, &[height, width, channels]) => InputLayout::Grid {
+                height,
+                width,
+                channels,
+            },
+            (EncoderKind::Atari, &[channels, height, width]) => {
+                if height < 36 || width < 36 {
+                    return Err(mismatch(
+                        "frames of at least 36 × 36 (the CNN's receptive field)",
+                    ));
+                }
+                InputLayout::Image {
+                    channels,
+                    height,
+                    width,
+                }
+            }
+            _ => return Err(mismatch("a 3-D observation")),
+        })
+    }
+
+    /// Values per observation.
+    pub fn obs_size(&self) -> usize {
+        match *self {
+            InputLayout::Flat { size } => size,
+            InputLayout::Grid {
+                height,
+                width,
+                channels,
+            } => height * width * channels,
+            InputLayout::Image {
+                channels,
+                height,
+                width,
+            } => channels * height * width,
+        }
+    }
+
+    /// The network input for `batch` observations stored back to back in `obs`.
+    pub fn prepare(&self, obs: &[f32], batch: usize, device: &Device) -> NetInput {
+        assert_eq!(obs.len(), batch * self.obs_size(), "observation batch size");
+        match *self {
+            InputLayout::Flat { size } => NetInput::Flat(Tensor::from_data(
+                TensorData::new(obs.to_vec(), [batch, size]),
+                device,
+            )),
+            InputLayout::Grid {
+                height,
+                width,
+                channels,
+            } => {
+                let patches = unfold_3x3(obs, batch, height, width, channels);
+                NetInput::Patches {
+                    patches: Tensor::from_data(
+                        TensorData::new(patches, [batch * height * width, 9 * channels]),
+                        device,
+                    ),
+                    batch,
+                }
+            }
+            InputLayout::Image {
+                channels,
+                height,
+                width,
+            } => NetInput::Image(Tensor::from_data(
+                TensorData::new(obs.to_vec(), [batch, channels, height, width]),
+                device,
+            )),
+        }
+    }
+}
+
+/// 3×3 patches with zero padding (SAME) of HWC grids: `[batch·H·W, 9·C]`, each patch ordered
+/// (row offset, column offset, channel), as a flax/TF kernel `[3, 3, C, out]` flattens.
+pub fn unfold_3x3(obs: &[f32], batch: usize, h: usize, w: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; batch * h * w * 9 * c];
+    let row = 9 * c;
+    for b in 0..batch {
+        let grid = &obs[b * h * w * c..(b + 1) * h * w * c];
+        for y in 0..h {
+            for x in 0..w {
+                let patch = &mut out[((b * h + y) * w + x) * row..][..row];
+                for dy in 0..3 {
+                    let sy = y as isize + dy as isize - 1;
+                    if sy < 0 || sy >= h as isize {
+                        continue;
+                    }
+                    for dx in 0..3 {
+                        let sx = x as isize + dx as isize - 1;
+                        if sx < 0 || sx >= w as isize {
+                            continue;
+                        }
+                        let src = ((sy as usize) * w + sx as usize) * c;
+                        patch[(dy * 3 + dx) * c..][..c].copy_from_slice(&grid[src..src + c]);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A prepared batch of network input.
+#[derive(Debug, Clone)]
+pub enum NetInput {
+    /// `[batch, size]`.
+    Flat(Tensor<2>),
+    /// `[batch·H·W, 9·C]` and the batch size.
+    Patches {
+        /// The patches.
+        patches: Tensor<2>,
+        /// Observations in the batch.
+        batch: usize,
+    },
+    /// `[batch, C, H, W]`, raw values.
+    Image(Tensor<4>),
+}
+
+/// The MinAtar encoder: Linear over 3×3 patches (= a 3×3 conv), LayerNorm over channels, ReLU.
+#[derive(Module, Debug)]
+pub struct GridConv {
+    conv: Linear,
+    norm: Option<LayerNorm>,
+}
+
+impl GridConv {
+    /// `channels_in → channels_out` with orthogonal init of gain √2.
+    pub fn new(channels_in: usize, channels_out: usize, layer_norm: bool, device: &Device) -> Self {
+        Self {
+            conv: orthogonal_linear(
+                9 * channels_in,
+                channels_out,
+                std::f64::consts::SQRT_2,
+                device,
+            ),
+            norm: layer_norm.then(|| LayerNormConfig::new(channels_out).init(device)),
+        }
+    }
+
+    /// Patches `[batch·H·W, 9·C]` → (features `[batch, H·W·out]`, activations
+    /// `[batch·H·W, out]` whose columns are the channels).
+    pub fn forward(&self, patches: Tensor<2>, batch: usize) -> (Tensor<2>, Tensor<2>) {
+        let mut h = self.conv.forward(patches);
+        if let Some(norm) = &self.norm {
+            h = norm.forward(h);
+        }
+        let act = relu(h);
+        let [rows, out] = act.dims();
+        (act.clone().reshape([batch, rows / batch * out]), act)
+    }
+}
+
+/// The Nature CNN: Conv(32, 8, s4) → Conv(64, 4, s2) → Conv(64, 3, s1), each with optional
+/// LayerNorm over (C, H, W), then ReLU.
+#[derive(Module, Debug)]
+pub struct AtariConv {
+    convs: Vec<Conv2d>,
+    norms: Vec<LayerNorm>,
+    scale: f64,
+}
+
+/// `(out_channels, kernel, stride)` of the three layers.
+const ATARI_LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+
+impl AtariConv {
+    /// For `channels × height × width` frames; `scale` multiplies the raw input (1/255).
+    pub fn new(
+        channels: usize,
+        height: usize,
+        width: usize,
+        layer_norm: bool,
+        scale: f64,
+        device: &Device,
+    ) -> Self {
+        let mut convs = Vec::new();
+        let mut norms = Vec::new();
+        let (mut c, mut h, mut w) = (channels, height, width);
+        for (out, k, s) in ATARI_LAYERS {
+            let mut conv = Conv2dConfig::new([c, out], [k, k])
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Valid)
+                .with_initializer(Initializer::Orthogonal {
+                    gain: std::f64::consts::SQRT_2,
+                })
+                .init(device);
+            conv.bias = Some(burn::module::Param::from_tensor(Tensor::zeros(
+                [out],
+                device,
+            )));
+            convs.push(conv);
+            c = out;
+            h = (h - k) / s + 1;
+            w = (w - k) / s + 1;
+            if layer_norm {
+                norms.push(LayerNormConfig::new(c * h * w).init(device));
+            }
+        }
+        Self {
+            convs,
+            norms,
+            scale,
+        }
+    }
+
+    /// Output width for `height × width` frames.
+    pub fn output_size(height: usize, width: usize) -> usize {
+        let (mut c, mut h, mut w) = (0, height, width);
+        for (out, k, s) in ATARI_LAYERS {
+            c = out;
+            h = (h - k) / s + 1;
+            w = (w - k) / s + 1;
+        }
+        c * h * w
+    }
+
+    /// `[batch, C, H, W]` → (features `[batch, 3136]`, last activations `[batch, 3136]`).
+    pub fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
+        let mut h = x.mul_scalar(self.scale);
+        for (i, conv) in self.convs.iter().enumerate() {
+            h = conv.forward(h);
+            if let Some(norm) = self.norms.get(i) {
+                let [b, c, hh, ww] = h.dims();
+                h = norm
+                    .forward(h.reshape([b, c * hh * ww]))
+                    .reshape([b, c, hh, ww]);
+            }
+            h = relu(h);
+        }
+        let [b, c, hh, ww] = h.dims();
+        let flat = h.reshape([b, c * hh * ww]);
+        (flat.clone(), flat)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unfold_places_neighbours_and_zero_padding() {
+        // 1 grid, 3×3, 2 channels: value = 10·cell + channel.
+        let obs: Vec<f32> = (0..9)
+            .flat_map(|cell| [10.0 * cell as f32, 10.0 * cell as f32 + 1.0])
+            .collect();
+        let p = unfold_3x3(&obs, 1, 3, 3, 2);
+        assert_eq!(p.len(), 9 * 18);
+        // The centre cell's patch is the whole grid in order.
+        assert_eq!(&p[4 * 18..5 * 18], &obs[..]);
+        // The top-left cell's patch: first row and column are padding.
+        let tl = &p[0..18];
+        assert_eq!(&tl[0..6], &[0.0; 6]); // dy = 0
+        assert_eq!(&tl[6..8], &[0.0, 0.0]); // dy = 1, dx = 0
+        assert_eq!(&tl[8..12], &[0.0, 1.0, 10.0, 11.0]); // cells 0, 1
+        assert_eq!(&tl[14..18], &[30.0, 31.0, 40.0, 41.0]); // cells 3, 4
+    }
+
+    #[test]
+    fn grid_conv_equals_a_direct_3x3_convolution() {
+        let device = Device::flex();
+        let (h, w, c, out) = (4, 5, 3, 2);
+        let conv = GridConv::new(c, out, false, &device);
+        let obs: Vec<f32> = (0..h * w * c)
+            .map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.4)
+            .collect();
+        let input = InputLayout::Grid {
+            height: h,
+            width: w,
+            channels: c,
+        }
+        .prepare(&obs, 1, &device);
+        let NetInput::Patches { patches, batch } = input else {
+            panic!()
+        };
+        let (features, _) = conv.forward(patches, batch);
+        let got: Vec<f32> = features.into_data().try_to_vec().unwrap();
+        let wt: Vec<f32> = conv.conv.weight.val().into_data().try_to_vec().unwrap(); // [9c, out]
+        for y in 0..h {
+            for x in 0..w {
+                for o in 0..out {
+                    let mut acc = 0.0f32;
+                    for dy in 0..3 {
+                        for dx in 0..3 {
+                            let (sy, sx) = (y as isize + dy - 1, x as isize + dx - 1);
+                            if sy < 0 || sx < 0 || sy >= h as isize || sx >= w as isize {
+                                continue;
+                            }
+                            for ch in 0..c {
+                                let v = obs[((sy as usize) * w + sx as usize) * c + ch];
+                                acc += v * wt[(((dy * 3 + dx) as usize) * c + ch) * out + o];
+                            }
+                        }
+                    }
+                    let expected = acc.max(0.0);
+                    let g = got[(y * w + x) * out + o];
+                    assert!(
+                        (g - expected).abs() < 1e-5,
+                        "({y},{x},{o}) {g} vs {expected}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn atari_cnn_maps_84x84_frames_to_3136_features() {
+        let device = Device::flex();
+        let cnn = AtariConv::new(4, 84, 84, true, 1.0 / 255.0, &device);
+        assert_eq!(AtariConv::output_size(84, 84), 3136);
+        let x = Tensor::<4>::ones([2, 4, 84, 84], &device).mul_scalar(128.0);
+        let (f, _) = cnn.forward(x);
+        assert_eq!(f.dims(), [2, 3136]);
+    }
+
+    #[test]
+    fn auto_picks_the_encoder_from_the_shape() {
+        assert_eq!(
+            InputLayout::new(EncoderKind::Auto, &[4]).unwrap(),
+            InputLayout::Flat { size: 4 }
+        );
+        assert_eq!(
+            InputLayout::new(EncoderKind::Auto, &[10, 10, 4]).unwrap(),
+            InputLayout::Grid {
+                height: 10,
+                width: 10,
+                channels: 4
+            }
+        );
+        assert_eq!(
+            InputLayout::new(EncoderKind::Auto, &[4, 84, 84]).unwrap(),
+            InputLayout::Image {
+                channels: 4,
+                height: 84,
+                width: 84
+            }
+        );
+        let err = InputLayout::new(EncoderKind::Minatar, &[4])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("3-D"), "{err}");
+    }
+}

@@ -1,0 +1,870 @@
+//! PQN (Gallici et al. 2025), SPEC §4: no replay buffer, no target network.
+//!
+//! One [`Pqn::iterate`] is one line of the paper's pseudo-code loop:
+//! 1. roll out `num_envs × num_steps` with ε-greedy on the current network, keeping
+//!    `max_a Q(s_{t+1}, a)` (the next step's acting pass gives it for free);
+//! 2. Q(λ) targets, backwards ([`q_lambda_targets`]);
+//! 3. `update_epochs` passes over the shuffled batch in `num_minibatches`; loss
+//!    `MSE(Q(s, a), R) + λ_sig · regularizer(embedding)`; global-norm clipping; RAdam.
+//!
+//! Every random draw comes from `(seed, iteration, purpose)` streams, so an iteration is a
+//! pure function of the state a checkpoint holds (parameters, optimizer, environments,
+//! counters): a resumed run continues exactly as the uninterrupted one.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use isorl_envs::{Actions, Space, VecEnv};
+use isorl_geometry::rng::stream;
+use isorl_geometry::{
+    BuiltRegularizer, Diagnostics, Embeddings, Regularizer, SigReg, SigRegConfig,
+};
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+use crate::encoders::InputLayout;
+use crate::error::AgentError;
+use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
+use crate::params::{self, ParamLayout};
+use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
+
+/// PQN's hyper-parameters. Defaults are the paper's Atari values (SPEC §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PqnConfig {
+    /// Parallel environments.
+    pub num_envs: usize,
+    /// Steps per environment per rollout.
+    pub num_steps: usize,
+    /// Minibatches per epoch (the batch `num_envs × num_steps` must divide evenly).
+    pub num_minibatches: usize,
+    /// Passes over each rollout.
+    pub update_epochs: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Q(λ)'s λ.
+    pub lambda: f64,
+    /// Learning rate.
+    pub lr: f64,
+    /// Decay the learning rate linearly to 0 over the run's gradient steps.
+    pub lr_linear_decay: bool,
+    /// Clip the global gradient norm to this; 0 turns clipping off.
+    pub max_grad_norm: f64,
+    /// ε at the start.
+    pub eps_start: f64,
+    /// ε after the decay.
+    pub eps_end: f64,
+    /// Fraction of the run's environment steps over which ε decays linearly.
+    pub eps_decay_fraction: f64,
+    /// Bootstrap truncated episodes from `max_a Q(final observation)` (Gymnasium's
+    /// terminated/truncated split). Off treats truncation as termination, as the reference
+    /// PQN code does.
+    pub bootstrap_truncated: bool,
+    /// The optimizer (RAdam by default).
+    pub optimizer: OptimizerConfig,
+}
+
+impl Default for PqnConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 128,
+            num_steps: 32,
+            num_minibatches: 32,
+            update_epochs: 2,
+            gamma: 0.99,
+            lambda: 0.65,
+            lr: 2.5e-4,
+            lr_linear_decay: false,
+            max_grad_norm: 10.0,
+            eps_start: 1.0,
+            eps_end: 0.005,
+            eps_decay_fraction: 0.1,
+            bootstrap_truncated: true,
+            optimizer: OptimizerConfig::default(),
+        }
+    }
+}
+
+impl PqnConfig {
+    /// Transitions per rollout.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    /// Checks the sizes and ranges; each message names the key.
+    pub fn check(&self) -> Result<(), AgentError> {
+        let bad = |key: &str, why: String| Err(AgentError::Config(format!("pqn.{key}: {why}")));
+        for (key, v) in [
+            ("num_envs", self.num_envs),
+            ("num_steps", self.num_steps),
+            ("num_minibatches", self.num_minibatches),
+            ("update_epochs", self.update_epochs),
+        ] {
+            if v == 0 {
+                return bad(key, "must be at least 1".into());
+            }
+        }
+        if self.batch_size() % self.num_minibatches != 0 {
+            return bad(
+                "num_minibatches",
+                format!(
+                    "{} does not divide the rollout of {} × {} = {} transitions",
+                    self.num_minibatches,
+                    self.num_envs,
+                    self.num_steps,
+                    self.batch_size()
+                ),
+            );
+        }
+        for (key, v) in [
+            ("gamma", self.gamma),
+            ("lambda", self.lambda),
+            ("eps_start", self.eps_start),
+            ("eps_end", self.eps_end),
+            ("eps_decay_fraction", self.eps_decay_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(key, format!("{v} is outside [0, 1]"));
+            }
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", format!("{} must be a positive number", self.lr));
+        }
+        if !(self.max_grad_norm >= 0.0) {
+            return bad(
+                "max_grad_norm",
+                format!("{} must be ≥ 0", self.max_grad_norm),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Q(λ) returns of one rollout, SPEC §4, stored `[step][env]`:
+/// `R_{T−1} = r_{T−1} + γ (1 − d) q_T` and
+/// `R_t = r_t + γ (1 − d_t) [λ R_{t+1} + (1 − λ) q_{t+1}]`, where `q_{t+1} = next_q[t]` is
+/// `max_a Q(s_{t+1}, a)` and `d_t = terminated[t]`. A truncated transition bootstraps from
+/// its final observation's value `final_q[t]` and cuts the λ-trace there (the next step
+/// belongs to a new episode): `R_t = r_t + γ final_q[t]`.
+pub fn q_lambda_targets(
+    rewards: &[f32],
+    terminated: &[bool],
+    truncated: &[bool],
+    next_q: &[f32],
+    final_q: &[f32],
+    num_envs: usize,
+    gamma: f32,
+    lambda: f32,
+) -> Vec<f32> {
+    let n = rewards.len();
+    assert!(
+        [
+            terminated.len(),
+            truncated.len(),
+            next_q.len(),
+            final_q.len()
+        ]
+        .iter()
+        .all(|&l| l == n)
+            && n % num_envs == 0,
+        "rollout arrays of one size, a multiple of num_envs"
+    );
+    let steps = n / num_envs;
+    let mut out = vec![0.0f32; n];
+    for t in (0..steps).rev() {
+        for e in 0..num_envs {
+            let i = t * num_envs + e;
+            out[i] = if terminated[i] {
+                rewards[i]
+            } else if truncated[i] {
+                rewards[i] + gamma * final_q[i]
+            } else if t + 1 == steps {
+                rewards[i] + gamma * next_q[i]
+            } else {
+                let later = out[i + num_envs];
+                rewards[i] + gamma * (lambda * later + (1.0 - lambda) * next_q[i])
+            };
+        }
+    }
+    out
+}
+
+/// ε after `env_steps` of a run of `total_steps`: linear from `eps_start` to `eps_end` over
+/// the first `eps_decay_fraction` of the run, then constant.
+pub fn epsilon(config: &PqnConfig, env_steps: u64, total_steps: u64) -> f64 {
+    let span = config.eps_decay_fraction * total_steps as f64;
+    let frac = if span <= 0.0 {
+        1.0
+    } else {
+        (env_steps as f64 / span).min(1.0)
+    };
+    config.eps_start + frac * (config.eps_end - config.eps_start)
+}
+
+/// Streams of random draws, one per purpose.
+mod purpose {
+    pub const EXPLORE: u64 = 0x4558_504c;
+    pub const SHUFFLE: u64 = 0x5348_5546;
+    pub const SAMPLE: u64 = 0x5341_4d50;
+    pub const REGULARIZER: u64 = 0x5245_4755;
+}
+
+/// Step counters; with the parameters, optimizer and environments they are the whole state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    /// Rollout-and-update iterations done.
+    pub iterations: u64,
+    /// Environment steps (transitions) collected.
+    pub env_steps: u64,
+    /// Gradient steps taken.
+    pub grad_steps: u64,
+}
+
+/// Means over one iteration's gradient steps.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IterationStats {
+    /// MSE between Q(s, a) and the Q(λ) target.
+    pub td_loss: f64,
+    /// The regularizer's value (0 when its coefficient is 0 and it was skipped).
+    pub reg_loss: f64,
+    /// The regularizer's named terms (`sigreg_real`, `sigreg_imag`, ...).
+    pub reg_terms: Vec<(&'static str, f64)>,
+    /// Mean Q(s, a) of the batch.
+    pub q_mean: f64,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Learning rate of the last step.
+    pub lr: f64,
+    /// ε of the rollout.
+    pub epsilon: f64,
+}
+
+/// Representation diagnostics at a log point (SPEC §3).
+#[derive(Debug, Clone)]
+pub struct RepresentationReport {
+    /// Ranks, spectrum and SIGReg of the embedding.
+    pub embedding: Diagnostics,
+    /// % of dormant encoder units (τ = 0); `None` without an encoder.
+    pub dormant_encoder_pct: Option<f64>,
+    /// % of dormant trunk units (τ = 0), over all trunk layers.
+    pub dormant_trunk_pct: f64,
+}
+
+/// One rollout's buffers, `[step][env]`.
+#[derive(Debug, Default, Clone)]
+struct Rollout {
+    obs: Vec<f32>,
+    actions: Vec<u32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    next_q: Vec<f32>,
+    final_q: Vec<f32>,
+}
+
+/// The PQN agent: its network, optimizer and counters.
+pub struct Pqn {
+    config: PqnConfig,
+    layout: InputLayout,
+    actions: usize,
+    device: Device,
+    net: QNetwork,
+    params: Vec<f32>,
+    param_layout: ParamLayout,
+    optimizer: OptimizerState,
+    regularizer: BuiltRegularizer,
+    reg_coef: f64,
+    probe: SigReg,
+    seed: u64,
+    total_steps: u64,
+    counters: Counters,
+    rollout: Rollout,
+}
+
+/// What a checkpoint holds of the agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PqnState {
+    /// Flat parameters.
+    pub params: Vec<f32>,
+    /// Optimizer moments and step.
+    pub optimizer: OptimizerState,
+    /// Counters.
+    pub counters: Counters,
+}
+
+impl Pqn {
+    /// A fresh agent for environments with `observation` and `action` spaces. `device` must
+    /// have autodiff on; `total_steps` sets the schedules.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        config: PqnConfig,
+        network: &NetworkConfig,
+        regularizer: &Regularizer,
+        reg_coef: f64,
+        observation: &Space,
+        action: &Space,
+        total_steps: u64,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        config.check()?;
+        let actions = match action {
+            Space::Discrete(n) => *n,
+            other => {
+                return Err(AgentError::Config(format!(
+                    "PQN needs a discrete action space, the environment has {other:?}"
+                )))
+            }
+        };
+        let shape = match observation {
+            Space::Box { shape, .. } => shape.clone(),
+            Space::Discrete(_) => vec![1],
+        };
+        let layout = InputLayout::new(network.encoder, &shape)
+            .map_err(|e| AgentError::Config(format!("network.encoder: {e}")))?;
+        if !(reg_coef >= 0.0 && reg_coef.is_finite()) {
+            return Err(AgentError::Config(format!(
+                "reg_coef: {reg_coef} must be a number ≥ 0"
+            )));
+        }
+        device.seed(seed);
+        let net = QNetwork::new(network, layout, actions, device);
+        let (params, param_layout) = params::flatten(&net);
+        let reg_seed = isorl_geometry::rng::mix64(seed ^ purpose::REGULARIZER);
+        let built = regularizer
+            .build(network.width, reg_seed)
+            .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        // Diagnostics always measure SIGReg, with the run's settings when it is SIGReg.
+        let probe_cfg = match regularizer {
+            Regularizer::SigReg(c) => c.clone(),
+            _ => SigRegConfig::default(),
+        };
+        let probe = probe_cfg
+            .build(reg_seed)
+            .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        Ok(Self {
+            optimizer: OptimizerState::new(params.len()),
+            config,
+            layout,
+            actions,
+            device: device.clone(),
+            net,
+            params,
+            param_layout,
+            regularizer: built,
+            reg_coef,
+            probe,
+            seed,
+            total_steps,
+            counters: Counters::default(),
+            rollout: Rollout::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PqnConfig {
+        &self.config
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// Number of parameters.
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    /// The flat parameters (for tests and checkpoints).
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// Iterations the run's `total_steps` allow (at least one).
+    pub fn total_iterations(&self) -> u64 {
+        (self.total_steps / self.config.batch_size() as u64).max(1)
+    }
+
+    fn total_grad_steps(&self) -> u64 {
+        self.total_iterations() * (self.config.update_epochs * self.config.num_minibatches) as u64
+    }
+
+    fn lr(&self) -> f64 {
+        if self.config.lr_linear_decay {
+            let frac = self.counters.grad_steps as f64 / self.total_grad_steps() as f64;
+            self.config.lr * (1.0 - frac).max(0.0)
+        } else {
+            self.config.lr
+        }
+    }
+
+    /// Q values of `batch` observations, without autodiff.
+    fn q_values(&self, net: &QNetwork, obs: &[f32], batch: usize) -> Vec<f32> {
+        let device = self.device.clone().without_autodiff();
+        let input = self.layout.prepare(obs, batch, &device);
+        let out = net.forward(input, &self.regularizer);
+        out.q.into_data().try_to_vec::<f32>().expect("f32 Q values")
+    }
+
+    /// Greedy actions for `batch` observations (evaluation).
+    pub fn greedy_actions(&self, obs: &[f32], batch: usize) -> Vec<u32> {
+        let net = self.net.valid();
+        let q = self.q_values(&net, obs, batch);
+        q.chunks(self.actions).map(argmax).collect()
+    }
+
+    /// One rollout and its updates on `env`, which must already be reset and hold
+    /// `num_envs` environments.
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, AgentError> {
+        let (n, t_len) = (self.config.num_envs, self.config.num_steps);
+        if env.num_envs() != n {
+            return Err(AgentError::Config(format!(
+                "pqn.num_envs is {n} but the vector env has {}",
+                env.num_envs()
+            )));
+        }
+        let obs_size = self.layout.obs_size();
+        let eps = epsilon(&self.config, self.counters.env_steps, self.total_steps);
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
+        let net = self.net.valid();
+        let r = &mut self.rollout;
+        *r = Rollout {
+            obs: Vec::with_capacity(n * t_len * obs_size),
+            actions: Vec::with_capacity(n * t_len),
+            rewards: Vec::with_capacity(n * t_len),
+            terminated: Vec::with_capacity(n * t_len),
+            truncated: Vec::with_capacity(n * t_len),
+            next_q: vec![0.0; n * t_len],
+            final_q: vec![0.0; n * t_len],
+        };
+        let mut q = {
+            let obs = env.observations();
+            let device = self.device.clone().without_autodiff();
+            let out = net.forward(self.layout.prepare(obs, n, &device), &self.regularizer);
+            out.q.into_data().try_to_vec::<f32>().expect("f32 Q values")
+        };
+        let mut actions = vec![0u32; n];
+        let mut truncated_obs = Vec::new();
+        for t in 0..t_len {
+            self.rollout.obs.extend_from_slice(env.observations());
+            for (i, a) in actions.iter_mut().enumerate() {
+                *a = if rng.random::<f64>() < eps {
+                    rng.random_range(0..self.actions as u32)
+                } else {
+                    argmax(&q[i * self.actions..(i + 1) * self.actions])
+                };
+            }
+            env.step(Actions::Discrete(&actions))?;
+            self.rollout.actions.extend_from_slice(&actions);
+            self.rollout.rewards.extend_from_slice(env.rewards());
+            self.rollout.terminated.extend_from_slice(env.terminated());
+            let trunc = env.truncated();
+            if self.config.bootstrap_truncated {
+                self.rollout.truncated.extend_from_slice(trunc);
+            } else {
+                // Truncation treated as termination.
+                let start = self.rollout.terminated.len() - n;
+                for (d, &tr) in self.rollout.terminated[start..].iter_mut().zip(trunc) {
+                    *d |= tr;
+                }
+                self.rollout.truncated.extend(std::iter::repeat_n(false, n));
+            }
+            // Values of the final observations of truncated episodes.
+            if self.config.bootstrap_truncated {
+                let idx: Vec<usize> = (0..n)
+                    .filter(|&i| trunc[i] && !env.terminated()[i])
+                    .collect();
+                if !idx.is_empty() {
+                    truncated_obs.clear();
+                    for &i in &idx {
+                        truncated_obs.extend_from_slice(
+                            env.final_observation(i)
+                                .expect("a finished episode keeps its final observation"),
+                        );
+                    }
+                    let fq = self.q_values(&net, &truncated_obs, idx.len());
+                    for (k, &i) in idx.iter().enumerate() {
+                        self.rollout.final_q[t * n + i] =
+                            max(&fq[k * self.actions..(k + 1) * self.actions]);
+                    }
+                }
+            }
+            let obs = env.observations();
+            q = self.q_values(&net, obs, n);
+            for i in 0..n {
+                self.rollout.next_q[t * n + i] = max(&q[i * self.actions..(i + 1) * self.actions]);
+            }
+        }
+        self.counters.env_steps += (n * t_len) as u64;
+        let targets = q_lambda_targets(
+            &self.rollout.rewards,
+            &self.rollout.terminated,
+            &self.rollout.truncated,
+            &self.rollout.next_q,
+            &self.rollout.final_q,
+            n,
+            self.config.gamma as f32,
+            self.config.lambda as f32,
+        );
+        let mut stats = self.update(&targets)?;
+        stats.epsilon = eps;
+        self.counters.iterations += 1;
+        Ok(stats)
+    }
+
+    /// `update_epochs` passes of minibatch updates towards `targets`.
+    fn update(&mut self, targets: &[f32]) -> Result<IterationStats, AgentError> {
+        let batch = self.config.batch_size();
+        let mb = batch / self.config.num_minibatches;
+        let obs_size = self.layout.obs_size();
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::SHUFFLE);
+        let mut order: Vec<usize> = (0..batch).collect();
+        let mut sums = IterationStats::default();
+        let mut term_sums: Vec<(&'static str, f64)> = Vec::new();
+        let mut count = 0.0;
+        let mut obs = vec![0.0f32; mb * obs_size];
+        let mut onehot = vec![0.0f32; mb * self.actions];
+        let mut target = vec![0.0f32; mb];
+        for _ in 0..self.config.update_epochs {
+            // Fisher–Yates from the iteration's stream.
+            for i in (1..batch).rev() {
+                let j = rng.random_range(0..=i);
+                order.swap(i, j);
+            }
+            for chunk in order.chunks(mb) {
+                onehot.fill(0.0);
+                for (k, &i) in chunk.iter().enumerate() {
+                    obs[k * obs_size..(k + 1) * obs_size]
+                        .copy_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
+                    onehot[k * self.actions + self.rollout.actions[i] as usize] = 1.0;
+                    target[k] = targets[i];
+                }
+                let step = self.train_step(&obs, &onehot, &target)?;
+                sums.td_loss += step.td_loss;
+                sums.reg_loss += step.reg_loss;
+                sums.q_mean += step.q_mean;
+                sums.grad_norm += step.grad_norm;
+                sums.lr = step.lr;
+                for (name, v) in step.reg_terms {
+                    match term_sums.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, s)) => *s += v,
+                        None => term_sums.push((name, v)),
+                    }
+                }
+                count += 1.0;
+            }
+        }
+        sums.td_loss /= count;
+        sums.reg_loss /= count;
+        sums.q_mean /= count;
+        sums.grad_norm /= count;
+        sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        Ok(sums)
+    }
+
+    /// One gradient step on a minibatch.
+    fn train_step(
+        &mut self,
+        obs: &[f32],
+        onehot: &[f32],
+        target: &[f32],
+    ) -> Result<IterationStats, AgentError> {
+        let mb = target.len();
+        let input = self.layout.prepare(obs, mb, &self.device);
+        let out = self.net.forward(input, &self.regularizer);
+        let mask = Tensor::<2>::from_data(
+            TensorData::new(onehot.to_vec(), [mb, self.actions]),
+            &self.device,
+        );
+        let target_t = Tensor::<1>::from_data(TensorData::new(target.to_vec(), [mb]), &self.device);
+        let q_sa = (out.q * mask).sum_dim(1).reshape([mb]);
+        let td = (q_sa.clone() - target_t).square().mean();
+        let mut loss = td.clone();
+        let mut reg_value = None;
+        let mut reg_terms = Vec::new();
+        if self.reg_coef > 0.0 {
+            let weights = self.net.trunk_weights();
+            let reg = self.regularizer.loss(
+                out.torso.embedding.clone(),
+                &weights,
+                self.counters.grad_steps,
+            );
+            loss = loss + reg.total.clone().mul_scalar(self.reg_coef);
+            reg_value = Some(reg.total.clone().detach());
+            reg_terms = reg.terms;
+        }
+        let td_loss: f64 = td.clone().detach().into_scalar::<f32>() as f64;
+        let reg_loss: f64 = reg_value
+            .map(|r| r.into_scalar::<f32>() as f64)
+            .unwrap_or(0.0);
+        let step = self.counters.grad_steps;
+        if !td_loss.is_finite() {
+            return Err(AgentError::NonFinite {
+                what: "TD loss",
+                value: td_loss,
+                grad_step: step,
+                env_steps: self.counters.env_steps,
+            });
+        }
+        if !reg_loss.is_finite() {
+            return Err(AgentError::NonFinite {
+                what: "regularizer loss",
+                value: reg_loss,
+                grad_step: step,
+                env_steps: self.counters.env_steps,
+            });
+        }
+        let q_mean = q_sa.detach().mean().into_scalar::<f32>() as f64;
+        let grads = loss.backward();
+        let mut g = params::flatten_grads(&self.net, &grads);
+        let grad_norm = clip_global_norm(
+            &mut g,
+            (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm),
+        );
+        if !grad_norm.is_finite() {
+            return Err(AgentError::NonFinite {
+                what: "gradient norm",
+                value: grad_norm,
+                grad_step: step,
+                env_steps: self.counters.env_steps,
+            });
+        }
+        let lr = self.lr();
+        self.config
+            .optimizer
+            .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
+        self.counters.grad_steps += 1;
+        Ok(IterationStats {
+            td_loss,
+            reg_loss,
+            reg_terms: reg_terms
+                .into_iter()
+                .map(|(n, t)| (n, t.into_scalar::<f32>() as f64))
+                .collect(),
+            q_mean,
+            grad_norm,
+            lr,
+            epsilon: 0.0,
+        })
+    }
+
+    /// Diagnostics on `samples` transitions drawn from the last rollout (SPEC §3); `None`
+    /// before the first rollout.
+    pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
+        let obs_size = self.layout.obs_size();
+        let available = self.rollout.obs.len() / obs_size.max(1);
+        if available == 0 {
+            return Ok(None);
+        }
+        let take = samples.min(available);
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
+        // Distinct indices: a partial Fisher–Yates.
+        let mut idx: Vec<usize> = (0..available).collect();
+        for k in 0..take {
+            let j = rng.random_range(k..available);
+            idx.swap(k, j);
+        }
+        let mut obs = Vec::with_capacity(take * obs_size);
+        for &i in &idx[..take] {
+            obs.extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
+        }
+        let net = self.net.valid();
+        let device = self.device.clone().without_autodiff();
+        let out = net.forward(self.layout.prepare(&obs, take, &device), &self.regularizer);
+        report(&out.torso, &self.probe, self.counters.grad_steps).map(Some)
+    }
+
+    /// The state a checkpoint holds.
+    pub fn state(&self) -> PqnState {
+        PqnState {
+            params: self.params.clone(),
+            optimizer: self.optimizer.clone(),
+            counters: self.counters,
+        }
+    }
+
+    /// The parameter layout (names and shapes) of the network.
+    pub fn param_layout(&self) -> &ParamLayout {
+        &self.param_layout
+    }
+
+    /// Restores a state from [`Pqn::state`] of an agent of the same configuration.
+    pub fn load_state(&mut self, state: PqnState) -> Result<(), AgentError> {
+        let n = self.params.len();
+        if state.params.len() != n || state.optimizer.m.len() != n || state.optimizer.v.len() != n {
+            return Err(AgentError::Config(format!(
+                "the checkpoint holds {} parameters, this network has {n}",
+                state.params.len()
+            )));
+        }
+        self.params = state.params;
+        self.optimizer = state.optimizer;
+        self.counters = state.counters;
+        self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
+        Ok(())
+    }
+}
+
+/// Embedding diagnostics and dormancy of one forward pass.
+fn report(
+    torso: &TorsoOutput,
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let host = |t: &Tensor<2>| -> Result<Embeddings, AgentError> {
+        let [r, c] = t.dims();
+        let v: Vec<f32> = t.clone().into_data().try_to_vec().expect("f32 activations");
+        Embeddings::from_f32(r, c, &v).map_err(AgentError::Geometry)
+    };
+    let embedding = Diagnostics::compute(&host(&torso.embedding)?, probe, step)
+        .map_err(AgentError::Geometry)?;
+    let dormant_encoder_pct = match &torso.encoder_activations {
+        Some(a) => Some(100.0 * isorl_geometry::diagnostics::dormancy(&host(a)?).dormant_fraction),
+        None => None,
+    };
+    let mut dormant = 0.0;
+    let mut units = 0.0;
+    for a in &torso.trunk_activations {
+        let d = isorl_geometry::diagnostics::dormancy(&host(a)?);
+        let width = a.dims()[1] as f64;
+        dormant += d.dormant_fraction * width;
+        units += width;
+    }
+    Ok(RepresentationReport {
+        embedding,
+        dormant_encoder_pct,
+        dormant_trunk_pct: 100.0 * dormant / units.max(1.0),
+    })
+}
+
+/// Index of the largest value (the first on ties).
+fn argmax(values: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+fn max(values: &[f32]) -> f32 {
+    values.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn q_lambda_targets_match_hand_computed_values() {
+        // Two envs, three steps, γ = 0.5, λ = 0.5.
+        // env 0: no episode end; env 1: terminates at t = 1 (the transition t = 1 is terminal).
+        let rewards = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]; // [t][env]
+        let terminated = [false, false, false, true, false, false];
+        let truncated = [false; 6];
+        let next_q = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0];
+        let final_q = [0.0; 6];
+        let r = q_lambda_targets(
+            &rewards,
+            &terminated,
+            &truncated,
+            &next_q,
+            &final_q,
+            2,
+            0.5,
+            0.5,
+        );
+        // t = 2: R = r + γ q.
+        let r2 = [5.0 + 0.5 * 50.0, 6.0 + 0.5 * 60.0]; // 30, 36
+                                                       // t = 1: env 0: 3 + 0.5 (0.5·30 + 0.5·30) = 18; env 1 terminal: 4.
+        let r1 = [3.0 + 0.5 * (0.5 * r2[0] + 0.5 * 30.0), 4.0];
+        // t = 0: env 0: 1 + 0.5 (0.5·18 + 0.5·10) = 8; env 1: 2 + 0.5 (0.5·4 + 0.5·20) = 8.
+        let r0 = [
+            1.0 + 0.5 * (0.5 * r1[0] + 0.5 * 10.0),
+            2.0 + 0.5 * (0.5 * r1[1] + 0.5 * 20.0),
+        ];
+        let expected = [r0[0], r0[1], r1[0], r1[1], r2[0], r2[1]];
+        assert_eq!(expected, [8.0, 8.0, 18.0, 4.0, 30.0, 36.0]);
+        for (a, b) in r.iter().zip(expected) {
+            assert!((a - b).abs() < 1e-6, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn truncation_bootstraps_from_the_final_observation_and_cuts_the_trace() {
+        // One env, two steps; truncated at t = 0 with final value 7.
+        let r = q_lambda_targets(
+            &[1.0, 2.0],
+            &[false, false],
+            &[true, false],
+            &[100.0, 3.0],
+            &[7.0, 0.0],
+            1,
+            0.9,
+            0.65,
+        );
+        assert!((r[0] - (1.0 + 0.9 * 7.0)).abs() < 1e-6, "{r:?}");
+        assert!((r[1] - (2.0 + 0.9 * 3.0)).abs() < 1e-6, "{r:?}");
+        // λ = 1 with no ends is the discounted return plus the bootstrapped tail.
+        let r = q_lambda_targets(
+            &[1.0, 1.0, 1.0],
+            &[false; 3],
+            &[false; 3],
+            &[9.0, 9.0, 4.0],
+            &[0.0; 3],
+            1,
+            0.5,
+            1.0,
+        );
+        assert!(
+            (r[0] - (1.0 + 0.5 + 0.25 + 0.125 * 4.0)).abs() < 1e-6,
+            "{r:?}"
+        );
+        // λ = 0 is one-step Q-learning.
+        let r = q_lambda_targets(
+            &[1.0, 1.0],
+            &[false; 2],
+            &[false; 2],
+            &[6.0, 4.0],
+            &[0.0; 2],
+            1,
+            0.5,
+            0.0,
+        );
+        assert!(
+            (r[0] - 4.0).abs() < 1e-6 && (r[1] - 3.0).abs() < 1e-6,
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn epsilon_decays_linearly_then_stays() {
+        let c = PqnConfig {
+            eps_start: 1.0,
+            eps_end: 0.1,
+            eps_decay_fraction: 0.5,
+            ..Default::default()
+        };
+        assert_eq!(epsilon(&c, 0, 1000), 1.0);
+        assert!((epsilon(&c, 250, 1000) - 0.55).abs() < 1e-12);
+        assert!((epsilon(&c, 500, 1000) - 0.1).abs() < 1e-12);
+        assert!((epsilon(&c, 900, 1000) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_minibatch_count_that_does_not_divide_the_rollout_is_an_error_naming_it() {
+        let c = PqnConfig {
+            num_envs: 10,
+            num_steps: 3,
+            num_minibatches: 4,
+            ..Default::default()
+        };
+        let err = c.check().unwrap_err().to_string();
+        assert!(
+            err.contains("pqn.num_minibatches") && err.contains("30"),
+            "{err}"
+        );
+    }
+}

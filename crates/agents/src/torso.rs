@@ -1,0 +1,212 @@
+//! The shared body of every agent's network: encoder → trunk, whose output is the embedding
+//! the regularizers act on (SPEC §4). Heads (Q values, actor, critic) sit on `relu(embedding)`.
+
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use isorl_geometry::BuiltRegularizer;
+use serde::{Deserialize, Serialize};
+
+use crate::encoders::{AtariConv, EncoderKind, GridConv, InputLayout, NetInput};
+use crate::nets::{orthogonal_linear, MlpTrunk, MlpTrunkConfig};
+
+/// The network's shape. Defaults are the paper's Atari network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    /// `auto`, `flat`, `minatar` or `atari` (see [`EncoderKind`]).
+    pub encoder: EncoderKind,
+    /// Output channels of the MinAtar convolution.
+    pub conv_channels: usize,
+    /// Linear layers in the trunk.
+    pub layers: usize,
+    /// Width of the trunk (and of the embedding).
+    pub width: usize,
+    /// LayerNorm after every conv and Linear (PQN: on).
+    pub layer_norm: bool,
+    /// Factor on raw Atari frames before the CNN.
+    pub input_scale: f64,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            encoder: EncoderKind::Auto,
+            conv_channels: 16,
+            layers: 8,
+            width: 512,
+            layer_norm: true,
+            input_scale: 1.0 / 255.0,
+        }
+    }
+}
+
+/// Encoder and trunk.
+#[derive(Module, Debug)]
+pub struct Torso {
+    grid: Option<GridConv>,
+    image: Option<AtariConv>,
+    trunk: MlpTrunk,
+}
+
+/// What a forward pass through the torso gives.
+#[derive(Debug, Clone)]
+pub struct TorsoOutput {
+    /// The trunk output before the heads' ReLU (after a regularizer's transform, if any):
+    /// `[batch, width]`.
+    pub embedding: Tensor<2>,
+    /// Post-ReLU encoder activations, one column per unit (per channel for convolutions):
+    /// `None` for flat inputs.
+    pub encoder_activations: Option<Tensor<2>>,
+    /// Post-ReLU trunk activations, one tensor per layer; the last is `relu(embedding)`.
+    pub trunk_activations: Vec<Tensor<2>>,
+}
+
+impl NetworkConfig {
+    /// The torso for inputs of `layout`.
+    pub fn init_torso(&self, layout: InputLayout, device: &Device) -> Torso {
+        let (grid, image, d_in) = match layout {
+            InputLayout::Flat { size } => (None, None, size),
+            InputLayout::Grid {
+                height,
+                width,
+                channels,
+            } => (
+                Some(GridConv::new(
+                    channels,
+                    self.conv_channels,
+                    self.layer_norm,
+                    device,
+                )),
+                None,
+                height * width * self.conv_channels,
+            ),
+            InputLayout::Image {
+                channels,
+                height,
+                width,
+            } => (
+                None,
+                Some(AtariConv::new(
+                    channels,
+                    height,
+                    width,
+                    self.layer_norm,
+                    self.input_scale,
+                    device,
+                )),
+                AtariConv::output_size(height, width),
+            ),
+        };
+        let trunk = MlpTrunkConfig {
+            layers: self.layers,
+            width: self.width,
+            layer_norm: self.layer_norm,
+        }
+        .init(d_in, device);
+        Torso { grid, image, trunk }
+    }
+
+    /// A head on the embedding: orthogonal init with `gain`, zero bias.
+    pub fn init_head(&self, outputs: usize, gain: f64, device: &Device) -> Linear {
+        orthogonal_linear(self.width, outputs, gain, device)
+    }
+}
+
+impl Torso {
+    /// One forward pass; `regularizer`'s transform (the simplicial layer) is applied to the
+    /// trunk output.
+    pub fn forward(&self, input: NetInput, regularizer: &BuiltRegularizer) -> TorsoOutput {
+        let (features, encoder_activations) = match input {
+            NetInput::Flat(x) => (x, None),
+            NetInput::Patches { patches, batch } => {
+                let grid = self
+                    .grid
+                    .as_ref()
+                    .expect("a grid input needs the grid encoder");
+                let (f, a) = grid.forward(patches, batch);
+                (f, Some(a))
+            }
+            NetInput::Image(x) => {
+                let cnn = self
+                    .image
+                    .as_ref()
+                    .expect("an image input needs the Atari encoder");
+                let (f, a) = cnn.forward(x);
+                (f, Some(a))
+            }
+        };
+        let (embedding, mut trunk_activations) = self.trunk.forward_with_activations(features);
+        let embedding = match regularizer {
+            BuiltRegularizer::SimplicialEmbedding(_) => {
+                let e = regularizer.transform(embedding);
+                if let Some(last) = trunk_activations.last_mut() {
+                    *last = relu(e.clone());
+                }
+                e
+            }
+            _ => embedding,
+        };
+        TorsoOutput {
+            embedding,
+            encoder_activations,
+            trunk_activations,
+        }
+    }
+
+    /// The trunk's weight matrices `[d_in, d_out]` (what Parseval acts on).
+    pub fn trunk_weights(&self) -> Vec<Tensor<2>> {
+        self.trunk.weights()
+    }
+}
+
+/// A Q-network: torso and a linear head on `relu(embedding)` with orthogonal gain 0.01.
+#[derive(Module, Debug)]
+pub struct QNetwork {
+    torso: Torso,
+    head: Linear,
+}
+
+/// Q values and the torso's output.
+#[derive(Debug, Clone)]
+pub struct QOutput {
+    /// `[batch, actions]`.
+    pub q: Tensor<2>,
+    /// See [`TorsoOutput`].
+    pub torso: TorsoOutput,
+}
+
+impl QNetwork {
+    /// The network of `config` for `layout` inputs and `actions` outputs.
+    pub fn new(
+        config: &NetworkConfig,
+        layout: InputLayout,
+        actions: usize,
+        device: &Device,
+    ) -> Self {
+        Self {
+            torso: config.init_torso(layout, device),
+            head: config.init_head(actions, 0.01, device),
+        }
+    }
+
+    /// Q values of a batch.
+    pub fn forward(&self, input: NetInput, regularizer: &BuiltRegularizer) -> QOutput {
+        let torso = self.torso.forward(input, regularizer);
+        let h = torso
+            .trunk_activations
+            .last()
+            .cloned()
+            .unwrap_or_else(|| relu(torso.embedding.clone()));
+        QOutput {
+            q: self.head.forward(h),
+            torso,
+        }
+    }
+
+    /// See [`Torso::trunk_weights`].
+    pub fn trunk_weights(&self) -> Vec<Tensor<2>> {
+        self.torso.trunk_weights()
+    }
+}
