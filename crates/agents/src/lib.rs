@@ -5,12 +5,15 @@
 //! - [`encoders`]: observation encoders (MinAtar conv, Atari CNN) and input preparation.
 //! - [`torso`]: encoder → trunk, whose output is the embedding the regularizers act on, and
 //!   the Q-network on top of it.
+//! - [`host_net`]: a hand-written CPU forward/backward for the Linear/LayerNorm/ReLU
+//!   networks (classic control, MinAtar), several times faster than autodiff on them.
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`pqn`]: the PQN agent (SPEC §4).
 
 pub mod encoders;
 pub mod error;
+pub mod host_net;
 pub mod nets;
 pub mod optim;
 pub mod params;

@@ -278,6 +278,19 @@ pub struct HostSigReg {
     pub grad: Vec<f64>,
 }
 
+/// [`SigReg::evaluate_fast`]'s result: values in f64, the gradient in f32.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostSigRegF32 {
+    /// The minimised loss.
+    pub total: f64,
+    /// Real part.
+    pub real: f64,
+    /// Imaginary part.
+    pub imag: f64,
+    /// `∂ total / ∂ Z`, row-major B × D.
+    pub grad: Vec<f32>,
+}
+
 impl SigReg {
     /// The configuration it was built from.
     pub fn config(&self) -> &SigRegConfig {
@@ -356,6 +369,121 @@ impl SigReg {
             total,
             real: real.detach(),
             imag: imag.detach(),
+        }
+    }
+
+    /// SIGReg of f32 embeddings and its analytic gradient, fast: the projections and the
+    /// gradient's back-projection are matmuls, and the characteristic function on the
+    /// (evenly spaced) grid uses e^{i t_j s} = e^{i t_0 s} · (e^{i Δ s})^j, four trigonometric
+    /// calls per projection instead of 2T. Sums are in f64. Same value and gradient as
+    /// [`SigReg::evaluate_host`] (a test holds them together); the CPU training fast path
+    /// uses it.
+    pub fn evaluate_fast(&self, z: &[f32], batch: usize, directions: &[f32]) -> HostSigRegF32 {
+        use faer::linalg::matmul::matmul;
+        use faer::{Accum, MatMut, MatRef, Par};
+        let k = self.config.slices;
+        assert!(batch > 0 && z.len() % batch == 0, "z must be B × D");
+        let dim = z.len() / batch;
+        assert_eq!(directions.len(), dim * k, "directions must be D × K");
+        let t_count = self.t.len();
+        let scale = if self.batch_factor { batch as f64 } else { 1.0 } / k as f64;
+        // s = Z A: [B, K].
+        let mut s = vec![0f32; batch * k];
+        matmul(
+            MatMut::from_row_major_slice_mut(&mut s, batch, k),
+            Accum::Replace,
+            MatRef::from_row_major_slice(z, batch, dim),
+            MatRef::from_row_major_slice(directions, dim, k),
+            1.0f32,
+            Par::Seq,
+        );
+        let t0 = self.t[0];
+        let dt = if t_count > 1 {
+            self.t[1] - self.t[0]
+        } else {
+            0.0
+        };
+        // cos / sin of t_j s for every (i, slice, j): [B, K, T].
+        let mut cs = vec![0f64; batch * k * t_count];
+        let mut sn = vec![0f64; batch * k * t_count];
+        for (idx, &x) in s.iter().enumerate() {
+            let x = x as f64;
+            let (mut sr, mut cr) = (t0 * x).sin_cos();
+            let (sd, cd) = (dt * x).sin_cos();
+            let base = idx * t_count;
+            for j in 0..t_count {
+                cs[base + j] = cr;
+                sn[base + j] = sr;
+                let c_next = cr * cd - sr * sd;
+                sr = sr * cd + cr * sd;
+                cr = c_next;
+            }
+        }
+        let (use_real, use_imag) = match self.config.parts {
+            Parts::Both => (true, true),
+            Parts::Real => (true, false),
+            Parts::Imaginary => (false, true),
+        };
+        let (mut real, mut imag) = (0.0, 0.0);
+        let bf = batch as f64;
+        // Per (slice, j): coefficients of sin and cos in ∂/∂s_i.
+        let mut gr = vec![0f64; k * t_count];
+        let mut gi = vec![0f64; k * t_count];
+        for slice in 0..k {
+            for j in 0..t_count {
+                let (mut c, mut q) = (0.0, 0.0);
+                for i in 0..batch {
+                    let at = (i * k + slice) * t_count + j;
+                    c += cs[at];
+                    q += sn[at];
+                }
+                c /= bf;
+                q /= bf;
+                let wj = self.weights[j] * scale;
+                real += wj * (c - self.phi[j]).powi(2);
+                imag += wj * q * q;
+                let tj = self.t[j];
+                if use_real {
+                    gr[slice * t_count + j] = -2.0 * wj * (c - self.phi[j]) * tj / bf;
+                }
+                if use_imag {
+                    gi[slice * t_count + j] = 2.0 * wj * q * tj / bf;
+                }
+            }
+        }
+        let mut ds = vec![0f32; batch * k];
+        for i in 0..batch {
+            for slice in 0..k {
+                let base = (i * k + slice) * t_count;
+                let g = (0..t_count)
+                    .map(|j| {
+                        gr[slice * t_count + j] * sn[base + j]
+                            + gi[slice * t_count + j] * cs[base + j]
+                    })
+                    .sum::<f64>();
+                ds[i * k + slice] = g as f32;
+            }
+        }
+        // ∂/∂Z = ds Aᵀ: [B, D].
+        let mut grad = vec![0f32; batch * dim];
+        matmul(
+            MatMut::from_row_major_slice_mut(&mut grad, batch, dim),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&ds, batch, k),
+            MatRef::from_row_major_slice(directions, dim, k).transpose(),
+            1.0f32,
+            Par::Seq,
+        );
+        let total = match self.config.parts {
+            Parts::Both => real + imag,
+            Parts::Real => real,
+            Parts::Imaginary => imag,
+        };
+        HostSigRegF32 {
+            total,
+            real,
+            imag,
+            grad,
         }
     }
 

@@ -295,3 +295,47 @@ fn bad_hyper_parameters_are_refused_by_name() {
         .unwrap_err()
         .contains("gaussian, laplace, logistic"));
 }
+
+#[test]
+fn the_fast_f32_evaluation_matches_the_f64_reference() {
+    for (flavour, points) in [(Flavour::Paper, 8), (Flavour::Lejepa, 17)] {
+        for parts in [Parts::Both, Parts::Real, Parts::Imaginary] {
+            let (batch, dim) = (64, 24);
+            let cfg = SigRegConfig {
+                slices: 12,
+                points,
+                flavour,
+                parts,
+                ..Default::default()
+            };
+            let sig = cfg.build(5).unwrap();
+            // Anisotropic, shifted embeddings: far from the target, so every term matters.
+            let z: Vec<f64> = gaussian(batch, dim, 2)
+                .iter()
+                .enumerate()
+                .map(|(i, x)| x * (1.0 + (i % dim) as f64 * 0.2) + 0.3)
+                .collect();
+            let z32: Vec<f32> = z.iter().map(|&x| x as f32).collect();
+            let dirs = sig.directions(dim, 9);
+            let host = sig.evaluate_host(&z, batch, &dirs);
+            let fast = sig.evaluate_fast(&z32, batch, &dirs);
+            for (a, b) in [
+                (fast.total, host.total),
+                (fast.real, host.real),
+                (fast.imag, host.imag),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "{flavour:?} {parts:?}: {a} vs {b}"
+                );
+            }
+            let gmax = host.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+            for (a, b) in fast.grad.iter().zip(&host.grad) {
+                assert!(
+                    (*a as f64 - b).abs() <= 1e-4 * gmax,
+                    "{flavour:?} {parts:?}: {a} vs {b}"
+                );
+            }
+        }
+    }
+}

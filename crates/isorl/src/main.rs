@@ -5,6 +5,7 @@ mod diagnose;
 mod envs;
 mod play;
 mod toy;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -27,6 +28,11 @@ enum Command {
     /// Time parts of isorl on this machine.
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Train an agent (PQN) with or without SIGReg into a run folder: metrics, TensorBoard
+    /// events, checkpoints, summary. `--resume DIR` continues a run.
+    Train(train::TrainArgs),
+    /// Run the greedy policy of a run's checkpoint and report its return.
+    Eval(train::EvalArgs),
     /// The paper's toy linear-tracking study (SGD under Gaussian / Laplace features).
     #[command(subcommand)]
     Toy(toy::Command),
@@ -39,6 +45,8 @@ fn main() {
         Command::Envs(cmd) => envs::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Toy(cmd) => toy::run(cmd),
+        Command::Train(args) => train::run_train(args),
+        Command::Eval(args) => train::run_eval(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

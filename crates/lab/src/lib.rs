@@ -4,6 +4,8 @@
 //! - [`matrix_file`]: 2-D `.npy` / `.csv` files of embeddings, checked with clear errors.
 //! - [`bench`]: timing benchmarks (`isorl bench ...`).
 //! - [`toy`]: the toy linear-tracking study (`isorl toy ...`).
+//! - [`train`]: run configs and presets, training runs with their run folders, checkpoints,
+//!   resume and evaluation (`isorl train`, `isorl eval`).
 //! - [`output`], [`plot`]: atomic result files and shared plotting set-up.
 
 pub mod bench;
@@ -12,3 +14,4 @@ pub mod matrix_file;
 pub mod output;
 pub mod plot;
 pub mod toy;
+pub mod train;

@@ -1,0 +1,163 @@
+//! `isorl train` and `isorl eval`: train an agent into a run folder, continue one, and run
+//! the greedy policy of a checkpoint.
+
+use std::path::PathBuf;
+
+use anyhow::{anyhow, Result};
+use isorl_lab::train::{self, runner, ConfigSource, Overrides, Verbosity};
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// A shipped preset: pqn-cartpole, pqn-minatar, pqn-atari.
+    #[arg(long, conflicts_with_all = ["config", "resume"])]
+    preset: Option<String>,
+    /// A TOML run config (a run folder's config.toml works too).
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Continue the run in this folder from its newest checkpoint.
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Environment id (see `isorl envs list`).
+    #[arg(long, conflicts_with = "resume")]
+    env: Option<String>,
+    /// Seed of everything in the run.
+    #[arg(long, conflicts_with = "resume")]
+    seed: Option<u64>,
+    /// Environment steps to train for.
+    #[arg(long, conflicts_with = "resume")]
+    steps: Option<u64>,
+    /// λ_sig, the regularizer's weight in the loss (0 = the baseline without SIGReg).
+    #[arg(long, value_name = "λ", conflicts_with = "resume")]
+    sigreg: Option<f64>,
+    /// Any config key, dotted: `--set pqn.lr=3e-4 --set log.points=100`.
+    #[arg(long = "set", value_name = "KEY=VALUE", conflicts_with = "resume")]
+    set: Vec<String>,
+    /// Run folder [default: runs/<name>-<env>-s<seed>, made unique].
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Print the resolved config and stop.
+    #[arg(long)]
+    dry_run: bool,
+    /// No progress bar or log lines.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// A run folder.
+    dir: PathBuf,
+    /// Greedy episodes (one per environment).
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// A checkpoint file [default: the folder's newest].
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Seed of the evaluation environments.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Cut episodes longer than this.
+    #[arg(long, default_value_t = 27_000)]
+    max_steps: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let verbosity = if args.quiet {
+        Verbosity::Quiet
+    } else {
+        Verbosity::Normal
+    };
+    if let Some(dir) = &args.resume {
+        let (dir, summary) = train::resume(dir, verbosity).map_err(|e| anyhow!(e))?;
+        return report(&dir, &summary, args.quiet);
+    }
+    let source = match (&args.preset, &args.config) {
+        (Some(p), None) => ConfigSource::Preset(p),
+        (None, Some(c)) => ConfigSource::File(c),
+        (None, None) => {
+            return Err(anyhow!(
+                "say what to train: --preset NAME ({}), --config FILE or --resume DIR",
+                train::config::preset_names().join(", ")
+            ))
+        }
+        (Some(_), Some(_)) => unreachable!("clap rejects --preset with --config"),
+    };
+    let overrides = Overrides {
+        env: args.env,
+        seed: args.seed,
+        steps: args.steps,
+        sigreg: args.sigreg,
+        set: args.set,
+    };
+    let config = train::resolve(source, &overrides).map_err(|e| anyhow!(e))?;
+    if args.dry_run {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let dir = runner::run_dir(&config, args.out.as_deref()).map_err(|e| anyhow!(e))?;
+    if !args.quiet {
+        eprintln!(
+            "training {} on {} (seed {}, {} steps, λ_sig {}) into {}",
+            config.name,
+            config.env,
+            config.seed,
+            config.total_steps,
+            config.reg_coef,
+            dir.display()
+        );
+    }
+    let (dir, summary) = train::train(config, Some(&dir), verbosity).map_err(|e| anyhow!(e))?;
+    report(&dir, &summary, args.quiet)
+}
+
+fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) -> Result<()> {
+    if !quiet {
+        eprintln!(
+            "done: {} steps in {:.1} s ({:.0} steps/s, {:.0} training only); final greedy return {:.1} ± {:.1}; AUC {:.1}",
+            s.steps, s.wall_seconds, s.sps, s.train_sps, s.final_eval_return, s.final_eval_std, s.auc_return
+        );
+        eprintln!("run folder: {}", dir.display());
+    }
+    Ok(())
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let (config, agent, path) =
+        runner::load_agent(&args.dir, args.checkpoint.as_deref()).map_err(|e| anyhow!(e))?;
+    let returns = train::greedy_returns(
+        &agent,
+        &config.env,
+        args.episodes,
+        args.seed,
+        args.max_steps,
+    )
+    .map_err(|e| anyhow!(e))?;
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "checkpoint": path.display().to_string(),
+                "env": config.env,
+                "episodes": returns.len(),
+                "mean_return": mean,
+                "std_return": std,
+                "returns": returns,
+            })
+        );
+    } else {
+        println!(
+            "{}: greedy return {mean:.2} ± {std:.2} over {} episodes of {} ({})",
+            args.dir.display(),
+            returns.len(),
+            config.env,
+            path.display()
+        );
+    }
+    Ok(())
+}

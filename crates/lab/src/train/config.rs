@@ -1,0 +1,433 @@
+//! Run configs: typed, documented TOML whose defaults are the paper's, the shipped presets,
+//! and command-line overrides. A config is checked completely before a run starts.
+//!
+//! Resolution order: preset or file → `--env` / `--seed` / `--steps` / `--sigreg` →
+//! `--set key=value` (dotted keys, TOML values) → typed config (unknown keys and wrong types
+//! are errors naming the key and the allowed ones) → checks of ranges and sizes.
+
+use std::path::Path;
+
+use isorl_agents::{NetworkConfig, PqnConfig};
+use isorl_geometry::Regularizer;
+use serde::{Deserialize, Serialize};
+
+use crate::device::BackendChoice;
+
+/// The shipped presets: name, TOML text. Each file comments its sources.
+pub const PRESETS: &[(&str, &str)] = &[
+    (
+        "pqn-cartpole",
+        include_str!("../../presets/pqn-cartpole.toml"),
+    ),
+    (
+        "pqn-minatar",
+        include_str!("../../presets/pqn-minatar.toml"),
+    ),
+    ("pqn-atari", include_str!("../../presets/pqn-atari.toml")),
+];
+
+/// Which agent a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AgentKind {
+    /// PQN (the `[pqn]` table).
+    Pqn,
+}
+
+/// Logging and evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogConfig {
+    /// Log points over the run, evenly spaced in iterations (SPEC §3: ~50).
+    pub points: usize,
+    /// Greedy evaluation episodes at each log point (0 turns evaluation off), on separate
+    /// environments, one episode each.
+    pub eval_episodes: usize,
+    /// Greedy evaluation episodes after training, for `final_eval_return`.
+    pub final_eval_episodes: usize,
+    /// Evaluation episodes longer than this are cut (a greedy policy can stall forever).
+    pub eval_max_steps: usize,
+    /// Transitions of the current rollout the diagnostics are computed on (SPEC §3: 128).
+    pub diagnostic_samples: usize,
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            points: 50,
+            eval_episodes: 10,
+            final_eval_episodes: 20,
+            eval_max_steps: 27_000,
+            diagnostic_samples: 128,
+        }
+    }
+}
+
+/// Checkpointing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Write a checkpoint every this many iterations (0: ten per run), and always at the end.
+    pub every_iterations: u64,
+    /// Checkpoints kept (the newest); older ones are deleted.
+    pub keep: usize,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self {
+            every_iterations: 0,
+            keep: 2,
+        }
+    }
+}
+
+/// One training run, everything needed to rerun it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Short name, used for the default run folder (the preset's name or the file's stem).
+    pub name: String,
+    /// Which agent.
+    pub agent: AgentKind,
+    /// Environment id (`isorl envs list`).
+    pub env: String,
+    /// Seed of everything: network init, exploration, minibatches, environments.
+    pub seed: u64,
+    /// Environment steps (transitions over all environments) to train for.
+    pub total_steps: u64,
+    /// Compute backend: `flex` (CPU, default), `cuda`, `wgpu` (when compiled in).
+    pub backend: String,
+    /// λ_sig: weight of the regularizer in the loss; 0 is the baseline.
+    pub reg_coef: f64,
+    /// The regularizer (`kind = "sigreg"` by default; see `isorl_geometry::Regularizer`).
+    pub regularizer: Regularizer,
+    /// The network.
+    pub network: NetworkConfig,
+    /// PQN's hyper-parameters.
+    pub pqn: PqnConfig,
+    /// Logging and evaluation.
+    pub log: LogConfig,
+    /// Checkpointing.
+    pub checkpoint: CheckpointConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            name: "run".into(),
+            agent: AgentKind::Pqn,
+            env: "CartPole-v1".into(),
+            seed: 1,
+            total_steps: 500_000,
+            backend: "flex".into(),
+            reg_coef: 1.0,
+            regularizer: Regularizer::default(),
+            network: NetworkConfig::default(),
+            pqn: PqnConfig::default(),
+            log: LogConfig::default(),
+            checkpoint: CheckpointConfig::default(),
+        }
+    }
+}
+
+/// Where a config's base comes from.
+#[derive(Debug, Clone)]
+pub enum ConfigSource<'a> {
+    /// A shipped preset by name.
+    Preset(&'a str),
+    /// A TOML file.
+    File(&'a Path),
+}
+
+/// Command-line changes on top of the base.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    /// `--env`.
+    pub env: Option<String>,
+    /// `--seed`.
+    pub seed: Option<u64>,
+    /// `--steps`.
+    pub steps: Option<u64>,
+    /// `--sigreg λ`: the regularizer's coefficient.
+    pub sigreg: Option<f64>,
+    /// `--set key=value`, in order.
+    pub set: Vec<String>,
+}
+
+/// The names of the presets, for messages.
+pub fn preset_names() -> Vec<&'static str> {
+    PRESETS.iter().map(|(n, _)| *n).collect()
+}
+
+fn preset_text(name: &str) -> Result<&'static str, String> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .ok_or_else(|| {
+            format!(
+                "unknown preset '{name}'; the presets are: {}",
+                preset_names().join(", ")
+            )
+        })
+}
+
+/// Resolves a config from its source and overrides, and checks it.
+pub fn resolve(source: ConfigSource<'_>, overrides: &Overrides) -> Result<RunConfig, String> {
+    let (origin, text, default_name) = match source {
+        ConfigSource::Preset(name) => (
+            format!("preset '{name}'"),
+            preset_text(name)?.to_string(),
+            name.to_string(),
+        ),
+        ConfigSource::File(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read config file {}: {e}", path.display()))?;
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "run".into());
+            (format!("config file {}", path.display()), text, stem)
+        }
+    };
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| format!("{origin}: {e}"))?;
+    table
+        .entry("name")
+        .or_insert_with(|| toml::Value::String(default_name));
+    if let Some(env) = &overrides.env {
+        table.insert("env".into(), toml::Value::String(env.clone()));
+    }
+    if let Some(seed) = overrides.seed {
+        table.insert("seed".into(), toml::Value::Integer(seed as i64));
+    }
+    if let Some(steps) = overrides.steps {
+        table.insert("total_steps".into(), toml::Value::Integer(steps as i64));
+    }
+    if let Some(coef) = overrides.sigreg {
+        table.insert("reg_coef".into(), toml::Value::Float(coef));
+    }
+    for assignment in &overrides.set {
+        apply_set(&mut table, assignment)?;
+    }
+    let with = if overrides.set.is_empty() {
+        origin.clone()
+    } else {
+        format!("{origin} with --set {}", overrides.set.join(", "))
+    };
+    // Through text, so toml's errors point at the line with the bad key.
+    let text = toml::to_string(&table).map_err(|e| format!("{with}: {e}"))?;
+    let config: RunConfig = toml::from_str(&text).map_err(|e| format!("{with}: {e}"))?;
+    config.check()?;
+    Ok(config)
+}
+
+/// Reads a run folder's resolved `config.toml`.
+pub fn load_resolved(path: &Path) -> Result<RunConfig, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let config: RunConfig =
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    config.check()?;
+    Ok(config)
+}
+
+/// Applies one `key=value` (dotted key, TOML value; a bare word is a string).
+fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), String> {
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| format!("--set {assignment}: expected key=value, e.g. pqn.lr=3e-4"))?;
+    let key = key.trim();
+    let raw = raw.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(format!(
+            "--set {assignment}: the key is empty or has an empty part"
+        ));
+    }
+    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut at = table;
+    for (i, part) in parts[..parts.len() - 1].iter().enumerate() {
+        let entry = at
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        at = entry.as_table_mut().ok_or_else(|| {
+            format!(
+                "--set {assignment}: `{}` is a value, not a table",
+                parts[..=i].join(".")
+            )
+        })?;
+    }
+    at.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+impl RunConfig {
+    /// Range and consistency checks beyond types; each message names the key.
+    pub fn check(&self) -> Result<(), String> {
+        self.backend
+            .parse::<BackendChoice>()
+            .map_err(|e| format!("backend: {e}"))?;
+        if self.total_steps == 0 {
+            return Err("total_steps: must be at least 1".into());
+        }
+        if !(self.reg_coef >= 0.0 && self.reg_coef.is_finite()) {
+            return Err(format!("reg_coef: {} must be a number ≥ 0", self.reg_coef));
+        }
+        if self.log.points == 0 {
+            return Err("log.points: must be at least 1".into());
+        }
+        if self.log.diagnostic_samples < 2 {
+            return Err("log.diagnostic_samples: must be at least 2".into());
+        }
+        if self.checkpoint.keep == 0 {
+            return Err("checkpoint.keep: must be at least 1".into());
+        }
+        if self.name.is_empty() || self.name.contains(['/', '\\']) {
+            return Err(format!(
+                "name: '{}' must be a non-empty file name",
+                self.name
+            ));
+        }
+        self.pqn.check().map_err(|e| e.to_string())?;
+        Ok(())
+    }
+
+    /// The resolved config as TOML (what `config.toml` in a run folder holds).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a run config serializes")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_resolves_and_round_trips_through_its_toml() {
+        for name in preset_names() {
+            let c = resolve(ConfigSource::Preset(name), &Overrides::default()).unwrap();
+            assert_eq!(c.name, name);
+            let again: RunConfig = toml::from_str(&c.to_toml()).unwrap();
+            assert_eq!(again, c, "{name}");
+        }
+    }
+
+    #[test]
+    fn presets_carry_the_spec_values() {
+        let c = resolve(ConfigSource::Preset("pqn-cartpole"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (
+                c.pqn.num_envs,
+                c.pqn.num_steps,
+                c.pqn.num_minibatches,
+                c.pqn.update_epochs
+            ),
+            (32, 64, 16, 4)
+        );
+        assert_eq!(
+            (
+                c.pqn.lr,
+                c.pqn.lambda,
+                c.pqn.eps_end,
+                c.pqn.eps_decay_fraction
+            ),
+            (1e-4, 0.95, 0.2, 0.2)
+        );
+        assert_eq!((c.network.layers, c.network.width), (2, 256));
+        let m = resolve(ConfigSource::Preset("pqn-minatar"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (
+                m.pqn.num_envs,
+                m.pqn.num_steps,
+                m.pqn.lr,
+                m.pqn.lr_linear_decay
+            ),
+            (128, 32, 5e-4, true)
+        );
+        assert_eq!(
+            (m.network.conv_channels, m.network.layers, m.network.width),
+            (16, 1, 128)
+        );
+        let a = resolve(ConfigSource::Preset("pqn-atari"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (a.pqn.eps_end, a.pqn.lr, a.network.layers, a.network.width),
+            (0.005, 2.5e-4, 8, 512)
+        );
+    }
+
+    #[test]
+    fn overrides_apply_in_order() {
+        let o = Overrides {
+            env: Some("Acrobot-v1".into()),
+            seed: Some(7),
+            steps: Some(1000),
+            sigreg: Some(0.0),
+            set: vec![
+                "pqn.lr=3e-4".into(),
+                "log.points=5".into(),
+                "regularizer.slices=64".into(),
+            ],
+        };
+        let c = resolve(ConfigSource::Preset("pqn-cartpole"), &o).unwrap();
+        assert_eq!(
+            (c.env.as_str(), c.seed, c.total_steps, c.reg_coef),
+            ("Acrobot-v1", 7, 1000, 0.0)
+        );
+        assert_eq!((c.pqn.lr, c.log.points), (3e-4, 5));
+        match c.regularizer {
+            Regularizer::SigReg(s) => assert_eq!(s.slices, 64),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn an_unknown_key_names_itself_and_the_allowed_ones() {
+        let o = Overrides {
+            set: vec!["pqn.lrr=1e-3".into()],
+            ..Default::default()
+        };
+        let err = resolve(ConfigSource::Preset("pqn-cartpole"), &o).unwrap_err();
+        assert!(
+            err.contains("unknown field `lrr`") && err.contains("`lr`") && err.contains("num_envs"),
+            "{err}"
+        );
+        let o = Overrides {
+            set: vec!["colour=blue".into()],
+            ..Default::default()
+        };
+        let err = resolve(ConfigSource::Preset("pqn-cartpole"), &o).unwrap_err();
+        assert!(
+            err.contains("unknown field `colour`") && err.contains("total_steps"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_type_names_the_key() {
+        let o = Overrides {
+            set: vec!["pqn.num_envs=many".into()],
+            ..Default::default()
+        };
+        let err = resolve(ConfigSource::Preset("pqn-cartpole"), &o).unwrap_err();
+        assert!(err.contains("num_envs") && err.contains("many"), "{err}");
+        let o = Overrides {
+            set: vec!["pqn.num_minibatches=7".into()],
+            ..Default::default()
+        };
+        let err = resolve(ConfigSource::Preset("pqn-cartpole"), &o).unwrap_err();
+        assert!(err.contains("pqn.num_minibatches"), "{err}");
+    }
+
+    #[test]
+    fn an_unknown_preset_lists_the_presets() {
+        let err = resolve(ConfigSource::Preset("pqn-cartpol"), &Overrides::default()).unwrap_err();
+        assert!(
+            err.contains("pqn-cartpole") && err.contains("pqn-minatar"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,272 @@
+//! One sink for a run's log points: `metrics.csv`, `metrics.jsonl` and a TensorBoard event
+//! file get the same rows. Every row is flushed when written, so a crash loses nothing logged.
+
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use super::tensorboard::EventWriter;
+
+/// The columns of `metrics.csv`, in order (and the keys of each `metrics.jsonl` row).
+/// Documented in the README; a test keeps the two in step.
+pub const COLUMNS: &[&str] = &[
+    "step",
+    "iteration",
+    "episodic_return",
+    "episodes",
+    "eval_return",
+    "td_loss",
+    "reg_loss",
+    "q_mean",
+    "grad_norm",
+    "lr",
+    "epsilon",
+    "sigreg",
+    "sigreg_real",
+    "sigreg_imag",
+    "srank",
+    "effective_rank",
+    "feature_rank",
+    "eigenvalue_entropy",
+    "pca_rank",
+    "condition_number",
+    "pc1_variance",
+    "dormant_encoder_pct",
+    "dormant_trunk_pct",
+    "sps",
+    "wall_seconds",
+];
+
+/// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
+pub const TIMING_COLUMNS: &[&str] = &["sps", "wall_seconds"];
+
+/// One log point: a value per column (NaN where there is none, written as an empty CSV cell
+/// and JSON `null`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row(pub Vec<f64>);
+
+impl Row {
+    /// All NaN.
+    pub fn empty() -> Self {
+        Row(vec![f64::NAN; COLUMNS.len()])
+    }
+
+    /// Sets a column by name.
+    pub fn set(&mut self, column: &str, value: f64) {
+        let i = COLUMNS
+            .iter()
+            .position(|c| *c == column)
+            .unwrap_or_else(|| panic!("no metrics column `{column}`"));
+        self.0[i] = value;
+    }
+
+    /// A column by name.
+    pub fn get(&self, column: &str) -> f64 {
+        COLUMNS
+            .iter()
+            .position(|c| *c == column)
+            .map(|i| self.0[i])
+            .unwrap_or(f64::NAN)
+    }
+}
+
+fn csv_cell(v: f64) -> String {
+    if !v.is_finite() {
+        String::new()
+    } else if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v}")
+    }
+}
+
+/// The three files of a run folder's metrics.
+pub struct MetricsSink {
+    csv: File,
+    jsonl: File,
+    events: EventWriter,
+    csv_path: PathBuf,
+    jsonl_path: PathBuf,
+}
+
+/// Byte lengths of the metrics files: a checkpoint records them, a resume truncates to them.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FileLengths {
+    /// `metrics.csv`.
+    pub csv: u64,
+    /// `metrics.jsonl`.
+    pub jsonl: u64,
+    /// The event file's name within the run folder.
+    pub events_file: String,
+    /// Its length.
+    pub events: u64,
+}
+
+impl MetricsSink {
+    /// New files in `dir` (the CSV with its header).
+    pub fn create(dir: &Path) -> std::io::Result<Self> {
+        let csv_path = dir.join("metrics.csv");
+        let jsonl_path = dir.join("metrics.jsonl");
+        let mut csv = File::create(&csv_path)?;
+        writeln!(csv, "{}", COLUMNS.join(","))?;
+        csv.flush()?;
+        let jsonl = File::create(&jsonl_path)?;
+        let events = EventWriter::create(dir)?;
+        Ok(Self {
+            csv,
+            jsonl,
+            events,
+            csv_path,
+            jsonl_path,
+        })
+    }
+
+    /// Reopens the files of `dir` cut back to `lengths` (the state of a checkpoint), so rows
+    /// logged after it are written again, exactly once.
+    pub fn reopen(dir: &Path, lengths: &FileLengths) -> std::io::Result<Self> {
+        let csv_path = dir.join("metrics.csv");
+        let jsonl_path = dir.join("metrics.jsonl");
+        let events_path = dir.join(&lengths.events_file);
+        for (path, len) in [
+            (&csv_path, lengths.csv),
+            (&jsonl_path, lengths.jsonl),
+            (&events_path, lengths.events),
+        ] {
+            let f = OpenOptions::new().write(true).open(path)?;
+            f.set_len(len)?;
+        }
+        Ok(Self {
+            csv: OpenOptions::new().append(true).open(&csv_path)?,
+            jsonl: OpenOptions::new().append(true).open(&jsonl_path)?,
+            events: EventWriter::append(&events_path)?,
+            csv_path,
+            jsonl_path,
+        })
+    }
+
+    /// Current lengths.
+    pub fn lengths(&self) -> std::io::Result<FileLengths> {
+        Ok(FileLengths {
+            csv: std::fs::metadata(&self.csv_path)?.len(),
+            jsonl: std::fs::metadata(&self.jsonl_path)?.len(),
+            events_file: self
+                .events
+                .path()
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            events: std::fs::metadata(self.events.path())?.len(),
+        })
+    }
+
+    /// Writes one row to all three files.
+    pub fn write(&mut self, row: &Row) -> std::io::Result<()> {
+        let cells: Vec<String> = row.0.iter().map(|&v| csv_cell(v)).collect();
+        writeln!(self.csv, "{}", cells.join(","))?;
+        self.csv.flush()?;
+        let mut obj = serde_json::Map::new();
+        for (c, &v) in COLUMNS.iter().zip(&row.0) {
+            let value = if v.is_finite() {
+                serde_json::json!(v)
+            } else {
+                serde_json::Value::Null
+            };
+            obj.insert(c.to_string(), value);
+        }
+        writeln!(self.jsonl, "{}", serde_json::Value::Object(obj))?;
+        self.jsonl.flush()?;
+        let step = row.get("step") as u64;
+        let scalars: Vec<(&str, f64)> = COLUMNS
+            .iter()
+            .zip(&row.0)
+            .filter(|(c, _)| !matches!(**c, "step" | "iteration"))
+            .map(|(c, &v)| (*c, v))
+            .collect();
+        self.events.scalars(step, &scalars)
+    }
+}
+
+/// Reads `metrics.csv` back as rows (NaN for empty cells).
+pub fn read_csv(path: &Path) -> Result<Vec<Row>, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .ok_or_else(|| format!("{} is empty", path.display()))?;
+    if header != COLUMNS.join(",") {
+        return Err(format!(
+            "{} has other columns than this isorl writes",
+            path.display()
+        ));
+    }
+    lines
+        .map(|l| {
+            let cells: Vec<f64> = l
+                .split(',')
+                .map(|c| {
+                    if c.is_empty() {
+                        Ok(f64::NAN)
+                    } else {
+                        c.parse::<f64>()
+                    }
+                })
+                .collect::<Result<_, _>>()
+                .map_err(|e| format!("{}: {e} in row `{l}`", path.display()))?;
+            if cells.len() != COLUMNS.len() {
+                return Err(format!(
+                    "{}: a row has {} cells",
+                    path.display(),
+                    cells.len()
+                ));
+            }
+            Ok(Row(cells))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_go_to_csv_jsonl_and_events_alike_and_reopen_truncates() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sink = MetricsSink::create(dir.path()).unwrap();
+        let mut row = Row::empty();
+        row.set("step", 100.0);
+        row.set("td_loss", 0.5);
+        sink.write(&row).unwrap();
+        let lengths = sink.lengths().unwrap();
+        row.set("step", 200.0);
+        sink.write(&row).unwrap();
+        drop(sink);
+        let rows = read_csv(&dir.path().join("metrics.csv")).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].get("td_loss"), 0.5);
+        assert!(rows[0].get("eval_return").is_nan());
+        let jsonl = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
+        let first: serde_json::Value = serde_json::from_str(jsonl.lines().next().unwrap()).unwrap();
+        assert_eq!(first["td_loss"], 0.5);
+        assert!(first["eval_return"].is_null());
+        assert_eq!(first.as_object().unwrap().len(), COLUMNS.len());
+
+        let mut sink = MetricsSink::reopen(dir.path(), &lengths).unwrap();
+        assert_eq!(read_csv(&dir.path().join("metrics.csv")).unwrap().len(), 1);
+        row.set("step", 300.0);
+        sink.write(&row).unwrap();
+        let rows = read_csv(&dir.path().join("metrics.csv")).unwrap();
+        assert_eq!(
+            rows.iter().map(|r| r.get("step")).collect::<Vec<_>>(),
+            vec![100.0, 300.0]
+        );
+        let events = std::fs::read(dir.path().join(&lengths.events_file)).unwrap();
+        let steps: Vec<i64> = super::super::tensorboard::read_scalars(&events)
+            .unwrap()
+            .into_iter()
+            .filter(|(_, t, _)| t == "td_loss")
+            .map(|(s, _, _)| s)
+            .collect();
+        assert_eq!(steps, vec![100, 300]);
+    }
+}

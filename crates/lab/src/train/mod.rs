@@ -1,0 +1,11 @@
+//! `isorl train` / `isorl eval`: run configs and presets, the training loop that owns a run
+//! folder, metrics (CSV, JSONL, TensorBoard), checkpoints and resume.
+
+pub mod checkpoint;
+pub mod config;
+pub mod metrics;
+pub mod runner;
+pub mod tensorboard;
+
+pub use config::{resolve, ConfigSource, Overrides, RunConfig};
+pub use runner::{greedy_returns, load_agent, resume, train, Summary, Verbosity};

@@ -1,0 +1,689 @@
+//! The training loop that owns a run folder: rollout-and-update iterations of the agent,
+//! log points with evaluation and diagnostics, checkpoints, resume, and the summary.
+//!
+//! Run folder:
+//! ```text
+//! config.toml        the fully resolved config (rerun with `isorl train --config`)
+//! metrics.csv        one row per log point (columns: `metrics::COLUMNS`)
+//! metrics.jsonl      the same rows as JSON objects
+//! events.out.tfevents.*   the same scalars for TensorBoard
+//! checkpoints/       ckpt-<iteration>.safetensors, the newest `checkpoint.keep` of them
+//! summary.json       final_eval_return, auc_return, steps, wall_seconds, sps, ...
+//! ```
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use isorl_agents::pqn::Counters;
+use isorl_agents::{AgentError, Pqn};
+use isorl_envs::{SyncVecEnv, VecEnv};
+use isorl_geometry::rng::mix64;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::{self, Checkpoint, CheckpointState};
+use super::config::RunConfig;
+use super::metrics::{FileLengths, MetricsSink, Row};
+use crate::device::BackendChoice;
+use crate::output::{ensure_dir, write_atomic};
+
+/// How a run reports on the terminal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verbosity {
+    /// Nothing but errors.
+    Quiet,
+    /// A progress bar on a terminal, one line per log point otherwise.
+    Normal,
+}
+
+/// What a finished run reports (also written as `summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `finished`.
+    pub status: String,
+    /// Environment id.
+    pub env: String,
+    /// Seed.
+    pub seed: u64,
+    /// λ_sig.
+    pub reg_coef: f64,
+    /// Mean greedy return over `log.final_eval_episodes` episodes after training.
+    pub final_eval_return: f64,
+    /// Their standard deviation.
+    pub final_eval_std: f64,
+    /// Mean of the `episodic_return` curve over its log points (SPEC §8).
+    pub auc_return: f64,
+    /// Mean of the `eval_return` curve over its log points.
+    pub auc_eval_return: f64,
+    /// Environment steps trained.
+    pub steps: u64,
+    /// Iterations trained.
+    pub iterations: u64,
+    /// Wall-clock seconds of the whole run (all sessions, evaluation included).
+    pub wall_seconds: f64,
+    /// `steps / wall_seconds`.
+    pub sps: f64,
+    /// Steps per second of rollouts and updates alone (no evaluation, diagnostics, I/O).
+    pub train_sps: f64,
+}
+
+/// Accumulators between log points, and everything else a resume needs to continue the
+/// metrics exactly; stored in checkpoints.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct RunnerState {
+    log_points_written: usize,
+    episode_return_sum: f64,
+    episodes: u64,
+    td_loss: f64,
+    reg_loss: f64,
+    q_mean: f64,
+    grad_norm: f64,
+    iterations_since_log: u64,
+    /// (episodic_return, eval_return) of each log point, for the AUCs.
+    curve: Vec<(f64, f64)>,
+    /// Seconds of earlier sessions.
+    wall_seconds: f64,
+    /// Seconds of rollouts and updates only, earlier sessions included.
+    train_seconds: f64,
+    files: FileLengths,
+}
+
+/// A run in progress.
+struct Session {
+    config: RunConfig,
+    dir: PathBuf,
+    agent: Pqn,
+    env: SyncVecEnv,
+    sink: MetricsSink,
+    state: RunnerState,
+    verbosity: Verbosity,
+}
+
+fn device(config: &RunConfig) -> Result<burn::tensor::Device, String> {
+    let choice: BackendChoice = config.backend.parse()?;
+    choice.device(true)
+}
+
+fn make_env(config: &RunConfig, n: usize) -> Result<SyncVecEnv, String> {
+    // One env first, so an unknown id fails with its message before anything is built.
+    isorl_envs::make(&config.env).map_err(|e| format!("env: {e}"))?;
+    let id = config.env.clone();
+    Ok(SyncVecEnv::new(n, move || {
+        isorl_envs::make(&id).expect("checked above")
+    }))
+}
+
+fn build_agent(config: &RunConfig, env: &SyncVecEnv) -> Result<Pqn, String> {
+    Pqn::new(
+        config.pqn.clone(),
+        &config.network,
+        &config.regularizer,
+        config.reg_coef,
+        &env.observation_space(),
+        &env.action_space(),
+        config.total_steps,
+        config.seed,
+        &device(config)?,
+    )
+    .map_err(|e| e.to_string())
+}
+
+/// A fresh folder for a run: `out` if given (it must not hold a run already), else
+/// `runs/<name>-<env>-s<seed>` with `-2`, `-3`, ... appended until it is new.
+pub fn run_dir(config: &RunConfig, out: Option<&Path>) -> Result<PathBuf, String> {
+    if let Some(out) = out {
+        if out.join("config.toml").exists() {
+            return Err(format!(
+                "{} already holds a run; continue it with `isorl train --resume {}` or choose another --out",
+                out.display(),
+                out.display()
+            ));
+        }
+        return Ok(out.to_path_buf());
+    }
+    let env = config.env.replace('/', "_");
+    let base = PathBuf::from("runs").join(format!("{}-{env}-s{}", config.name, config.seed));
+    let mut dir = base.clone();
+    let mut k = 2;
+    while dir.exists() {
+        dir = PathBuf::from(format!("{}-{k}", base.display()));
+        k += 1;
+    }
+    Ok(dir)
+}
+
+/// Trains `config` into a new run folder; returns the folder and the summary.
+pub fn train(
+    config: RunConfig,
+    out: Option<&Path>,
+    verbosity: Verbosity,
+) -> Result<(PathBuf, Summary), String> {
+    let dir = run_dir(&config, out)?;
+    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let agent = build_agent(&config, &env)?;
+    ensure_dir(&dir)?;
+    ensure_dir(&dir.join("checkpoints"))?;
+    write_atomic(&dir.join("config.toml"), config.to_toml().as_bytes())
+        .map_err(|e| format!("cannot write {}: {e}", dir.join("config.toml").display()))?;
+    let sink = MetricsSink::create(&dir)
+        .map_err(|e| format!("cannot create metrics in {}: {e}", dir.display()))?;
+    env.reset(mix64(config.seed ^ 0x454e_5653));
+    let session = Session {
+        config,
+        dir: dir.clone(),
+        agent,
+        env,
+        sink,
+        state: RunnerState::default(),
+        verbosity,
+    };
+    let summary = session.run()?;
+    Ok((dir, summary))
+}
+
+/// The newest checkpoint of a run folder.
+pub fn latest_checkpoint(dir: &Path) -> Result<PathBuf, String> {
+    checkpoint::list(&dir.join("checkpoints"))
+        .pop()
+        .ok_or_else(|| {
+            format!(
+                "{} has no checkpoints to resume from",
+                dir.join("checkpoints").display()
+            )
+        })
+}
+
+/// Continues the run in `dir` from its newest checkpoint.
+pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), String> {
+    let config = super::config::load_resolved(&dir.join("config.toml"))?;
+    let path = latest_checkpoint(dir)?;
+    let ckpt = checkpoint::load(&path)?;
+    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let mut agent = build_agent(&config, &env)?;
+    restore(&mut agent, &mut env, &ckpt, &path)?;
+    let state: RunnerState = serde_json::from_value(ckpt.state.runner.clone()).map_err(|e| {
+        format!(
+            "checkpoint {}: runner state does not parse: {e}",
+            path.display()
+        )
+    })?;
+    let sink = MetricsSink::reopen(dir, &state.files)
+        .map_err(|e| format!("cannot reopen the metrics of {}: {e}", dir.display()))?;
+    let session = Session {
+        config,
+        dir: dir.to_path_buf(),
+        agent,
+        env,
+        sink,
+        state,
+        verbosity,
+    };
+    let summary = session.run()?;
+    Ok((dir.to_path_buf(), summary))
+}
+
+/// Puts a checkpoint's parameters, optimizer, counters and environment state into place.
+fn restore(
+    agent: &mut Pqn,
+    env: &mut SyncVecEnv,
+    ckpt: &Checkpoint,
+    path: &Path,
+) -> Result<(), String> {
+    let layout: Vec<(String, Vec<usize>)> = agent
+        .param_layout()
+        .slots
+        .iter()
+        .map(|s| (s.name.clone(), s.shape.clone()))
+        .collect();
+    if layout != ckpt.state.layout {
+        let first = layout
+            .iter()
+            .zip(&ckpt.state.layout)
+            .find(|(a, b)| a != b)
+            .map(|(a, b)| format!("{} {:?} vs {} {:?} in the checkpoint", a.0, a.1, b.0, b.1))
+            .unwrap_or_else(|| {
+                format!(
+                    "{} vs {} parameter tensors",
+                    layout.len(),
+                    ckpt.state.layout.len()
+                )
+            });
+        return Err(format!(
+            "checkpoint {} does not fit this run's network: {first}",
+            path.display()
+        ));
+    }
+    agent
+        .load_state(isorl_agents::pqn::PqnState {
+            params: ckpt.params.clone(),
+            optimizer: isorl_agents::optim::OptimizerState {
+                step: ckpt.state.optimizer_step,
+                m: ckpt.m.clone(),
+                v: ckpt.v.clone(),
+            },
+            counters: ckpt.state.counters,
+        })
+        .map_err(|e| format!("checkpoint {}: {e}", path.display()))?;
+    env.load_state(&ckpt.state.env)
+        .map_err(|e| format!("checkpoint {}: {e}", path.display()))
+}
+
+/// Loads the newest checkpoint of `dir` into a fresh agent (for `isorl eval`).
+pub fn load_agent(
+    dir: &Path,
+    checkpoint_path: Option<&Path>,
+) -> Result<(RunConfig, Pqn, PathBuf), String> {
+    let config = super::config::load_resolved(&dir.join("config.toml"))?;
+    let path = match checkpoint_path {
+        Some(p) => p.to_path_buf(),
+        None => latest_checkpoint(dir)?,
+    };
+    let ckpt = checkpoint::load(&path)?;
+    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let mut agent = build_agent(&config, &env)?;
+    restore(&mut agent, &mut env, &ckpt, &path)?;
+    Ok((config, agent, path))
+}
+
+/// Greedy returns of `episodes` episodes, one per environment, on fresh environments seeded
+/// from `seed`; an episode longer than `max_steps` is cut and counts with its partial return.
+pub fn greedy_returns(
+    agent: &Pqn,
+    env_id: &str,
+    episodes: usize,
+    seed: u64,
+    max_steps: usize,
+) -> Result<Vec<f64>, String> {
+    if episodes == 0 {
+        return Ok(vec![]);
+    }
+    let id = env_id.to_string();
+    let mut env = SyncVecEnv::new(episodes, move || {
+        isorl_envs::make(&id).expect("a checked env id")
+    });
+    env.reset(seed);
+    let mut returns = vec![0.0f64; episodes];
+    let mut done = vec![false; episodes];
+    for _ in 0..max_steps {
+        let actions = agent.greedy_actions(env.observations(), episodes);
+        env.step(isorl_envs::Actions::Discrete(&actions))
+            .map_err(|e| e.to_string())?;
+        for i in 0..episodes {
+            if !done[i] {
+                returns[i] += env.rewards()[i] as f64;
+                if env.terminated()[i] || env.truncated()[i] {
+                    done[i] = true;
+                }
+            }
+        }
+        if done.iter().all(|&d| d) {
+            break;
+        }
+    }
+    Ok(returns)
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64;
+    (m, var.sqrt())
+}
+
+/// Whether iteration number `done` (1-based) ends a log interval of `points` over `total`.
+fn is_log_point(done: u64, total: u64, points: u64) -> bool {
+    done >= total || (done * points) / total > ((done - 1) * points) / total
+}
+
+/// Mean of the finite values.
+fn finite_mean(values: impl Iterator<Item = f64>) -> f64 {
+    let v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+impl Session {
+    fn checkpoint_every(&self) -> u64 {
+        match self.config.checkpoint.every_iterations {
+            0 => (self.agent.total_iterations() / 10).max(1),
+            n => n,
+        }
+    }
+
+    fn run(mut self) -> Result<Summary, String> {
+        let started = Instant::now();
+        let total = self.agent.total_iterations();
+        let batch = self.config.pqn.batch_size() as u64;
+        let bar = self.progress_bar(total * batch);
+        let mut interval_started = Instant::now();
+        let mut interval_train = 0.0f64;
+        let mut last_eval = f64::NAN;
+        let mut last_return = f64::NAN;
+        while self.agent.counters().iterations < total {
+            let t0 = Instant::now();
+            let stats = match self.agent.iterate(&mut self.env) {
+                Ok(s) => s,
+                Err(e) => return Err(self.fail(e, started)),
+            };
+            let dt = t0.elapsed().as_secs_f64();
+            interval_train += dt;
+            self.state.train_seconds += dt;
+            for ep in self.env.drain_episodes() {
+                self.state.episode_return_sum += ep.episode_return;
+                self.state.episodes += 1;
+            }
+            let s = &mut self.state;
+            s.td_loss += stats.td_loss;
+            s.reg_loss += stats.reg_loss;
+            s.q_mean += stats.q_mean;
+            s.grad_norm += stats.grad_norm;
+            s.iterations_since_log += 1;
+            let done = self.agent.counters().iterations;
+            if is_log_point(done, total, self.config.log.points as u64) {
+                let wall = interval_started.elapsed().as_secs_f64();
+                let row = self.log_row(&stats, interval_train, wall, started)?;
+                last_eval = row.get("eval_return");
+                last_return = row.get("episodic_return");
+                self.sink
+                    .write(&row)
+                    .map_err(|e| format!("cannot write metrics in {}: {e}", self.dir.display()))?;
+                if self.verbosity == Verbosity::Normal && bar.is_hidden() {
+                    eprintln!("{}", log_line(&row, total * batch));
+                }
+                interval_started = Instant::now();
+                interval_train = 0.0;
+            }
+            if done % self.checkpoint_every() == 0 || done == total {
+                self.save_checkpoint(started)?;
+            }
+            bar.set_position(done * batch);
+            bar.set_message(format!(
+                "SPS {:.0} | return {} | eval {}",
+                self.state_sps(),
+                fmt_num(last_return),
+                fmt_num(last_eval)
+            ));
+        }
+        bar.finish_and_clear();
+        self.finish(started)
+    }
+
+    fn state_sps(&self) -> f64 {
+        let steps = self.agent.counters().env_steps as f64;
+        if self.state.train_seconds > 0.0 {
+            steps / self.state.train_seconds
+        } else {
+            0.0
+        }
+    }
+
+    fn progress_bar(&self, steps: u64) -> ProgressBar {
+        if self.verbosity == Verbosity::Quiet || !std::io::stderr().is_terminal() {
+            return ProgressBar::hidden();
+        }
+        let bar = ProgressBar::new(steps);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps | {msg} | ETA {eta}",
+            )
+            .expect("a valid template"),
+        );
+        bar.set_position(self.agent.counters().env_steps);
+        bar
+    }
+
+    /// One log point: accumulated training stats, evaluation and diagnostics.
+    fn log_row(
+        &mut self,
+        last: &isorl_agents::pqn::IterationStats,
+        train_seconds: f64,
+        wall: f64,
+        started: Instant,
+    ) -> Result<Row, String> {
+        let c: Counters = self.agent.counters();
+        let s = &mut self.state;
+        let k = s.iterations_since_log.max(1) as f64;
+        let mut row = Row::empty();
+        row.set("step", c.env_steps as f64);
+        row.set("iteration", c.iterations as f64);
+        let episodic = if s.episodes > 0 {
+            s.episode_return_sum / s.episodes as f64
+        } else {
+            f64::NAN
+        };
+        row.set("episodic_return", episodic);
+        row.set("episodes", s.episodes as f64);
+        row.set("td_loss", s.td_loss / k);
+        row.set("reg_loss", s.reg_loss / k);
+        row.set("q_mean", s.q_mean / k);
+        row.set("grad_norm", s.grad_norm / k);
+        row.set("lr", last.lr);
+        row.set("epsilon", last.epsilon);
+        let steps_in_interval = s.iterations_since_log as f64 * self.config.pqn.batch_size() as f64;
+        row.set(
+            "sps",
+            if train_seconds > 0.0 {
+                steps_in_interval / train_seconds
+            } else {
+                f64::NAN
+            },
+        );
+        let _ = wall;
+        *s = RunnerState {
+            log_points_written: s.log_points_written + 1,
+            curve: std::mem::take(&mut s.curve),
+            wall_seconds: s.wall_seconds,
+            train_seconds: s.train_seconds,
+            files: s.files.clone(),
+            ..Default::default()
+        };
+        let log_index = self.state.log_points_written as u64;
+        let eval_seed = mix64(self.config.seed ^ mix64(log_index ^ 0x4556_414c));
+        let eval = greedy_returns(
+            &self.agent,
+            &self.config.env,
+            self.config.log.eval_episodes,
+            eval_seed,
+            self.config.log.eval_max_steps,
+        )?;
+        let eval_mean = mean_std(&eval).0;
+        row.set("eval_return", eval_mean);
+        if let Some(rep) = self
+            .agent
+            .diagnose(self.config.log.diagnostic_samples)
+            .map_err(|e| format!("diagnostics at step {}: {e}", c.env_steps))?
+        {
+            let d = &rep.embedding;
+            row.set("sigreg", d.sigreg);
+            row.set("sigreg_real", d.sigreg_real);
+            row.set("sigreg_imag", d.sigreg_imag);
+            row.set("srank", d.srank as f64);
+            row.set("effective_rank", d.effective_rank);
+            row.set("feature_rank", d.feature_rank);
+            row.set("eigenvalue_entropy", d.eigenvalue_entropy);
+            row.set("pca_rank", d.pca_rank as f64);
+            row.set("condition_number", d.condition_number);
+            row.set("pc1_variance", d.pc1_variance);
+            row.set(
+                "dormant_encoder_pct",
+                rep.dormant_encoder_pct.unwrap_or(f64::NAN),
+            );
+            row.set("dormant_trunk_pct", rep.dormant_trunk_pct);
+        }
+        self.state.curve.push((episodic, eval_mean));
+        row.set(
+            "wall_seconds",
+            self.state.wall_seconds + started.elapsed().as_secs_f64(),
+        );
+        Ok(row)
+    }
+
+    fn save_checkpoint(&mut self, started: Instant) -> Result<(), String> {
+        self.state.files = self.sink.lengths().map_err(|e| {
+            format!(
+                "cannot read the metrics' sizes in {}: {e}",
+                self.dir.display()
+            )
+        })?;
+        let mut runner = self.state.clone();
+        runner.wall_seconds += started.elapsed().as_secs_f64();
+        let agent = self.agent.state();
+        let ckpt = Checkpoint {
+            params: agent.params,
+            m: agent.optimizer.m,
+            v: agent.optimizer.v,
+            state: CheckpointState {
+                agent: "pqn".into(),
+                counters: agent.counters,
+                optimizer_step: agent.optimizer.step,
+                layout: self
+                    .agent
+                    .param_layout()
+                    .slots
+                    .iter()
+                    .map(|s| (s.name.clone(), s.shape.clone()))
+                    .collect(),
+                env: self.env.save_state(),
+                runner: serde_json::to_value(&runner).expect("runner state serializes"),
+            },
+        };
+        let dir = self.dir.join("checkpoints");
+        checkpoint::save(
+            &checkpoint::path_for(&dir, agent.counters.iterations),
+            &ckpt,
+        )?;
+        let all = checkpoint::list(&dir);
+        let excess = all.len().saturating_sub(self.config.checkpoint.keep);
+        for old in &all[..excess] {
+            let _ = std::fs::remove_file(old);
+        }
+        Ok(())
+    }
+
+    /// The error for a failed iteration; a divergence also leaves a `summary.json` saying so.
+    fn fail(&self, error: AgentError, started: Instant) -> String {
+        let last = checkpoint::list(&self.dir.join("checkpoints")).pop();
+        let keep = match &last {
+            Some(p) => format!("the last good checkpoint is {}", p.display()),
+            None => "no checkpoint was written yet".to_string(),
+        };
+        let message = format!(
+            "{error}. Metrics up to the last log point are in {}; {keep}",
+            self.dir.join("metrics.csv").display()
+        );
+        if matches!(error, AgentError::NonFinite { .. }) {
+            let summary = serde_json::json!({
+                "status": "diverged",
+                "error": message,
+                "env": self.config.env,
+                "seed": self.config.seed,
+                "reg_coef": self.config.reg_coef,
+                "steps": self.agent.counters().env_steps,
+                "wall_seconds": self.state.wall_seconds + started.elapsed().as_secs_f64(),
+            });
+            let _ = write_atomic(
+                &self.dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary)
+                    .unwrap_or_default()
+                    .as_bytes(),
+            );
+        }
+        message
+    }
+
+    fn finish(self, started: Instant) -> Result<Summary, String> {
+        let eval_seed = mix64(self.config.seed ^ 0x4649_4e41_4c);
+        let returns = greedy_returns(
+            &self.agent,
+            &self.config.env,
+            self.config.log.final_eval_episodes,
+            eval_seed,
+            self.config.log.eval_max_steps,
+        )?;
+        let (final_eval_return, final_eval_std) = mean_std(&returns);
+        let wall_seconds = self.state.wall_seconds + started.elapsed().as_secs_f64();
+        let c = self.agent.counters();
+        let summary = Summary {
+            status: "finished".into(),
+            env: self.config.env.clone(),
+            seed: self.config.seed,
+            reg_coef: self.config.reg_coef,
+            final_eval_return,
+            final_eval_std,
+            auc_return: finite_mean(self.state.curve.iter().map(|c| c.0)),
+            auc_eval_return: finite_mean(self.state.curve.iter().map(|c| c.1)),
+            steps: c.env_steps,
+            iterations: c.iterations,
+            wall_seconds,
+            sps: c.env_steps as f64 / wall_seconds,
+            train_sps: c.env_steps as f64 / self.state.train_seconds.max(1e-9),
+        };
+        let json =
+            serde_json::to_string_pretty(&summary_json(&summary)).expect("summary serializes");
+        write_atomic(&self.dir.join("summary.json"), json.as_bytes())
+            .map_err(|e| format!("cannot write summary.json: {e}"))?;
+        Ok(summary)
+    }
+}
+
+/// The summary as JSON, with `null` where a value is not a number.
+pub fn summary_json(s: &Summary) -> serde_json::Value {
+    let mut v = serde_json::to_value(s).expect("summary serializes");
+    if let Some(obj) = v.as_object_mut() {
+        for (_, x) in obj.iter_mut() {
+            if x.as_f64().is_some_and(|f| !f.is_finite()) {
+                *x = serde_json::Value::Null;
+            }
+        }
+    }
+    v
+}
+
+fn fmt_num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.1}")
+    } else {
+        "-".into()
+    }
+}
+
+/// The plain log line of a row (no terminal).
+fn log_line(row: &Row, total: u64) -> String {
+    let step = row.get("step");
+    format!(
+        "step {:.0}/{total} ({:.0}%) return {} eval {} td_loss {:.4} sigreg {} feature_rank {} dormant_trunk {}% sps {:.0}",
+        step,
+        100.0 * step / total as f64,
+        fmt_num(row.get("episodic_return")),
+        fmt_num(row.get("eval_return")),
+        row.get("td_loss"),
+        if row.get("sigreg").is_finite() { format!("{:.4}", row.get("sigreg")) } else { "-".into() },
+        fmt_num(row.get("feature_rank")),
+        fmt_num(row.get("dormant_trunk_pct")),
+        row.get("sps"),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_points_are_evenly_spaced_and_include_the_last_iteration() {
+        let points: Vec<u64> = (1..=100).filter(|&d| is_log_point(d, 100, 50)).collect();
+        assert_eq!(points.len(), 50);
+        assert_eq!(points[0], 2);
+        assert_eq!(*points.last().unwrap(), 100);
+        let few: Vec<u64> = (1..=7).filter(|&d| is_log_point(d, 7, 50)).collect();
+        assert_eq!(few, (1..=7).collect::<Vec<_>>());
+        let odd: Vec<u64> = (1..=10).filter(|&d| is_log_point(d, 10, 3)).collect();
+        assert_eq!(odd.len(), 3);
+        assert_eq!(*odd.last().unwrap(), 10);
+    }
+}
