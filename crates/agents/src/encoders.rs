@@ -171,26 +171,26 @@ impl InputLayout {
 /// 3×3 patches with zero padding (SAME) of HWC grids: `[batch·H·W, 9·C]`, each patch ordered
 /// (row offset, column offset, channel), as a flax/TF kernel `[3, 3, C, out]` flattens.
 pub fn unfold_3x3(obs: &[f32], batch: usize, h: usize, w: usize, c: usize) -> Vec<f32> {
+    // Pad each grid by one cell on every side, so a patch is three contiguous runs of 3·C
+    // values (one per row offset): 3 copies per cell instead of 9 bounds-checked ones.
+    let (ph, pw) = (h + 2, w + 2);
+    let mut padded = vec![0.0f32; ph * pw * c];
     let mut out = vec![0.0f32; batch * h * w * 9 * c];
     let row = 9 * c;
+    let run = 3 * c;
     for b in 0..batch {
         let grid = &obs[b * h * w * c..(b + 1) * h * w * c];
         for y in 0..h {
+            padded[((y + 1) * pw + 1) * c..((y + 1) * pw + 1 + w) * c]
+                .copy_from_slice(&grid[y * w * c..(y + 1) * w * c]);
+        }
+        let dst = &mut out[b * h * w * row..(b + 1) * h * w * row];
+        for y in 0..h {
             for x in 0..w {
-                let patch = &mut out[((b * h + y) * w + x) * row..][..row];
+                let patch = &mut dst[(y * w + x) * row..(y * w + x + 1) * row];
                 for dy in 0..3 {
-                    let sy = y as isize + dy as isize - 1;
-                    if sy < 0 || sy >= h as isize {
-                        continue;
-                    }
-                    for dx in 0..3 {
-                        let sx = x as isize + dx as isize - 1;
-                        if sx < 0 || sx >= w as isize {
-                            continue;
-                        }
-                        let src = ((sy as usize) * w + sx as usize) * c;
-                        patch[(dy * 3 + dx) * c..][..c].copy_from_slice(&grid[src..src + c]);
-                    }
+                    let src = ((y + dy) * pw + x) * c;
+                    patch[dy * run..(dy + 1) * run].copy_from_slice(&padded[src..src + run]);
                 }
             }
         }

@@ -119,14 +119,11 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
-fn par(rows: usize, inner: usize, cols: usize) -> Par {
-    // Threads pay off only on the larger products (measured: the 12 800 × 36 × 16 conv goes
-    // 375 → 174 µs on 2 threads, 128 × 256 × 256 gains ≈ 25%).
-    if rows * inner * cols >= 4_000_000 && rayon::current_num_threads() > 1 {
-        Par::rayon(rayon::current_num_threads())
-    } else {
-        Par::Seq
-    }
+fn par(_rows: usize, _inner: usize, _cols: usize) -> Par {
+    // Single-threaded: measured on this 2-core machine, a whole PQN MinAtar run is faster
+    // this way (8.0k vs 7.2k steps/s) than with faer's rayon split of the larger products,
+    // whose hand-offs cost more than they save at these sizes.
+    Par::Seq
 }
 
 /// `out = a · b` with a `[m, k]`, b `[k, n]`, all row-major.

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
+use crate::host_net::HostQNet;
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
@@ -61,6 +62,21 @@ pub struct PqnConfig {
     pub bootstrap_truncated: bool,
     /// The optimizer (RAdam by default).
     pub optimizer: OptimizerConfig,
+    /// `auto` (the CPU fast path where the network and regularizer allow it), `burn`
+    /// (always burn's autodiff) or `host` (the fast path, an error where it cannot run).
+    pub engine: Engine,
+}
+
+/// Which implementation computes the network's forward and backward passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// The fast path when available, else burn.
+    Auto,
+    /// burn's modules and autodiff (any backend, any network, any regularizer).
+    Burn,
+    /// [`crate::host_net`]: Linear / LayerNorm / ReLU networks with SIGReg or no regularizer.
+    Host,
 }
 
 impl Default for PqnConfig {
@@ -80,6 +96,7 @@ impl Default for PqnConfig {
             eps_decay_fraction: 0.1,
             bootstrap_truncated: true,
             optimizer: OptimizerConfig::default(),
+            engine: Engine::Auto,
         }
     }
 }
@@ -278,6 +295,8 @@ pub struct Pqn {
     total_steps: u64,
     counters: Counters,
     rollout: Rollout,
+    /// The CPU fast path, when it runs this network.
+    host: Option<HostQNet>,
 }
 
 /// What a checkpoint holds of the agent.
@@ -341,6 +360,25 @@ impl Pqn {
         let probe = probe_cfg
             .build(reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        let fast_regularizer = matches!(regularizer, Regularizer::None | Regularizer::SigReg(_));
+        let host = match config.engine {
+            Engine::Burn => None,
+            Engine::Auto => fast_regularizer
+                .then(|| HostQNet::new(network, layout, actions, &param_layout))
+                .flatten(),
+            Engine::Host => {
+                if !fast_regularizer {
+                    return Err(AgentError::Config(
+                        "pqn.engine = \"host\" supports only the sigreg regularizer (or none); use auto or burn".into(),
+                    ));
+                }
+                Some(HostQNet::new(network, layout, actions, &param_layout).ok_or_else(|| {
+                    AgentError::Config(
+                        "pqn.engine = \"host\" has no fast path for this network (the Atari CNN); use auto or burn".into(),
+                    )
+                })?)
+            }
+        };
         Ok(Self {
             optimizer: OptimizerState::new(params.len()),
             config,
@@ -357,6 +395,7 @@ impl Pqn {
             total_steps,
             counters: Counters::default(),
             rollout: Rollout::default(),
+            host,
         })
     }
 
@@ -398,8 +437,23 @@ impl Pqn {
         }
     }
 
+    /// Whether the CPU fast path runs this agent.
+    pub fn uses_fast_path(&self) -> bool {
+        self.host.is_some()
+    }
+
+    /// The burn network for acting (no autodiff), `None` on the fast path.
+    fn acting_net(&self) -> Option<QNetwork> {
+        self.host.is_none().then(|| self.net.valid())
+    }
+
     /// Q values of `batch` observations, without autodiff.
-    fn q_values(&self, net: &QNetwork, obs: &[f32], batch: usize) -> Vec<f32> {
+    fn q_values(&self, net: Option<&QNetwork>, obs: &[f32], batch: usize) -> Vec<f32> {
+        let net = match (&self.host, net) {
+            (Some(host), _) => return host.forward(&self.params, obs, batch).q,
+            (None, Some(net)) => net,
+            (None, None) => unreachable!("the burn path acts with a burn network"),
+        };
         let device = self.device.clone().without_autodiff();
         let input = self.layout.prepare(obs, batch, &device);
         let out = net.forward(input, &self.regularizer);
@@ -408,8 +462,8 @@ impl Pqn {
 
     /// Greedy actions for `batch` observations (evaluation).
     pub fn greedy_actions(&self, obs: &[f32], batch: usize) -> Vec<u32> {
-        let net = self.net.valid();
-        let q = self.q_values(&net, obs, batch);
+        let net = self.acting_net();
+        let q = self.q_values(net.as_ref(), obs, batch);
         q.chunks(self.actions).map(argmax).collect()
     }
 
@@ -426,7 +480,7 @@ impl Pqn {
         let obs_size = self.layout.obs_size();
         let eps = epsilon(&self.config, self.counters.env_steps, self.total_steps);
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
-        let net = self.net.valid();
+        let net = self.acting_net();
         let r = &mut self.rollout;
         *r = Rollout {
             obs: Vec::with_capacity(n * t_len * obs_size),
@@ -437,12 +491,7 @@ impl Pqn {
             next_q: vec![0.0; n * t_len],
             final_q: vec![0.0; n * t_len],
         };
-        let mut q = {
-            let obs = env.observations();
-            let device = self.device.clone().without_autodiff();
-            let out = net.forward(self.layout.prepare(obs, n, &device), &self.regularizer);
-            out.q.into_data().try_to_vec::<f32>().expect("f32 Q values")
-        };
+        let mut q = self.q_values(net.as_ref(), env.observations(), n);
         let mut actions = vec![0u32; n];
         let mut truncated_obs = Vec::new();
         for t in 0..t_len {
@@ -482,7 +531,7 @@ impl Pqn {
                                 .expect("a finished episode keeps its final observation"),
                         );
                     }
-                    let fq = self.q_values(&net, &truncated_obs, idx.len());
+                    let fq = self.q_values(net.as_ref(), &truncated_obs, idx.len());
                     for (k, &i) in idx.iter().enumerate() {
                         self.rollout.final_q[t * n + i] =
                             max(&fq[k * self.actions..(k + 1) * self.actions]);
@@ -490,7 +539,7 @@ impl Pqn {
                 }
             }
             let obs = env.observations();
-            q = self.q_values(&net, obs, n);
+            q = self.q_values(net.as_ref(), obs, n);
             for i in 0..n {
                 self.rollout.next_q[t * n + i] = max(&q[i * self.actions..(i + 1) * self.actions]);
             }
@@ -569,6 +618,9 @@ impl Pqn {
         onehot: &[f32],
         target: &[f32],
     ) -> Result<IterationStats, AgentError> {
+        if self.host.is_some() {
+            return self.train_step_host(obs, onehot, target);
+        }
         let mb = target.len();
         let input = self.layout.prepare(obs, mb, &self.device);
         let out = self.net.forward(input, &self.regularizer);
@@ -649,6 +701,85 @@ impl Pqn {
         })
     }
 
+    /// [`Pqn::train_step`] on the CPU fast path: the same loss, by hand.
+    fn train_step_host(
+        &mut self,
+        obs: &[f32],
+        onehot: &[f32],
+        target: &[f32],
+    ) -> Result<IterationStats, AgentError> {
+        let host = self.host.as_ref().expect("the fast path");
+        let mb = target.len();
+        let a = self.actions;
+        let fwd = host.forward(&self.params, obs, mb);
+        let step = self.counters.grad_steps;
+        let mut dq = vec![0.0f32; mb * a];
+        let (mut td, mut q_sum) = (0.0f64, 0.0f64);
+        for k in 0..mb {
+            let row = &onehot[k * a..(k + 1) * a];
+            let q_sa: f32 = fwd.q[k * a..(k + 1) * a]
+                .iter()
+                .zip(row)
+                .map(|(q, m)| q * m)
+                .sum();
+            let err = q_sa - target[k];
+            td += (err as f64) * (err as f64);
+            q_sum += q_sa as f64;
+            let g = 2.0 * err / mb as f32;
+            for j in 0..a {
+                dq[k * a + j] = g * row[j];
+            }
+        }
+        let td_loss = td / mb as f64;
+        let nonfinite = |what, value: f64| AgentError::NonFinite {
+            what,
+            value,
+            grad_step: step,
+            env_steps: self.counters.env_steps,
+        };
+        if !td_loss.is_finite() {
+            return Err(nonfinite("TD loss", td_loss));
+        }
+        let mut reg_loss = 0.0;
+        let mut reg_terms = Vec::new();
+        let mut dz = None;
+        if self.reg_coef > 0.0 {
+            if let BuiltRegularizer::SigReg(sig) = &self.regularizer {
+                let width = fwd.embedding.len() / mb;
+                let dirs = sig.directions(width, step);
+                let r = sig.evaluate_fast(&fwd.embedding, mb, &dirs);
+                if !r.total.is_finite() {
+                    return Err(nonfinite("regularizer loss", r.total));
+                }
+                reg_loss = r.total;
+                reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
+                let c = self.reg_coef as f32;
+                dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
+            }
+        }
+        let mut g = vec![0.0f32; self.params.len()];
+        host.backward(&self.params, &fwd, &dq, dz.as_deref(), &mut g);
+        let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
+        let grad_norm = clip_global_norm(&mut g, max_norm);
+        if !grad_norm.is_finite() {
+            return Err(nonfinite("gradient norm", grad_norm));
+        }
+        let lr = self.lr();
+        self.config
+            .optimizer
+            .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.counters.grad_steps += 1;
+        Ok(IterationStats {
+            td_loss,
+            reg_loss,
+            reg_terms,
+            q_mean: q_sum / mb as f64,
+            grad_norm,
+            lr,
+            epsilon: 0.0,
+        })
+    }
+
     /// Diagnostics on `samples` transitions drawn from the last rollout (SPEC §3); `None`
     /// before the first rollout.
     pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
@@ -668,6 +799,33 @@ impl Pqn {
         let mut obs = Vec::with_capacity(take * obs_size);
         for &i in &idx[..take] {
             obs.extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
+        }
+        if let Some(host) = &self.host {
+            let fwd = host.forward(&self.params, &obs, take);
+            let width = fwd.embedding.len() / take;
+            let embedding =
+                Embeddings::from_f32(take, width, &fwd.embedding).map_err(AgentError::Geometry)?;
+            let encoder = match fwd.encoder_activations(host) {
+                Some((data, rows, cols)) => {
+                    Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
+                }
+                None => None,
+            };
+            let trunk = fwd
+                .trunk_activations(host)
+                .into_iter()
+                .map(|(data, rows, cols)| {
+                    Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            return summarize(
+                &embedding,
+                encoder.as_ref(),
+                &trunk,
+                &self.probe,
+                self.counters.grad_steps,
+            )
+            .map(Some);
         }
         let net = self.net.valid();
         let device = self.device.clone().without_autodiff();
@@ -701,7 +859,9 @@ impl Pqn {
         self.params = state.params;
         self.optimizer = state.optimizer;
         self.counters = state.counters;
-        self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
+        if self.host.is_none() {
+            self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
+        }
         Ok(())
     }
 }
@@ -717,17 +877,40 @@ fn report(
         let v: Vec<f32> = t.clone().into_data().try_to_vec().expect("f32 activations");
         Embeddings::from_f32(r, c, &v).map_err(AgentError::Geometry)
     };
-    let embedding = Diagnostics::compute(&host(&torso.embedding)?, probe, step)
-        .map_err(AgentError::Geometry)?;
-    let dormant_encoder_pct = match &torso.encoder_activations {
-        Some(a) => Some(100.0 * isorl_geometry::diagnostics::dormancy(&host(a)?).dormant_fraction),
+    let encoder = match &torso.encoder_activations {
+        Some(a) => Some(host(a)?),
         None => None,
     };
+    let trunk = torso
+        .trunk_activations
+        .iter()
+        .map(host)
+        .collect::<Result<Vec<_>, _>>()?;
+    summarize(
+        &host(&torso.embedding)?,
+        encoder.as_ref(),
+        &trunk,
+        probe,
+        step,
+    )
+}
+
+/// The report from host matrices: embedding, encoder and trunk activations.
+fn summarize(
+    embedding: &Embeddings,
+    encoder: Option<&Embeddings>,
+    trunk: &[Embeddings],
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let embedding = Diagnostics::compute(embedding, probe, step).map_err(AgentError::Geometry)?;
+    let dormant_encoder_pct =
+        encoder.map(|a| 100.0 * isorl_geometry::diagnostics::dormancy(a).dormant_fraction);
     let mut dormant = 0.0;
     let mut units = 0.0;
-    for a in &torso.trunk_activations {
-        let d = isorl_geometry::diagnostics::dormancy(&host(a)?);
-        let width = a.dims()[1] as f64;
+    for a in trunk {
+        let d = isorl_geometry::diagnostics::dormancy(a);
+        let width = a.cols() as f64;
         dormant += d.dormant_fraction * width;
         units += width;
     }
