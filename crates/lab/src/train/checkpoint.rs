@@ -112,8 +112,25 @@ pub fn load(path: &Path) -> Result<Checkpoint, String> {
     };
     let bytes = std::fs::read(path)
         .map_err(|e| format!("cannot read checkpoint {}: {e}", path.display()))?;
-    let (_, meta) = SafeTensors::read_metadata(&bytes)
-        .map_err(|e| bad(format!("not a complete safetensors file ({e:?})")))?;
+    // Truncation first: the header's length, then its data offsets, say how long the file
+    // must be.
+    if bytes.len() >= 8 {
+        let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+        if n < 100_000_000 && bytes.len() < 8 + n {
+            return Err(bad(format!(
+                "truncated: its header declares {} bytes of header, the file has {} bytes",
+                n,
+                bytes.len()
+            )));
+        }
+    }
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| match e {
+        safetensors::SafeTensorError::MetadataIncompleteBuffer => bad(format!(
+            "truncated: the file ends ({} bytes) before the data its header declares",
+            bytes.len()
+        )),
+        e => bad(format!("not a complete safetensors file ({e:?})")),
+    })?;
     let info = meta.metadata().clone().unwrap_or_default();
     if info.get("format").map(String::as_str) != Some(FORMAT) {
         return Err(bad(

@@ -1,0 +1,370 @@
+//! `isorl train` / `isorl eval` end to end: run folders, resume equivalence, divergence,
+//! corrupt checkpoints, config errors. Tiny networks and runs, so each takes seconds.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn isorl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A small run: 8 iterations of 8 envs × 32 steps, checkpoints every 4 iterations.
+fn tiny_config(dir: &Path, env: &str, engine: &str) -> PathBuf {
+    let net = if env.contains("MinAtar") {
+        "encoder = \"minatar\"\nconv_channels = 4\nlayers = 1\nwidth = 16"
+    } else {
+        "encoder = \"flat\"\nlayers = 2\nwidth = 16"
+    };
+    let text = format!(
+        r#"agent = "pqn"
+env = "{env}"
+seed = 3
+total_steps = 2048
+reg_coef = 1.0
+[pqn]
+num_envs = 8
+num_steps = 32
+num_minibatches = 4
+update_epochs = 2
+lr = 1e-3
+eps_decay_fraction = 0.5
+engine = "{engine}"
+[network]
+{net}
+[regularizer]
+kind = "sigreg"
+[log]
+points = 4
+eval_episodes = 2
+final_eval_episodes = 2
+eval_max_steps = 200
+diagnostic_samples = 32
+[checkpoint]
+every_iterations = 4
+keep = 5
+"#
+    );
+    let path = dir.join(format!("{}-{engine}.toml", env.replace('/', "_")));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn train(config: &Path, out: &Path) {
+    ok(&isorl(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]));
+}
+
+fn checkpoints(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+/// metrics.csv without the timing columns (sps, wall_seconds: the last two).
+fn metrics_without_timing(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            cells[..cells.len() - 2].join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), "CartPole-v1", "auto");
+    let run = tmp.path().join("run");
+    train(&cfg, &run);
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "metrics.jsonl",
+        "summary.json",
+    ] {
+        assert!(run.join(f).is_file(), "{f}");
+    }
+    assert!(std::fs::read_dir(&run).unwrap().any(|e| e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .starts_with("events.out.tfevents.")));
+    let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    for col in [
+        "step",
+        "episodic_return",
+        "eval_return",
+        "td_loss",
+        "sigreg",
+        "sigreg_real",
+        "sigreg_imag",
+        "srank",
+        "feature_rank",
+        "eigenvalue_entropy",
+        "dormant_encoder_pct",
+        "dormant_trunk_pct",
+        "sps",
+    ] {
+        assert!(header.contains(&col), "metrics.csv lacks {col}");
+    }
+    assert_eq!(csv.lines().count(), 1 + 4, "one row per log point");
+    assert_eq!(
+        std::fs::read_to_string(run.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .count(),
+        4
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "final_eval_return",
+        "auc_return",
+        "steps",
+        "wall_seconds",
+        "sps",
+    ] {
+        assert!(summary.get(key).is_some(), "summary.json lacks {key}");
+    }
+    assert_eq!(summary["steps"], 2048);
+    // Checkpoints at iterations 4 and 8; the resolved config reruns.
+    assert_eq!(checkpoints(&run).len(), 2);
+    let rerun = tmp.path().join("rerun");
+    train(&run.join("config.toml"), &rerun);
+    assert_eq!(
+        metrics_without_timing(&run),
+        metrics_without_timing(&rerun),
+        "same seed, same metrics"
+    );
+    // A folder that holds a run is not overwritten.
+    let again = isorl(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(
+        !again.status.success() && stderr(&again).contains("--resume"),
+        "{}",
+        stderr(&again)
+    );
+    // Greedy evaluation of the checkpoint.
+    let out = isorl(&["eval", run.to_str().unwrap(), "--episodes", "3", "--json"]);
+    ok(&out);
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["episodes"], 3);
+    assert!(v["mean_return"].as_f64().unwrap() >= 8.0, "{v}");
+}
+
+#[test]
+fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
+    for (env, engine) in [
+        ("CartPole-v1", "auto"),
+        ("Breakout-MinAtar", "auto"),
+        ("CartPole-v1", "burn"),
+    ] {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = tiny_config(tmp.path(), env, engine);
+        let full = tmp.path().join("full");
+        train(&cfg, &full);
+        // The crash: a copy of the run that has lost everything after the checkpoint at
+        // iteration 4 (its last checkpoint and the rows after it get rewritten).
+        let half = tmp.path().join("half");
+        std::fs::create_dir_all(half.join("checkpoints")).unwrap();
+        for e in std::fs::read_dir(&full).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_file() && p.file_name().unwrap() != "summary.json" {
+                std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
+            }
+        }
+        let ckpts = checkpoints(&full);
+        std::fs::copy(
+            &ckpts[0],
+            half.join("checkpoints").join(ckpts[0].file_name().unwrap()),
+        )
+        .unwrap();
+        ok(&isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]));
+        assert_eq!(
+            metrics_without_timing(&full),
+            metrics_without_timing(&half),
+            "{env} {engine}"
+        );
+        let last_full = std::fs::read(checkpoints(&full).pop().unwrap()).unwrap();
+        let last_half = std::fs::read(checkpoints(&half).pop().unwrap()).unwrap();
+        let params = |bytes: &[u8]| {
+            let st = safetensors_params(bytes);
+            st
+        };
+        assert_eq!(
+            params(&last_full),
+            params(&last_half),
+            "{env} {engine}: final parameters differ"
+        );
+    }
+}
+
+/// The `params` tensor's bytes of a safetensors file (header: u64 length, JSON).
+fn safetensors_params(bytes: &[u8]) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let offsets = header["params"]["data_offsets"].as_array().unwrap();
+    let (a, b) = (
+        offsets[0].as_u64().unwrap() as usize,
+        offsets[1].as_u64().unwrap() as usize,
+    );
+    bytes[8 + n + a..8 + n + b].to_vec()
+}
+
+#[test]
+fn a_corrupt_or_truncated_checkpoint_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), "CartPole-v1", "auto");
+    let run = tmp.path().join("run");
+    train(&cfg, &run);
+    let last = checkpoints(&run).pop().unwrap();
+    let bytes = std::fs::read(&last).unwrap();
+    std::fs::write(&last, &bytes[..bytes.len() / 2]).unwrap();
+    let out = isorl(&["eval", run.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains(last.file_name().unwrap().to_str().unwrap()) && err.contains("truncated"),
+        "{err}"
+    );
+    let mut flipped = bytes.clone();
+    let at = bytes.len() - 100;
+    flipped[at] ^= 0x10;
+    std::fs::write(&last, &flipped).unwrap();
+    let out = isorl(&["train", "--resume", run.to_str().unwrap(), "-q"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("checksum mismatch"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn divergence_stops_with_the_step_and_keeps_the_last_good_checkpoint_and_metrics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), "CartPole-v1", "auto");
+    let run = tmp.path().join("run");
+    train(&cfg, &run);
+    // Continue the finished run for longer with a learning rate that blows it up.
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    let config = config
+        .replace("total_steps = 2048", "total_steps = 8192")
+        .replace("lr = 0.001", "lr = 1e30");
+    assert!(config.contains("lr = 1e30"), "{config}");
+    std::fs::write(run.join("config.toml"), config).unwrap();
+    let rows_before = std::fs::read_to_string(run.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    let good = checkpoints(&run).pop().unwrap();
+    let good_bytes = std::fs::read(&good).unwrap();
+    let out = isorl(&["train", "--resume", run.to_str().unwrap(), "-q"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("diverged")
+            && err.contains("gradient step")
+            && err.contains(good.file_name().unwrap().to_str().unwrap()),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&good).unwrap(),
+        good_bytes,
+        "the last good checkpoint is kept"
+    );
+    assert!(
+        std::fs::read_to_string(run.join("metrics.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            >= rows_before
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["status"], "diverged");
+}
+
+#[test]
+fn config_mistakes_are_one_clear_error() {
+    let out = isorl(&[
+        "train",
+        "--preset",
+        "pqn-cartpole",
+        "--set",
+        "pqn.lrr=1e-3",
+        "--dry-run",
+    ]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("unknown field `lrr`") && err.contains("`lr`"),
+        "{err}"
+    );
+    let out = isorl(&["train", "--preset", "pqn-cartpol"]);
+    assert!(stderr(&out).contains("pqn-cartpole"), "{}", stderr(&out));
+    let out = isorl(&[
+        "train",
+        "--preset",
+        "pqn-cartpole",
+        "--env",
+        "CartPol-v1",
+        "--out",
+        "/nonexistent/x",
+    ]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("CartPole-v1"),
+        "{}",
+        stderr(&out)
+    );
+    let out = isorl(&[
+        "train",
+        "--preset",
+        "pqn-cartpole",
+        "--dry-run",
+        "--sigreg",
+        "0",
+    ]);
+    ok(&out);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("reg_coef = 0.0"));
+    let out = isorl(&["train", "--config", "/nonexistent/c.toml"]);
+    assert!(
+        stderr(&out).contains("/nonexistent/c.toml"),
+        "{}",
+        stderr(&out)
+    );
+}
