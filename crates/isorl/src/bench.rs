@@ -9,6 +9,22 @@ use isorl_lab::device::BackendChoice;
 pub enum Command {
     /// SIGReg forward + backward against the paper's trunk (8 × Linear 512 + LayerNorm).
     Sigreg(SigRegArgs),
+    /// Training throughput of the PQN presets (pqn-cartpole; pqn-minatar on Breakout and
+    /// SpaceInvaders), with and without SIGReg, and SIGReg's overhead.
+    Train(TrainArgs),
+}
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// Environment steps per case (after a one-iteration warm-up inside the run).
+    #[arg(long, default_value_t = 200_000)]
+    steps: u64,
+    /// `auto` (the CPU fast path where it applies) or `burn` (autodiff everywhere).
+    #[arg(long, default_value = "auto")]
+    engine: String,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -41,6 +57,43 @@ pub struct SigRegArgs {
 
 pub fn run(cmd: Command) -> Result<()> {
     match cmd {
+        Command::Train(a) => {
+            let mut cases = Vec::new();
+            for (preset, env) in [
+                ("pqn-cartpole", "CartPole-v1"),
+                ("pqn-minatar", "Breakout-MinAtar"),
+                ("pqn-minatar", "SpaceInvaders-MinAtar"),
+            ] {
+                for coef in [0.0, 1.0] {
+                    cases.push((preset.to_string(), env.to_string(), coef));
+                }
+            }
+            let rows = isorl_lab::bench::train_speed(&cases, a.steps, &a.engine)
+                .map_err(|e| anyhow!(e))?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!(
+                "| preset | env | engine | steps/s λ_sig=0 | steps/s λ_sig=1 | SIGReg overhead |"
+            );
+            println!("|---|---|---|---|---|---|");
+            for pair in rows.chunks(2) {
+                let (base, sig) = (&pair[0], &pair[1]);
+                println!(
+                    "| {} | {} | {} | {:.0} | {:.0} | {:+.1}% |",
+                    base.preset,
+                    base.env,
+                    base.engine,
+                    base.train_sps,
+                    sig.train_sps,
+                    100.0 * (base.train_sps / sig.train_sps - 1.0)
+                );
+            }
+            Ok(())
+        }
         Command::Sigreg(a) => {
             let backend = a
                 .backend

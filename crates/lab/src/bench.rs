@@ -187,3 +187,61 @@ pub fn envs(
         mean_length: episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,
     })
 }
+
+/// One case of the training-speed benchmark.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainBenchRow {
+    /// Preset.
+    pub preset: String,
+    /// Environment.
+    pub env: String,
+    /// λ_sig.
+    pub reg_coef: f64,
+    /// Engine that ran (`fast path` or `burn`).
+    pub engine: String,
+    /// Environment steps timed.
+    pub steps: u64,
+    /// Steps per second of rollouts and updates (evaluation and diagnostics off).
+    pub train_sps: f64,
+}
+
+/// Trains each `(preset, env, λ_sig)` for `steps` with evaluation and checkpoints minimal,
+/// in a temporary folder, and reports the training throughput. `engine` is `auto` or `burn`.
+pub fn train_speed(
+    cases: &[(String, String, f64)],
+    steps: u64,
+    engine: &str,
+) -> Result<Vec<TrainBenchRow>, String> {
+    use crate::train::{self, ConfigSource, Overrides, Verbosity};
+    let mut rows = Vec::new();
+    for (i, (preset, env, coef)) in cases.iter().enumerate() {
+        let overrides = Overrides {
+            env: Some(env.clone()),
+            steps: Some(steps),
+            sigreg: Some(*coef),
+            set: vec![
+                "log.eval_episodes=0".into(),
+                "log.final_eval_episodes=0".into(),
+                "log.points=2".into(),
+                format!("pqn.engine={engine}"),
+            ],
+            ..Default::default()
+        };
+        let config = train::resolve(ConfigSource::Preset(preset), &overrides)?;
+        let dir =
+            std::env::temp_dir().join(format!("isorl-bench-train-{}-{i}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let result = train::train(config, Some(&dir), Verbosity::Quiet);
+        let _ = std::fs::remove_dir_all(&dir);
+        let (_, summary) = result?;
+        rows.push(TrainBenchRow {
+            preset: preset.clone(),
+            env: env.clone(),
+            reg_coef: *coef,
+            engine: engine.to_string(),
+            steps: summary.steps,
+            train_sps: summary.train_sps,
+        });
+    }
+    Ok(rows)
+}
