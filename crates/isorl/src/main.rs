@@ -33,6 +33,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the greedy policy of a run's checkpoint and report its return.
     Eval(train::EvalArgs),
+    /// Draw the learning curves (return, SIGReg, feature rank, dormant %) of run folders.
+    Plot(train::PlotArgs),
     /// The paper's toy linear-tracking study (SGD under Gaussian / Laplace features).
     #[command(subcommand)]
     Toy(toy::Command),
@@ -47,6 +49,7 @@ fn main() {
         Command::Toy(cmd) => toy::run(cmd),
         Command::Train(args) => train::run_train(args),
         Command::Eval(args) => train::run_eval(args),
+        Command::Plot(args) => train::run_plot(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

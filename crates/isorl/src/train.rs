@@ -161,3 +161,28 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(clap::Args)]
+pub struct PlotArgs {
+    /// Run folders to draw, one line each (labelled by folder name).
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Output PNG.
+    #[arg(long, default_value = "curves.png")]
+    out: PathBuf,
+}
+
+pub fn run_plot(args: PlotArgs) -> Result<()> {
+    let mut runs = Vec::new();
+    for dir in &args.dirs {
+        let rows = train::metrics::read_csv(&dir.join("metrics.csv")).map_err(|e| anyhow!(e))?;
+        let label = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| dir.display().to_string());
+        runs.push((label, rows));
+    }
+    train::plots::curves_figure(&args.out, &runs).map_err(|e| anyhow!(e))?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}

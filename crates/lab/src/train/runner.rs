@@ -9,6 +9,7 @@
 //! events.out.tfevents.*   the same scalars for TensorBoard
 //! checkpoints/       ckpt-<iteration>.safetensors, the newest `checkpoint.keep` of them
 //! summary.json       final_eval_return, auc_return, steps, wall_seconds, sps, ...
+//! curves.png         return, SIGReg, feature rank, dormant units against steps
 //! ```
 
 use std::io::IsTerminal;
@@ -628,6 +629,16 @@ impl Session {
             serde_json::to_string_pretty(&summary_json(&summary)).expect("summary serializes");
         write_atomic(&self.dir.join("summary.json"), json.as_bytes())
             .map_err(|e| format!("cannot write summary.json: {e}"))?;
+        // The figure is a convenience: a drawing failure must not fail a finished run.
+        let figure = self.dir.join("curves.png");
+        let drawn = super::metrics::read_csv(&self.dir.join("metrics.csv")).and_then(|rows| {
+            super::plots::curves_figure(&figure, &[(self.config.name.clone(), rows)])
+        });
+        if let Err(e) = drawn {
+            if self.verbosity == Verbosity::Normal {
+                eprintln!("warning: {e}");
+            }
+        }
         Ok(summary)
     }
 }

@@ -1,0 +1,102 @@
+//! Learning-curve figures of run folders: return, SIGReg, feature rank and dormant trunk
+//! units against environment steps, one line per run (`curves.png` of a run, `isorl plot`).
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::metrics::Row;
+use crate::plot::{init_fonts, plot_error, FONT};
+
+/// The panels: (title, column, second column drawn dashed).
+const PANELS: [(&str, &str, Option<&str>); 4] = [
+    (
+        "return (solid: training episodes, dashed: greedy eval)",
+        "episodic_return",
+        Some("eval_return"),
+    ),
+    ("SIGReg of the embedding", "sigreg", None),
+    ("feature rank", "feature_rank", None),
+    ("dormant trunk units (%)", "dormant_trunk_pct", None),
+];
+
+/// Draws the 2 × 2 learning-curve figure of `runs` (label, rows) to `path`.
+pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), String> {
+    init_fonts();
+    let root = BitMapBackend::new(path, (1200, 820)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
+    let panels = root.split_evenly((2, 2));
+    let max_step = runs
+        .iter()
+        .flat_map(|(_, rows)| rows.iter().map(|r| r.get("step")))
+        .filter(|s| s.is_finite())
+        .fold(1.0f64, f64::max);
+    for (area, (title, column, dashed)) in panels.iter().zip(PANELS) {
+        let values: Vec<f64> = runs
+            .iter()
+            .flat_map(|(_, rows)| {
+                rows.iter()
+                    .flat_map(|r| [r.get(column), dashed.map(|d| r.get(d)).unwrap_or(f64::NAN)])
+            })
+            .filter(|v| v.is_finite())
+            .collect();
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        let (lo, hi) = if lo.is_finite() {
+            let pad = ((hi - lo) * 0.05).max(1e-9);
+            (lo - pad, hi + pad)
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, (FONT, 17))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..max_step, lo..hi)
+            .map_err(|e| plot_error(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .x_labels(6)
+            .y_labels(6)
+            .x_label_formatter(&|x| format!("{:.2e}", x))
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(|e| plot_error(path, e))?;
+        for (i, (label, rows)) in runs.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let points = |col: &str| -> Vec<(f64, f64)> {
+                rows.iter()
+                    .map(|r| (r.get("step"), r.get(col)))
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .collect()
+            };
+            chart
+                .draw_series(LineSeries::new(points(column), color.stroke_width(2)))
+                .map_err(|e| plot_error(path, e))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+            if let Some(d) = dashed {
+                let pts = points(d);
+                chart
+                    .draw_series(DashedLineSeries::new(pts, 6, 4, color.stroke_width(1)))
+                    .map_err(|e| plot_error(path, e))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK.mix(0.3))
+            .label_font((FONT, 12))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(|e| plot_error(path, e))?;
+    }
+    root.present().map_err(|e| plot_error(path, e))
+}
