@@ -230,6 +230,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_readme_documents_every_column() {
+        let readme =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md"))
+                .unwrap();
+        for c in COLUMNS {
+            assert!(
+                readme.contains(&format!("`{c}`")),
+                "README does not document metrics column `{c}`"
+            );
+        }
+    }
+
+    #[test]
     fn rows_go_to_csv_jsonl_and_events_alike_and_reopen_truncates() {
         let dir = tempfile::tempdir().unwrap();
         let mut sink = MetricsSink::create(dir.path()).unwrap();
