@@ -171,11 +171,18 @@ impl InputLayout {
 /// 3×3 patches with zero padding (SAME) of HWC grids: `[batch·H·W, 9·C]`, each patch ordered
 /// (row offset, column offset, channel), as a flax/TF kernel `[3, 3, C, out]` flattens.
 pub fn unfold_3x3(obs: &[f32], batch: usize, h: usize, w: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; batch * h * w * 9 * c];
+    unfold_3x3_into(obs, batch, h, w, c, &mut out);
+    out
+}
+
+/// [`unfold_3x3`] into a buffer of exactly `batch·H·W·9·C` values (every one is written).
+pub fn unfold_3x3_into(obs: &[f32], batch: usize, h: usize, w: usize, c: usize, out: &mut [f32]) {
+    assert_eq!(out.len(), batch * h * w * 9 * c, "patch buffer size");
     // Pad each grid by one cell on every side, so a patch is three contiguous runs of 3·C
     // values (one per row offset): 3 copies per cell instead of 9 bounds-checked ones.
     let (ph, pw) = (h + 2, w + 2);
     let mut padded = vec![0.0f32; ph * pw * c];
-    let mut out = vec![0.0f32; batch * h * w * 9 * c];
     let row = 9 * c;
     let run = 3 * c;
     for b in 0..batch {
@@ -195,7 +202,6 @@ pub fn unfold_3x3(obs: &[f32], batch: usize, h: usize, w: usize, c: usize) -> Ve
             }
         }
     }
-    out
 }
 
 /// A prepared batch of network input.

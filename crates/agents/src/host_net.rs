@@ -17,7 +17,7 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-use crate::encoders::{unfold_3x3, InputLayout};
+use crate::encoders::{unfold_3x3_into, InputLayout};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
 
@@ -58,32 +58,42 @@ pub struct HostQNet {
     actions: usize,
 }
 
-/// What the backward pass needs of one block.
+/// What the backward pass needs of one block. Buffers are reused from call to call.
 #[derive(Debug, Clone, Default)]
 struct BlockCache {
-    /// Input rows × d_in.
-    input: Vec<f32>,
     /// Normalised pre-activations x̂ (with LN) or pre-activations (without).
     xhat: Vec<f32>,
     /// 1/σ per row (with LN).
     inv_std: Vec<f32>,
-    /// Output after norm and ReLU.
+    /// Output after norm and ReLU: the next block's input (or the embedding for the last).
     out: Vec<f32>,
     rows: usize,
 }
 
-/// A forward pass: Q values, the embedding, and the caches for backward.
+/// A forward pass: Q values, the embedding, and the caches for backward. Keep one and pass
+/// it to [`HostQNet::forward_into`] again: its buffers are reused, so a training step
+/// allocates nothing.
 #[derive(Debug, Clone, Default)]
 pub struct HostForward {
     /// `[batch, actions]`.
     pub q: Vec<f32>,
-    /// `[batch, width]`, the trunk output before the head's ReLU.
-    pub embedding: Vec<f32>,
+    /// The first block's input (observations or their 3×3 patches).
+    input: Vec<f32>,
+    /// `relu(embedding)`, the head's input.
+    head_input: Vec<f32>,
     caches: Vec<BlockCache>,
     batch: usize,
+    /// Backward scratch: the gradient flowing down, and the one below it.
+    grad_a: Vec<f32>,
+    grad_b: Vec<f32>,
 }
 
 impl HostForward {
+    /// `[batch, width]`, the trunk output before the head's ReLU.
+    pub fn embedding(&self) -> &[f32] {
+        &self.caches.last().expect("a forward pass").out
+    }
+
     /// Post-ReLU activations of the encoder block (`[batch·H·W, channels]`) if there is one.
     pub fn encoder_activations(&self, net: &HostQNet) -> Option<(&[f32], usize, usize)> {
         match net.layout {
@@ -107,6 +117,14 @@ impl HostForward {
             last.0.iter_mut().for_each(|x| *x = x.max(0.0));
         }
         out
+    }
+}
+
+/// Resizes without caring about the old contents (every caller overwrites all of it).
+fn sized(v: &mut Vec<f32>, n: usize) {
+    if v.len() != n {
+        v.clear();
+        v.resize(n, 0.0);
     }
 }
 
@@ -259,111 +277,136 @@ impl HostQNet {
         })
     }
 
-    /// The first block's input rows for `batch` observations.
-    fn input(&self, obs: &[f32], batch: usize) -> (Vec<f32>, usize) {
+    /// Writes the first block's input rows for `batch` observations into `out`; returns
+    /// the row count.
+    fn input_into(&self, obs: &[f32], batch: usize, out: &mut Vec<f32>) -> usize {
         match self.layout {
-            InputLayout::Flat { .. } => (obs.to_vec(), batch),
+            InputLayout::Flat { .. } => {
+                out.clear();
+                out.extend_from_slice(obs);
+                batch
+            }
             InputLayout::Grid {
                 height,
                 width,
                 channels,
-            } => (
-                unfold_3x3(obs, batch, height, width, channels),
-                batch * height * width,
-            ),
+            } => {
+                sized(out, batch * height * width * 9 * channels);
+                unfold_3x3_into(obs, batch, height, width, channels, out);
+                batch * height * width
+            }
             InputLayout::Image { .. } => unreachable!("no fast path for images"),
         }
     }
 
     /// Forward pass of `batch` observations on `params`.
     pub fn forward(&self, params: &[f32], obs: &[f32], batch: usize) -> HostForward {
-        let (mut x, mut rows) = self.input(obs, batch);
-        let mut caches = Vec::with_capacity(self.blocks.len());
-        for block in &self.blocks {
+        let mut f = HostForward::default();
+        self.forward_into(params, obs, batch, &mut f);
+        f
+    }
+
+    /// Forward pass into `f`, reusing its buffers.
+    pub fn forward_into(&self, params: &[f32], obs: &[f32], batch: usize, f: &mut HostForward) {
+        let mut rows = self.input_into(obs, batch, &mut f.input);
+        f.batch = batch;
+        f.caches.resize_with(self.blocks.len(), BlockCache::default);
+        for (bi, block) in self.blocks.iter().enumerate() {
             let d = block.dense;
-            let mut y = vec![0.0f32; rows * d.d_out];
+            let (before, rest) = f.caches.split_at_mut(bi);
+            let c = &mut rest[0];
+            let x: &[f32] = if bi == 0 {
+                &f.input
+            } else {
+                &before[bi - 1].out
+            };
+            c.rows = rows;
+            sized(&mut c.xhat, rows * d.d_out);
+            sized(&mut c.out, rows * d.d_out);
             mm(
-                &mut y,
-                &x,
+                &mut c.xhat,
+                x,
                 &params[d.w..d.w + d.d_in * d.d_out],
                 rows,
                 d.d_in,
                 d.d_out,
             );
             let bias = &params[d.b..d.b + d.d_out];
-            for row in y.chunks_mut(d.d_out) {
-                row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-            }
-            let mut inv_std = Vec::new();
-            let mut out = y.clone();
-            if let Some(n) = block.norm {
-                let (gamma, beta) = (
-                    &params[n.gamma..n.gamma + d.d_out],
-                    &params[n.beta..n.beta + d.d_out],
-                );
-                inv_std = vec![0.0f32; rows];
-                for (r, (yrow, orow)) in y
-                    .chunks_mut(d.d_out)
-                    .zip(out.chunks_mut(d.d_out))
-                    .enumerate()
-                {
-                    let mean = yrow.iter().sum::<f32>() / d.d_out as f32;
-                    let var =
-                        yrow.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d.d_out as f32;
-                    let is = 1.0 / (var + LN_EPS).sqrt();
-                    inv_std[r] = is;
-                    for j in 0..d.d_out {
-                        let xh = (yrow[j] - mean) * is;
-                        yrow[j] = xh;
-                        orow[j] = gamma[j] * xh + beta[j];
+            let inv_d = 1.0 / d.d_out as f32;
+            match block.norm {
+                Some(n) => {
+                    let gamma = &params[n.gamma..n.gamma + d.d_out];
+                    let beta = &params[n.beta..n.beta + d.d_out];
+                    sized(&mut c.inv_std, rows);
+                    for ((yrow, orow), is_out) in c
+                        .xhat
+                        .chunks_exact_mut(d.d_out)
+                        .zip(c.out.chunks_exact_mut(d.d_out))
+                        .zip(c.inv_std.iter_mut())
+                    {
+                        let mut sum = 0.0f32;
+                        for (y, b) in yrow.iter_mut().zip(bias) {
+                            *y += b;
+                            sum += *y;
+                        }
+                        let mean = sum * inv_d;
+                        let var = yrow.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_d;
+                        let is = 1.0 / (var + LN_EPS).sqrt();
+                        *is_out = is;
+                        for ((y, o), (g, bt)) in yrow
+                            .iter_mut()
+                            .zip(orow.iter_mut())
+                            .zip(gamma.iter().zip(beta))
+                        {
+                            let xh = (*y - mean) * is;
+                            *y = xh;
+                            let v = g * xh + bt;
+                            *o = if block.relu { v.max(0.0) } else { v };
+                        }
+                    }
+                }
+                None => {
+                    for (yrow, orow) in c
+                        .xhat
+                        .chunks_exact_mut(d.d_out)
+                        .zip(c.out.chunks_exact_mut(d.d_out))
+                    {
+                        for ((y, o), b) in yrow.iter_mut().zip(orow.iter_mut()).zip(bias) {
+                            *y += b;
+                            *o = if block.relu { y.max(0.0) } else { *y };
+                        }
                     }
                 }
             }
-            if block.relu {
-                out.iter_mut().for_each(|v| *v = v.max(0.0));
-            }
-            let next_rows = rows / block.merge;
-            caches.push(BlockCache {
-                input: std::mem::take(&mut x),
-                xhat: y,
-                inv_std,
-                out: out.clone(),
-                rows,
-            });
-            x = out;
-            rows = next_rows;
+            rows /= block.merge;
         }
-        // x is the embedding [batch, width]; the head sees relu(embedding).
-        let embedding = x;
-        let h: Vec<f32> = embedding.iter().map(|v| v.max(0.0)).collect();
+        // The head sees relu(embedding).
+        let embedding = &f.caches.last().expect("at least one block").out;
+        f.head_input.clear();
+        f.head_input.extend(embedding.iter().map(|v| v.max(0.0)));
         let hd = self.head;
-        let mut q = vec![0.0f32; batch * self.actions];
+        sized(&mut f.q, batch * self.actions);
         mm(
-            &mut q,
-            &h,
+            &mut f.q,
+            &f.head_input,
             &params[hd.w..hd.w + hd.d_in * hd.d_out],
             batch,
             hd.d_in,
             hd.d_out,
         );
         let bias = &params[hd.b..hd.b + hd.d_out];
-        for row in q.chunks_mut(self.actions) {
+        for row in f.q.chunks_exact_mut(self.actions) {
             row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-        }
-        HostForward {
-            q,
-            embedding,
-            caches,
-            batch,
         }
     }
 
     /// Gradients of a loss with `dq = ∂L/∂Q` (`[batch, actions]`) and `dembedding = ∂L/∂z`
     /// (added at the embedding, e.g. the regularizer's), written into `grads` (zeroed first).
+    /// `fwd` is the forward pass of the same batch (its scratch buffers are reused).
     pub fn backward(
         &self,
         params: &[f32],
-        fwd: &HostForward,
+        fwd: &mut HostForward,
         dq: &[f32],
         dembedding: Option<&[f32]>,
         grads: &mut [f32],
@@ -371,23 +414,24 @@ impl HostQNet {
         grads.iter_mut().for_each(|g| *g = 0.0);
         let batch = fwd.batch;
         let hd = self.head;
-        let h: Vec<f32> = fwd.embedding.iter().map(|v| v.max(0.0)).collect();
         mm_at_b(
             &mut grads[hd.w..hd.w + hd.d_in * hd.d_out],
-            &h,
+            &fwd.head_input,
             dq,
             batch,
             hd.d_in,
             hd.d_out,
         );
-        for row in dq.chunks(hd.d_out) {
+        for row in dq.chunks_exact(hd.d_out) {
             grads[hd.b..hd.b + hd.d_out]
                 .iter_mut()
                 .zip(row)
                 .for_each(|(g, d)| *g += d);
         }
         // ∂L/∂embedding: through the head's ReLU, plus the direct term.
-        let mut dx = vec![0.0f32; batch * hd.d_in];
+        let mut dx = std::mem::take(&mut fwd.grad_a);
+        let mut spare = std::mem::take(&mut fwd.grad_b);
+        sized(&mut dx, batch * hd.d_in);
         mm_a_bt(
             &mut dx,
             dq,
@@ -396,8 +440,8 @@ impl HostQNet {
             hd.d_out,
             hd.d_in,
         );
-        for (g, z) in dx.iter_mut().zip(&fwd.embedding) {
-            if *z <= 0.0 {
+        for (g, h) in dx.iter_mut().zip(&fwd.head_input) {
+            if *h <= 0.0 {
                 *g = 0.0;
             }
         }
@@ -408,8 +452,8 @@ impl HostQNet {
             let c = &fwd.caches[bi];
             let d = block.dense;
             let rows = c.rows;
-            // dx arrives as [rows / merge... ] = the same memory as [rows, d_out].
-            let mut dy = dx;
+            // dx is [rows, d_out] (a merged [rows / merge, merge · d_out] is the same memory).
+            let dy = &mut dx;
             if block.relu {
                 for (g, o) in dy.iter_mut().zip(&c.out) {
                     if *o <= 0.0 {
@@ -418,62 +462,66 @@ impl HostQNet {
                 }
             }
             if let Some(n) = block.norm {
-                let gamma = params[n.gamma..n.gamma + d.d_out].to_vec();
-                let (left, right) = grads.split_at_mut(n.beta.max(n.gamma));
-                let (g_gamma, g_beta) = if n.gamma < n.beta {
-                    (&mut left[n.gamma..n.gamma + d.d_out], &mut right[..d.d_out])
-                } else {
-                    (&mut right[..d.d_out], &mut left[n.beta..n.beta + d.d_out])
-                };
+                let (head, tail) = grads.split_at_mut(n.beta);
+                let g_gamma = &mut head[n.gamma..n.gamma + d.d_out];
+                let g_beta = &mut tail[..d.d_out];
+                let gamma = &params[n.gamma..n.gamma + d.d_out];
                 let inv_n = 1.0 / d.d_out as f32;
-                for (r, drow) in dy.chunks_mut(d.d_out).enumerate() {
-                    let xh = &c.xhat[r * d.d_out..(r + 1) * d.d_out];
+                for ((drow, xh), &is) in dy
+                    .chunks_exact_mut(d.d_out)
+                    .zip(c.xhat.chunks_exact(d.d_out))
+                    .zip(&c.inv_std)
+                {
                     let mut mean_dxh = 0.0f32;
                     let mut mean_dxh_xh = 0.0f32;
                     for j in 0..d.d_out {
                         g_gamma[j] += drow[j] * xh[j];
                         g_beta[j] += drow[j];
                         let dxh = drow[j] * gamma[j];
+                        drow[j] = dxh;
                         mean_dxh += dxh;
                         mean_dxh_xh += dxh * xh[j];
                     }
                     mean_dxh *= inv_n;
                     mean_dxh_xh *= inv_n;
-                    let is = c.inv_std[r];
                     for j in 0..d.d_out {
-                        let dxh = drow[j] * gamma[j];
-                        drow[j] = is * (dxh - mean_dxh - xh[j] * mean_dxh_xh);
+                        drow[j] = is * (drow[j] - mean_dxh - xh[j] * mean_dxh_xh);
                     }
                 }
             }
+            let input: &[f32] = if bi == 0 {
+                &fwd.input
+            } else {
+                &fwd.caches[bi - 1].out
+            };
             mm_at_b(
                 &mut grads[d.w..d.w + d.d_in * d.d_out],
-                &c.input,
-                &dy,
+                input,
+                dy,
                 rows,
                 d.d_in,
                 d.d_out,
             );
-            for row in dy.chunks(d.d_out) {
-                grads[d.b..d.b + d.d_out]
-                    .iter_mut()
-                    .zip(row)
-                    .for_each(|(g, v)| *g += v);
+            let gb = &mut grads[d.b..d.b + d.d_out];
+            for row in dy.chunks_exact(d.d_out) {
+                gb.iter_mut().zip(row).for_each(|(g, v)| *g += v);
             }
             if bi == 0 {
                 break;
             }
-            let mut dprev = vec![0.0f32; rows * d.d_in];
+            sized(&mut spare, rows * d.d_in);
             mm_a_bt(
-                &mut dprev,
-                &dy,
+                &mut spare,
+                dy,
                 &params[d.w..d.w + d.d_in * d.d_out],
                 rows,
                 d.d_out,
                 d.d_in,
             );
-            dx = dprev;
+            std::mem::swap(&mut dx, &mut spare);
         }
+        fwd.grad_a = dx;
+        fwd.grad_b = spare;
     }
 }
 
@@ -500,7 +548,7 @@ mod tests {
         let obs: Vec<f32> = (0..batch * layout.obs_size())
             .map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2)
             .collect();
-        let fwd = host.forward(&flat, &obs, batch);
+        let mut fwd = host.forward(&flat, &obs, batch);
         let out = net.forward(
             layout.prepare(&obs, batch, &device),
             &BuiltRegularizer::None,
@@ -525,7 +573,7 @@ mod tests {
             .sum();
         let g_burn = params::flatten_grads(&net, &loss.backward());
         let mut g_host = vec![0.0f32; flat.len()];
-        host.backward(&flat, &fwd, &cq, Some(&ce), &mut g_host);
+        host.backward(&flat, &mut fwd, &cq, Some(&ce), &mut g_host);
         let scale = g_burn.iter().fold(0.0f32, |m, g| m.max(g.abs()));
         for (slot, s) in playout.slots.iter().enumerate() {
             for k in s.offset..s.offset + s.len() {

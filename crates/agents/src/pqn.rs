@@ -23,10 +23,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::HostQNet;
+use crate::host_net::{HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
+use std::cell::RefCell;
 
 /// PQN's hyper-parameters. Defaults are the paper's Atari values (SPEC §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -297,6 +298,10 @@ pub struct Pqn {
     rollout: Rollout,
     /// The CPU fast path, when it runs this network.
     host: Option<HostQNet>,
+    /// Its reused buffers: one set for training steps, one for acting.
+    train_pass: HostForward,
+    act_pass: RefCell<HostForward>,
+    grad_buf: Vec<f32>,
 }
 
 /// What a checkpoint holds of the agent.
@@ -396,6 +401,9 @@ impl Pqn {
             counters: Counters::default(),
             rollout: Rollout::default(),
             host,
+            train_pass: HostForward::default(),
+            act_pass: RefCell::new(HostForward::default()),
+            grad_buf: Vec::new(),
         })
     }
 
@@ -450,7 +458,11 @@ impl Pqn {
     /// Q values of `batch` observations, without autodiff.
     fn q_values(&self, net: Option<&QNetwork>, obs: &[f32], batch: usize) -> Vec<f32> {
         let net = match (&self.host, net) {
-            (Some(host), _) => return host.forward(&self.params, obs, batch).q,
+            (Some(host), _) => {
+                let mut pass = self.act_pass.borrow_mut();
+                host.forward_into(&self.params, obs, batch, &mut pass);
+                return pass.q.clone();
+            }
             (None, Some(net)) => net,
             (None, None) => unreachable!("the burn path acts with a burn network"),
         };
@@ -711,7 +723,8 @@ impl Pqn {
         let host = self.host.as_ref().expect("the fast path");
         let mb = target.len();
         let a = self.actions;
-        let fwd = host.forward(&self.params, obs, mb);
+        let mut fwd = std::mem::take(&mut self.train_pass);
+        host.forward_into(&self.params, obs, mb, &mut fwd);
         let step = self.counters.grad_steps;
         let mut dq = vec![0.0f32; mb * a];
         let (mut td, mut q_sum) = (0.0f64, 0.0f64);
@@ -745,9 +758,9 @@ impl Pqn {
         let mut dz = None;
         if self.reg_coef > 0.0 {
             if let BuiltRegularizer::SigReg(sig) = &self.regularizer {
-                let width = fwd.embedding.len() / mb;
+                let width = fwd.embedding().len() / mb;
                 let dirs = sig.directions(width, step);
-                let r = sig.evaluate_fast(&fwd.embedding, mb, &dirs);
+                let r = sig.evaluate_fast(fwd.embedding(), mb, &dirs);
                 if !r.total.is_finite() {
                     return Err(nonfinite("regularizer loss", r.total));
                 }
@@ -757,8 +770,10 @@ impl Pqn {
                 dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
             }
         }
-        let mut g = vec![0.0f32; self.params.len()];
-        host.backward(&self.params, &fwd, &dq, dz.as_deref(), &mut g);
+        let mut g = std::mem::take(&mut self.grad_buf);
+        g.resize(self.params.len(), 0.0);
+        host.backward(&self.params, &mut fwd, &dq, dz.as_deref(), &mut g);
+        self.train_pass = fwd;
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
         if !grad_norm.is_finite() {
@@ -768,6 +783,7 @@ impl Pqn {
         self.config
             .optimizer
             .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.grad_buf = g;
         self.counters.grad_steps += 1;
         Ok(IterationStats {
             td_loss,
@@ -802,9 +818,9 @@ impl Pqn {
         }
         if let Some(host) = &self.host {
             let fwd = host.forward(&self.params, &obs, take);
-            let width = fwd.embedding.len() / take;
+            let width = fwd.embedding().len() / take;
             let embedding =
-                Embeddings::from_f32(take, width, &fwd.embedding).map_err(AgentError::Geometry)?;
+                Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
             let encoder = match fwd.encoder_activations(host) {
                 Some((data, rows, cols)) => {
                     Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)

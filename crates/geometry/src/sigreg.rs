@@ -236,6 +236,51 @@ impl SigRegConfig {
     }
 }
 
+/// `(sin x, cos x)` to about 1e-12 for |x| up to 1e4: reduction to r ∈ [−π, π] by a
+/// multiple of 2π (rounded with the 1.5·2⁵² trick, no libm call), then the Taylor series to
+/// degree 23 / 24 in nested form. Branch-free, so loops over it pipeline and vectorise.
+/// Written out because libm's `sincos` cost 130–180 ns a call between the matmuls of a
+/// training step here, and SIGReg needs thousands per step.
+#[inline(always)]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    const ROUND: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
+                                                // Two-part 2π (Cody–Waite) keeps the reduction accurate for large multiples.
+    const T1: f64 = 6.283_185_307_179_586;
+    const T2: f64 = 2.449_293_598_294_706_4e-16;
+    // 1 / ((2n)(2n+1)) and 1 / ((2n−1)(2n)), n = 1..=12.
+    const SIN_R: [f64; 12] = {
+        let mut a = [0.0; 12];
+        let mut n = 1;
+        while n <= 12 {
+            a[n - 1] = 1.0 / ((2 * n) * (2 * n + 1)) as f64;
+            n += 1;
+        }
+        a
+    };
+    const COS_R: [f64; 12] = {
+        let mut a = [0.0; 12];
+        let mut n = 1;
+        while n <= 12 {
+            a[n - 1] = 1.0 / ((2 * n - 1) * (2 * n)) as f64;
+            n += 1;
+        }
+        a
+    };
+    let k = (x * (1.0 / T1) + ROUND) - ROUND;
+    let r = (x - k * T1) - k * T2;
+    let r2 = r * r;
+    let (mut s, mut c) = (1.0, 1.0);
+    let mut n = 12;
+    while n >= 1 {
+        if n <= 11 {
+            s = 1.0 - r2 * SIN_R[n - 1] * s;
+        }
+        c = 1.0 - r2 * COS_R[n - 1] * c;
+        n -= 1;
+    }
+    (r * s, c)
+}
+
 fn linspace(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     (0..n)
         .map(|j| lo + (hi - lo) * j as f64 / (n - 1) as f64)
@@ -373,9 +418,8 @@ impl SigReg {
     }
 
     /// SIGReg of f32 embeddings and its analytic gradient, fast: the projections and the
-    /// gradient's back-projection are matmuls, and the characteristic function on the
-    /// (evenly spaced) grid uses e^{i t_j s} = e^{i t_0 s} · (e^{i Δ s})^j, four trigonometric
-    /// calls per projection instead of 2T. Sums are in f64. Same value and gradient as
+    /// gradient's back-projection are matmuls, and the sines and cosines come from a
+    /// polynomial [`sin_cos`] instead of libm. Sums are in f64. Same value and gradient as
     /// [`SigReg::evaluate_host`] (a test holds them together); the CPU training fast path
     /// uses it.
     pub fn evaluate_fast(&self, z: &[f32], batch: usize, directions: &[f32]) -> HostSigRegF32 {
@@ -397,70 +441,111 @@ impl SigReg {
             1.0f32,
             Par::Seq,
         );
+        // e^{i t_j x} for one row's K projections, laid out [j][slice]: two [`sin_cos`] per
+        // projection (t_0 x and Δx), then T − 1 rotations by e^{iΔx}. The inner loops run
+        // over the K independent slices, so the rotation chains overlap instead of each
+        // waiting on its own latency (measured: 2× faster than one chain at a time).
         let t0 = self.t[0];
         let dt = if t_count > 1 {
             self.t[1] - self.t[0]
         } else {
             0.0
         };
-        // cos / sin of t_j s for every (i, slice, j): [B, K, T].
-        let mut cs = vec![0f64; batch * k * t_count];
-        let mut sn = vec![0f64; batch * k * t_count];
-        for (idx, &x) in s.iter().enumerate() {
-            let x = x as f64;
-            let (mut sr, mut cr) = (t0 * x).sin_cos();
-            let (sd, cd) = (dt * x).sin_cos();
-            let base = idx * t_count;
-            for j in 0..t_count {
-                cs[base + j] = cr;
-                sn[base + j] = sr;
-                let c_next = cr * cd - sr * sd;
-                sr = sr * cd + cr * sd;
-                cr = c_next;
+        // (sin t_0x, cos t_0x, sin Δx, cos Δx) of every projection, computed once for both passes.
+        let seeds: Vec<[f64; 4]> = s
+            .iter()
+            .map(|&x| {
+                let x = x as f64;
+                let (s0, c0) = sin_cos(t0 * x);
+                let (sd, cd) = sin_cos(dt * x);
+                [s0, c0, sd, cd]
+            })
+            .collect();
+        let rotations = |row: &[[f64; 4]],
+                         cs: &mut [f64],
+                         sn: &mut [f64],
+                         step_c: &mut [f64],
+                         step_s: &mut [f64]| {
+            let k = row.len();
+            for (slice, seed) in row.iter().enumerate() {
+                sn[slice] = seed[0];
+                cs[slice] = seed[1];
+                step_s[slice] = seed[2];
+                step_c[slice] = seed[3];
             }
-        }
+            for j in 1..cs.len() / k {
+                let (prev, next) = cs.split_at_mut(j * k);
+                let (sprev, snext) = sn.split_at_mut(j * k);
+                let (pc, ps) = (&prev[(j - 1) * k..], &sprev[(j - 1) * k..]);
+                for slice in 0..k {
+                    next[slice] = pc[slice] * step_c[slice] - ps[slice] * step_s[slice];
+                    snext[slice] = ps[slice] * step_c[slice] + pc[slice] * step_s[slice];
+                }
+            }
+        };
         let (use_real, use_imag) = match self.config.parts {
             Parts::Both => (true, true),
             Parts::Real => (true, false),
             Parts::Imaginary => (false, true),
         };
-        let (mut real, mut imag) = (0.0, 0.0);
         let bf = batch as f64;
+        // Pass 1: the empirical characteristic function per (slice, j), summed over the batch.
+        let mut sum_c = vec![0f64; k * t_count];
+        let mut sum_q = vec![0f64; k * t_count];
+        let (mut cs, mut sn) = (vec![0f64; t_count * k], vec![0f64; t_count * k]);
+        let (mut step_c, mut step_s) = (vec![0f64; k], vec![0f64; k]);
+        for i in 0..batch {
+            rotations(
+                &seeds[i * k..(i + 1) * k],
+                &mut cs,
+                &mut sn,
+                &mut step_c,
+                &mut step_s,
+            );
+            for slice in 0..k {
+                let at = slice * t_count;
+                for j in 0..t_count {
+                    sum_c[at + j] += cs[j * k + slice];
+                    sum_q[at + j] += sn[j * k + slice];
+                }
+            }
+        }
+        let (mut real, mut imag) = (0.0, 0.0);
         // Per (slice, j): coefficients of sin and cos in ∂/∂s_i.
         let mut gr = vec![0f64; k * t_count];
         let mut gi = vec![0f64; k * t_count];
         for slice in 0..k {
             for j in 0..t_count {
-                let (mut c, mut q) = (0.0, 0.0);
-                for i in 0..batch {
-                    let at = (i * k + slice) * t_count + j;
-                    c += cs[at];
-                    q += sn[at];
-                }
-                c /= bf;
-                q /= bf;
+                let at = slice * t_count + j;
+                let c = sum_c[at] / bf;
+                let q = sum_q[at] / bf;
                 let wj = self.weights[j] * scale;
                 real += wj * (c - self.phi[j]).powi(2);
                 imag += wj * q * q;
                 let tj = self.t[j];
                 if use_real {
-                    gr[slice * t_count + j] = -2.0 * wj * (c - self.phi[j]) * tj / bf;
+                    gr[at] = -2.0 * wj * (c - self.phi[j]) * tj / bf;
                 }
                 if use_imag {
-                    gi[slice * t_count + j] = 2.0 * wj * q * tj / bf;
+                    gi[at] = 2.0 * wj * q * tj / bf;
                 }
             }
         }
+        // Pass 2: ∂/∂s_i, recomputing the rotations (cheaper than storing B·K·T of them).
         let mut ds = vec![0f32; batch * k];
         for i in 0..batch {
+            rotations(
+                &seeds[i * k..(i + 1) * k],
+                &mut cs,
+                &mut sn,
+                &mut step_c,
+                &mut step_s,
+            );
             for slice in 0..k {
-                let base = (i * k + slice) * t_count;
-                let g = (0..t_count)
-                    .map(|j| {
-                        gr[slice * t_count + j] * sn[base + j]
-                            + gi[slice * t_count + j] * cs[base + j]
-                    })
-                    .sum::<f64>();
+                let at = slice * t_count;
+                let g: f64 = (0..t_count)
+                    .map(|j| gr[at + j] * sn[j * k + slice] + gi[at + j] * cs[j * k + slice])
+                    .sum();
                 ds[i * k + slice] = g as f32;
             }
         }
