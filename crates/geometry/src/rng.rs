@@ -5,7 +5,7 @@
 //! `(seed, step)` and a purpose tag, so that step `n` draws the same numbers whether the run
 //! got there uninterrupted or after a resume, and two purposes never share a stream.
 
-use rand::rngs::StdRng;
+use rand::rngs::{StdRng, Xoshiro256PlusPlus};
 use rand::SeedableRng;
 
 /// SplitMix64 finaliser: a cheap, well-mixed bijection on `u64`.
@@ -20,6 +20,14 @@ pub fn mix64(mut x: u64) -> u64 {
 pub fn stream(seed: u64, step: u64, purpose: u64) -> StdRng {
     let key = mix64(mix64(mix64(seed) ^ step) ^ purpose);
     StdRng::seed_from_u64(key)
+}
+
+/// A fast generator (Xoshiro256++) for one `(seed, step, purpose)` triple, where thousands of
+/// numbers are drawn per gradient step (SIGReg's directions: 4 096 normals a step at D = 256,
+/// 54 µs from ChaCha12, 3× less from this).
+pub fn fast_stream(seed: u64, step: u64, purpose: u64) -> Xoshiro256PlusPlus {
+    let key = mix64(mix64(mix64(seed) ^ step) ^ purpose);
+    Xoshiro256PlusPlus::seed_from_u64(key)
 }
 
 /// Purpose tags, one per kind of draw, so streams never collide.

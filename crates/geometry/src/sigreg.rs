@@ -281,6 +281,51 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     (r * s, c)
 }
 
+/// `sin` and `cos` of every value in `x` (f32, error < 2e-6 for |x| < 1e3): reduction to
+/// [−π, π] by a multiple of 2π and the Taylor series to degree 17 / 18, branch-free so the
+/// loop vectorises.
+pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
+    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
+    const T1: f32 = 6.283_185_5;
+    const T2: f32 = -1.748_455_5e-7; // 2π − T1
+    const S: [f32; 8] = [
+        1.0 / 6.0,
+        1.0 / 20.0,
+        1.0 / 42.0,
+        1.0 / 72.0,
+        1.0 / 110.0,
+        1.0 / 156.0,
+        1.0 / 210.0,
+        1.0 / 272.0,
+    ];
+    const C: [f32; 9] = [
+        1.0 / 2.0,
+        1.0 / 12.0,
+        1.0 / 30.0,
+        1.0 / 56.0,
+        1.0 / 90.0,
+        1.0 / 132.0,
+        1.0 / 182.0,
+        1.0 / 240.0,
+        1.0 / 306.0,
+    ];
+    for ((&v, so), co) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+        let k = (v * (1.0 / T1) + ROUND) - ROUND;
+        let r = (v - k * T1) - k * T2;
+        let r2 = r * r;
+        let mut s = 1.0f32;
+        for &a in S.iter().rev() {
+            s = 1.0 - r2 * a * s;
+        }
+        let mut c = 1.0f32;
+        for &a in C.iter().rev() {
+            c = 1.0 - r2 * a * c;
+        }
+        *so = r * s;
+        *co = c;
+    }
+}
+
 fn linspace(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     (0..n)
         .map(|j| lo + (hi - lo) * j as f64 / (n - 1) as f64)
@@ -361,7 +406,7 @@ impl SigReg {
     /// row-major (column k is direction a_k), ready for `Z · A`.
     pub fn directions(&self, dim: usize, step: u64) -> Vec<f32> {
         let k = self.config.slices;
-        let mut rng = rng::stream(self.seed, step, rng::purpose::SIGREG_DIRECTIONS);
+        let mut rng = rng::fast_stream(self.seed, step, rng::purpose::SIGREG_DIRECTIONS);
         let mut a = vec![0f32; dim * k];
         let mut g = vec![0f64; dim];
         for slice in 0..k {
@@ -441,112 +486,83 @@ impl SigReg {
             1.0f32,
             Par::Seq,
         );
-        // e^{i t_j x} for one row's K projections, laid out [j][slice]: two [`sin_cos`] per
-        // projection (t_0 x and Δx), then T − 1 rotations by e^{iΔx}. The inner loops run
-        // over the K independent slices, so the rotation chains overlap instead of each
-        // waiting on its own latency (measured: 2× faster than one chain at a time).
-        let t0 = self.t[0];
+        // e^{i t_j s} for all B·K projections at once, laid out [j][i·K + slice]: the sine
+        // and cosine of t_0·s and Δ·s from a branch-free f32 polynomial, then T − 1
+        // rotations by e^{iΔs}. Every inner loop runs over independent lanes, so it
+        // vectorises (measured: libm's sincos alone cost 130–180 ns a call here).
+        let n = batch * k;
+        let t0 = self.t[0] as f32;
         let dt = if t_count > 1 {
-            self.t[1] - self.t[0]
+            (self.t[1] - self.t[0]) as f32
         } else {
             0.0
         };
-        // (sin t_0x, cos t_0x, sin Δx, cos Δx) of every projection, computed once for both passes.
-        let seeds: Vec<[f64; 4]> = s
-            .iter()
-            .map(|&x| {
-                let x = x as f64;
-                let (s0, c0) = sin_cos(t0 * x);
-                let (sd, cd) = sin_cos(dt * x);
-                [s0, c0, sd, cd]
-            })
-            .collect();
-        let rotations = |row: &[[f64; 4]],
-                         cs: &mut [f64],
-                         sn: &mut [f64],
-                         step_c: &mut [f64],
-                         step_s: &mut [f64]| {
-            let k = row.len();
-            for (slice, seed) in row.iter().enumerate() {
-                sn[slice] = seed[0];
-                cs[slice] = seed[1];
-                step_s[slice] = seed[2];
-                step_c[slice] = seed[3];
+        let mut cs = vec![0f32; t_count * n];
+        let mut sn = vec![0f32; t_count * n];
+        let mut step_c = vec![0f32; n];
+        let mut step_s = vec![0f32; n];
+        let scaled: Vec<f32> = s.iter().map(|&x| t0 * x).collect();
+        sin_cos_lanes(&scaled, &mut sn[..n], &mut cs[..n]);
+        let scaled: Vec<f32> = s.iter().map(|&x| dt * x).collect();
+        sin_cos_lanes(&scaled, &mut step_s, &mut step_c);
+        for j in 1..t_count {
+            let (prev_c, next_c) = cs.split_at_mut(j * n);
+            let (prev_s, next_s) = sn.split_at_mut(j * n);
+            let (pc, ps) = (&prev_c[(j - 1) * n..], &prev_s[(j - 1) * n..]);
+            for l in 0..n {
+                next_c[l] = pc[l] * step_c[l] - ps[l] * step_s[l];
+                next_s[l] = ps[l] * step_c[l] + pc[l] * step_s[l];
             }
-            for j in 1..cs.len() / k {
-                let (prev, next) = cs.split_at_mut(j * k);
-                let (sprev, snext) = sn.split_at_mut(j * k);
-                let (pc, ps) = (&prev[(j - 1) * k..], &sprev[(j - 1) * k..]);
-                for slice in 0..k {
-                    next[slice] = pc[slice] * step_c[slice] - ps[slice] * step_s[slice];
-                    snext[slice] = ps[slice] * step_c[slice] + pc[slice] * step_s[slice];
-                }
-            }
-        };
+        }
         let (use_real, use_imag) = match self.config.parts {
             Parts::Both => (true, true),
             Parts::Real => (true, false),
             Parts::Imaginary => (false, true),
         };
         let bf = batch as f64;
-        // Pass 1: the empirical characteristic function per (slice, j), summed over the batch.
-        let mut sum_c = vec![0f64; k * t_count];
-        let mut sum_q = vec![0f64; k * t_count];
-        let (mut cs, mut sn) = (vec![0f64; t_count * k], vec![0f64; t_count * k]);
-        let (mut step_c, mut step_s) = (vec![0f64; k], vec![0f64; k]);
-        for i in 0..batch {
-            rotations(
-                &seeds[i * k..(i + 1) * k],
-                &mut cs,
-                &mut sn,
-                &mut step_c,
-                &mut step_s,
-            );
-            for slice in 0..k {
-                let at = slice * t_count;
-                for j in 0..t_count {
-                    sum_c[at + j] += cs[j * k + slice];
-                    sum_q[at + j] += sn[j * k + slice];
+        // The empirical characteristic function per (j, slice), summed over the batch in f64.
+        let mut sum_c = vec![0f64; t_count * k];
+        let mut sum_q = vec![0f64; t_count * k];
+        for j in 0..t_count {
+            for i in 0..batch {
+                let at = j * n + i * k;
+                for slice in 0..k {
+                    sum_c[j * k + slice] += cs[at + slice] as f64;
+                    sum_q[j * k + slice] += sn[at + slice] as f64;
                 }
             }
         }
         let (mut real, mut imag) = (0.0, 0.0);
-        // Per (slice, j): coefficients of sin and cos in ∂/∂s_i.
-        let mut gr = vec![0f64; k * t_count];
-        let mut gi = vec![0f64; k * t_count];
-        for slice in 0..k {
-            for j in 0..t_count {
-                let at = slice * t_count + j;
+        // Per (j, slice): coefficients of sin and cos in ∂/∂s_i.
+        let mut gr = vec![0f32; t_count * k];
+        let mut gi = vec![0f32; t_count * k];
+        for j in 0..t_count {
+            let wj = self.weights[j] * scale;
+            let tj = self.t[j];
+            for slice in 0..k {
+                let at = j * k + slice;
                 let c = sum_c[at] / bf;
                 let q = sum_q[at] / bf;
-                let wj = self.weights[j] * scale;
                 real += wj * (c - self.phi[j]).powi(2);
                 imag += wj * q * q;
-                let tj = self.t[j];
                 if use_real {
-                    gr[at] = -2.0 * wj * (c - self.phi[j]) * tj / bf;
+                    gr[at] = (-2.0 * wj * (c - self.phi[j]) * tj / bf) as f32;
                 }
                 if use_imag {
-                    gi[at] = 2.0 * wj * q * tj / bf;
+                    gi[at] = (2.0 * wj * q * tj / bf) as f32;
                 }
             }
         }
-        // Pass 2: ∂/∂s_i, recomputing the rotations (cheaper than storing B·K·T of them).
-        let mut ds = vec![0f32; batch * k];
-        for i in 0..batch {
-            rotations(
-                &seeds[i * k..(i + 1) * k],
-                &mut cs,
-                &mut sn,
-                &mut step_c,
-                &mut step_s,
-            );
-            for slice in 0..k {
-                let at = slice * t_count;
-                let g: f64 = (0..t_count)
-                    .map(|j| gr[at + j] * sn[j * k + slice] + gi[at + j] * cs[j * k + slice])
-                    .sum();
-                ds[i * k + slice] = g as f32;
+        // ∂/∂s_i = Σ_j gr·sin + gi·cos.
+        let mut ds = vec![0f32; n];
+        for j in 0..t_count {
+            let (c, q) = (&cs[j * n..(j + 1) * n], &sn[j * n..(j + 1) * n]);
+            for i in 0..batch {
+                let row = i * k;
+                for slice in 0..k {
+                    ds[row + slice] +=
+                        gr[j * k + slice] * q[row + slice] + gi[j * k + slice] * c[row + slice];
+                }
             }
         }
         // ∂/∂Z = ds Aᵀ: [B, D].

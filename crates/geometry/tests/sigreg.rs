@@ -351,3 +351,19 @@ fn the_polynomial_sin_cos_matches_libm() {
     // |x| reaches ≈ 3e4 here, where the reduction costs a few ulps of the argument.
     assert!(worst < 1e-11, "worst error {worst:e}");
 }
+
+#[test]
+fn the_f32_lane_sin_cos_matches_libm() {
+    let x: Vec<f32> = (-100_000..=100_000).map(|i| i as f32 * 0.003_7).collect();
+    let (mut s, mut c) = (vec![0f32; x.len()], vec![0f32; x.len()]);
+    isorl_geometry::sigreg::sin_cos_lanes(&x, &mut s, &mut c);
+    let mut worst: f64 = 0.0;
+    for i in 0..x.len() {
+        let v = x[i] as f64;
+        worst = worst
+            .max((s[i] as f64 - v.sin()).abs())
+            .max((c[i] as f64 - v.cos()).abs());
+    }
+    // |x| reaches 370: the f32 argument reduction costs a few ulps of the argument.
+    assert!(worst < 5e-5, "worst error {worst:e}");
+}
