@@ -12,6 +12,34 @@ pub enum Command {
     /// Training throughput of the PQN presets (pqn-cartpole; pqn-minatar on Breakout and
     /// SpaceInvaders), with and without SIGReg, and SIGReg's overhead.
     Train(TrainArgs),
+    /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
+    /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
+    Learning(LearningArgs),
+}
+
+#[derive(clap::Args)]
+pub struct LearningArgs {
+    /// Preset to train.
+    #[arg(long, default_value = "pqn-cartpole")]
+    preset: String,
+    /// Environment id [default: the preset's].
+    #[arg(long)]
+    env: Option<String>,
+    /// Environment steps per run [default: the preset's].
+    #[arg(long)]
+    steps: Option<u64>,
+    /// λ_sig values.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
+    sigreg: Vec<f64>,
+    /// Seeds.
+    #[arg(long, value_delimiter = ',', default_values_t = [1u64, 2, 3, 4, 5])]
+    seeds: Vec<u64>,
+    /// Folder for the runs and curves.png.
+    #[arg(long, default_value = "runs/bench-learning")]
+    out: std::path::PathBuf,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -57,6 +85,39 @@ pub struct SigRegArgs {
 
 pub fn run(cmd: Command) -> Result<()> {
     match cmd {
+        Command::Learning(a) => {
+            let rows = isorl_lab::bench::learning(
+                &a.preset,
+                a.env.as_deref(),
+                a.steps,
+                &a.sigreg,
+                &a.seeds,
+                &a.out,
+            )
+            .map_err(|e| anyhow!(e))?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!("| λ_sig | seed | final greedy return | AUC return | AUC eval | feature rank (end) | dormant trunk % (end) |");
+            println!("|---|---|---|---|---|---|---|");
+            for r in &rows {
+                println!(
+                    "| {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                    r.reg_coef,
+                    r.seed,
+                    r.final_eval_return,
+                    r.auc_return,
+                    r.auc_eval_return,
+                    r.final_feature_rank,
+                    r.final_dormant_trunk_pct
+                );
+            }
+            eprintln!("curves: {}", a.out.join("curves.png").display());
+            Ok(())
+        }
         Command::Train(a) => {
             let mut cases = Vec::new();
             for (preset, env) in [

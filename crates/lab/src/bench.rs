@@ -245,3 +245,73 @@ pub fn train_speed(
     }
     Ok(rows)
 }
+
+/// One finished run of the learning benchmark.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LearningRow {
+    /// λ_sig.
+    pub reg_coef: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Mean greedy return after training.
+    pub final_eval_return: f64,
+    /// Mean of the training-return curve (SPEC §8).
+    pub auc_return: f64,
+    /// Mean of the greedy-return curve.
+    pub auc_eval_return: f64,
+    /// Feature rank at the last log point.
+    pub final_feature_rank: f64,
+    /// Dormant trunk units (%) at the last log point.
+    pub final_dormant_trunk_pct: f64,
+    /// Its run folder.
+    pub dir: String,
+}
+
+/// Trains `preset` (on `env` if given) for every λ_sig in `coefs` and seed in `seeds` into
+/// `out/<label>-l<λ>-s<seed>`, and draws `out/curves.png` with every run.
+pub fn learning(
+    preset: &str,
+    env: Option<&str>,
+    steps: Option<u64>,
+    coefs: &[f64],
+    seeds: &[u64],
+    out: &std::path::Path,
+) -> Result<Vec<LearningRow>, String> {
+    use crate::train::{self, metrics, plots, ConfigSource, Overrides, Verbosity};
+    crate::output::ensure_dir(out)?;
+    let mut rows = Vec::new();
+    let mut curves = Vec::new();
+    for &coef in coefs {
+        for &seed in seeds {
+            let overrides = Overrides {
+                env: env.map(str::to_string),
+                seed: Some(seed),
+                steps,
+                sigreg: Some(coef),
+                ..Default::default()
+            };
+            let config = train::resolve(ConfigSource::Preset(preset), &overrides)?;
+            let label = format!("{}-l{coef}-s{seed}", config.env.replace('/', "_"));
+            let dir = out.join(&label);
+            if dir.exists() {
+                return Err(format!("{} exists; choose another --out", dir.display()));
+            }
+            let (_, summary) = train::train(config, Some(&dir), Verbosity::Quiet)?;
+            let metrics = metrics::read_csv(&dir.join("metrics.csv"))?;
+            let last = metrics.last().cloned().unwrap_or_else(metrics::Row::empty);
+            rows.push(LearningRow {
+                reg_coef: coef,
+                seed,
+                final_eval_return: summary.final_eval_return,
+                auc_return: summary.auc_return,
+                auc_eval_return: summary.auc_eval_return,
+                final_feature_rank: last.get("feature_rank"),
+                final_dormant_trunk_pct: last.get("dormant_trunk_pct"),
+                dir: dir.display().to_string(),
+            });
+            curves.push((label, metrics));
+        }
+    }
+    plots::curves_figure(&out.join("curves.png"), &curves)?;
+    Ok(rows)
+}
