@@ -77,18 +77,7 @@ pub struct MlpTrunk {
 impl MlpTrunk {
     /// `[batch, d_input] → [batch, width]`.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let last = self.layers.len().saturating_sub(1);
-        let mut h = x;
-        for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(h);
-            if let Some(norm) = self.norms.get(i) {
-                h = norm.forward(h);
-            }
-            if i < last {
-                h = relu(h);
-            }
-        }
-        h
+        self.forward_with_activations(x).0
     }
 
     /// The weight matrices, `[d_in, d_out]` each (what a Parseval penalty acts on).

@@ -470,12 +470,7 @@ impl SigReg {
     pub fn evaluate_fast(&self, z: &[f32], batch: usize, directions: &[f32]) -> HostSigRegF32 {
         use faer::linalg::matmul::matmul;
         use faer::{Accum, MatMut, MatRef, Par};
-        let k = self.config.slices;
-        assert!(batch > 0 && z.len() % batch == 0, "z must be B × D");
-        let dim = z.len() / batch;
-        assert_eq!(directions.len(), dim * k, "directions must be D × K");
-        let t_count = self.t.len();
-        let scale = if self.batch_factor { batch as f64 } else { 1.0 } / k as f64;
+        let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());
         // s = Z A: [B, K].
         let mut s = vec![0f32; batch * k];
         matmul(
@@ -588,15 +583,26 @@ impl SigReg {
         }
     }
 
+    /// (K, D, T, the per-point weight factor) of a host evaluation of `z_len` values in
+    /// `batch` rows with `directions_len` direction values, checking the shapes.
+    fn host_shape(
+        &self,
+        z_len: usize,
+        batch: usize,
+        directions_len: usize,
+    ) -> (usize, usize, usize, f64) {
+        let k = self.config.slices;
+        assert!(batch > 0 && z_len % batch == 0, "z must be B × D");
+        let dim = z_len / batch;
+        assert_eq!(directions_len, dim * k, "directions must be D × K");
+        let scale = if self.batch_factor { batch as f64 } else { 1.0 } / k as f64;
+        (k, dim, self.t.len(), scale)
+    }
+
     /// Plain `f64` SIGReg of `z` (B × D, row-major) and its analytic gradient (SPEC §1.8),
     /// with given directions (D × K row-major).
     pub fn evaluate_host(&self, z: &[f64], batch: usize, directions: &[f32]) -> HostSigReg {
-        let k = self.config.slices;
-        assert!(batch > 0 && z.len() % batch == 0, "z must be B × D");
-        let dim = z.len() / batch;
-        assert_eq!(directions.len(), dim * k, "directions must be D × K");
-        let t_count = self.t.len();
-        let scale = if self.batch_factor { batch as f64 } else { 1.0 } / k as f64;
+        let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());
 
         // Projections s[k][i].
         let mut s = vec![0f64; k * batch];
