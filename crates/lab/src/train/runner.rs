@@ -362,7 +362,6 @@ impl Session {
         let total = self.agent.total_iterations();
         let batch = self.config.pqn.batch_size() as u64;
         let bar = self.progress_bar(total * batch);
-        let mut interval_started = Instant::now();
         let mut interval_train = 0.0f64;
         let mut last_eval = f64::NAN;
         let mut last_return = f64::NAN;
@@ -387,8 +386,7 @@ impl Session {
             s.iterations_since_log += 1;
             let done = self.agent.counters().iterations;
             if is_log_point(done, total, self.config.log.points as u64) {
-                let wall = interval_started.elapsed().as_secs_f64();
-                let row = self.log_row(&stats, interval_train, wall, started)?;
+                let row = self.log_row(&stats, interval_train, started)?;
                 last_eval = row.get("eval_return");
                 last_return = row.get("episodic_return");
                 self.sink
@@ -397,7 +395,6 @@ impl Session {
                 if self.verbosity == Verbosity::Normal && bar.is_hidden() {
                     eprintln!("{}", log_line(&row, total * batch));
                 }
-                interval_started = Instant::now();
                 interval_train = 0.0;
             }
             if done % self.checkpoint_every() == 0 || done == total {
@@ -444,7 +441,6 @@ impl Session {
         &mut self,
         last: &isorl_agents::pqn::IterationStats,
         train_seconds: f64,
-        wall: f64,
         started: Instant,
     ) -> Result<Row, String> {
         let c: Counters = self.agent.counters();
@@ -475,7 +471,6 @@ impl Session {
                 f64::NAN
             },
         );
-        let _ = wall;
         *s = RunnerState {
             log_points_written: s.log_points_written + 1,
             curve: std::mem::take(&mut s.curve),
