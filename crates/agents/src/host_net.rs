@@ -14,10 +14,8 @@
 //! Only SIGReg (or no regularizer) is supported here, through its analytic gradient
 //! ([`isorl_geometry::SigReg::evaluate_fast`]); other regularizers use the burn path.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
-
 use crate::encoders::{unfold_3x3_into, InputLayout};
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
 
@@ -118,66 +116,6 @@ impl HostForward {
         }
         out
     }
-}
-
-/// Resizes without caring about the old contents (every caller overwrites all of it).
-fn sized(v: &mut Vec<f32>, n: usize) {
-    if v.len() != n {
-        v.clear();
-        v.resize(n, 0.0);
-    }
-}
-
-/// Row-major `[rows, cols]` views for faer.
-fn view(data: &[f32], rows: usize, cols: usize) -> MatRef<'_, f32> {
-    MatRef::from_row_major_slice(data, rows, cols)
-}
-
-fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
-    MatMut::from_row_major_slice_mut(data, rows, cols)
-}
-
-fn par(_rows: usize, _inner: usize, _cols: usize) -> Par {
-    // Single-threaded: measured on this 2-core machine, a whole PQN MinAtar run is faster
-    // this way (8.0k vs 7.2k steps/s) than with faer's rayon split of the larger products,
-    // whose hand-offs cost more than they save at these sizes.
-    Par::Seq
-}
-
-/// `out = a · b` with a `[m, k]`, b `[k, n]`, all row-major.
-fn mm(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
-    matmul(
-        view_mut(out, m, n),
-        Accum::Replace,
-        view(a, m, k),
-        view(b, k, n),
-        1.0f32,
-        par(m, k, n),
-    );
-}
-
-/// `out += aᵀ · b` with a `[m, k]`, b `[m, n]`, out `[k, n]`.
-fn mm_at_b(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
-    matmul(
-        view_mut(out, k, n),
-        Accum::Add,
-        view(a, m, k).transpose(),
-        view(b, m, n),
-        1.0f32,
-        par(m, k, n),
-    );
-}
-
-/// `out = a · bᵀ` with a `[m, n]`, b `[k, n]`, out `[m, k]`.
-fn mm_a_bt(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize) {
-    matmul(
-        view_mut(out, m, k),
-        Accum::Replace,
-        view(a, m, n),
-        view(b, k, n).transpose(),
-        1.0f32,
-        par(m, n, k),
-    );
 }
 
 impl HostQNet {

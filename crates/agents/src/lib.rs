@@ -7,13 +7,17 @@
 //!   the Q-network on top of it.
 //! - [`host_net`]: a hand-written CPU forward/backward for the Linear/LayerNorm/ReLU
 //!   networks (classic control, MinAtar), several times faster than autodiff on them.
+//! - [`classifier`]: the image classifier of the shuffled-label study (conv stack, LayerNorm
+//!   MLP trunk, linear head), forward and backward by hand on a flat parameter vector.
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`pqn`]: the PQN agent (SPEC §4).
 
+pub mod classifier;
 pub mod encoders;
 pub mod error;
 pub mod host_net;
+mod host_ops;
 pub mod nets;
 pub mod optim;
 pub mod params;
