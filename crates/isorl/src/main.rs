@@ -4,6 +4,7 @@ mod bench;
 mod diagnose;
 mod envs;
 mod play;
+mod shuffle;
 mod toy;
 mod train;
 
@@ -35,6 +36,9 @@ enum Command {
     Eval(train::EvalArgs),
     /// Draw the learning curves (return, SIGReg, feature rank, dormant %) of run folders.
     Plot(train::PlotArgs),
+    /// The shuffled-label classification study: labels re-drawn every phase, baseline vs
+    /// SIGReg; per-epoch accuracy, SIGReg, rank, dormancy; table.md, summary.json, a figure.
+    ShuffleLabels(shuffle::Args),
     /// The paper's toy linear-tracking study (SGD under Gaussian / Laplace features).
     #[command(subcommand)]
     Toy(toy::Command),
@@ -47,6 +51,7 @@ fn main() {
         Command::Envs(cmd) => envs::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Toy(cmd) => toy::run(cmd),
+        Command::ShuffleLabels(args) => shuffle::run(args),
         Command::Train(args) => train::run_train(args),
         Command::Eval(args) => train::run_eval(args),
         Command::Plot(args) => train::run_plot(args),

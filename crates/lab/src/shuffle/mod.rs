@@ -1,0 +1,561 @@
+//! The shuffled-label classification study (SPEC §6): non-stationarity without RL.
+//!
+//! The first N training images are learned for `phases × epochs_per_phase` epochs; at the
+//! start of every phase after the first the labels are re-drawn by a fresh permutation over
+//! the sample indices (sample i takes the original label of sample perm(i)), so each new
+//! phase is a random-label memorisation task of the same class balance. The model is
+//! [`isorl_agents::classifier`]'s conv stack + LayerNorm trunk + linear head, trained with
+//! cross-entropy + λ_sig · SIGReg on the trunk output (after LayerNorm and ReLU).
+//!
+//! Per epoch a run records the training accuracy and loss (running means over the epoch's
+//! minibatches, in training mode, against the labels of the current phase), and, in
+//! evaluation mode on a fixed sample of the training images, SIGReg (total, real,
+//! imaginary), feature rank, srank and the dormant-unit percentage (units of every ReLU
+//! layer, conv channels and trunk units, whose mean activation is 0), and the test accuracy
+//! against the true test labels (it measures what the first phase generalised; in later
+//! phases the training labels are random, so it falls towards chance).
+//!
+//! Every random draw comes from `(seed, counter, purpose)` streams: the same seed gives the
+//! same run, bit for bit, whatever else runs beside it.
+
+pub mod plots;
+pub mod report;
+pub mod study;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use isorl_agents::classifier::{ClassifierConfig, ClassifierForward, ClassifierNet};
+use isorl_agents::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
+use isorl_geometry::diagnostics::{Diagnostics, Embeddings};
+use isorl_geometry::rng::stream;
+use isorl_geometry::SigRegConfig;
+
+use crate::data::{Dataset, DatasetKind, ImageSet};
+
+/// Stream purposes of the study's draws.
+mod purpose {
+    pub const INIT: u64 = 0x5348_5546_494e_4954;
+    pub const LABELS: u64 = 0x5348_5546_4c41_4245;
+    pub const ORDER: u64 = 0x5348_5546_4f52_4445;
+    pub const DROPOUT: u64 = 0x5348_5546_4452_4f50;
+    pub const SIGREG: u64 = 0x5348_5546_5349_4752;
+}
+
+/// Everything a study run depends on. Defaults are the `paper` preset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShuffleConfig {
+    /// `fashion-mnist` or `cifar10`.
+    pub dataset: DatasetKind,
+    /// Folder of the data files; the dataset's default folder when absent.
+    pub data_dir: Option<PathBuf>,
+    /// The first N training images are the training set.
+    pub images: usize,
+    /// Test images scored for test accuracy (the first ones of the test set).
+    pub test_images: usize,
+    /// Number of phases (label sets); the labels are re-drawn at the start of each after the first.
+    pub phases: usize,
+    /// Epochs in each phase.
+    pub epochs_per_phase: usize,
+    /// Minibatch size (the last minibatch of an epoch may be smaller).
+    pub batch_size: usize,
+    /// Learning rate (constant).
+    pub lr: f64,
+    /// Adam or RAdam, with their β and ε.
+    pub optimizer: OptimizerConfig,
+    /// λ_sig of the `sigreg` arm of `--compare` (the baseline is 0).
+    pub sigreg_coef: f64,
+    /// SIGReg's slices, points and target.
+    pub sigreg: SigRegConfig,
+    /// The network.
+    pub model: ClassifierConfig,
+    /// Training images the per-epoch diagnostics are computed on (the first ones).
+    pub diagnostic_samples: usize,
+}
+
+impl Default for ShuffleConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+/// Preset names, in help order.
+pub const PRESETS: [&str; 2] = ["small", "paper"];
+
+impl ShuffleConfig {
+    /// SPEC §6: 10 000 images, batch 256, lr 2.5e-4, 5 phases of 20 epochs, convs 32–128,
+    /// a 2 × 512 trunk, Adam.
+    pub fn paper() -> Self {
+        Self {
+            dataset: DatasetKind::Cifar10,
+            data_dir: None,
+            images: 10_000,
+            test_images: 10_000,
+            phases: 5,
+            epochs_per_phase: 20,
+            batch_size: 256,
+            lr: 2.5e-4,
+            optimizer: OptimizerConfig {
+                kind: OptimizerKind::Adam,
+                ..Default::default()
+            },
+            sigreg_coef: 1.0,
+            sigreg: SigRegConfig::default(),
+            model: ClassifierConfig::default(),
+            diagnostic_samples: 1024,
+        }
+    }
+
+    /// The same five-phase shape at a size one run of which takes a few minutes on 2 cores:
+    /// Fashion-MNIST, 2 000 images, quarter-width convs, a 2 × 128 trunk, 4 epochs a phase.
+    pub fn small() -> Self {
+        Self {
+            dataset: DatasetKind::FashionMnist,
+            images: 2_000,
+            test_images: 2_000,
+            epochs_per_phase: 4,
+            batch_size: 64,
+            lr: 1e-3,
+            model: ClassifierConfig {
+                conv_channels: vec![8, 16, 16, 32, 32, 32],
+                trunk_layers: 2,
+                trunk_width: 128,
+                dropout: 0.2,
+            },
+            diagnostic_samples: 512,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Self, String> {
+        match name {
+            "small" => Ok(Self::small()),
+            "paper" => Ok(Self::paper()),
+            _ => Err(format!(
+                "unknown preset '{name}'; expected one of: {}",
+                PRESETS.join(", ")
+            )),
+        }
+    }
+
+    /// A study config from a TOML file (a study folder's `config.toml` works); unknown keys
+    /// and wrong types are errors naming the key.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read config '{}': {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("config '{}': {e}", path.display()))
+    }
+
+    /// Total epochs.
+    pub fn epochs(&self) -> usize {
+        self.phases * self.epochs_per_phase
+    }
+
+    /// Checks the values that the types do not.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |v: usize, name: &str| {
+            if v == 0 {
+                Err(format!("{name} must be at least 1"))
+            } else {
+                Ok(())
+            }
+        };
+        positive(self.images, "images")?;
+        positive(self.phases, "phases")?;
+        positive(self.epochs_per_phase, "epochs_per_phase")?;
+        positive(self.batch_size, "batch_size")?;
+        positive(self.diagnostic_samples, "diagnostic_samples")?;
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(format!("lr {} must be a positive number", self.lr));
+        }
+        if !(self.sigreg_coef.is_finite() && self.sigreg_coef >= 0.0) {
+            return Err(format!("sigreg_coef {} must be ≥ 0", self.sigreg_coef));
+        }
+        self.sigreg.build(0).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+}
+
+/// The labels of phase `phase`: the originals in phase 0, then `labels[i] = original[perm(i)]`
+/// for a permutation drawn from `(seed, phase)`. Class counts are those of the originals.
+pub fn labels_for_phase(original: &[u8], phase: usize, seed: u64) -> Vec<u8> {
+    if phase == 0 {
+        return original.to_vec();
+    }
+    let mut perm: Vec<usize> = (0..original.len()).collect();
+    perm.shuffle(&mut stream(seed, phase as u64, purpose::LABELS));
+    perm.iter().map(|&j| original[j]).collect()
+}
+
+/// Normalised `(x/255 − 0.5)/0.5` pixels of a whole set.
+fn normalise(set: &ImageSet) -> Vec<f32> {
+    set.images
+        .iter()
+        .map(|&b| (b as f32 / 255.0 - 0.5) / 0.5)
+        .collect()
+}
+
+/// One epoch of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRow {
+    /// 1-based.
+    pub epoch: usize,
+    /// 1-based phase (label set) the epoch trained on.
+    pub phase: usize,
+    /// % of training minibatch predictions right, against the current labels.
+    pub train_accuracy: f64,
+    /// Mean cross-entropy over the epoch's minibatches.
+    pub loss: f64,
+    /// SIGReg of the diagnostic sample's embeddings (evaluation mode).
+    pub sigreg: f64,
+    pub sigreg_real: f64,
+    pub sigreg_imag: f64,
+    /// Feature rank exp(H) of the diagnostic sample's embeddings.
+    pub feature_rank: f64,
+    /// srank of the same.
+    pub srank: usize,
+    /// % of ReLU units (conv channels and trunk units) with zero mean activation.
+    pub dormant_pct: f64,
+    /// The same over conv channels only.
+    pub dormant_encoder_pct: f64,
+    /// The same over trunk units only.
+    pub dormant_trunk_pct: f64,
+    /// % of test images classified as their true label.
+    pub test_accuracy: f64,
+    /// Wall seconds since the run started.
+    pub seconds: f64,
+    /// FNV-1a of the labels the epoch trained on (shows where they changed).
+    pub labels_fingerprint: u64,
+}
+
+/// One finished run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunResult {
+    /// `baseline` or `sigreg`.
+    pub method: String,
+    pub seed: u64,
+    pub sigreg_coef: f64,
+    pub rows: Vec<EpochRow>,
+    pub wall_seconds: f64,
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Softmax cross-entropy of `logits` against `labels`: mean loss, correct count, and
+/// `∂ mean loss / ∂ logits` into `grad`.
+fn cross_entropy(
+    logits: &[f32],
+    labels: &[u8],
+    classes: usize,
+    grad: &mut Vec<f32>,
+) -> (f64, usize) {
+    let batch = labels.len();
+    grad.clear();
+    grad.resize(logits.len(), 0.0);
+    let mut loss = 0.0f64;
+    let mut correct = 0;
+    let inv_b = 1.0 / batch as f32;
+    for ((row, g), &y) in logits
+        .chunks_exact(classes)
+        .zip(grad.chunks_exact_mut(classes))
+        .zip(labels)
+    {
+        let (arg, max) = argmax(row);
+        correct += usize::from(arg == y as usize);
+        let sum: f32 = row.iter().map(|v| (v - max).exp()).sum();
+        let lse = max + sum.ln();
+        loss += (lse - row[y as usize]) as f64;
+        for (gi, v) in g.iter_mut().zip(row) {
+            *gi = (v - lse).exp() * inv_b;
+        }
+        g[y as usize] -= inv_b;
+    }
+    (loss / batch as f64, correct)
+}
+
+fn argmax(row: &[f32]) -> (usize, f32) {
+    row.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
+            if v > bv {
+                (i, v)
+            } else {
+                (bi, bv)
+            }
+        })
+}
+
+/// Evaluation-mode passes over a set: test accuracy, or the diagnostics of a sample.
+struct Evaluator<'a> {
+    net: &'a ClassifierNet,
+    chunk: usize,
+    fwd: ClassifierForward,
+}
+
+impl Evaluator<'_> {
+    /// % of `images` (normalised) whose argmax is their label.
+    fn accuracy(&mut self, params: &[f32], images: &[f32], labels: &[u8]) -> f64 {
+        let per = self.net.shape().len();
+        let mut correct = 0;
+        for (imgs, labs) in images
+            .chunks(self.chunk * per)
+            .zip(labels.chunks(self.chunk))
+        {
+            self.net
+                .forward_into(params, imgs, labs.len(), &[], &mut self.fwd);
+            let c = self.net.classes();
+            correct += self
+                .fwd
+                .logits
+                .chunks_exact(c)
+                .zip(labs)
+                .filter(|(row, &y)| argmax(row).0 == y as usize)
+                .count();
+        }
+        100.0 * correct as f64 / labels.len().max(1) as f64
+    }
+
+    /// Embeddings of `images` and the dormant percentages (all, conv, trunk).
+    fn probe(&mut self, params: &[f32], images: &[f32], count: usize) -> (Vec<f32>, [f64; 3]) {
+        let per = self.net.shape().len();
+        let convs = self.net.conv_channels();
+        let trunk = self.net.trunk_widths();
+        let mut conv_sums: Vec<Vec<f64>> = convs.iter().map(|&c| vec![0.0; c]).collect();
+        let mut trunk_sums: Vec<Vec<f64>> = trunk.iter().map(|&w| vec![0.0; w]).collect();
+        let mut embeddings = Vec::with_capacity(count * self.net.embedding_dim());
+        for imgs in images[..count * per].chunks(self.chunk * per) {
+            let b = imgs.len() / per;
+            self.net.forward_into(params, imgs, b, &[], &mut self.fwd);
+            embeddings.extend_from_slice(self.fwd.embedding());
+            for (i, sums) in conv_sums.iter_mut().enumerate() {
+                accumulate_columns(sums, self.fwd.conv_activations(i));
+            }
+            for (i, sums) in trunk_sums.iter_mut().enumerate() {
+                accumulate_columns(sums, self.fwd.trunk_activations(i));
+            }
+        }
+        let dead = |sums: &[Vec<f64>]| -> (usize, usize) {
+            let units = sums.iter().map(Vec::len).sum();
+            let zero = sums.iter().flatten().filter(|&&s| s == 0.0).count();
+            (zero, units)
+        };
+        let (cz, cn) = dead(&conv_sums);
+        let (tz, tn) = dead(&trunk_sums);
+        let pct = |z: usize, n: usize| {
+            if n == 0 {
+                0.0
+            } else {
+                100.0 * z as f64 / n as f64
+            }
+        };
+        (
+            embeddings,
+            [pct(cz + tz, cn + tn), pct(cz, cn), pct(tz, tn)],
+        )
+    }
+}
+
+/// Adds each column's sum of `m` (`[rows, sums.len()]`) to `sums`.
+fn accumulate_columns(sums: &mut [f64], m: &[f32]) {
+    for row in m.chunks_exact(sums.len()) {
+        sums.iter_mut().zip(row).for_each(|(s, v)| *s += *v as f64);
+    }
+}
+
+/// Why a run stopped early.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StudyError {
+    #[error("{0}")]
+    Config(String),
+    #[error("{method} seed {seed}: the loss became {value} at epoch {epoch}, minibatch {batch} (gradient step {step}); lower lr or sigreg_coef")]
+    Diverged {
+        method: String,
+        seed: u64,
+        epoch: usize,
+        batch: usize,
+        step: u64,
+        value: String,
+    },
+}
+
+/// Trains one run of the study: `sigreg_coef` = 0 is the baseline. `on_epoch` sees each row
+/// as it is made (progress).
+pub fn run(
+    config: &ShuffleConfig,
+    data: &Dataset,
+    method: &str,
+    sigreg_coef: f64,
+    seed: u64,
+    mut on_epoch: impl FnMut(&EpochRow),
+) -> Result<RunResult, StudyError> {
+    config.validate().map_err(StudyError::Config)?;
+    let started = Instant::now();
+    let train = data.train.clone().truncated(config.images);
+    let test = data.test.clone().truncated(config.test_images);
+    let n = train.len();
+    let net = ClassifierNet::new(&config.model, train.shape, data.classes)
+        .map_err(|e| StudyError::Config(e.to_string()))?;
+    let per = train.shape.len();
+    let x_train = normalise(&train);
+    let x_test = normalise(&test);
+    let diag_count = config.diagnostic_samples.min(n);
+    let sigreg = config
+        .sigreg
+        .build(isorl_geometry::rng::mix64(seed ^ purpose::SIGREG))
+        .map_err(|e| StudyError::Config(e.to_string()))?;
+    let mut params = net.init(&mut stream(seed, 0, purpose::INIT));
+    let mut opt = OptimizerState::new(params.len());
+    let mut grads = vec![0.0f32; params.len()];
+    let mut fwd = ClassifierForward::default();
+    let mut eval = Evaluator {
+        net: &net,
+        chunk: 256,
+        fwd: ClassifierForward::default(),
+    };
+    let mut batch_x = Vec::with_capacity(config.batch_size * per);
+    let mut batch_y = Vec::with_capacity(config.batch_size);
+    let mut dlogits = Vec::new();
+    let mut labels = train.labels.clone();
+    let mut step = 0u64;
+    let mut rows = Vec::with_capacity(config.epochs());
+    let dim = net.embedding_dim();
+    for epoch in 0..config.epochs() {
+        let phase = epoch / config.epochs_per_phase;
+        if epoch % config.epochs_per_phase == 0 {
+            labels = labels_for_phase(&train.labels, phase, seed);
+        }
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(&mut stream(seed, epoch as u64, purpose::ORDER));
+        let (mut loss_sum, mut correct, mut batches) = (0.0f64, 0usize, 0usize);
+        for (bi, idx) in order.chunks(config.batch_size).enumerate() {
+            batch_x.clear();
+            batch_y.clear();
+            for &i in idx {
+                batch_x.extend_from_slice(&x_train[i * per..(i + 1) * per]);
+                batch_y.push(labels[i]);
+            }
+            let b = idx.len();
+            let mask = net.dropout_mask(b, &mut stream(seed, step, purpose::DROPOUT));
+            net.forward_into(&params, &batch_x, b, &mask, &mut fwd);
+            let (loss, right) = cross_entropy(&fwd.logits, &batch_y, net.classes(), &mut dlogits);
+            let mut total = loss;
+            let dz = if sigreg_coef > 0.0 {
+                let dirs = sigreg.directions(dim, step);
+                let s = sigreg.evaluate_fast(fwd.embedding(), b, &dirs);
+                total += sigreg_coef * s.total;
+                let c = sigreg_coef as f32;
+                Some(s.grad.iter().map(|g| g * c).collect::<Vec<f32>>())
+            } else {
+                None
+            };
+            if !total.is_finite() {
+                return Err(StudyError::Diverged {
+                    method: method.to_string(),
+                    seed,
+                    epoch: epoch + 1,
+                    batch: bi + 1,
+                    step,
+                    value: format!("{total}"),
+                });
+            }
+            net.backward(&params, &mut fwd, &dlogits, dz.as_deref(), &mut grads);
+            config
+                .optimizer
+                .step(&mut opt, &mut params, &grads, config.lr);
+            loss_sum += loss;
+            correct += right;
+            batches += 1;
+            step += 1;
+        }
+        let (emb, dormant) = eval.probe(&params, &x_train, diag_count);
+        let phi = Embeddings::from_f32(diag_count, dim, &emb)
+            .map_err(|e| StudyError::Config(e.to_string()))?;
+        let d = Diagnostics::compute(&phi, &sigreg, epoch as u64)
+            .map_err(|e| StudyError::Config(e.to_string()))?;
+        let row = EpochRow {
+            epoch: epoch + 1,
+            phase: phase + 1,
+            train_accuracy: 100.0 * correct as f64 / n as f64,
+            loss: loss_sum / batches as f64,
+            sigreg: d.sigreg,
+            sigreg_real: d.sigreg_real,
+            sigreg_imag: d.sigreg_imag,
+            feature_rank: d.feature_rank,
+            srank: d.srank,
+            dormant_pct: dormant[0],
+            dormant_encoder_pct: dormant[1],
+            dormant_trunk_pct: dormant[2],
+            test_accuracy: eval.accuracy(&params, &x_test, &test.labels),
+            seconds: started.elapsed().as_secs_f64(),
+            labels_fingerprint: fnv1a(&labels),
+        };
+        on_epoch(&row);
+        rows.push(row);
+    }
+    Ok(RunResult {
+        method: method.to_string(),
+        seed,
+        sigreg_coef,
+        rows,
+        wall_seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cross_entropy_gradient_is_softmax_minus_one_hot_over_batch() {
+        let logits = [1.0f32, 2.0, 0.5, -1.0, 0.0, 3.0];
+        let mut g = Vec::new();
+        let (loss, correct) = cross_entropy(&logits, &[1, 0], 3, &mut g);
+        let lse = |r: &[f32]| r.iter().map(|v| (*v as f64).exp()).sum::<f64>().ln();
+        let expected = ((lse(&logits[..3]) - 2.0) + (lse(&logits[3..]) + 1.0)) / 2.0;
+        assert!((loss - expected).abs() < 1e-6, "{loss} vs {expected}");
+        assert_eq!(correct, 1);
+        let p0 = (1.0f64 - lse(&logits[..3])).exp();
+        assert!((g[0] as f64 - p0 / 2.0).abs() < 1e-6);
+        let p1 = (2.0f64 - lse(&logits[..3])).exp();
+        assert!((g[1] as f64 - (p1 - 1.0) / 2.0).abs() < 1e-6);
+        assert!(g.chunks(3).all(|r| r.iter().sum::<f32>().abs() < 1e-6));
+    }
+
+    #[test]
+    fn relabelling_keeps_class_counts_and_depends_on_the_phase() {
+        let original: Vec<u8> = (0..500).map(|i| (i * 7 % 10) as u8).collect();
+        let count = |l: &[u8]| {
+            let mut c = [0usize; 10];
+            l.iter().for_each(|&y| c[y as usize] += 1);
+            c
+        };
+        assert_eq!(labels_for_phase(&original, 0, 3), original);
+        let p1 = labels_for_phase(&original, 1, 3);
+        let p2 = labels_for_phase(&original, 2, 3);
+        assert_eq!(count(&p1), count(&original));
+        assert_eq!(count(&p2), count(&original));
+        let changed = |a: &[u8], b: &[u8]| a.iter().zip(b).filter(|(x, y)| x != y).count();
+        // A random relabelling of 10 balanced classes changes about 90 % of the labels.
+        assert!(changed(&p1, &original) > 400, "{}", changed(&p1, &original));
+        assert!(changed(&p1, &p2) > 400);
+        assert_eq!(
+            p1,
+            labels_for_phase(&original, 1, 3),
+            "same seed, same labels"
+        );
+        assert_ne!(
+            p1,
+            labels_for_phase(&original, 1, 4),
+            "another seed, other labels"
+        );
+    }
+}

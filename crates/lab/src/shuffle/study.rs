@@ -1,0 +1,184 @@
+//! A whole study: every (method, seed) run side by side on the cores, progress on the
+//! terminal, and the output folder.
+//!
+//! ```text
+//! OUT/
+//!   config.toml        the resolved study config (rerun with --config)
+//!   runs/METHOD-seedN.csv   each run's epochs, written as soon as the run finishes
+//!   epochs.csv         every epoch of every run
+//!   table.md           AUC per method, mean ± std over seeds (the paper's table)
+//!   summary.json       {"seeds", "wall_seconds", "methods": {M: {X_auc: {"mean", "std"}}}, ...}
+//!   shuffle_labels.png accuracy, SIGReg, feature rank, dormant % against epochs
+//! ```
+//! Each file is written atomically, so a crash keeps every run that had finished.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use super::report::{epochs_csv, method_summaries, table_md, StudySummary};
+use super::{plots, run, RunResult, ShuffleConfig};
+use crate::data::Dataset;
+use crate::output::{ensure_dir, write_atomic};
+
+/// One arm of the study: its name and λ_sig.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Method {
+    pub name: String,
+    pub sigreg_coef: f64,
+}
+
+impl Method {
+    /// `baseline` at 0, `sigreg` otherwise.
+    pub fn for_coef(sigreg_coef: f64) -> Self {
+        let name = if sigreg_coef == 0.0 {
+            "baseline"
+        } else {
+            "sigreg"
+        };
+        Self {
+            name: name.into(),
+            sigreg_coef,
+        }
+    }
+}
+
+/// What to run and where.
+#[derive(Debug, Clone)]
+pub struct StudyPlan {
+    pub config: ShuffleConfig,
+    /// Its preset's name, for the reports.
+    pub preset: String,
+    pub methods: Vec<Method>,
+    /// Seeds 1..=seeds.
+    pub seeds: u64,
+    /// Runs at once (at most the number of runs).
+    pub threads: usize,
+    pub plots: bool,
+    /// Progress bar / lines.
+    pub quiet: bool,
+}
+
+/// Runs the plan into `out`; returns the summary it wrote.
+pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySummary, String> {
+    plan.config.validate()?;
+    if plan.seeds == 0 {
+        return Err("--seeds must be at least 1".into());
+    }
+    ensure_dir(&out.join("runs"))?;
+    let write = |name: &str, bytes: &[u8]| {
+        let p = out.join(name);
+        write_atomic(&p, bytes).map_err(|e| format!("cannot write '{}': {e}", p.display()))
+    };
+    let toml = toml::to_string_pretty(&plan.config).map_err(|e| e.to_string())?;
+    write(
+        "config.toml",
+        format!("# isorl shuffle-labels, preset {}\n{toml}", plan.preset).as_bytes(),
+    )?;
+    let jobs: Vec<(Method, u64)> = plan
+        .methods
+        .iter()
+        .flat_map(|m| (1..=plan.seeds).map(move |s| (m.clone(), s)))
+        .collect();
+    let epochs = plan.config.epochs();
+    let bar = if plan.quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new((jobs.len() * epochs) as u64);
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} epochs | {msg} | ETA {eta}",
+            )
+            .expect("a valid template"),
+        );
+        b
+    };
+    let started = Instant::now();
+    let done = Mutex::new(0usize);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(plan.threads.clamp(1, jobs.len().max(1)))
+        .build()
+        .map_err(|e| e.to_string())?;
+    let results: Vec<Result<RunResult, String>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|(method, seed)| {
+                let r = run(
+                    &plan.config,
+                    data,
+                    &method.name,
+                    method.sigreg_coef,
+                    *seed,
+                    |row| {
+                        bar.inc(1);
+                        bar.set_message(format!(
+                            "{} seed {seed} epoch {} acc {:.1}%",
+                            method.name, row.epoch, row.train_accuracy
+                        ));
+                    },
+                )
+                .map_err(|e| e.to_string())?;
+                let csv = epochs_csv(std::slice::from_ref(&r));
+                write(&format!("runs/{}-seed{seed}.csv", method.name), csv.as_bytes())?;
+                let mut n = done.lock().expect("no poisoned counter");
+                *n += 1;
+                if !plan.quiet && bar.is_hidden() {
+                    let last = r.rows.last().expect("at least one epoch");
+                    eprintln!(
+                        "[{}/{}] {} seed {seed}: {} epochs in {:.0} s, final train accuracy {:.1}%, feature rank {:.1}, dormant {:.1}%",
+                        *n,
+                        jobs.len(),
+                        method.name,
+                        r.rows.len(),
+                        r.wall_seconds,
+                        last.train_accuracy,
+                        last.feature_rank,
+                        last.dormant_pct
+                    );
+                }
+                Ok(r)
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let runs: Vec<RunResult> = results.into_iter().collect::<Result<_, _>>()?;
+    write("epochs.csv", epochs_csv(&runs).as_bytes())?;
+    let summaries = method_summaries(&runs);
+    let title = format!(
+        "Shuffled labels on {}, preset {} ({} phases × {} epochs)",
+        plan.config.dataset, plan.preset, plan.config.phases, plan.config.epochs_per_phase
+    );
+    write(
+        "table.md",
+        table_md(&summaries, plan.seeds as usize, &title).as_bytes(),
+    )?;
+    if plan.plots {
+        plots::study_figure(
+            &out.join("shuffle_labels.png"),
+            &runs,
+            plan.config.epochs_per_phase,
+            &title,
+        )?;
+    }
+    let summary = StudySummary {
+        seeds: plan.seeds as usize,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        sigreg_coef: plan
+            .methods
+            .iter()
+            .map(|m| (m.name.clone(), m.sigreg_coef))
+            .collect(),
+        methods: summaries.into_iter().collect::<BTreeMap<_, _>>(),
+        dataset: plan.config.dataset.to_string(),
+        preset: plan.preset.clone(),
+        epochs,
+        epochs_per_phase: plan.config.epochs_per_phase,
+    };
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
+    write("summary.json", json.as_bytes())?;
+    Ok(summary)
+}

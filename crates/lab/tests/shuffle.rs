@@ -1,0 +1,185 @@
+//! The shuffled-label study end to end on a small synthetic dataset: reproducibility, label
+//! re-permutation exactly at phase boundaries, the output folder, divergence.
+
+use isorl_agents::classifier::{ClassifierConfig, ImageShape};
+use isorl_lab::data::{Dataset, ImageSet};
+use isorl_lab::shuffle::study::{run_study, Method, StudyPlan};
+use isorl_lab::shuffle::{run, ShuffleConfig, StudyError};
+
+/// 10 classes of 8×8 images whose brightest row is the class (learnable, so training moves).
+fn dataset(n: usize) -> Dataset {
+    let shape = ImageShape {
+        height: 8,
+        width: 8,
+        channels: 1,
+    };
+    let set = |n: usize, salt: usize| {
+        let mut images = Vec::new();
+        let mut labels = Vec::new();
+        for i in 0..n {
+            let y = (i * 7 + salt) % 10;
+            labels.push(y as u8);
+            for p in 0..64 {
+                let row = p / 8;
+                let noise = ((i * 131 + p * 17 + salt) % 23) as u8;
+                images.push(if row == y % 8 { 200 + noise } else { noise * 3 });
+            }
+        }
+        ImageSet {
+            images,
+            labels,
+            shape,
+        }
+    };
+    Dataset {
+        train: set(n, 0),
+        test: set(40, 3),
+        classes: 10,
+    }
+}
+
+fn config() -> ShuffleConfig {
+    ShuffleConfig {
+        images: 96,
+        test_images: 40,
+        phases: 3,
+        epochs_per_phase: 2,
+        batch_size: 8,
+        lr: 3e-3,
+        model: ClassifierConfig {
+            conv_channels: vec![2, 3],
+            trunk_layers: 1,
+            trunk_width: 8,
+            dropout: 0.2,
+        },
+        diagnostic_samples: 64,
+        ..ShuffleConfig::small()
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run_and_labels_change_exactly_at_phase_boundaries() {
+    let data = dataset(120);
+    let cfg = config();
+    let a = run(&cfg, &data, "sigreg", 1.0, 7, |_| {}).unwrap();
+    let b = run(&cfg, &data, "sigreg", 1.0, 7, |_| {}).unwrap();
+    let c = run(&cfg, &data, "sigreg", 1.0, 8, |_| {}).unwrap();
+    let strip = |r: &isorl_lab::shuffle::RunResult| {
+        r.rows
+            .iter()
+            .map(|e| {
+                let mut e = e.clone();
+                e.seconds = 0.0;
+                e
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&a), strip(&b), "same seed, same run");
+    assert_ne!(strip(&a), strip(&c), "another seed, another run");
+    assert_eq!(a.rows.len(), 6);
+    let phases: Vec<usize> = a.rows.iter().map(|e| e.phase).collect();
+    assert_eq!(phases, vec![1, 1, 2, 2, 3, 3]);
+    for w in a.rows.windows(2) {
+        let boundary = w[1].phase != w[0].phase;
+        assert_eq!(
+            w[1].labels_fingerprint != w[0].labels_fingerprint,
+            boundary,
+            "labels change at epoch {} only if it starts a phase",
+            w[1].epoch
+        );
+    }
+    // The first phase trains on the true labels: it learns them (chance is 10 %).
+    assert!(a.rows[1].test_accuracy > 30.0, "{:?}", a.rows[1]);
+    for e in &a.rows {
+        assert!(
+            e.feature_rank >= 1.0 && e.feature_rank <= 8.0 + 1e-9,
+            "{e:?}"
+        );
+        assert!((0.0..=100.0).contains(&e.dormant_pct));
+        assert!(e.sigreg.is_finite() && e.sigreg >= 0.0);
+    }
+}
+
+#[test]
+fn a_study_writes_its_tables_summary_and_figure() {
+    let data = dataset(120);
+    let out = tempfile::tempdir().unwrap();
+    let plan = StudyPlan {
+        config: config(),
+        preset: "test".into(),
+        methods: vec![Method::for_coef(0.0), Method::for_coef(1.0)],
+        seeds: 2,
+        threads: 2,
+        plots: true,
+        quiet: true,
+    };
+    let summary = run_study(&plan, &data, out.path()).unwrap();
+    assert_eq!(summary.seeds, 2);
+    for f in [
+        "config.toml",
+        "epochs.csv",
+        "table.md",
+        "summary.json",
+        "shuffle_labels.png",
+        "runs/baseline-seed1.csv",
+        "runs/sigreg-seed2.csv",
+    ] {
+        assert!(out.path().join(f).is_file(), "{f} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(json["seeds"], 2);
+    assert!(json["wall_seconds"].as_f64().unwrap() > 0.0);
+    for m in ["baseline", "sigreg"] {
+        for key in [
+            "train_accuracy_auc",
+            "test_accuracy_auc",
+            "sigreg_auc",
+            "feature_rank_auc",
+            "srank_auc",
+            "dormant_pct_auc",
+        ] {
+            let stat = &json["methods"][m][key];
+            assert!(
+                stat["mean"].as_f64().unwrap().is_finite(),
+                "{m}.{key}: {stat}"
+            );
+            assert!(stat["std"].as_f64().unwrap() >= 0.0, "{m}.{key}: {stat}");
+        }
+    }
+    let csv = std::fs::read_to_string(out.path().join("epochs.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 2 * 6);
+    let table = std::fs::read_to_string(out.path().join("table.md")).unwrap();
+    assert!(
+        table.contains("| baseline |") && table.contains("| sigreg |"),
+        "{table}"
+    );
+    // The written config reruns the same study.
+    let back = ShuffleConfig::from_file(&out.path().join("config.toml")).unwrap();
+    assert_eq!(back, plan.config);
+}
+
+#[test]
+fn config_files_with_unknown_keys_are_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("c.toml");
+    std::fs::write(&p, "images = 10\nepocs_per_phase = 3\n").unwrap();
+    let e = ShuffleConfig::from_file(&p).unwrap_err();
+    assert!(e.contains("epocs_per_phase"), "{e}");
+    std::fs::write(&p, "images = \"many\"\n").unwrap();
+    assert!(ShuffleConfig::from_file(&p).unwrap_err().contains("images"));
+}
+
+#[test]
+fn a_diverging_run_stops_naming_where() {
+    let data = dataset(120);
+    let cfg = ShuffleConfig {
+        lr: 1e38,
+        ..config()
+    };
+    match run(&cfg, &data, "baseline", 0.0, 1, |_| {}) {
+        Err(StudyError::Diverged { epoch, batch, .. }) => assert!(epoch >= 1 && batch >= 1),
+        other => panic!("expected divergence, got {other:?}"),
+    }
+}
