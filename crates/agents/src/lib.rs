@@ -12,6 +12,7 @@
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`pqn`]: the PQN agent (SPEC §4).
+//! - [`ppo`]: the PPO agent (SPEC §4), discrete and continuous actions, on the CPU path.
 
 pub mod classifier;
 pub mod encoders;
@@ -21,9 +22,11 @@ mod host_ops;
 pub mod nets;
 pub mod optim;
 pub mod params;
+pub mod ppo;
 pub mod pqn;
 pub mod torso;
 
 pub use error::AgentError;
+pub use ppo::{Ppo, PpoConfig};
 pub use pqn::{Pqn, PqnConfig};
 pub use torso::{NetworkConfig, QNetwork};

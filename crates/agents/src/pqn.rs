@@ -912,7 +912,7 @@ fn report(
 }
 
 /// The report from host matrices: embedding, encoder and trunk activations.
-fn summarize(
+pub(crate) fn summarize(
     embedding: &Embeddings,
     encoder: Option<&Embeddings>,
     trunk: &[Embeddings],

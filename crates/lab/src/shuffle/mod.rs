@@ -111,13 +111,16 @@ impl ShuffleConfig {
     }
 
     /// The same five-phase shape at a size one run of which takes a few minutes on 2 cores:
-    /// Fashion-MNIST, 2 000 images, quarter-width convs, a 2 × 128 trunk, 4 epochs a phase.
+    /// Fashion-MNIST, 1 000 images, quarter-width convs, a 2 × 128 trunk, 10 epochs a phase,
+    /// batch 64 at lr 1e-3 (more, larger steps than the paper's, so a phase of random labels
+    /// can be partly memorised in 10 epochs). About 1 minute a run alone on this 2-core
+    /// machine, 2 minutes each with two side by side.
     pub fn small() -> Self {
         Self {
             dataset: DatasetKind::FashionMnist,
-            images: 2_000,
-            test_images: 2_000,
-            epochs_per_phase: 4,
+            images: 1_000,
+            test_images: 1_000,
+            epochs_per_phase: 10,
             batch_size: 64,
             lr: 1e-3,
             model: ClassifierConfig {

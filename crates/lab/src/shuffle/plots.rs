@@ -83,6 +83,7 @@ pub fn study_figure(
         chart
             .configure_mesh()
             .x_desc("epoch")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .label_style((FONT, 13))
             .y_label_formatter(&|v| {
                 if v.abs() < 0.1 && *v != 0.0 {

@@ -1,0 +1,1253 @@
+//! PPO (Schulman et al. 2017) with CleanRL's semantics (SPEC §4), plus SIGReg on the trunk.
+//!
+//! One iteration:
+//! 1. roll out `num_envs × num_steps` on the current policy, storing observations, actions,
+//!    log-probabilities and values; an episode cut by truncation gets `γ V(s_final)` added to
+//!    its last reward (the final observation's value bootstraps it), then its trace is cut;
+//! 2. GAE(γ, λ) advantages and returns ([`gae`]);
+//! 3. `update_epochs` passes over the shuffled batch in `num_minibatches`: advantages
+//!    normalised per minibatch, the clipped surrogate ([`clipped_surrogate`]), the value loss
+//!    (clipped as CleanRL's `clip_vloss` when on), the entropy bonus, and λ_sig · SIGReg on the
+//!    trunk output (the trunk's last Linear, no activation; SPEC §1), all summed, the global
+//!    gradient norm clipped, one Adam/RAdam step with the (optionally annealed) learning rate.
+//!
+//! The network is the shared encoder + trunk of [`crate::torso`] with one Linear head on
+//! relu(embedding) whose outputs are the actor's (logits, or the Gaussian's means) followed
+//! by the critic's value: a single head of `A + 1` outputs is two heads on the same input.
+//! The actor columns start with orthogonal gain 0.01 and the critic column with gain 1, as
+//! separate heads would. Continuous actions use a state-independent log-std vector (CleanRL's
+//! continuous PPO), stored after the network's parameters in the flat vector; sampled actions
+//! are clipped to the action box only where they enter the environment.
+//!
+//! The forward and backward passes are [`crate::host_net`]'s (CPU, by hand, checked against
+//! burn autodiff), so PPO runs the classic-control MLP and the MinAtar network; the Atari CNN
+//! has no host path yet and is refused with a clear error.
+
+use rand::RngExt;
+use rand_distr::{Distribution as _, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use burn::tensor::Device;
+use isorl_envs::{Actions, Space, VecEnv};
+use isorl_geometry::diagnostics::Embeddings;
+use isorl_geometry::rng::{mix64, stream};
+use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
+
+use crate::encoders::InputLayout;
+use crate::error::AgentError;
+use crate::host_net::{HostForward, HostQNet};
+use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
+use crate::params;
+use crate::pqn::{summarize, Counters, RepresentationReport};
+use crate::torso::{NetworkConfig, QNetwork};
+
+/// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Parallel environments.
+    pub num_envs: usize,
+    /// Steps per environment per rollout.
+    pub num_steps: usize,
+    /// Minibatches per epoch (must divide `num_envs × num_steps`).
+    pub num_minibatches: usize,
+    /// Passes over each rollout.
+    pub update_epochs: usize,
+    /// Learning rate (the start of the annealing when `anneal_lr`).
+    pub lr: f64,
+    /// Linear annealing of the learning rate to 0 over the run.
+    pub anneal_lr: bool,
+    /// Discount γ.
+    pub gamma: f64,
+    /// GAE's λ.
+    pub gae_lambda: f64,
+    /// Normalise advantages per minibatch.
+    pub norm_adv: bool,
+    /// Surrogate clipping ε.
+    pub clip_coef: f64,
+    /// Clip the value loss around the rollout's values (by `clip_coef`).
+    pub clip_vloss: bool,
+    /// Entropy bonus coefficient.
+    pub ent_coef: f64,
+    /// Value loss coefficient.
+    pub vf_coef: f64,
+    /// Global gradient norm clip (0 = off).
+    pub max_grad_norm: f64,
+    /// Stop an iteration's epochs early once the approximate KL exceeds this (0 = never).
+    pub target_kl: f64,
+    /// Adam (CleanRL) or RAdam, with their β and ε.
+    pub optimizer: OptimizerConfig,
+    /// Initial log standard deviation of the Gaussian policy (continuous actions).
+    pub log_std_init: f64,
+    /// Normalise observations by running statistics (clip ±10), as Gymnasium's wrapper.
+    pub normalize_obs: bool,
+    /// Scale rewards by the running std of the discounted return (clip ±10), as Gymnasium's.
+    pub normalize_reward: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 4,
+            num_steps: 128,
+            num_minibatches: 4,
+            update_epochs: 4,
+            lr: 2.5e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            norm_adv: true,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: 0.0,
+            optimizer: OptimizerConfig {
+                kind: OptimizerKind::Adam,
+                eps: 1e-5,
+                ..Default::default()
+            },
+            log_std_init: 0.0,
+            normalize_obs: false,
+            normalize_reward: false,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Transitions per rollout.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    /// Checks what the types do not, naming the key.
+    pub fn check(&self) -> Result<(), AgentError> {
+        let bad = |m: String| Err(AgentError::Config(m));
+        for (name, v) in [
+            ("ppo.num_envs", self.num_envs),
+            ("ppo.num_steps", self.num_steps),
+            ("ppo.num_minibatches", self.num_minibatches),
+            ("ppo.update_epochs", self.update_epochs),
+        ] {
+            if v == 0 {
+                return bad(format!("{name} must be at least 1"));
+            }
+        }
+        if self.batch_size() % self.num_minibatches != 0 {
+            return bad(format!(
+                "ppo.num_minibatches = {} does not divide the rollout of {} transitions",
+                self.num_minibatches,
+                self.batch_size()
+            ));
+        }
+        for (name, v) in [("ppo.lr", self.lr), ("ppo.clip_coef", self.clip_coef)] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} = {v} must be a positive number"));
+            }
+        }
+        for (name, v) in [
+            ("ppo.gamma", self.gamma),
+            ("ppo.gae_lambda", self.gae_lambda),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(format!("{name} = {v} must be in [0, 1]"));
+            }
+        }
+        for (name, v) in [
+            ("ppo.ent_coef", self.ent_coef),
+            ("ppo.vf_coef", self.vf_coef),
+            ("ppo.max_grad_norm", self.max_grad_norm),
+            ("ppo.target_kl", self.target_kl),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} = {v} must be a number ≥ 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// GAE(γ, λ) over a `[step][env]` rollout. `done[t·n + i]` says env i's episode ended at
+/// step t (terminated or truncated; a truncated step's reward already carries γ V(s_final)),
+/// `values` are V(s_t) and `last_values` V(s_T) of the observations after the rollout.
+/// Returns (advantages, returns = advantages + values).
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    done: &[bool],
+    last_values: &[f32],
+    n: usize,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let len = rewards.len();
+    assert!(n > 0 && len % n == 0, "a [step][env] rollout");
+    assert_eq!(values.len(), len);
+    assert_eq!(done.len(), len);
+    assert_eq!(last_values.len(), n);
+    let steps = len / n;
+    let mut adv = vec![0.0f32; len];
+    let mut next_adv = vec![0.0f32; n];
+    for t in (0..steps).rev() {
+        for i in 0..n {
+            let k = t * n + i;
+            let next_value = if t + 1 < steps {
+                values[k + n]
+            } else {
+                last_values[i]
+            };
+            let live = if done[k] { 0.0 } else { 1.0 };
+            let delta = rewards[k] + gamma * next_value * live - values[k];
+            let a = delta + gamma * lambda * live * next_adv[i];
+            adv[k] = a;
+            next_adv[i] = a;
+        }
+    }
+    let returns = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, returns)
+}
+
+/// The clipped surrogate of one sample, to be minimised: `max(−A r, −A clip(r, 1 ± ε))`, and
+/// its derivative in r: `−A` where the unclipped term is the larger (the same value inside
+/// the clip range), 0 where clipping holds it (A > 0 with r > 1 + ε, A < 0 with r < 1 − ε).
+pub fn clipped_surrogate(advantage: f32, ratio: f32, clip: f32) -> (f32, f32) {
+    let unclipped = -advantage * ratio;
+    let clipped = -advantage * ratio.clamp(1.0 - clip, 1.0 + clip);
+    if unclipped >= clipped {
+        (unclipped, -advantage)
+    } else {
+        (clipped, 0.0)
+    }
+}
+
+/// log N(a; μ, σ²) summed over dimensions, σ = exp(log_std).
+pub fn gaussian_log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
+    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
+    action
+        .iter()
+        .zip(mean)
+        .zip(log_std)
+        .map(|((a, m), s)| {
+            let z = (a - m) / s.exp();
+            -0.5 * z * z - s - half_log_2pi
+        })
+        .sum()
+}
+
+/// Entropy of a diagonal Gaussian: Σ (log σ + ½ (1 + log 2π)).
+pub fn gaussian_entropy(log_std: &[f32]) -> f32 {
+    let c = 0.5 * (1.0 + (2.0 * std::f32::consts::PI).ln());
+    log_std.iter().map(|s| s + c).sum()
+}
+
+/// `log softmax(logits)` into `out`.
+fn log_softmax(logits: &[f32], out: &mut [f32]) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let lse = max + logits.iter().map(|l| (l - max).exp()).sum::<f32>().ln();
+    out.iter_mut().zip(logits).for_each(|(o, l)| *o = l - lse);
+}
+
+/// Running mean and variance of a stream of vectors, merged batch by batch (Chan et al.), as
+/// Gymnasium's `RunningMeanStd` (count starts at 1e-4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunningMeanStd {
+    pub mean: Vec<f64>,
+    pub var: Vec<f64>,
+    pub count: f64,
+}
+
+impl RunningMeanStd {
+    /// Zero mean, unit variance, for vectors of `dim`.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            mean: vec![0.0; dim],
+            var: vec![1.0; dim],
+            count: 1e-4,
+        }
+    }
+
+    /// Merges a batch of `rows` vectors.
+    pub fn update(&mut self, batch: &[f32], rows: usize) {
+        let dim = self.mean.len();
+        if rows == 0 {
+            return;
+        }
+        let n = rows as f64;
+        for j in 0..dim {
+            let mean = (0..rows).map(|r| batch[r * dim + j] as f64).sum::<f64>() / n;
+            let var = (0..rows)
+                .map(|r| (batch[r * dim + j] as f64 - mean).powi(2))
+                .sum::<f64>()
+                / n;
+            let delta = mean - self.mean[j];
+            let total = self.count + n;
+            let m2 = self.var[j] * self.count + var * n + delta * delta * self.count * n / total;
+            self.mean[j] += delta * n / total;
+            self.var[j] = m2 / total;
+        }
+        self.count += n;
+    }
+
+    /// `clip((x − mean) / √(var + 1e-8), ±10)` in place, rows of `dim`.
+    pub fn normalize(&self, x: &mut [f32]) {
+        let dim = self.mean.len();
+        for row in x.chunks_exact_mut(dim) {
+            for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.var) {
+                *v = (((*v as f64 - m) / (s + 1e-8).sqrt()).clamp(-10.0, 10.0)) as f32;
+            }
+        }
+    }
+}
+
+/// Means over one iteration's gradient steps.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PpoStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    /// CleanRL's `approx_kl`: mean of (r − 1) − log r.
+    pub approx_kl: f64,
+    /// Fraction of samples whose ratio left the clip range.
+    pub clip_fraction: f64,
+    /// 1 − Var(returns − values) / Var(returns) over the rollout.
+    pub explained_variance: f64,
+    /// The regularizer's value (0 when off).
+    pub reg_loss: f64,
+    /// `sigreg_real`, `sigreg_imag` when SIGReg is on.
+    pub reg_terms: Vec<(&'static str, f64)>,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Learning rate of the last step.
+    pub lr: f64,
+    /// Mean value estimate of the rollout.
+    pub value_mean: f64,
+}
+
+/// What a checkpoint holds of the agent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PpoState {
+    /// Flat parameters (network, then the log-std for continuous actions).
+    pub params: Vec<f32>,
+    pub optimizer: OptimizerState,
+    pub counters: Counters,
+    /// Normalisation statistics and the per-env discounted returns (serialisable).
+    pub normalizers: Normalizers,
+}
+
+/// Observation and reward normalisation state.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Normalizers {
+    pub obs: Option<RunningMeanStd>,
+    pub ret: Option<RunningMeanStd>,
+    /// Discounted return so far of each environment (for the reward scale).
+    pub returns: Vec<f64>,
+}
+
+/// Discrete or continuous policy head.
+#[derive(Debug, Clone, PartialEq)]
+enum Policy {
+    Categorical {
+        actions: usize,
+    },
+    Gaussian {
+        dim: usize,
+        low: Vec<f32>,
+        high: Vec<f32>,
+    },
+}
+
+impl Policy {
+    fn outputs(&self) -> usize {
+        match self {
+            Policy::Categorical { actions } => *actions,
+            Policy::Gaussian { dim, .. } => *dim,
+        }
+    }
+}
+
+/// Actions for a batch of observations.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ActionBatch {
+    Discrete(Vec<u32>),
+    /// `batch × dim`, already clipped to the action box.
+    Continuous(Vec<f32>),
+}
+
+impl ActionBatch {
+    /// As the vector env takes them.
+    pub fn as_actions(&self) -> Actions<'_> {
+        match self {
+            ActionBatch::Discrete(a) => Actions::Discrete(a),
+            ActionBatch::Continuous(a) => Actions::Continuous(a),
+        }
+    }
+}
+
+#[derive(Debug, Default, Clone)]
+struct Rollout {
+    /// Normalised observations, as the network saw them.
+    obs: Vec<f32>,
+    /// Discrete indices as f32, or continuous actions (unclipped), `batch × act_width`.
+    actions: Vec<f32>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    done: Vec<bool>,
+}
+
+mod purpose {
+    pub const ACT: u64 = 0x5050_4f41_4354;
+    pub const SHUFFLE: u64 = 0x5050_4f53_4855;
+    pub const SAMPLE: u64 = 0x5050_4f53_414d;
+    pub const REGULARIZER: u64 = 0x5050_4f52_4547;
+    pub const CRITIC_INIT: u64 = 0x5050_4f43_5249;
+}
+
+/// The PPO agent: network, optimizer, normalisers and counters.
+pub struct Ppo {
+    config: PpoConfig,
+    layout: InputLayout,
+    policy: Policy,
+    host: HostQNet,
+    /// Network parameters, then the log-std (continuous).
+    params: Vec<f32>,
+    net_len: usize,
+    param_layout: params::ParamLayout,
+    optimizer: OptimizerState,
+    sigreg: Option<SigReg>,
+    reg_coef: f64,
+    probe: SigReg,
+    seed: u64,
+    total_steps: u64,
+    counters: Counters,
+    normalizers: Normalizers,
+    rollout: Rollout,
+    pass: HostForward,
+    grads: Vec<f32>,
+}
+
+impl Ppo {
+    /// A fresh agent for environments with `observation` and `action` spaces. Only SIGReg (or
+    /// no regularizer) is supported. `device` builds the initial network (burn's orthogonal
+    /// init) and is not used after.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        config: PpoConfig,
+        network: &NetworkConfig,
+        regularizer: &Regularizer,
+        reg_coef: f64,
+        observation: &Space,
+        action: &Space,
+        total_steps: u64,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self, AgentError> {
+        config.check()?;
+        if !(reg_coef >= 0.0 && reg_coef.is_finite()) {
+            return Err(AgentError::Config(format!(
+                "reg_coef: {reg_coef} must be a number ≥ 0"
+            )));
+        }
+        let policy = match action {
+            Space::Discrete(n) => Policy::Categorical { actions: *n },
+            Space::Box { low, high, .. } => Policy::Gaussian {
+                dim: low.len(),
+                low: low.clone(),
+                high: high.clone(),
+            },
+        };
+        let shape = match observation {
+            Space::Box { shape, .. } => shape.clone(),
+            Space::Discrete(_) => vec![1],
+        };
+        let layout = InputLayout::new(network.encoder, &shape)
+            .map_err(|e| AgentError::Config(format!("network.encoder: {e}")))?;
+        let outputs = policy.outputs() + 1;
+        device.seed(seed);
+        let net = QNetwork::new(network, layout, outputs, device);
+        let (mut params, param_layout) = params::flatten(&net);
+        let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
+            AgentError::Config(
+                "PPO runs on the CPU path, which has no Atari CNN yet; use the MLP or MinAtar network".into(),
+            )
+        })?;
+        // The critic column: orthogonal init of a 1-output layer is a random unit vector (gain 1).
+        let head_w = param_layout
+            .slots
+            .iter()
+            .rev()
+            .find(|s| s.shape.len() == 2)
+            .expect("a head weight")
+            .clone();
+        let (width, cols) = (head_w.shape[0], head_w.shape[1]);
+        let mut rng = stream(seed, 0, purpose::CRITIC_INIT);
+        let g: Vec<f64> = (0..width)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect();
+        let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
+        for (r, x) in g.iter().enumerate() {
+            params[head_w.offset + r * cols + cols - 1] = (x / norm) as f32;
+        }
+        let net_len = params.len();
+        if let Policy::Gaussian { dim, .. } = policy {
+            params.extend(std::iter::repeat_n(config.log_std_init as f32, dim));
+        }
+        let reg_seed = mix64(seed ^ purpose::REGULARIZER);
+        let (sigreg, probe_cfg) = match regularizer {
+            Regularizer::None => (None, SigRegConfig::default()),
+            Regularizer::SigReg(c) => (
+                Some(
+                    c.build(reg_seed)
+                        .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?,
+                ),
+                c.clone(),
+            ),
+            other => {
+                return Err(AgentError::Config(format!(
+                    "PPO supports the sigreg regularizer (or none), not {}",
+                    other.name()
+                )))
+            }
+        };
+        let probe = probe_cfg
+            .build(reg_seed)
+            .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        let obs_dim = layout.obs_size();
+        let normalizers = Normalizers {
+            obs: config.normalize_obs.then(|| RunningMeanStd::new(obs_dim)),
+            ret: config.normalize_reward.then(|| RunningMeanStd::new(1)),
+            returns: vec![0.0; config.num_envs],
+        };
+        Ok(Self {
+            optimizer: OptimizerState::new(params.len()),
+            config,
+            layout,
+            policy,
+            host,
+            params,
+            net_len,
+            param_layout,
+            sigreg,
+            reg_coef,
+            probe,
+            seed,
+            total_steps,
+            counters: Counters::default(),
+            normalizers,
+            rollout: Rollout::default(),
+            pass: HostForward::default(),
+            grads: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &PpoConfig {
+        &self.config
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// The network's parameter layout (the log-std, when there is one, follows it).
+    pub fn param_layout(&self) -> &params::ParamLayout {
+        &self.param_layout
+    }
+
+    /// Iterations the run's `total_steps` allow (at least one).
+    pub fn total_iterations(&self) -> u64 {
+        (self.total_steps / self.config.batch_size() as u64).max(1)
+    }
+
+    fn lr(&self) -> f64 {
+        if self.config.anneal_lr {
+            // CleanRL: frac = 1 − (iteration − 1) / num_iterations, fixed for the iteration.
+            let frac = 1.0 - self.counters.iterations as f64 / self.total_iterations() as f64;
+            self.config.lr * frac.max(0.0)
+        } else {
+            self.config.lr
+        }
+    }
+
+    fn act_width(&self) -> usize {
+        match &self.policy {
+            Policy::Categorical { .. } => 1,
+            Policy::Gaussian { dim, .. } => *dim,
+        }
+    }
+
+    fn log_std(&self) -> &[f32] {
+        &self.params[self.net_len..]
+    }
+
+    /// Observations as the network sees them (normalised with the current statistics).
+    fn prepare(&self, raw: &[f32]) -> Vec<f32> {
+        let mut x = raw.to_vec();
+        if let Some(rms) = &self.normalizers.obs {
+            rms.normalize(&mut x);
+        }
+        x
+    }
+
+    fn forward(&self, obs: &[f32], batch: usize, pass: &mut HostForward) {
+        self.host
+            .forward_into(&self.params[..self.net_len], obs, batch, pass);
+    }
+
+    /// Deterministic actions (argmax logits, or the Gaussian mean clipped to the box) for
+    /// `batch` raw observations: the evaluation policy.
+    pub fn greedy_actions(&self, raw_obs: &[f32], batch: usize) -> ActionBatch {
+        let obs = self.prepare(raw_obs);
+        let mut pass = HostForward::default();
+        self.forward(&obs, batch, &mut pass);
+        let out = self.policy.outputs() + 1;
+        match &self.policy {
+            Policy::Categorical { actions } => ActionBatch::Discrete(
+                pass.q
+                    .chunks_exact(out)
+                    .map(|row| argmax(&row[..*actions]))
+                    .collect(),
+            ),
+            Policy::Gaussian { dim, low, high } => {
+                let mut a = Vec::with_capacity(batch * dim);
+                for row in pass.q.chunks_exact(out) {
+                    for d in 0..*dim {
+                        a.push(row[d].clamp(low[d], high[d]));
+                    }
+                }
+                ActionBatch::Continuous(a)
+            }
+        }
+    }
+
+    /// One rollout and its updates on `env` (reset, `num_envs` environments).
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<PpoStats, AgentError> {
+        let (n, t_len) = (self.config.num_envs, self.config.num_steps);
+        if env.num_envs() != n {
+            return Err(AgentError::Config(format!(
+                "ppo.num_envs is {n} but the vector env has {}",
+                env.num_envs()
+            )));
+        }
+        let obs_size = self.layout.obs_size();
+        let out = self.policy.outputs() + 1;
+        let aw = self.act_width();
+        let gamma = self.config.gamma as f32;
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::ACT);
+        let mut r = Rollout {
+            obs: Vec::with_capacity(n * t_len * obs_size),
+            actions: Vec::with_capacity(n * t_len * aw),
+            log_probs: Vec::with_capacity(n * t_len),
+            values: Vec::with_capacity(n * t_len),
+            rewards: Vec::with_capacity(n * t_len),
+            done: Vec::with_capacity(n * t_len),
+        };
+        let mut pass = std::mem::take(&mut self.pass);
+        let mut lp = vec![0.0f32; out];
+        for _ in 0..t_len {
+            if let Some(rms) = &mut self.normalizers.obs {
+                rms.update(env.observations(), n);
+            }
+            let obs = self.prepare(env.observations());
+            self.forward(&obs, n, &mut pass);
+            r.obs.extend_from_slice(&obs);
+            let env_actions = match &self.policy {
+                Policy::Categorical { actions } => {
+                    let mut chosen = Vec::with_capacity(n);
+                    for row in pass.q.chunks_exact(out) {
+                        log_softmax(&row[..*actions], &mut lp[..*actions]);
+                        let u: f32 = rng.random();
+                        let mut acc = 0.0f32;
+                        let mut a = *actions - 1;
+                        for (j, l) in lp[..*actions].iter().enumerate() {
+                            acc += l.exp();
+                            if u < acc {
+                                a = j;
+                                break;
+                            }
+                        }
+                        chosen.push(a as u32);
+                        r.actions.push(a as f32);
+                        r.log_probs.push(lp[a]);
+                        r.values.push(row[*actions]);
+                    }
+                    ActionBatch::Discrete(chosen)
+                }
+                Policy::Gaussian { dim, low, high } => {
+                    let log_std = self.params[self.net_len..].to_vec();
+                    let mut clipped = Vec::with_capacity(n * dim);
+                    let mut a = vec![0.0f32; *dim];
+                    for row in pass.q.chunks_exact(out) {
+                        for d in 0..*dim {
+                            let z: f32 = StandardNormal.sample(&mut rng);
+                            a[d] = row[d] + log_std[d].exp() * z;
+                            clipped.push(a[d].clamp(low[d], high[d]));
+                        }
+                        r.log_probs
+                            .push(gaussian_log_prob(&a, &row[..*dim], &log_std));
+                        r.actions.extend_from_slice(&a);
+                        r.values.push(row[*dim]);
+                    }
+                    ActionBatch::Continuous(clipped)
+                }
+            };
+            env.step(env_actions.as_actions())?;
+            let terminated = env.terminated().to_vec();
+            let truncated = env.truncated().to_vec();
+            let mut rewards = env.rewards().to_vec();
+            if let Some(ret) = &mut self.normalizers.ret {
+                let returns = &mut self.normalizers.returns;
+                let mut batch = Vec::with_capacity(n);
+                for i in 0..n {
+                    returns[i] = returns[i] * self.config.gamma + rewards[i] as f64;
+                    batch.push(returns[i] as f32);
+                }
+                ret.update(&batch, n);
+                let scale = (ret.var[0] + 1e-8).sqrt();
+                for (i, rw) in rewards.iter_mut().enumerate() {
+                    *rw = ((*rw as f64 / scale).clamp(-10.0, 10.0)) as f32;
+                    if terminated[i] || truncated[i] {
+                        returns[i] = 0.0;
+                    }
+                }
+            }
+            // Truncated episodes: bootstrap from the value of the final observation.
+            let cut: Vec<usize> = (0..n).filter(|&i| truncated[i] && !terminated[i]).collect();
+            if !cut.is_empty() {
+                let mut finals = Vec::with_capacity(cut.len() * obs_size);
+                for &i in &cut {
+                    finals.extend_from_slice(
+                        env.final_observation(i)
+                            .expect("a finished episode keeps its final observation"),
+                    );
+                }
+                let finals = self.prepare(&finals);
+                let mut fpass = HostForward::default();
+                self.forward(&finals, cut.len(), &mut fpass);
+                for (k, &i) in cut.iter().enumerate() {
+                    rewards[i] += gamma * fpass.q[k * out + out - 1];
+                }
+            }
+            r.rewards.extend_from_slice(&rewards);
+            r.done
+                .extend(terminated.iter().zip(&truncated).map(|(a, b)| *a || *b));
+        }
+        // V of the observations after the rollout.
+        let obs = self.prepare(env.observations());
+        self.forward(&obs, n, &mut pass);
+        let last_values: Vec<f32> = pass.q.chunks_exact(out).map(|row| row[out - 1]).collect();
+        self.pass = pass;
+        self.counters.env_steps += (n * t_len) as u64;
+        let (adv, returns) = gae(
+            &r.rewards,
+            &r.values,
+            &r.done,
+            &last_values,
+            n,
+            gamma,
+            self.config.gae_lambda as f32,
+        );
+        self.rollout = r;
+        let mut stats = self.update(&adv, &returns)?;
+        stats.explained_variance = explained_variance(&self.rollout.values, &returns);
+        stats.value_mean =
+            self.rollout.values.iter().map(|&v| v as f64).sum::<f64>() / (n * t_len) as f64;
+        self.counters.iterations += 1;
+        Ok(stats)
+    }
+
+    /// `update_epochs` passes of minibatch steps.
+    fn update(&mut self, adv: &[f32], returns: &[f32]) -> Result<PpoStats, AgentError> {
+        let batch = self.config.batch_size();
+        let mb = batch / self.config.num_minibatches;
+        let obs_size = self.layout.obs_size();
+        let aw = self.act_width();
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::SHUFFLE);
+        let mut order: Vec<usize> = (0..batch).collect();
+        let mut sums = PpoStats::default();
+        let mut term_sums: Vec<(&'static str, f64)> = Vec::new();
+        let mut count = 0.0;
+        let lr = self.lr();
+        let mut mb_data = Minibatch::with_capacity(mb, obs_size, aw);
+        'epochs: for _ in 0..self.config.update_epochs {
+            for i in (1..batch).rev() {
+                let j = rng.random_range(0..=i);
+                order.swap(i, j);
+            }
+            for chunk in order.chunks(mb) {
+                mb_data.clear();
+                for &i in chunk {
+                    let ro = &self.rollout;
+                    mb_data
+                        .obs
+                        .extend_from_slice(&ro.obs[i * obs_size..(i + 1) * obs_size]);
+                    mb_data
+                        .actions
+                        .extend_from_slice(&ro.actions[i * aw..(i + 1) * aw]);
+                    mb_data.old_log_probs.push(ro.log_probs[i]);
+                    mb_data.old_values.push(ro.values[i]);
+                    mb_data.advantages.push(adv[i]);
+                    mb_data.returns.push(returns[i]);
+                }
+                let s = self.train_step(&mb_data, lr)?;
+                sums.policy_loss += s.policy_loss;
+                sums.value_loss += s.value_loss;
+                sums.entropy += s.entropy;
+                sums.approx_kl += s.approx_kl;
+                sums.clip_fraction += s.clip_fraction;
+                sums.reg_loss += s.reg_loss;
+                sums.grad_norm += s.grad_norm;
+                for (name, v) in s.reg_terms {
+                    match term_sums.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, t)) => *t += v,
+                        None => term_sums.push((name, v)),
+                    }
+                }
+                count += 1.0;
+                if self.config.target_kl > 0.0 && s.approx_kl > self.config.target_kl {
+                    break 'epochs;
+                }
+            }
+        }
+        for v in [
+            &mut sums.policy_loss,
+            &mut sums.value_loss,
+            &mut sums.entropy,
+            &mut sums.approx_kl,
+            &mut sums.clip_fraction,
+            &mut sums.reg_loss,
+            &mut sums.grad_norm,
+        ] {
+            *v /= count;
+        }
+        sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.lr = lr;
+        Ok(sums)
+    }
+
+    /// One gradient step on a minibatch: the loss and its gradient by hand.
+    fn train_step(&mut self, m: &Minibatch, lr: f64) -> Result<PpoStats, AgentError> {
+        let b = m.old_log_probs.len();
+        let out = self.policy.outputs() + 1;
+        let step = self.counters.grad_steps;
+        let nonfinite = |what, value: f64, env_steps| AgentError::NonFinite {
+            what,
+            value,
+            grad_step: step,
+            env_steps,
+        };
+        let mut pass = std::mem::take(&mut self.pass);
+        self.forward(&m.obs, b, &mut pass);
+        // Normalised advantages.
+        let mut adv = m.advantages.clone();
+        if self.config.norm_adv && b > 1 {
+            let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / b as f64;
+            let var =
+                adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (b as f64 - 1.0);
+            let std = var.sqrt() + 1e-8;
+            adv.iter_mut()
+                .for_each(|a| *a = ((*a as f64 - mean) / std) as f32);
+        }
+        let clip = self.config.clip_coef as f32;
+        let inv_b = 1.0 / b as f32;
+        let (vf, ent_c) = (self.config.vf_coef as f32, self.config.ent_coef as f32);
+        let mut dout = vec![0.0f32; b * out];
+        let mut d_log_std = vec![0.0f32; self.params.len() - self.net_len];
+        let (mut pg_sum, mut v_sum, mut ent_sum, mut kl_sum, mut clipped) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0usize);
+        let mut lp = vec![0.0f32; out];
+        let log_std = self.log_std().to_vec();
+        for k in 0..b {
+            let row = &pass.q[k * out..(k + 1) * out];
+            let d = &mut dout[k * out..(k + 1) * out];
+            let value = row[out - 1];
+            // Policy: new log-prob, its gradient in the outputs, entropy and its gradient.
+            let new_lp;
+            match &self.policy {
+                Policy::Categorical { actions } => {
+                    let a = m.actions[k] as usize;
+                    log_softmax(&row[..*actions], &mut lp[..*actions]);
+                    new_lp = lp[a];
+                    let ratio = (new_lp - m.old_log_probs[k]).exp();
+                    let (pg, dr) = clipped_surrogate(adv[k], ratio, clip);
+                    pg_sum += pg as f64;
+                    let dlp = dr * ratio * inv_b;
+                    let h: f32 = -lp[..*actions].iter().map(|l| l.exp() * l).sum::<f32>();
+                    ent_sum += h as f64;
+                    for j in 0..*actions {
+                        let p = lp[j].exp();
+                        let onehot = if j == a { 1.0 } else { 0.0 };
+                        // ∂lp_a/∂l_j = 1[j = a] − p_j; ∂H/∂l_j = −p_j (log p_j + H).
+                        d[j] = dlp * (onehot - p) - ent_c * inv_b * (-p * (lp[j] + h));
+                    }
+                    kl_sum += ((ratio - 1.0) - (new_lp - m.old_log_probs[k])) as f64;
+                    clipped += usize::from((ratio - 1.0).abs() > clip);
+                }
+                Policy::Gaussian { dim, .. } => {
+                    let act = &m.actions[k * dim..(k + 1) * dim];
+                    new_lp = gaussian_log_prob(act, &row[..*dim], &log_std);
+                    let ratio = (new_lp - m.old_log_probs[k]).exp();
+                    let (pg, dr) = clipped_surrogate(adv[k], ratio, clip);
+                    pg_sum += pg as f64;
+                    let dlp = dr * ratio * inv_b;
+                    for j in 0..*dim {
+                        let var = (2.0 * log_std[j]).exp();
+                        let diff = act[j] - row[j];
+                        d[j] = dlp * diff / var;
+                        d_log_std[j] += dlp * (diff * diff / var - 1.0);
+                    }
+                    ent_sum += gaussian_entropy(&log_std) as f64;
+                    kl_sum += ((ratio - 1.0) - (new_lp - m.old_log_probs[k])) as f64;
+                    clipped += usize::from((ratio - 1.0).abs() > clip);
+                }
+            }
+            // Value: ½ (v − R)², or CleanRL's clipped max.
+            let ret = m.returns[k];
+            let err = value - ret;
+            let (vl, dv) = if self.config.clip_vloss {
+                let old = m.old_values[k];
+                let delta = (value - old).clamp(-clip, clip);
+                let err_c = old + delta - ret;
+                if err * err >= err_c * err_c {
+                    (err * err, 2.0 * err)
+                } else if (value - old).abs() < clip {
+                    (err_c * err_c, 2.0 * err_c)
+                } else {
+                    (err_c * err_c, 0.0)
+                }
+            } else {
+                (err * err, 2.0 * err)
+            };
+            v_sum += 0.5 * vl as f64;
+            d[out - 1] = vf * 0.5 * dv * inv_b;
+        }
+        // Entropy of a Gaussian depends on log σ only: −ent_coef · ∂H/∂log σ = −ent_coef.
+        if let Policy::Gaussian { .. } = self.policy {
+            d_log_std.iter_mut().for_each(|g| *g -= ent_c);
+        }
+        let policy_loss = pg_sum / b as f64;
+        let value_loss = v_sum / b as f64;
+        let entropy = ent_sum / b as f64;
+        let env_steps = self.counters.env_steps;
+        if !(policy_loss.is_finite() && value_loss.is_finite()) {
+            let v = if policy_loss.is_finite() {
+                value_loss
+            } else {
+                policy_loss
+            };
+            return Err(nonfinite("PPO loss", v, env_steps));
+        }
+        let mut reg_loss = 0.0;
+        let mut reg_terms = Vec::new();
+        let mut dz = None;
+        if self.reg_coef > 0.0 {
+            if let Some(sig) = &self.sigreg {
+                let width = pass.embedding().len() / b;
+                let dirs = sig.directions(width, step);
+                let r = sig.evaluate_fast(pass.embedding(), b, &dirs);
+                if !r.total.is_finite() {
+                    return Err(nonfinite("regularizer loss", r.total, env_steps));
+                }
+                reg_loss = r.total;
+                reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
+                let c = self.reg_coef as f32;
+                dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
+            }
+        }
+        let mut g = std::mem::take(&mut self.grads);
+        g.resize(self.params.len(), 0.0);
+        self.host.backward(
+            &self.params[..self.net_len],
+            &mut pass,
+            &dout,
+            dz.as_deref(),
+            &mut g[..self.net_len],
+        );
+        g[self.net_len..].copy_from_slice(&d_log_std);
+        self.pass = pass;
+        let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
+        let grad_norm = clip_global_norm(&mut g, max_norm);
+        if !grad_norm.is_finite() {
+            return Err(nonfinite("gradient norm", grad_norm, env_steps));
+        }
+        self.config
+            .optimizer
+            .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.grads = g;
+        self.counters.grad_steps += 1;
+        Ok(PpoStats {
+            policy_loss,
+            value_loss,
+            entropy,
+            approx_kl: kl_sum / b as f64,
+            clip_fraction: clipped as f64 / b as f64,
+            reg_loss,
+            reg_terms,
+            grad_norm,
+            lr,
+            ..Default::default()
+        })
+    }
+
+    /// Diagnostics on `samples` observations of the last rollout (SPEC §3; the reference
+    /// uses the whole rollout for PPO, pass its size for that). `None` before the first.
+    pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
+        let obs_size = self.layout.obs_size();
+        let available = self.rollout.obs.len() / obs_size.max(1);
+        if available == 0 {
+            return Ok(None);
+        }
+        let take = samples.min(available);
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
+        let mut idx: Vec<usize> = (0..available).collect();
+        for k in 0..take {
+            let j = rng.random_range(k..available);
+            idx.swap(k, j);
+        }
+        let mut obs = Vec::with_capacity(take * obs_size);
+        for &i in &idx[..take] {
+            obs.extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
+        }
+        let mut fwd = HostForward::default();
+        self.forward(&obs, take, &mut fwd);
+        let width = fwd.embedding().len() / take;
+        let embedding =
+            Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
+        let encoder = match fwd.encoder_activations(&self.host) {
+            Some((data, rows, cols)) => {
+                Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
+            }
+            None => None,
+        };
+        let trunk = fwd
+            .trunk_activations(&self.host)
+            .into_iter()
+            .map(|(data, rows, cols)| {
+                Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        summarize(
+            &embedding,
+            encoder.as_ref(),
+            &trunk,
+            &self.probe,
+            self.counters.grad_steps,
+        )
+        .map(Some)
+    }
+
+    /// The state a checkpoint holds.
+    pub fn state(&self) -> PpoState {
+        PpoState {
+            params: self.params.clone(),
+            optimizer: self.optimizer.clone(),
+            counters: self.counters,
+            normalizers: self.normalizers.clone(),
+        }
+    }
+
+    /// Restores a [`Ppo::state`] of an agent of the same configuration.
+    pub fn load_state(&mut self, state: PpoState) -> Result<(), AgentError> {
+        let n = self.params.len();
+        if state.params.len() != n || state.optimizer.m.len() != n || state.optimizer.v.len() != n {
+            return Err(AgentError::Config(format!(
+                "the checkpoint holds {} parameters, this network has {n}",
+                state.params.len()
+            )));
+        }
+        let shape_ok = state.normalizers.obs.is_some() == self.normalizers.obs.is_some()
+            && state.normalizers.ret.is_some() == self.normalizers.ret.is_some()
+            && state.normalizers.returns.len() == self.normalizers.returns.len();
+        if !shape_ok {
+            return Err(AgentError::Config(
+                "the checkpoint's normalisation state does not match ppo.normalize_obs / normalize_reward / num_envs".into(),
+            ));
+        }
+        self.params = state.params;
+        self.optimizer = state.optimizer;
+        self.counters = state.counters;
+        self.normalizers = state.normalizers;
+        Ok(())
+    }
+}
+
+/// One minibatch gathered from the rollout.
+struct Minibatch {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    old_log_probs: Vec<f32>,
+    old_values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+impl Minibatch {
+    fn with_capacity(mb: usize, obs: usize, aw: usize) -> Self {
+        Self {
+            obs: Vec::with_capacity(mb * obs),
+            actions: Vec::with_capacity(mb * aw),
+            old_log_probs: Vec::with_capacity(mb),
+            old_values: Vec::with_capacity(mb),
+            advantages: Vec::with_capacity(mb),
+            returns: Vec::with_capacity(mb),
+        }
+    }
+
+    fn clear(&mut self) {
+        self.obs.clear();
+        self.actions.clear();
+        self.old_log_probs.clear();
+        self.old_values.clear();
+        self.advantages.clear();
+        self.returns.clear();
+    }
+}
+
+/// 1 − Var(y − ŷ) / Var(y) (NaN when Var(y) = 0), as CleanRL logs it.
+fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
+    let n = target.len() as f64;
+    let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / n;
+    let my = mean(&mut target.iter().map(|&y| y as f64));
+    let vy = mean(&mut target.iter().map(|&y| (y as f64 - my).powi(2)));
+    let diff: Vec<f64> = target
+        .iter()
+        .zip(pred)
+        .map(|(&y, &p)| y as f64 - p as f64)
+        .collect();
+    let md = diff.iter().sum::<f64>() / n;
+    let vd = diff.iter().map(|d| (d - md).powi(2)).sum::<f64>() / n;
+    if vy == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - vd / vy
+    }
+}
+
+fn argmax(values: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_hand_computed_values_across_a_termination() {
+        // One env, 3 steps, the episode ends after step 1 (index 1).
+        let rewards = [1.0, 2.0, 3.0];
+        let values = [0.5, 0.25, 1.0];
+        let done = [false, true, false];
+        let (g, l) = (0.9f32, 0.8f32);
+        let (adv, ret) = gae(&rewards, &values, &done, &[2.0], 1, g, l);
+        let d2 = 3.0 + g * 2.0 - 1.0;
+        let d1 = 2.0 - 0.25; // no bootstrap past the end of the episode
+        let d0 = 1.0 + g * 0.25 - 0.5;
+        let expected = [d0 + g * l * d1, d1, d2];
+        for (a, e) in adv.iter().zip(expected) {
+            assert!((a - e).abs() < 1e-6, "{adv:?} vs {expected:?}");
+        }
+        for k in 0..3 {
+            assert!((ret[k] - (adv[k] + values[k])).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn gae_with_several_envs_keeps_their_traces_apart() {
+        // Two envs, 2 steps: env 0 never ends, env 1 is truncated at step 0 (its reward
+        // carries the bootstrap already, so the trace is simply cut).
+        let rewards = [1.0, 5.0, 1.0, 1.0];
+        let values = [0.0, 0.0, 0.0, 0.0];
+        let done = [false, true, false, false];
+        let (adv, _) = gae(&rewards, &values, &done, &[10.0, 20.0], 2, 1.0, 1.0);
+        assert_eq!(adv, vec![1.0 + 1.0 + 10.0, 5.0, 1.0 + 10.0, 1.0 + 20.0]);
+    }
+
+    #[test]
+    fn the_clipped_objective_has_no_gradient_outside_the_clip_range() {
+        let clip = 0.2;
+        // Positive advantage: clipped above 1 + ε.
+        assert_eq!(clipped_surrogate(2.0, 1.3, clip), (-2.0 * 1.2, 0.0));
+        // Negative advantage: clipped below 1 − ε.
+        assert_eq!(clipped_surrogate(-1.0, 0.7, clip).1, 0.0);
+        // Inside the range, and on the side clipping does not bind: −A.
+        assert_eq!(clipped_surrogate(2.0, 1.1, clip), (-2.0 * 1.1, -2.0));
+        assert_eq!(clipped_surrogate(2.0, 0.5, clip), (-1.0, -2.0));
+        assert_eq!(clipped_surrogate(-1.0, 1.5, clip), (1.5, 1.0));
+        // Finite differences agree everywhere away from the kinks.
+        for &(a, r) in &[(1.5f32, 0.9f32), (1.5, 1.4), (-0.7, 0.6), (-0.7, 1.1)] {
+            let h = 1e-3;
+            let fd = (clipped_surrogate(a, r + h, clip).0 - clipped_surrogate(a, r - h, clip).0)
+                / (2.0 * h);
+            assert!(
+                (fd - clipped_surrogate(a, r, clip).1).abs() < 1e-3,
+                "{a} {r}"
+            );
+        }
+    }
+
+    #[test]
+    fn gaussian_log_prob_and_entropy_match_closed_forms() {
+        // One dimension: log N(1; 0, e^{2·0.5}).
+        let s = 0.5f32;
+        let lp = gaussian_log_prob(&[1.0], &[0.0], &[s]);
+        let sigma = (s as f64).exp();
+        let expected =
+            -0.5 * (1.0 / sigma).powi(2) - sigma.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        assert!((lp as f64 - expected).abs() < 1e-6, "{lp} vs {expected}");
+        // Independent dimensions add.
+        let two = gaussian_log_prob(&[1.0, -0.3], &[0.0, 0.2], &[s, -1.0]);
+        let second = gaussian_log_prob(&[-0.3], &[0.2], &[-1.0]);
+        assert!((two - (lp + second)).abs() < 1e-6);
+        // Entropy ½ log(2πe σ²) per dimension.
+        let h = gaussian_entropy(&[s, -1.0]) as f64;
+        let closed = |ls: f64| 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln() + ls;
+        assert!((h - (closed(0.5) + closed(-1.0))).abs() < 1e-6);
+        // Monte Carlo: the mean of −log p over samples is the entropy.
+        let mut rng = stream(1, 0, 0);
+        let draws = 20_000;
+        let mc: f64 = (0..draws)
+            .map(|_| {
+                let z: f32 = StandardNormal.sample(&mut rng);
+                -gaussian_log_prob(&[0.3 + s.exp() * z], &[0.3], &[s]) as f64
+            })
+            .sum::<f64>()
+            / draws as f64;
+        assert!((mc - closed(0.5)).abs() < 0.03, "{mc} vs {}", closed(0.5));
+    }
+
+    #[test]
+    fn running_statistics_match_the_whole_stream() {
+        let data: Vec<f32> = (0..60)
+            .map(|i| ((i * 37) % 11) as f32 * 0.5 - 1.0)
+            .collect();
+        let mut rms = RunningMeanStd::new(2);
+        for chunk in data.chunks(10) {
+            rms.update(chunk, 5);
+        }
+        for j in 0..2 {
+            let col: Vec<f64> = data.iter().skip(j).step_by(2).map(|&x| x as f64).collect();
+            let mean = col.iter().sum::<f64>() / col.len() as f64;
+            let var = col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / col.len() as f64;
+            assert!(
+                (rms.mean[j] - mean).abs() < 1e-4,
+                "{} vs {mean}",
+                rms.mean[j]
+            );
+            assert!((rms.var[j] - var).abs() < 1e-3, "{} vs {var}", rms.var[j]);
+        }
+    }
+}
