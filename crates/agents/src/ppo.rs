@@ -833,8 +833,48 @@ impl Ppo {
         Ok(sums)
     }
 
-    /// One gradient step on a minibatch: the loss and its gradient by hand.
+    /// One gradient step on a minibatch.
     fn train_step(&mut self, m: &Minibatch, lr: f64) -> Result<PpoStats, AgentError> {
+        let mut pass = std::mem::take(&mut self.pass);
+        let mut g = std::mem::take(&mut self.grads);
+        let result = self.loss_and_grad(m, &mut pass, &mut g);
+        self.pass = pass;
+        let mut stats = match result {
+            Ok(s) => s,
+            Err(e) => {
+                self.grads = g;
+                return Err(e);
+            }
+        };
+        let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
+        let grad_norm = clip_global_norm(&mut g, max_norm);
+        if !grad_norm.is_finite() {
+            self.grads = g;
+            return Err(AgentError::NonFinite {
+                what: "gradient norm",
+                value: grad_norm,
+                grad_step: self.counters.grad_steps,
+                env_steps: self.counters.env_steps,
+            });
+        }
+        self.config
+            .optimizer
+            .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.grads = g;
+        self.counters.grad_steps += 1;
+        stats.grad_norm = grad_norm;
+        stats.lr = lr;
+        Ok(stats)
+    }
+
+    /// The minibatch loss (policy + vf·value − ent·entropy + λ_sig·SIGReg) and its gradient
+    /// in every parameter, by hand, into `g`.
+    fn loss_and_grad(
+        &self,
+        m: &Minibatch,
+        pass: &mut HostForward,
+        g: &mut Vec<f32>,
+    ) -> Result<PpoStats, AgentError> {
         let b = m.old_log_probs.len();
         let out = self.policy.outputs() + 1;
         let step = self.counters.grad_steps;
@@ -844,8 +884,7 @@ impl Ppo {
             grad_step: step,
             env_steps,
         };
-        let mut pass = std::mem::take(&mut self.pass);
-        self.forward(&m.obs, b, &mut pass);
+        self.forward(&m.obs, b, pass);
         // Normalised advantages.
         let mut adv = m.advantages.clone();
         if self.config.norm_adv && b > 1 {
@@ -962,27 +1001,15 @@ impl Ppo {
                 dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
             }
         }
-        let mut g = std::mem::take(&mut self.grads);
         g.resize(self.params.len(), 0.0);
         self.host.backward(
             &self.params[..self.net_len],
-            &mut pass,
+            pass,
             &dout,
             dz.as_deref(),
             &mut g[..self.net_len],
         );
         g[self.net_len..].copy_from_slice(&d_log_std);
-        self.pass = pass;
-        let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
-        let grad_norm = clip_global_norm(&mut g, max_norm);
-        if !grad_norm.is_finite() {
-            return Err(nonfinite("gradient norm", grad_norm, env_steps));
-        }
-        self.config
-            .optimizer
-            .step(&mut self.optimizer, &mut self.params, &g, lr);
-        self.grads = g;
-        self.counters.grad_steps += 1;
         Ok(PpoStats {
             policy_loss,
             value_loss,
@@ -991,8 +1018,6 @@ impl Ppo {
             clip_fraction: clipped as f64 / b as f64,
             reg_loss,
             reg_terms,
-            grad_norm,
-            lr,
             ..Default::default()
         })
     }
@@ -1227,6 +1252,114 @@ mod tests {
             .sum::<f64>()
             / draws as f64;
         assert!((mc - closed(0.5)).abs() < 0.03, "{mc} vs {}", closed(0.5));
+    }
+
+    /// The hand-written loss gradient equals central finite differences of the loss, for a
+    /// categorical and a Gaussian policy, with clipped value loss, entropy and SIGReg on.
+    fn gradient_matches_finite_differences(action: Space) {
+        let observation = Space::uniform_box(&[3], -1.0, 1.0);
+        let network = NetworkConfig {
+            layers: 2,
+            width: 8,
+            layer_norm: false,
+            ..Default::default()
+        };
+        let config = PpoConfig {
+            ent_coef: 0.5,
+            vf_coef: 0.7,
+            ..Default::default()
+        };
+        let reg = Regularizer::SigReg(SigRegConfig::default());
+        let (ent, vf, lam) = (0.5, 0.7, 0.5);
+        let mut agent = Ppo::new(
+            config,
+            &network,
+            &reg,
+            lam,
+            &observation,
+            &action,
+            1000,
+            3,
+            &Device::flex(),
+        )
+        .unwrap();
+        // Head weights off their tiny init so the policy terms matter.
+        for v in agent.params.iter_mut() {
+            *v *= 1.5;
+        }
+        // A head bias far from uniform logits (where the entropy gradient vanishes).
+        let bias = agent.param_layout.slots.last().unwrap().clone();
+        for j in 0..bias.len() {
+            agent.params[bias.offset + j] = 0.8 * j as f32 - 0.6;
+        }
+        let b = 6;
+        let out = agent.policy.outputs() + 1;
+        let mut rng = stream(9, 0, 0);
+        let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut pass = HostForward::default();
+        agent.forward(&obs, b, &mut pass);
+        let mut m = Minibatch::with_capacity(b, 3, agent.act_width());
+        m.obs = obs.clone();
+        for k in 0..b {
+            let row = &pass.q[k * out..(k + 1) * out];
+            let lp = match &agent.policy {
+                Policy::Categorical { actions } => {
+                    let a = k % actions;
+                    m.actions.push(a as f32);
+                    let mut l = vec![0.0; *actions];
+                    log_softmax(&row[..*actions], &mut l);
+                    l[a]
+                }
+                Policy::Gaussian { dim, .. } => {
+                    let a: Vec<f32> = (0..*dim)
+                        .map(|d| row[d] + 0.3 * (k as f32 - 2.5) + 0.1 * d as f32)
+                        .collect();
+                    m.actions.extend_from_slice(&a);
+                    gaussian_log_prob(&a, &row[..*dim], agent.log_std())
+                }
+            };
+            // Ratios within the clip range, values within the value clip.
+            m.old_log_probs.push(lp + 0.03 * (k as f32 - 2.5));
+            m.old_values.push(row[out - 1] + 0.02 * (k as f32 - 2.5));
+            m.advantages.push(rng.random_range(-1.0..1.0));
+            m.returns.push(rng.random_range(-1.0..1.0));
+        }
+        let total =
+            |s: &PpoStats| s.policy_loss + vf * s.value_loss - ent * s.entropy + lam * s.reg_loss;
+        let mut g = Vec::new();
+        agent.loss_and_grad(&m, &mut pass, &mut g).unwrap();
+        let scale = g.iter().fold(0.0f32, |a, v| a.max(v.abs())) as f64;
+        let n = agent.params.len();
+        let mut checked = 0;
+        // Every 7th parameter, and the head bias and log-std at the end.
+        for i in (0..n).step_by(7).chain(n - out - agent.log_std().len()..n) {
+            let h = 1e-2f32;
+            let keep = agent.params[i];
+            let mut scratch = Vec::new();
+            agent.params[i] = keep + h;
+            let up = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch).unwrap());
+            agent.params[i] = keep - h;
+            let down = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch).unwrap());
+            agent.params[i] = keep;
+            let fd = (up - down) / (2.0 * h as f64);
+            assert!(
+                (fd - g[i] as f64).abs() <= 0.03 * scale + 2e-3,
+                "parameter {i}: finite difference {fd}, analytic {}",
+                g[i]
+            );
+            checked += 1;
+        }
+        assert!(checked > 20);
+    }
+
+    #[test]
+    fn the_categorical_loss_gradient_matches_finite_differences() {
+        gradient_matches_finite_differences(Space::Discrete(3));
+    }
+
+    #[test]
+    fn the_gaussian_loss_gradient_matches_finite_differences() {
+        gradient_matches_finite_differences(Space::bounded_box(vec![-2.0, -1.0], vec![2.0, 1.0]));
     }
 
     #[test]
