@@ -490,8 +490,14 @@ impl Ppo {
             params[head_w.offset + r * cols + cols - 1] = (x / norm) as f32;
         }
         let net_len = params.len();
+        let mut param_layout = param_layout;
         if let Policy::Gaussian { dim, .. } = policy {
             params.extend(std::iter::repeat_n(config.log_std_init as f32, dim));
+            param_layout.slots.push(params::ParamSlot {
+                name: "log_std".into(),
+                shape: vec![dim],
+                offset: net_len,
+            });
         }
         let reg_seed = mix64(seed ^ purpose::REGULARIZER);
         let (sigreg, probe_cfg) = match regularizer {
@@ -557,7 +563,7 @@ impl Ppo {
         &self.params
     }
 
-    /// The network's parameter layout (the log-std, when there is one, follows it).
+    /// The parameter layout: the network's, then `log_std` for continuous actions.
     pub fn param_layout(&self) -> &params::ParamLayout {
         &self.param_layout
     }
@@ -1288,7 +1294,13 @@ mod tests {
             *v *= 1.5;
         }
         // A head bias far from uniform logits (where the entropy gradient vanishes).
-        let bias = agent.param_layout.slots.last().unwrap().clone();
+        let bias = agent
+            .param_layout
+            .slots
+            .iter()
+            .rfind(|s| s.shape == [agent.policy.outputs() + 1])
+            .unwrap()
+            .clone();
         for j in 0..bias.len() {
             agent.params[bias.offset + j] = 0.8 * j as f32 - 0.6;
         }

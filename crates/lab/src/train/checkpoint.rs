@@ -23,7 +23,7 @@ const VERSION: &str = "1";
 /// Everything besides the big arrays.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointState {
-    /// `pqn`.
+    /// `pqn` or `ppo`.
     pub agent: String,
     /// Agent counters.
     pub counters: isorl_agents::pqn::Counters,
@@ -35,6 +35,9 @@ pub struct CheckpointState {
     pub env: serde_json::Value,
     /// The runner's state (log accumulators, output file lengths).
     pub runner: serde_json::Value,
+    /// Agent-specific state: PPO's observation / reward normalisers; `null` for PQN.
+    #[serde(default)]
+    pub agent_state: serde_json::Value,
 }
 
 /// A loaded or to-be-written checkpoint.

@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use isorl_agents::{NetworkConfig, PqnConfig};
+use isorl_agents::{NetworkConfig, PpoConfig, PqnConfig};
 use isorl_geometry::Regularizer;
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +24,23 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../presets/pqn-minatar.toml"),
     ),
     ("pqn-atari", include_str!("../../presets/pqn-atari.toml")),
+    (
+        "ppo-cartpole",
+        include_str!("../../presets/ppo-cartpole.toml"),
+    ),
+    (
+        "ppo-minatar",
+        include_str!("../../presets/ppo-minatar.toml"),
+    ),
+    ("ppo-atari", include_str!("../../presets/ppo-atari.toml")),
+    (
+        "ppo-pendulum",
+        include_str!("../../presets/ppo-pendulum.toml"),
+    ),
+    (
+        "ppo-locomotion",
+        include_str!("../../presets/ppo-locomotion.toml"),
+    ),
 ];
 
 /// Which agent a run trains.
@@ -32,6 +49,8 @@ pub const PRESETS: &[(&str, &str)] = &[
 pub enum AgentKind {
     /// PQN (the `[pqn]` table).
     Pqn,
+    /// PPO (the `[ppo]` table).
+    Ppo,
 }
 
 /// Logging and evaluation.
@@ -104,8 +123,10 @@ pub struct RunConfig {
     pub regularizer: Regularizer,
     /// The network.
     pub network: NetworkConfig,
-    /// PQN's hyper-parameters.
+    /// PQN's hyper-parameters (`agent = "pqn"`).
     pub pqn: PqnConfig,
+    /// PPO's hyper-parameters (`agent = "ppo"`).
+    pub ppo: PpoConfig,
     /// Logging and evaluation.
     pub log: LogConfig,
     /// Checkpointing.
@@ -125,6 +146,7 @@ impl Default for RunConfig {
             regularizer: Regularizer::default(),
             network: NetworkConfig::default(),
             pqn: PqnConfig::default(),
+            ppo: PpoConfig::default(),
             log: LogConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -292,13 +314,30 @@ impl RunConfig {
                 self.name
             ));
         }
-        self.pqn.check().map_err(|e| e.to_string())?;
+        match self.agent {
+            AgentKind::Pqn => self.pqn.check().map_err(|e| e.to_string())?,
+            AgentKind::Ppo => self.ppo.check().map_err(|e| e.to_string())?,
+        }
         Ok(())
     }
 
-    /// The resolved config as TOML (what `config.toml` in a run folder holds).
+    /// Parallel environments of the run's agent.
+    pub fn num_envs(&self) -> usize {
+        match self.agent {
+            AgentKind::Pqn => self.pqn.num_envs,
+            AgentKind::Ppo => self.ppo.num_envs,
+        }
+    }
+
+    /// The resolved config as TOML (what `config.toml` in a run folder holds), without the
+    /// table of the agent it does not train.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a run config serializes")
+        let mut table = toml::Table::try_from(self).expect("a run config serializes");
+        table.remove(match self.agent {
+            AgentKind::Pqn => "ppo",
+            AgentKind::Ppo => "pqn",
+        });
+        toml::to_string(&table).expect("a run config serializes")
     }
 }
 

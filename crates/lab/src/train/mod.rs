@@ -1,6 +1,7 @@
-//! `isorl train` / `isorl eval`: run configs and presets, the training loop that owns a run
-//! folder, metrics (CSV, JSONL, TensorBoard), checkpoints and resume.
+//! `isorl train` / `isorl eval`: run configs and presets, the agents (PQN, PPO), the training
+//! loop that owns a run folder, metrics (CSV, JSONL, TensorBoard), checkpoints and resume.
 
+pub mod agent;
 pub mod checkpoint;
 pub mod config;
 pub mod metrics;

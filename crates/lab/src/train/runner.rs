@@ -18,11 +18,12 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use isorl_agents::pqn::Counters;
-use isorl_agents::{AgentError, Pqn};
+use isorl_agents::AgentError;
 use isorl_envs::{SyncVecEnv, VecEnv};
 use isorl_geometry::rng::mix64;
 use serde::{Deserialize, Serialize};
 
+use super::agent::{Agent, AgentSnapshot, IterationMetrics, LAST_VALUE};
 use super::checkpoint::{self, Checkpoint, CheckpointState};
 use super::config::RunConfig;
 use super::metrics::{FileLengths, MetricsSink, Row};
@@ -76,10 +77,9 @@ struct RunnerState {
     log_points_written: usize,
     episode_return_sum: f64,
     episodes: u64,
-    td_loss: f64,
-    reg_loss: f64,
-    q_mean: f64,
-    grad_norm: f64,
+    /// Sums over the interval of the agent's per-iteration metrics, by column.
+    #[serde(default)]
+    sums: Vec<(String, f64)>,
     iterations_since_log: u64,
     /// (episodic_return, eval_return) of each log point, for the AUCs.
     curve: Vec<(f64, f64)>,
@@ -94,7 +94,7 @@ struct RunnerState {
 struct Session {
     config: RunConfig,
     dir: PathBuf,
-    agent: Pqn,
+    agent: Agent,
     env: SyncVecEnv,
     sink: MetricsSink,
     state: RunnerState,
@@ -115,19 +115,8 @@ fn make_env(config: &RunConfig, n: usize) -> Result<SyncVecEnv, String> {
     }))
 }
 
-fn build_agent(config: &RunConfig, env: &SyncVecEnv) -> Result<Pqn, String> {
-    Pqn::new(
-        config.pqn.clone(),
-        &config.network,
-        &config.regularizer,
-        config.reg_coef,
-        &env.observation_space(),
-        &env.action_space(),
-        config.total_steps,
-        config.seed,
-        &device(config)?,
-    )
-    .map_err(|e| e.to_string())
+fn build_agent(config: &RunConfig, env: &SyncVecEnv) -> Result<Agent, String> {
+    Agent::build(config, env, &device(config)?)
 }
 
 /// A fresh folder for a run: `out` if given (it must not hold a run already), else
@@ -161,7 +150,7 @@ pub fn train(
     verbosity: Verbosity,
 ) -> Result<(PathBuf, Summary), String> {
     let dir = run_dir(&config, out)?;
-    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let mut env = make_env(&config, config.num_envs())?;
     let agent = build_agent(&config, &env)?;
     ensure_dir(&dir)?;
     ensure_dir(&dir.join("checkpoints"))?;
@@ -200,7 +189,7 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
     let config = super::config::load_resolved(&dir.join("config.toml"))?;
     let path = latest_checkpoint(dir)?;
     let ckpt = checkpoint::load(&path)?;
-    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let mut env = make_env(&config, config.num_envs())?;
     let mut agent = build_agent(&config, &env)?;
     restore(&mut agent, &mut env, &ckpt, &path)?;
     let state: RunnerState = serde_json::from_value(ckpt.state.runner.clone()).map_err(|e| {
@@ -226,7 +215,7 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
 
 /// Puts a checkpoint's parameters, optimizer, counters and environment state into place.
 fn restore(
-    agent: &mut Pqn,
+    agent: &mut Agent,
     env: &mut SyncVecEnv,
     ckpt: &Checkpoint,
     path: &Path,
@@ -255,8 +244,16 @@ fn restore(
             path.display()
         ));
     }
+    if ckpt.state.agent != agent.name() {
+        return Err(format!(
+            "checkpoint {} is of a {} agent, this run trains {}",
+            path.display(),
+            ckpt.state.agent,
+            agent.name()
+        ));
+    }
     agent
-        .load_state(isorl_agents::pqn::PqnState {
+        .restore(AgentSnapshot {
             params: ckpt.params.clone(),
             optimizer: isorl_agents::optim::OptimizerState {
                 step: ckpt.state.optimizer_step,
@@ -264,6 +261,7 @@ fn restore(
                 v: ckpt.v.clone(),
             },
             counters: ckpt.state.counters,
+            extra: ckpt.state.agent_state.clone(),
         })
         .map_err(|e| format!("checkpoint {}: {e}", path.display()))?;
     env.load_state(&ckpt.state.env)
@@ -274,14 +272,14 @@ fn restore(
 pub fn load_agent(
     dir: &Path,
     checkpoint_path: Option<&Path>,
-) -> Result<(RunConfig, Pqn, PathBuf), String> {
+) -> Result<(RunConfig, Agent, PathBuf), String> {
     let config = super::config::load_resolved(&dir.join("config.toml"))?;
     let path = match checkpoint_path {
         Some(p) => p.to_path_buf(),
         None => latest_checkpoint(dir)?,
     };
     let ckpt = checkpoint::load(&path)?;
-    let mut env = make_env(&config, config.pqn.num_envs)?;
+    let mut env = make_env(&config, config.num_envs())?;
     let mut agent = build_agent(&config, &env)?;
     restore(&mut agent, &mut env, &ckpt, &path)?;
     Ok((config, agent, path))
@@ -290,7 +288,7 @@ pub fn load_agent(
 /// Greedy returns of `episodes` episodes, one per environment, on fresh environments seeded
 /// from `seed`; an episode longer than `max_steps` is cut and counts with its partial return.
 pub fn greedy_returns(
-    agent: &Pqn,
+    agent: &Agent,
     env_id: &str,
     episodes: usize,
     seed: u64,
@@ -308,7 +306,7 @@ pub fn greedy_returns(
     let mut done = vec![false; episodes];
     for _ in 0..max_steps {
         let actions = agent.greedy_actions(env.observations(), episodes);
-        env.step(isorl_envs::Actions::Discrete(&actions))
+        env.step(actions.as_actions())
             .map_err(|e| e.to_string())?;
         for i in 0..episodes {
             if !done[i] {
@@ -360,7 +358,7 @@ impl Session {
     fn run(mut self) -> Result<Summary, String> {
         let started = Instant::now();
         let total = self.agent.total_iterations();
-        let batch = self.config.pqn.batch_size() as u64;
+        let batch = self.agent.batch_size() as u64;
         let bar = self.progress_bar(total * batch);
         let mut interval_train = 0.0f64;
         let mut last_eval = f64::NAN;
@@ -379,10 +377,12 @@ impl Session {
                 self.state.episodes += 1;
             }
             let s = &mut self.state;
-            s.td_loss += stats.td_loss;
-            s.reg_loss += stats.reg_loss;
-            s.q_mean += stats.q_mean;
-            s.grad_norm += stats.grad_norm;
+            for &(column, value) in &stats {
+                match s.sums.iter_mut().find(|(c, _)| c == column) {
+                    Some((_, sum)) => *sum += value,
+                    None => s.sums.push((column.to_string(), value)),
+                }
+            }
             s.iterations_since_log += 1;
             let done = self.agent.counters().iterations;
             if is_log_point(done, total, self.config.log.points as u64) {
@@ -439,7 +439,7 @@ impl Session {
     /// One log point: accumulated training stats, evaluation and diagnostics.
     fn log_row(
         &mut self,
-        last: &isorl_agents::pqn::IterationStats,
+        last: &IterationMetrics,
         train_seconds: f64,
         started: Instant,
     ) -> Result<Row, String> {
@@ -456,13 +456,17 @@ impl Session {
         };
         row.set("episodic_return", episodic);
         row.set("episodes", s.episodes as f64);
-        row.set("td_loss", s.td_loss / k);
-        row.set("reg_loss", s.reg_loss / k);
-        row.set("q_mean", s.q_mean / k);
-        row.set("grad_norm", s.grad_norm / k);
-        row.set("lr", last.lr);
-        row.set("epsilon", last.epsilon);
-        let steps_in_interval = s.iterations_since_log as f64 * self.config.pqn.batch_size() as f64;
+        for (column, sum) in &s.sums {
+            if !LAST_VALUE.contains(&column.as_str()) {
+                row.set(column, sum / k);
+            }
+        }
+        for &(column, value) in last {
+            if LAST_VALUE.contains(&column) {
+                row.set(column, value);
+            }
+        }
+        let steps_in_interval = s.iterations_since_log as f64 * self.agent.batch_size() as f64;
         row.set(
             "sps",
             if train_seconds > 0.0 {
@@ -529,13 +533,14 @@ impl Session {
         })?;
         let mut runner = self.state.clone();
         runner.wall_seconds += started.elapsed().as_secs_f64();
-        let agent = self.agent.state();
+        let agent = self.agent.snapshot();
         let ckpt = Checkpoint {
             params: agent.params,
             m: agent.optimizer.m,
             v: agent.optimizer.v,
             state: CheckpointState {
-                agent: "pqn".into(),
+                agent: self.agent.name().into(),
+                agent_state: agent.extra,
                 counters: agent.counters,
                 optimizer_step: agent.optimizer.step,
                 layout: self
