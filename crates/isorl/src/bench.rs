@@ -10,7 +10,8 @@ pub enum Command {
     /// SIGReg forward + backward against the paper's trunk (8 × Linear 512 + LayerNorm).
     Sigreg(SigRegArgs),
     /// Training throughput of the PQN presets (pqn-cartpole; pqn-minatar on Breakout and
-    /// SpaceInvaders), with and without SIGReg, and SIGReg's overhead.
+    /// SpaceInvaders) or the PPO presets (ppo-cartpole; ppo-minatar on Breakout), with and
+    /// without SIGReg, and SIGReg's overhead.
     Train(TrainArgs),
     /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
     /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
@@ -50,6 +51,9 @@ pub struct TrainArgs {
     /// `auto` (the CPU fast path where it applies) or `burn` (autodiff everywhere).
     #[arg(long, default_value = "auto")]
     engine: String,
+    /// Which agent's presets: pqn, ppo or all.
+    #[arg(long, default_value = "pqn")]
+    agent: String,
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
@@ -120,12 +124,23 @@ pub fn run(cmd: Command) -> Result<()> {
         }
         Command::Train(a) => {
             let mut cases = Vec::new();
-            for (preset, env) in [
-                ("pqn-cartpole", "CartPole-v1"),
-                ("pqn-minatar", "Breakout-MinAtar"),
-                ("pqn-minatar", "SpaceInvaders-MinAtar"),
-            ] {
-                for coef in [0.0, 1.0] {
+            let pqn = [
+                ("pqn-cartpole", "CartPole-v1", 1.0),
+                ("pqn-minatar", "Breakout-MinAtar", 1.0),
+                ("pqn-minatar", "SpaceInvaders-MinAtar", 1.0),
+            ];
+            let ppo = [
+                ("ppo-cartpole", "CartPole-v1", 0.2),
+                ("ppo-minatar", "Breakout-MinAtar", 0.2),
+            ];
+            let chosen: Vec<_> = match a.agent.as_str() {
+                "pqn" => pqn.to_vec(),
+                "ppo" => ppo.to_vec(),
+                "all" => pqn.iter().chain(&ppo).copied().collect(),
+                other => return Err(anyhow!("--agent {other}: expected pqn, ppo or all")),
+            };
+            for (preset, env, coef) in chosen {
+                for coef in [0.0, coef] {
                     cases.push((preset.to_string(), env.to_string(), coef));
                 }
             }

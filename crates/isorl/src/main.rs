@@ -29,7 +29,7 @@ enum Command {
     /// Time parts of isorl on this machine.
     #[command(subcommand)]
     Bench(bench::Command),
-    /// Train an agent (PQN) with or without SIGReg into a run folder: metrics, TensorBoard
+    /// Train an agent (PQN or PPO) with or without SIGReg into a run folder: metrics, TensorBoard
     /// events, checkpoints, summary. `--resume DIR` continues a run.
     Train(train::TrainArgs),
     /// Run the greedy policy of a run's checkpoint and report its return.

@@ -65,6 +65,49 @@ keep = 5
     path
 }
 
+/// A small PPO run: 8 iterations of 4 envs × 32 steps, checkpoints every 4 iterations; on a
+/// continuous env with observation and reward normalisation on.
+fn tiny_ppo_config(dir: &Path, env: &str) -> PathBuf {
+    let net = if env.contains("MinAtar") {
+        "encoder = \"minatar\"\nconv_channels = 4\nlayers = 1\nwidth = 16"
+    } else {
+        "encoder = \"flat\"\nlayers = 2\nwidth = 16"
+    };
+    let norm = env.starts_with("Pendulum");
+    let text = format!(
+        r#"agent = "ppo"
+env = "{env}"
+seed = 5
+total_steps = 1024
+reg_coef = 0.5
+[ppo]
+num_envs = 4
+num_steps = 32
+num_minibatches = 4
+update_epochs = 2
+lr = 1e-3
+normalize_obs = {norm}
+normalize_reward = {norm}
+[network]
+{net}
+[regularizer]
+kind = "sigreg"
+[log]
+points = 4
+eval_episodes = 2
+final_eval_episodes = 2
+eval_max_steps = 200
+diagnostic_samples = 32
+[checkpoint]
+every_iterations = 4
+keep = 5
+"#
+    );
+    let path = dir.join(format!("ppo-{}.toml", env.replace('/', "_")));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn train(config: &Path, out: &Path) {
     ok(&isorl(&[
         "train",
@@ -187,14 +230,66 @@ fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
 }
 
 #[test]
+fn a_ppo_run_logs_its_columns_and_evaluates_discrete_and_continuous() {
+    for env in ["CartPole-v1", "Pendulum-v1"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = tiny_ppo_config(tmp.path(), env);
+        let run = tmp.path().join("run");
+        train(&cfg, &run);
+        let csv = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let last: Vec<&str> = lines.last().unwrap().split(',').collect();
+        let cell = |col: &str| last[header.iter().position(|h| *h == col).unwrap()];
+        for col in [
+            "policy_loss",
+            "value_loss",
+            "entropy",
+            "approx_kl",
+            "clip_fraction",
+            "explained_variance",
+            "reg_loss",
+            "sigreg",
+            "feature_rank",
+            "dormant_trunk_pct",
+            "eval_return",
+        ] {
+            assert!(
+                cell(col).parse::<f64>().is_ok(),
+                "{env}: {col} = '{}'",
+                cell(col)
+            );
+        }
+        assert_eq!(cell("td_loss"), "", "{env}: PQN's column stays empty");
+        let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(
+            config.contains("[ppo]") && !config.contains("[pqn]"),
+            "{config}"
+        );
+        let out = isorl(&["eval", run.to_str().unwrap(), "--episodes", "2", "--json"]);
+        ok(&out);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v["mean_return"].as_f64().unwrap().is_finite(), "{v}");
+    }
+}
+
+#[test]
 fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
     for (env, engine) in [
         ("CartPole-v1", "auto"),
         ("Breakout-MinAtar", "auto"),
         ("CartPole-v1", "burn"),
+        // PPO: discrete, MinAtar, and continuous with normalisers in the checkpoint.
+        ("CartPole-v1", "ppo"),
+        ("Breakout-MinAtar", "ppo"),
+        ("Pendulum-v1", "ppo"),
     ] {
         let tmp = tempfile::tempdir().unwrap();
-        let cfg = tiny_config(tmp.path(), env, engine);
+        let cfg = if engine == "ppo" {
+            tiny_ppo_config(tmp.path(), env)
+        } else {
+            tiny_config(tmp.path(), env, engine)
+        };
         let full = tmp.path().join("full");
         train(&cfg, &full);
         // The crash: a copy of the run that has lost everything after the checkpoint at

@@ -77,17 +77,62 @@ struct RunnerState {
     log_points_written: usize,
     episode_return_sum: f64,
     episodes: u64,
-    /// Sums over the interval of the agent's per-iteration metrics, by column.
-    #[serde(default)]
+    /// Sums over the interval of the agent's per-iteration metrics, by column (NaN, e.g. an
+    /// undefined explained variance, is stored as `null`).
+    #[serde(default, with = "nan_as_null")]
     sums: Vec<(String, f64)>,
     iterations_since_log: u64,
-    /// (episodic_return, eval_return) of each log point, for the AUCs.
+    /// (episodic_return, eval_return) of each log point, for the AUCs (NaN, a log point
+    /// without a finished episode, is stored as `null`).
+    #[serde(with = "nan_pairs_as_null")]
     curve: Vec<(f64, f64)>,
     /// Seconds of earlier sessions.
     wall_seconds: f64,
     /// Seconds of rollouts and updates only, earlier sessions included.
     train_seconds: f64,
     files: FileLengths,
+}
+
+/// JSON has no NaN: write it as `null` and read `null` back as NaN.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[(String, f64)], s: S) -> Result<S::Ok, S::Error> {
+        let out: Vec<(&str, Option<f64>)> = v
+            .iter()
+            .map(|(k, x)| (k.as_str(), x.is_finite().then_some(*x)))
+            .collect();
+        out.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(String, f64)>, D::Error> {
+        let v: Vec<(String, Option<f64>)> = Vec::deserialize(d)?;
+        Ok(v.into_iter()
+            .map(|(k, x)| (k, x.unwrap_or(f64::NAN)))
+            .collect())
+    }
+}
+
+/// [`nan_as_null`] for the curve's pairs.
+mod nan_pairs_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    fn opt(x: f64) -> Option<f64> {
+        x.is_finite().then_some(x)
+    }
+
+    pub fn serialize<S: Serializer>(v: &[(f64, f64)], s: S) -> Result<S::Ok, S::Error> {
+        let out: Vec<(Option<f64>, Option<f64>)> =
+            v.iter().map(|&(a, b)| (opt(a), opt(b))).collect();
+        out.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(f64, f64)>, D::Error> {
+        let v: Vec<(Option<f64>, Option<f64>)> = Vec::deserialize(d)?;
+        Ok(v.into_iter()
+            .map(|(a, b)| (a.unwrap_or(f64::NAN), b.unwrap_or(f64::NAN)))
+            .collect())
+    }
 }
 
 /// A run in progress.
@@ -306,8 +351,7 @@ pub fn greedy_returns(
     let mut done = vec![false; episodes];
     for _ in 0..max_steps {
         let actions = agent.greedy_actions(env.observations(), episodes);
-        env.step(actions.as_actions())
-            .map_err(|e| e.to_string())?;
+        env.step(actions.as_actions()).map_err(|e| e.to_string())?;
         for i in 0..episodes {
             if !done[i] {
                 returns[i] += env.rewards()[i] as f64;
@@ -667,13 +711,19 @@ fn fmt_num(x: f64) -> String {
 /// The plain log line of a row (no terminal).
 fn log_line(row: &Row, total: u64) -> String {
     let step = row.get("step");
+    // The agent's main loss: PQN's TD loss or PPO's policy loss.
+    let (loss_name, loss) = if row.get("td_loss").is_finite() {
+        ("td_loss", row.get("td_loss"))
+    } else {
+        ("policy_loss", row.get("policy_loss"))
+    };
     format!(
-        "step {:.0}/{total} ({:.0}%) return {} eval {} td_loss {:.4} sigreg {} feature_rank {} dormant_trunk {}% sps {:.0}",
+        "step {:.0}/{total} ({:.0}%) return {} eval {} {loss_name} {:.4} sigreg {} feature_rank {} dormant_trunk {}% sps {:.0}",
         step,
         100.0 * step / total as f64,
         fmt_num(row.get("episodic_return")),
         fmt_num(row.get("eval_return")),
-        row.get("td_loss"),
+        loss,
         if row.get("sigreg").is_finite() { format!("{:.4}", row.get("sigreg")) } else { "-".into() },
         fmt_num(row.get("feature_rank")),
         fmt_num(row.get("dormant_trunk_pct")),
