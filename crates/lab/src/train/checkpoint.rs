@@ -223,6 +223,7 @@ mod tests {
                 layout: vec![("w".into(), vec![3])],
                 env: serde_json::json!({"x": [1, 2]}),
                 runner: serde_json::json!({}),
+                agent_state: serde_json::Value::Null,
             },
         }
     }
