@@ -21,11 +21,19 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
-/// Single-threaded: measured on this 2-core machine, a whole PQN MinAtar run is faster
-/// this way (8.0k vs 7.2k steps/s) than with faer's rayon split of the larger products,
-/// whose hand-offs cost more than they save at these sizes. Studies that want both cores
-/// run independent jobs side by side instead.
-const PAR: Par = Par::Seq;
+/// Products of at least this many multiply-adds are split over the cores (faer's rayon
+/// split). Measured on this 2-core machine: PQN MinAtar's products (≤ 26M MAC) run faster
+/// single-threaded (8.0k vs 7.2k steps/s with an 8M threshold), whose hand-offs cost more
+/// than they save; PPO MinAtar's 1024-row minibatches (420M MAC) gain from both cores.
+const PARALLEL_MACS: usize = 1 << 26;
+
+fn par(m: usize, k: usize, n: usize) -> Par {
+    if m.saturating_mul(k).saturating_mul(n) >= PARALLEL_MACS {
+        Par::rayon(0)
+    } else {
+        Par::Seq
+    }
+}
 
 /// `out = a · b` with a `[m, k]`, b `[k, n]`, all row-major.
 pub(crate) fn mm(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
@@ -35,7 +43,7 @@ pub(crate) fn mm(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: u
         view(a, m, k),
         view(b, k, n),
         1.0f32,
-        PAR,
+        par(m, k, n),
     );
 }
 
@@ -47,7 +55,7 @@ pub(crate) fn mm_at_b(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize,
         view(a, m, k).transpose(),
         view(b, m, n),
         1.0f32,
-        PAR,
+        par(m, k, n),
     );
 }
 
@@ -59,6 +67,6 @@ pub(crate) fn mm_a_bt(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize,
         view(a, m, n),
         view(b, k, n).transpose(),
         1.0f32,
-        PAR,
+        par(m, n, k),
     );
 }
