@@ -153,17 +153,18 @@ pub fn run(cmd: Command) -> Result<()> {
                 return Ok(());
             }
             println!(
-                "| preset | env | engine | steps/s λ_sig=0 | steps/s λ_sig=1 | SIGReg overhead |"
+                "| preset | env | engine | steps/s λ_sig=0 | λ_sig | steps/s with SIGReg | SIGReg overhead |"
             );
-            println!("|---|---|---|---|---|---|");
+            println!("|---|---|---|---|---|---|---|");
             for pair in rows.chunks(2) {
                 let (base, sig) = (&pair[0], &pair[1]);
                 println!(
-                    "| {} | {} | {} | {:.0} | {:.0} | {:+.1}% |",
+                    "| {} | {} | {} | {:.0} | {} | {:.0} | {:+.1}% |",
                     base.preset,
                     base.env,
                     base.engine,
                     base.train_sps,
+                    sig.reg_coef,
                     sig.train_sps,
                     100.0 * (base.train_sps / sig.train_sps - 1.0)
                 );
