@@ -29,7 +29,6 @@ use serde::{Deserialize, Serialize};
 
 use burn::tensor::Device;
 use isorl_envs::{Actions, Space, VecEnv};
-use isorl_geometry::diagnostics::Embeddings;
 use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 
@@ -38,7 +37,7 @@ use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
-use crate::pqn::{summarize, Counters, RepresentationReport};
+use crate::pqn::{host_report, sample_rows, Counters, RepresentationReport};
 use crate::torso::{NetworkConfig, QNetwork};
 
 /// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
@@ -1036,39 +1035,13 @@ impl Ppo {
         if available == 0 {
             return Ok(None);
         }
-        let take = samples.min(available);
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
-        let mut idx: Vec<usize> = (0..available).collect();
-        for k in 0..take {
-            let j = rng.random_range(k..available);
-            idx.swap(k, j);
-        }
-        let mut obs = Vec::with_capacity(take * obs_size);
-        for &i in &idx[..take] {
-            obs.extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
-        }
-        let mut fwd = HostForward::default();
-        self.forward(&obs, take, &mut fwd);
-        let width = fwd.embedding().len() / take;
-        let embedding =
-            Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
-        let encoder = match fwd.encoder_activations(&self.host) {
-            Some((data, rows, cols)) => {
-                Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
-            }
-            None => None,
-        };
-        let trunk = fwd
-            .trunk_activations(&self.host)
-            .into_iter()
-            .map(|(data, rows, cols)| {
-                Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        summarize(
-            &embedding,
-            encoder.as_ref(),
-            &trunk,
+        let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
+        host_report(
+            &self.host,
+            &self.params[..self.net_len],
+            &obs,
+            take,
             &self.probe,
             self.counters.grad_steps,
         )

@@ -804,40 +804,14 @@ impl Pqn {
         if available == 0 {
             return Ok(None);
         }
-        let take = samples.min(available);
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
-        // Distinct indices: a partial Fisher–Yates.
-        let mut idx: Vec<usize> = (0..available).collect();
-        for k in 0..take {
-            let j = rng.random_range(k..available);
-            idx.swap(k, j);
-        }
-        let mut obs = Vec::with_capacity(take * obs_size);
-        for &i in &idx[..take] {
-            obs.extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
-        }
+        let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
         if let Some(host) = &self.host {
-            let fwd = host.forward(&self.params, &obs, take);
-            let width = fwd.embedding().len() / take;
-            let embedding =
-                Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
-            let encoder = match fwd.encoder_activations(host) {
-                Some((data, rows, cols)) => {
-                    Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
-                }
-                None => None,
-            };
-            let trunk = fwd
-                .trunk_activations(host)
-                .into_iter()
-                .map(|(data, rows, cols)| {
-                    Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            return summarize(
-                &embedding,
-                encoder.as_ref(),
-                &trunk,
+            return host_report(
+                host,
+                &self.params,
+                &obs,
+                take,
                 &self.probe,
                 self.counters.grad_steps,
             )
@@ -880,6 +854,58 @@ impl Pqn {
         }
         Ok(())
     }
+}
+
+/// `samples` distinct rows (at most all) of a `[rows, obs_size]` buffer, drawn from `rng`: the
+/// observations and their count.
+pub(crate) fn sample_rows(
+    buffer: &[f32],
+    obs_size: usize,
+    samples: usize,
+    rng: &mut impl rand::Rng,
+) -> (Vec<f32>, usize) {
+    let available = buffer.len() / obs_size.max(1);
+    let take = samples.min(available);
+    // Distinct indices: a partial Fisher–Yates.
+    let mut idx: Vec<usize> = (0..available).collect();
+    for k in 0..take {
+        let j = rng.random_range(k..available);
+        idx.swap(k, j);
+    }
+    let mut obs = Vec::with_capacity(take * obs_size);
+    for &i in &idx[..take] {
+        obs.extend_from_slice(&buffer[i * obs_size..(i + 1) * obs_size]);
+    }
+    (obs, take)
+}
+
+/// The diagnostics of `take` observations through the CPU fast path.
+pub(crate) fn host_report(
+    host: &HostQNet,
+    params: &[f32],
+    obs: &[f32],
+    take: usize,
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let fwd = host.forward(params, obs, take);
+    let width = fwd.embedding().len() / take;
+    let embedding =
+        Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
+    let encoder = match fwd.encoder_activations(host) {
+        Some((data, rows, cols)) => {
+            Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
+        }
+        None => None,
+    };
+    let trunk = fwd
+        .trunk_activations(host)
+        .into_iter()
+        .map(|(data, rows, cols)| {
+            Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    summarize(&embedding, encoder.as_ref(), &trunk, probe, step)
 }
 
 /// Embedding diagnostics and dormancy of one forward pass.
