@@ -37,7 +37,7 @@ use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
-use crate::pqn::{host_report, sample_rows, Counters, RepresentationReport};
+use crate::pqn::{argmax, host_report, sample_rows, Counters, RepresentationReport};
 use crate::torso::{NetworkConfig, QNetwork};
 
 /// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
@@ -1133,16 +1133,6 @@ fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
     } else {
         1.0 - vd / vy
     }
-}
-
-fn argmax(values: &[f32]) -> u32 {
-    let mut best = 0;
-    for (i, &v) in values.iter().enumerate() {
-        if v > values[best] {
-            best = i;
-        }
-    }
-    best as u32
 }
 
 #[cfg(test)]

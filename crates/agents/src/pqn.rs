@@ -964,7 +964,7 @@ pub(crate) fn summarize(
 }
 
 /// Index of the largest value (the first on ties).
-fn argmax(values: &[f32]) -> u32 {
+pub(crate) fn argmax(values: &[f32]) -> u32 {
     let mut best = 0;
     for (i, &v) in values.iter().enumerate() {
         if v > values[best] {

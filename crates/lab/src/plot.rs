@@ -48,6 +48,22 @@ pub fn symlog_label(y: f64, c: f64) -> String {
     }
 }
 
+/// The y-range of a panel: the finite values' span padded by 5 % (0..1 when there are none).
+pub fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    if lo.is_finite() {
+        let pad = ((hi - lo) * 0.05).max(1e-9);
+        (lo - pad, hi + pad)
+    } else {
+        (0.0, 1.0)
+    }
+}
+
 /// Maps a plotters error to a message naming the file.
 pub fn plot_error(path: &std::path::Path, e: impl std::fmt::Display) -> String {
     format!("cannot draw '{}': {e}", path.display())
@@ -56,6 +72,16 @@ pub fn plot_error(path: &std::path::Path, e: impl std::fmt::Display) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_padded_range_ignores_non_finite_values() {
+        let (lo, hi) = padded_range([1.0, f64::NAN, 3.0, f64::INFINITY]);
+        assert!(
+            (lo - 0.9).abs() < 1e-12 && (hi - 3.1).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+        assert_eq!(padded_range([f64::NAN]), (0.0, 1.0));
+    }
 
     #[test]
     fn symlog_is_odd_and_inverts() {

@@ -7,7 +7,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::{EpochRow, RunResult};
-use crate::plot::{init_fonts, plot_error, FONT};
+use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
 type Column = fn(&EpochRow) -> f64;
 
@@ -60,19 +60,11 @@ pub fn study_figure(
                 (m, band(&of, f))
             })
             .collect();
-        let (lo, hi) = bands
-            .iter()
-            .flat_map(|(_, b)| b.iter().flat_map(|p| [p.2, p.3]))
-            .filter(|v| v.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-                (a.min(v), b.max(v))
-            });
-        let (lo, hi) = if lo.is_finite() {
-            let pad = ((hi - lo) * 0.05).max(1e-9);
-            (lo - pad, hi + pad)
-        } else {
-            (0.0, 1.0)
-        };
+        let (lo, hi) = padded_range(
+            bands
+                .iter()
+                .flat_map(|(_, b)| b.iter().flat_map(|p| [p.2, p.3])),
+        );
         let mut chart = ChartBuilder::on(area)
             .caption(caption, (FONT, 17))
             .margin(12)

@@ -6,7 +6,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::metrics::Row;
-use crate::plot::{init_fonts, plot_error, FONT};
+use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
 /// The panels: (title, column, second column drawn dashed).
 const PANELS: [(&str, &str, Option<&str>); 4] = [
@@ -40,17 +40,7 @@ pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), Str
             })
             .filter(|v| v.is_finite())
             .collect();
-        let (lo, hi) = values
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            });
-        let (lo, hi) = if lo.is_finite() {
-            let pad = ((hi - lo) * 0.05).max(1e-9);
-            (lo - pad, hi + pad)
-        } else {
-            (0.0, 1.0)
-        };
+        let (lo, hi) = padded_range(values);
         let mut chart = ChartBuilder::on(area)
             .caption(title, (FONT, 17))
             .margin(12)
