@@ -21,6 +21,23 @@ pub enum EnvError {
     /// The actions given to a vector env do not match its size.
     #[error("expected {expected} actions (one per environment), got {got}")]
     ActionCount { expected: usize, got: usize },
+    /// An Atari id in a build without the emulator.
+    #[error("'{id}' is an Atari game; this isorl was built without the `atari` cargo feature \
+             (ALE is GPL-2.0): rebuild with `cargo build --release --features atari`")]
+    AtariDisabled { id: String },
+    /// No ROM file for an Atari game.
+    #[error("no ROM file {file} for {game}; looked in: {}; {}", .searched.join(", "), crate::atari::roms::HOW_TO_GET_ROMS)]
+    RomNotFound {
+        game: String,
+        file: String,
+        searched: Vec<String>,
+    },
+    /// Options of an environment out of range.
+    #[error("options of '{id}': {reason}")]
+    BadOptions { id: String, reason: String },
+    /// The emulator refused a game or a state.
+    #[error("emulator of '{id}': {reason}")]
+    Emulator { id: String, reason: String },
     /// A saved state (from a checkpoint) that does not fit the environment.
     #[error("saved state of '{id}' does not load: {reason}")]
     BadState { id: String, reason: String },

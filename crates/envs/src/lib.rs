@@ -9,8 +9,11 @@
 //! - [`classic`]: CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1 with Gymnasium's
 //!   dynamics and limits.
 //! - [`minatar`]: MinAtar games in both settings (`MinAtar/Breakout`, `Breakout-MinAtar`).
+//! - [`atari`]: Atari 2600 games with envpool's preprocessing (`Breakout-v5`); the emulator
+//!   (ALE, GPL) only with the `atari` cargo feature.
 //! - [`registry`]: environments by id (`make("CartPole-v1")`), with close matches for typos.
 
+pub mod atari;
 pub mod classic;
 pub mod env;
 pub mod error;
@@ -21,6 +24,6 @@ pub mod vec_env;
 
 pub use env::{Action, Env, Step};
 pub use error::EnvError;
-pub use registry::{make, EnvSpec, REGISTRY};
+pub use registry::{make, make_vec, EnvSpec, REGISTRY};
 pub use space::Space;
 pub use vec_env::{Actions, AutoresetMode, EpisodeStats, Parallelism, SyncVecEnv, VecEnv};

@@ -1,8 +1,10 @@
 //! Environments by id, as Gymnasium's `gym.make`.
 
+use crate::atari::{self, AtariOptions};
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
+use crate::vec_env::{SyncVecEnv, VecEnv};
 use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Seaquest, Setting, SpaceInvaders};
 
 /// One registered environment.
@@ -89,8 +91,12 @@ pub const REGISTRY: &[EnvSpec] = &[
     },
 ];
 
-/// Makes the environment registered as `id`; an unknown id lists the close matches.
+/// Makes the environment registered as `id`; an unknown id lists the close matches. Atari
+/// ids (`Breakout-v5`) get the default (training) preprocessing, [`AtariOptions`].
 pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    if atari::games::looks_atari(id) {
+        return Ok(Box::new(atari::make_env(id, &AtariOptions::default())?));
+    }
     REGISTRY
         .iter()
         .find(|s| s.id == id)
@@ -99,6 +105,19 @@ pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
             id: id.to_string(),
             close: close_matches(id),
         })
+}
+
+/// `n` environments of `id` stepped as one: an [`atari::AtariVecEnv`] on worker threads for
+/// Atari ids (with `atari` options), a [`SyncVecEnv`] for the rest.
+pub fn make_vec(id: &str, n: usize, atari: &AtariOptions) -> Result<Box<dyn VecEnv>, EnvError> {
+    if atari::games::looks_atari(id) {
+        return atari::make_vec(id, n, atari);
+    }
+    make(id)?;
+    let id = id.to_string();
+    Ok(Box::new(SyncVecEnv::new(n, move || {
+        make(&id).expect("made once above")
+    })))
 }
 
 /// Registered ids within a small edit distance of `id` (case-insensitive), closest first.

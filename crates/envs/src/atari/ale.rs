@@ -1,0 +1,165 @@
+//! The real emulator: the Arcade Learning Environment (Stella core) through the
+//! `atari-env-sys` bindings, which build ALE from source with cmake (GPL-2.0-or-later; this
+//! module exists only with the `atari` feature).
+//!
+//! ALE's own frame skip and sticky actions are off (`frame_skip` 1, repeat probability 0):
+//! [`crate::atari::AtariEnv`] does both itself, so its checkpoints hold every random state.
+//! The emulator matches ale-py 0.12's screen for screen (the oracle test in
+//! `tests/atari_oracle.rs`).
+
+use std::ffi::CString;
+use std::path::Path;
+use std::sync::Once;
+
+use atari_env_sys as sys;
+
+use super::emulator::Emulator;
+use super::games::Game;
+use super::preprocess::{SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::error::EnvError;
+
+/// Games of the 57 that this ALE build has no settings for (its game list predates them).
+pub const UNSUPPORTED: &[&str] = &["Surround"];
+
+/// One ALE instance with one ROM loaded.
+pub struct Ale {
+    ptr: *mut sys::ALEInterface,
+}
+
+// An ALE instance is plain single-threaded C++ state: moving it between threads is safe as
+// long as one thread uses it at a time, which `&mut self` ensures.
+unsafe impl Send for Ale {}
+
+impl Drop for Ale {
+    fn drop(&mut self) {
+        unsafe { sys::ALE_del(self.ptr) }
+    }
+}
+
+fn quiet() {
+    static ONCE: Once = Once::new();
+    // ALE's logger: 0 info, 1 warning, 2 error. Its banner per instance would flood the
+    // terminal with 128 environments.
+    ONCE.call_once(|| unsafe { sys::setLoggerMode(2) });
+}
+
+impl Ale {
+    /// Loads `rom` for `game`. `seed` seeds ALE's own generator (unused with sticky actions
+    /// off, set for determinism anyway).
+    pub fn load(game: &Game, rom: &Path, seed: i32) -> Result<Self, EnvError> {
+        if UNSUPPORTED.contains(&game.name) {
+            return Err(EnvError::Emulator {
+                id: game.id(),
+                reason: "the ALE built by the atari feature (atari-py's) has no settings for \
+                         this game"
+                    .into(),
+            });
+        }
+        quiet();
+        let path = CString::new(rom.to_string_lossy().as_bytes()).map_err(|_| EnvError::Emulator {
+            id: game.id(),
+            reason: format!("ROM path {} holds a NUL byte", rom.display()),
+        })?;
+        let key = |k: &str| CString::new(k).expect("static key");
+        unsafe {
+            let ptr = sys::ALE_new();
+            sys::setFloat(ptr, key("repeat_action_probability").as_ptr(), 0.0);
+            sys::setInt(ptr, key("frame_skip").as_ptr(), 1);
+            sys::setInt(ptr, key("random_seed").as_ptr(), seed);
+            sys::loadROM(ptr, path.as_ptr());
+            let ale = Ale { ptr };
+            if sys::getScreenWidth(ptr) as usize != SCREEN_WIDTH
+                || sys::getScreenHeight(ptr) as usize != SCREEN_HEIGHT
+            {
+                return Err(EnvError::Emulator {
+                    id: game.id(),
+                    reason: format!("{} did not load as an Atari ROM", rom.display()),
+                });
+            }
+            Ok(ale)
+        }
+    }
+}
+
+impl Emulator for Ale {
+    fn minimal_action_set(&self) -> Vec<u8> {
+        unsafe {
+            let n = sys::getMinimalActionSize(self.ptr) as usize;
+            let mut v = vec![0i32; n];
+            sys::getMinimalActionSet(self.ptr, v.as_mut_ptr());
+            v.into_iter().map(|a| a as u8).collect()
+        }
+    }
+
+    fn legal_action_set(&self) -> Vec<u8> {
+        unsafe {
+            let n = sys::getLegalActionSize(self.ptr) as usize;
+            let mut v = vec![0i32; n];
+            sys::getLegalActionSet(self.ptr, v.as_mut_ptr());
+            v.into_iter().map(|a| a as u8).collect()
+        }
+    }
+
+    fn act(&mut self, action: u8) -> i32 {
+        unsafe { sys::act(self.ptr, action as i32) }
+    }
+
+    fn game_over(&self) -> bool {
+        unsafe { sys::game_over(self.ptr) }
+    }
+
+    fn lives(&self) -> i32 {
+        unsafe { sys::lives(self.ptr) }
+    }
+
+    fn reset_game(&mut self) {
+        unsafe { sys::reset_game(self.ptr) }
+    }
+
+    fn grayscale_screen(&self, out: &mut [u8]) {
+        assert_eq!(out.len(), SCREEN_HEIGHT * SCREEN_WIDTH);
+        unsafe { sys::getScreenGrayscale(self.ptr, out.as_mut_ptr()) }
+    }
+
+    fn save_state(&self) -> Vec<u8> {
+        unsafe {
+            let state = sys::cloneState(self.ptr);
+            let len = sys::encodeStateLen(state) as usize;
+            let mut buf = vec![0u8; len];
+            sys::encodeState(state, buf.as_mut_ptr() as *mut _, len as i32);
+            sys::deleteState(state);
+            buf
+        }
+    }
+
+    fn load_state(&mut self, bytes: &[u8]) -> Result<(), String> {
+        // ALE's decoder trusts its input; the checkpoint layer checks integrity first, and a
+        // state from another game differs in length (its cartridge RAM) for most games.
+        let current = self.save_state().len();
+        if bytes.len() != current {
+            return Err(format!(
+                "emulator state of {} bytes, this game's are {current}",
+                bytes.len()
+            ));
+        }
+        unsafe {
+            let state = sys::decodeState(bytes.as_ptr() as *const _, bytes.len() as i32);
+            sys::restoreState(self.ptr, state);
+            sys::deleteState(state);
+        }
+        Ok(())
+    }
+}
+
+/// Raw access for the oracle test and `isorl envs bench --raw`: the screen without the
+/// preprocessing.
+pub fn raw_frames_per_second(ale: &mut Ale, frames: usize, actions: &[u8]) -> f64 {
+    let start = std::time::Instant::now();
+    for i in 0..frames {
+        ale.act(actions[i % actions.len()]);
+        if ale.game_over() {
+            ale.reset_game();
+        }
+    }
+    frames as f64 / start.elapsed().as_secs_f64()
+}
