@@ -1,0 +1,168 @@
+//! The `atari` feature's emulator against ALE's own Python package (`ale-py` from PyPI): for
+//! three games, from the same ROM file (ale-py's), seed and action sequence with no sticky
+//! actions, every raw grayscale screen, reward, life count and game-over flag agree frame for
+//! frame over 4000 frames, across game resets. Then the preprocessed env on the real
+//! emulator: its checkpoint state continues identically, and a vector env of it runs.
+#![cfg(feature = "atari")]
+
+mod oracle;
+
+use isorl_envs::atari::ale::Ale;
+use isorl_envs::atari::preprocess::{SCREEN_HEIGHT, SCREEN_WIDTH};
+use isorl_envs::atari::{self, AtariOptions, Emulator};
+use isorl_envs::Actions;
+use rand::rngs::SmallRng;
+use rand::{RngExt, SeedableRng};
+use serde_json::json;
+use std::path::PathBuf;
+use std::process::Command;
+
+const FRAMES: usize = 4000;
+const SCREEN: usize = SCREEN_HEIGHT * SCREEN_WIDTH;
+
+/// ale-py's ROM folder, from the oracle's Python.
+fn ale_py_roms(py: &str) -> PathBuf {
+    let out = Command::new(py)
+        .args(["-c", "import ale_py.roms, os; print(os.path.dirname(ale_py.roms.__file__))"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
+fn replay_matches(name: &str) {
+    let Some(py) = oracle::python_with("ale_py") else {
+        return;
+    };
+    let game = atari::games::game(name).unwrap();
+    let rom = atari::roms::find_rom(game, Some(&ale_py_roms(&py))).unwrap();
+    let mut ale = Ale::load(game, &rom, 7).unwrap();
+    let minimal = ale.minimal_action_set();
+    // Random actions of the minimal set, each held for 4 frames as an agent's would be.
+    let mut rng = SmallRng::seed_from_u64(2026);
+    let mut actions = Vec::with_capacity(FRAMES);
+    while actions.len() < FRAMES {
+        let a = minimal[rng.random_range(0..minimal.len())];
+        actions.extend([a; 4]);
+    }
+    let screens_path = std::env::temp_dir().join(format!("isorl-ale-{name}-{}.bin", std::process::id()));
+    let reference = oracle::run_json(
+        &py,
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/oracle/ale_replay.py"),
+        &json!({"rom": rom, "seed": 7, "actions": actions, "screens": screens_path}),
+    );
+    let screens = std::fs::read(&screens_path).unwrap();
+    std::fs::remove_file(&screens_path).ok();
+    assert_eq!(screens.len(), FRAMES * SCREEN);
+    let want_minimal: Vec<u8> = serde_json::from_value(reference["minimal_actions"].clone()).unwrap();
+    assert_eq!(minimal, want_minimal, "{name}: minimal action sets differ");
+    let mut screen = vec![0u8; SCREEN];
+    let (mut total, mut resets) = (0i64, 0);
+    for (t, &a) in actions.iter().enumerate() {
+        let r = ale.act(a);
+        ale.grayscale_screen(&mut screen);
+        let want = &screens[t * SCREEN..(t + 1) * SCREEN];
+        if let Some(px) = screen.iter().zip(want).position(|(x, y)| x != y) {
+            panic!(
+                "{name}: screens differ at frame {t}, pixel ({}, {}): {} vs ale-py's {}",
+                px / SCREEN_WIDTH,
+                px % SCREEN_WIDTH,
+                screen[px],
+                want[px]
+            );
+        }
+        assert_eq!(r as i64, reference["rewards"][t].as_i64().unwrap(), "{name}: reward at frame {t}");
+        assert_eq!(ale.lives() as i64, reference["lives"][t].as_i64().unwrap(), "{name}: lives at frame {t}");
+        let over = ale.game_over();
+        assert_eq!(over, reference["game_over"][t].as_bool().unwrap(), "{name}: game over at frame {t}");
+        total += r as i64;
+        if over {
+            ale.reset_game();
+            resets += 1;
+        }
+    }
+    eprintln!("{name}: {FRAMES} frames identical to ale-py (total reward {total}, {resets} game overs)");
+}
+
+#[test]
+fn breakout_frames_match_ale_py() {
+    replay_matches("Breakout");
+}
+
+#[test]
+fn pong_frames_match_ale_py() {
+    replay_matches("Pong");
+}
+
+#[test]
+fn space_invaders_frames_match_ale_py() {
+    replay_matches("SpaceInvaders");
+}
+
+fn options(py: &str) -> AtariOptions {
+    AtariOptions {
+        rom_dir: Some(ale_py_roms(py)),
+        ..AtariOptions::default()
+    }
+}
+
+#[test]
+fn a_checkpointed_real_game_continues_identically() {
+    let Some(py) = oracle::python_with("ale_py") else {
+        return;
+    };
+    let o = AtariOptions { repeat_action_probability: 0.25, ..options(&py) };
+    let mut a = atari::make_env("Breakout-v5", &o).unwrap();
+    let mut b = atari::make_env("Breakout-v5", &o).unwrap();
+    let len = a.observation_len();
+    let (mut oa, mut ob) = (vec![0u8; len], vec![0u8; len]);
+    a.reset_frames(Some(3), &mut oa);
+    let mut rng = SmallRng::seed_from_u64(1);
+    for _ in 0..150 {
+        if a.step_frames(rng.random_range(0..4), &mut oa).unwrap().terminated {
+            a.reset_frames(None, &mut oa);
+        }
+    }
+    b.restore(&a.state()).unwrap();
+    for t in 0..300 {
+        let act = rng.random_range(0..4);
+        let (sa, sb) = (a.step_frames(act, &mut oa).unwrap(), b.step_frames(act, &mut ob).unwrap());
+        assert_eq!(sa, sb, "step {t}");
+        assert_eq!(oa, ob, "observation at step {t}");
+        if sa.terminated {
+            a.reset_frames(None, &mut oa);
+            b.reset_frames(None, &mut ob);
+        }
+    }
+    // Another game's state does not load.
+    let mut pong = atari::make_env("Pong-v5", &o).unwrap();
+    assert!(pong.restore(&a.state()).is_err());
+}
+
+#[test]
+fn the_vector_env_plays_whole_games_of_breakout() {
+    let Some(py) = oracle::python_with("ale_py") else {
+        return;
+    };
+    let mut v = atari::make_vec("Breakout-v5", 4, &options(&py)).unwrap();
+    assert_eq!(v.observation_space().shape(), vec![4, 84, 84]);
+    assert_eq!(v.action_space(), isorl_envs::Space::Discrete(4));
+    v.reset(0);
+    let mut rng = SmallRng::seed_from_u64(5);
+    let mut episodes = Vec::new();
+    let mut acts = [0u32; 4];
+    let mut lives_lost = 0;
+    while episodes.len() < 4 {
+        acts.iter_mut().for_each(|a| *a = rng.random_range(0..4));
+        v.step(Actions::Discrete(&acts)).unwrap();
+        lives_lost += v.terminated().iter().filter(|&&t| t).count();
+        assert!(v.rewards().iter().all(|&r| r == 0.0 || r == 1.0), "clipped rewards");
+        episodes.extend(v.drain_episodes());
+    }
+    // Breakout has 5 lives: the agent sees ≥ 5 terminations per game, a game is one episode.
+    assert!(lives_lost >= 5 * 4, "{lives_lost}");
+    for e in &episodes {
+        assert!(e.length > 20 && e.episode_return >= 0.0, "{e:?}");
+    }
+    assert!(v.observations().iter().all(|&x| (0.0..=255.0).contains(&x)));
+}
