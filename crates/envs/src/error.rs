@@ -22,8 +22,10 @@ pub enum EnvError {
     #[error("expected {expected} actions (one per environment), got {got}")]
     ActionCount { expected: usize, got: usize },
     /// An Atari id in a build without the emulator.
-    #[error("'{id}' is an Atari game; this isorl was built without the `atari` cargo feature \
-             (ALE is GPL-2.0): rebuild with `cargo build --release --features atari`")]
+    #[error(
+        "'{id}' is an Atari game; this isorl was built without the `atari` cargo feature \
+             (ALE is GPL-2.0): rebuild with `cargo build --release --features atari`"
+    )]
     AtariDisabled { id: String },
     /// No ROM file for an Atari game.
     #[error("no ROM file {file} for {game}; looked in: {}; {}", .searched.join(", "), crate::atari::roms::HOW_TO_GET_ROMS)]

@@ -4,8 +4,8 @@ use crate::atari::{self, AtariOptions};
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
-use crate::vec_env::{SyncVecEnv, VecEnv};
 use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Seaquest, Setting, SpaceInvaders};
+use crate::vec_env::{SyncVecEnv, VecEnv};
 
 /// One registered environment.
 pub struct EnvSpec {

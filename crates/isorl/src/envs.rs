@@ -76,8 +76,13 @@ pub fn run(cmd: Command) -> Result<()> {
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
+                let frames = if r.frames_per_second != r.steps_per_second {
+                    format!(" ({:.0} frames/s)", r.frames_per_second)
+                } else {
+                    String::new()
+                };
                 println!(
-                    "{}: {} envs, {} steps, {:.0} steps/s; {} episodes, mean return {:.2}, mean length {:.1}",
+                    "{}: {} envs, {} steps, {:.0} steps/s{frames}; {} episodes, mean return {:.2}, mean length {:.1}",
                     r.env, r.num_envs, r.steps, r.steps_per_second, r.episodes, r.mean_return, r.mean_length
                 );
             }

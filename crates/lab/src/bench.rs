@@ -114,6 +114,9 @@ pub struct EnvBenchResult {
     pub steps: usize,
     /// Environment steps per second, observations included.
     pub steps_per_second: f64,
+    /// Emulator frames per second (Atari: steps × frame skip, reset no-ops not counted);
+    /// equal to `steps_per_second` elsewhere.
+    pub frames_per_second: f64,
     /// Episodes finished.
     pub episodes: usize,
     /// Mean raw return of the finished episodes (NaN, serialised null, if none).
@@ -134,14 +137,25 @@ pub fn envs(
     use isorl_envs::{make, Actions, Parallelism, Space, SyncVecEnv, VecEnv};
     use rand::{rngs::SmallRng, RngExt, SeedableRng};
 
-    make(id).map_err(|e| e.to_string())?;
     if num_envs == 0 {
         return Err("--num-envs must be at least 1".into());
     }
-    let mut v = SyncVecEnv::new(num_envs, || make(id).expect("checked above"));
-    if let Some(Parallelism::From(k)) = parallel {
-        v = v.with_parallel_threshold(k);
-    }
+    let atari = isorl_envs::atari::AtariOptions::default();
+    let frame_skip = if isorl_envs::atari::games::looks_atari(id) {
+        atari.frame_skip
+    } else {
+        1
+    };
+    let mut v: Box<dyn VecEnv> = match parallel {
+        Some(Parallelism::From(k)) if frame_skip == 1 => {
+            make(id).map_err(|e| e.to_string())?;
+            Box::new(
+                SyncVecEnv::new(num_envs, || make(id).expect("checked above"))
+                    .with_parallel_threshold(k),
+            )
+        }
+        _ => isorl_envs::make_vec(id, num_envs, &atari).map_err(|e| e.to_string())?,
+    };
     let space = v.action_space();
     let mut rng = SmallRng::seed_from_u64(seed ^ 0xbe4c);
     v.reset(seed);
@@ -182,6 +196,7 @@ pub fn envs(
         num_envs,
         steps: total,
         steps_per_second: total as f64 / elapsed,
+        frames_per_second: (total * frame_skip) as f64 / elapsed,
         episodes: episodes.len(),
         mean_return: episodes.iter().map(|e| e.episode_return).sum::<f64>() / n,
         mean_length: episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,

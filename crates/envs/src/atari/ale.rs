@@ -56,10 +56,11 @@ impl Ale {
             });
         }
         quiet();
-        let path = CString::new(rom.to_string_lossy().as_bytes()).map_err(|_| EnvError::Emulator {
-            id: game.id(),
-            reason: format!("ROM path {} holds a NUL byte", rom.display()),
-        })?;
+        let path =
+            CString::new(rom.to_string_lossy().as_bytes()).map_err(|_| EnvError::Emulator {
+                id: game.id(),
+                reason: format!("ROM path {} holds a NUL byte", rom.display()),
+            })?;
         let key = |k: &str| CString::new(k).expect("static key");
         unsafe {
             let ptr = sys::ALE_new();

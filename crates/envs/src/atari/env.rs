@@ -3,8 +3,10 @@
 //! A step repeats the action for `frame_skip` emulator frames (each frame's action sticky
 //! with `repeat_action_probability`), sums their rewards, takes the max of the last two
 //! frames' grayscale screens, resizes it to 84 × 84 with area interpolation and pushes it on
-//! the frame stack. If the game ends inside the skip, the remaining frames are not emulated
-//! and the final screen stands for both pooled frames.
+//! the frame stack. If the game ends inside the skip, the remaining frames are not emulated;
+//! as in envpool, the pushed frame is then the next-to-last frame's screen alone when the
+//! game ended on it, and the previous step's pooled screen when it ended earlier (a terminal
+//! observation is never bootstrapped from, so this only matters for matching envpool).
 //!
 //! A reset after a game over, a truncation, or with `episodic_life` off restarts the game
 //! (`reset_game`), fills the stack with the first frame and zeroes the step counter. A reset
@@ -174,7 +176,8 @@ impl<E: Emulator> AtariEnv<E> {
             self.game_return = 0.0;
         }
         if self.options.noop_max > 0 {
-            let noops = self.rng.random_range(1..=self.options.noop_max) - usize::from(self.fire_reset);
+            let noops =
+                self.rng.random_range(1..=self.options.noop_max) - usize::from(self.fire_reset);
             for _ in 0..noops {
                 self.emulate(NOOP);
                 if self.emulator.game_over() {
@@ -186,8 +189,8 @@ impl<E: Emulator> AtariEnv<E> {
             self.emulate(FIRE);
         }
         self.lives = self.emulator.lives();
-        self.emulator.grayscale_screen(&mut self.screens[0]);
-        self.resize.apply(&self.screens[0], &mut self.frame);
+        self.emulator.grayscale_screen(&mut self.pooled);
+        self.resize.apply(&self.pooled, &mut self.frame);
         if new_game {
             self.stack.fill(&self.frame);
         } else {
@@ -206,29 +209,31 @@ impl<E: Emulator> AtariEnv<E> {
         let code = self.actions[check_discrete(Action::Discrete(action), self.actions.len())?];
         let skip = self.options.frame_skip;
         let mut raw = 0i64;
-        let mut pooled_from = 0;
+        let mut completed = true;
         for frame in 0..skip {
             raw += self.emulate(code) as i64;
-            let over = self.emulator.game_over();
             // The last two frames are pooled (one, when frame_skip is 1).
             if frame + 2 >= skip {
-                let slot = frame + 2 - skip;
-                self.emulator.grayscale_screen(&mut self.screens[slot]);
-                pooled_from = pooled_from.max(slot + 1);
+                self.emulator
+                    .grayscale_screen(&mut self.screens[frame + 2 - skip]);
             }
-            if over {
-                if frame + 1 < skip {
-                    // Ended inside the skip: the final screen stands for both pooled frames.
-                    self.emulator.grayscale_screen(&mut self.screens[0]);
-                    pooled_from = 1;
+            if self.emulator.game_over() {
+                completed = frame + 1 == skip;
+                if frame + 2 == skip {
+                    // Ended on the next-to-last frame: that screen alone.
+                    self.pooled.copy_from_slice(&self.screens[0]);
                 }
+                // Ended earlier: the previous pooled screen stays (envpool's behaviour;
+                // a terminal observation is never bootstrapped from).
                 break;
             }
         }
-        if skip >= 2 && pooled_from == 2 {
-            max_pool(&self.screens[0], &self.screens[1], &mut self.pooled);
-        } else {
-            self.pooled.copy_from_slice(&self.screens[0]);
+        if completed {
+            if skip >= 2 {
+                max_pool(&self.screens[0], &self.screens[1], &mut self.pooled);
+            } else {
+                self.pooled.copy_from_slice(&self.screens[0]);
+            }
         }
         self.resize.apply(&self.pooled, &mut self.frame);
         self.stack.push(&self.frame);
@@ -344,7 +349,11 @@ impl<E: Emulator> Env for AtariEnv<E> {
     }
 
     fn observation_space(&self) -> Space {
-        Space::uniform_box(&[self.options.stack_num, FRAME_SIZE, FRAME_SIZE], 0.0, 255.0)
+        Space::uniform_box(
+            &[self.options.stack_num, FRAME_SIZE, FRAME_SIZE],
+            0.0,
+            255.0,
+        )
     }
 
     fn action_space(&self) -> Space {
@@ -392,9 +401,24 @@ pub fn widen(frames: &[u8], out: &mut [f32]) {
 /// ALE's name of an action code.
 pub fn action_name(code: u8) -> &'static str {
     const NAMES: [&str; 18] = [
-        "NOOP", "FIRE", "UP", "RIGHT", "LEFT", "DOWN", "UPRIGHT", "UPLEFT", "DOWNRIGHT",
-        "DOWNLEFT", "UPFIRE", "RIGHTFIRE", "LEFTFIRE", "DOWNFIRE", "UPRIGHTFIRE", "UPLEFTFIRE",
-        "DOWNRIGHTFIRE", "DOWNLEFTFIRE",
+        "NOOP",
+        "FIRE",
+        "UP",
+        "RIGHT",
+        "LEFT",
+        "DOWN",
+        "UPRIGHT",
+        "UPLEFT",
+        "DOWNRIGHT",
+        "DOWNLEFT",
+        "UPFIRE",
+        "RIGHTFIRE",
+        "LEFTFIRE",
+        "DOWNFIRE",
+        "UPRIGHTFIRE",
+        "UPLEFTFIRE",
+        "DOWNRIGHTFIRE",
+        "DOWNLEFTFIRE",
     ];
     NAMES.get(code as usize).copied().unwrap_or("?")
 }
@@ -512,7 +536,15 @@ pub(crate) mod tests {
         assert_eq!(*counts.last().unwrap(), 30);
         assert!(counts.len() > 20, "{counts:?}");
         // No FIRE where action 1 is not FIRE; noop_max 0 turns the no-ops off.
-        let mut e = env(vec![0, 3, 4], 5, 0, AtariOptions { noop_max: 0, ..options() });
+        let mut e = env(
+            vec![0, 3, 4],
+            5,
+            0,
+            AtariOptions {
+                noop_max: 0,
+                ..options()
+            },
+        );
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(3), &mut obs);
         assert!(e.emulator.log.is_empty());
@@ -521,7 +553,12 @@ pub(crate) mod tests {
 
     #[test]
     fn a_step_repeats_the_action_sums_rewards_and_pools_the_last_two_frames() {
-        let o = AtariOptions { noop_max: 0, fire_reset: false, reward_clip: false, ..options() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            reward_clip: false,
+            ..options()
+        };
         let mut e = env(vec![0, 2, 3], 5, 0, o);
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(0), &mut obs);
@@ -538,12 +575,19 @@ pub(crate) mod tests {
         assert_eq!(newest[0], 250);
         // The oldest two frames are still the reset frame (frame 0, no sprite).
         assert!(obs[..FRAME_LEN].iter().all(|&v| v == 0));
-        assert!(e.step_frames(3, &mut obs).is_err(), "action outside the space");
+        assert!(
+            e.step_frames(3, &mut obs).is_err(),
+            "action outside the space"
+        );
     }
 
     #[test]
     fn reward_clipping_keeps_raw_rewards_aside() {
-        let o = AtariOptions { noop_max: 0, fire_reset: false, ..options() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            ..options()
+        };
         let mut e = env(vec![0, 2, 3], 5, 0, o);
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(0), &mut obs);
@@ -556,7 +600,11 @@ pub(crate) mod tests {
     #[test]
     fn a_life_loss_terminates_the_episode_but_not_the_game() {
         // A life every 10 frames, 3 lives: lives lost at frames 10, 20, game over at 30.
-        let o = AtariOptions { noop_max: 0, fire_reset: false, ..options() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            ..options()
+        };
         let mut e = env(vec![0, 2, 3], 3, 10, o.clone());
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(0), &mut obs);
@@ -586,18 +634,33 @@ pub(crate) mod tests {
         e.reset_frames(None, &mut obs);
         assert_eq!(e.emulator.resets, 2, "a game over restarts the game");
         // Without episodic life a life loss does not end the episode.
-        let mut e = env(vec![0, 2, 3], 3, 10, AtariOptions { episodic_life: false, ..o });
+        let mut e = env(
+            vec![0, 2, 3],
+            3,
+            10,
+            AtariOptions {
+                episodic_life: false,
+                ..o
+            },
+        );
         e.reset_frames(Some(0), &mut obs);
         for _ in 0..7 {
             assert!(!e.step_frames(0, &mut obs).unwrap().terminated);
         }
-        assert!(e.step_frames(0, &mut obs).unwrap().terminated, "game over at frame 30");
+        assert!(
+            e.step_frames(0, &mut obs).unwrap().terminated,
+            "game over at frame 30"
+        );
     }
 
     #[test]
     fn a_game_ending_inside_the_frame_skip_stops_emulating() {
         // Game over at frame 6 (one life lost every 6 frames, one life).
-        let o = AtariOptions { noop_max: 0, fire_reset: false, ..options() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            ..options()
+        };
         let mut e = env(vec![0, 2, 3], 1, 6, o);
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(0), &mut obs);
@@ -605,12 +668,31 @@ pub(crate) mod tests {
         let s = e.step_frames(0, &mut obs).unwrap();
         assert!(s.terminated && s.game_ended);
         assert_eq!(e.emulator.log.len(), 6, "frames 7 and 8 are not emulated");
-        assert_eq!(obs[FRAME_LEN * 4 - 1], 6, "the final screen is the observation");
+        // Ended on the second frame of four: the previous step's pooled frame (max of
+        // frames 3 and 4) is pushed again, as envpool does.
+        assert_eq!(obs[FRAME_LEN * 4 - 1], 4);
+        assert_eq!(obs[FRAME_LEN * 3..], obs[FRAME_LEN * 2..FRAME_LEN * 3]);
+        // Ending on the next-to-last frame pushes that frame's screen alone.
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            ..options()
+        };
+        let mut e = env(vec![0, 2, 3], 1, 7, o);
+        e.reset_frames(Some(0), &mut obs);
+        e.step_frames(0, &mut obs).unwrap();
+        assert!(e.step_frames(0, &mut obs).unwrap().game_ended);
+        assert_eq!(obs[FRAME_LEN * 4 - 1], 7);
     }
 
     #[test]
     fn the_cap_truncates_the_game() {
-        let o = AtariOptions { noop_max: 0, fire_reset: false, max_episode_steps: 5, ..options() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            max_episode_steps: 5,
+            ..options()
+        };
         let mut e = env(vec![0, 2, 3], 5, 0, o);
         let mut obs = vec![0u8; e.observation_len()];
         e.reset_frames(Some(0), &mut obs);
@@ -648,7 +730,10 @@ pub(crate) mod tests {
 
     #[test]
     fn state_round_trips_mid_game() {
-        let o = AtariOptions { repeat_action_probability: 0.25, ..options() };
+        let o = AtariOptions {
+            repeat_action_probability: 0.25,
+            ..options()
+        };
         let mut a = env(vec![0, 1, 3, 4], 3, 50, o.clone());
         let mut obs_a = vec![0u8; a.observation_len()];
         a.reset_frames(Some(9), &mut obs_a);
@@ -662,7 +747,10 @@ pub(crate) mod tests {
         let mut obs_b = vec![0u8; b.observation_len()];
         b.restore(&saved).unwrap();
         for t in 0..40 {
-            let (sa, sb) = (a.step_frames(t % 4, &mut obs_a), b.step_frames(t % 4, &mut obs_b));
+            let (sa, sb) = (
+                a.step_frames(t % 4, &mut obs_a),
+                b.step_frames(t % 4, &mut obs_b),
+            );
             assert_eq!(sa, sb);
             assert_eq!(obs_a, obs_b);
             if sa.unwrap().terminated {

@@ -16,9 +16,17 @@ pub fn max_pool(a: &[u8], b: &[u8], out: &mut [u8]) {
     }
 }
 
-/// One output index's source taps along one axis: `(source index, weight)`, weights summing
-/// to one.
-type Taps = Vec<Vec<(usize, f32)>>;
+/// Most source pixels one output pixel reads along an axis (a shrink factor below 3 touches
+/// at most 4).
+const MAX_TAPS: usize = 4;
+
+/// One output index's source taps along one axis: the first source index and the weights of
+/// it and the next ones (zero-padded), summing to one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Taps {
+    first: usize,
+    weights: [f32; MAX_TAPS],
+}
 
 /// Area interpolation (OpenCV's `INTER_AREA` when shrinking): each output pixel is the mean of
 /// the source over the output pixel's footprint, source pixels cut by the footprint's edge
@@ -29,33 +37,42 @@ pub struct AreaResize {
     in_width: usize,
     out_height: usize,
     out_width: usize,
-    rows: Taps,
-    cols: Taps,
+    rows: Vec<Taps>,
+    cols: Vec<Taps>,
     /// Horizontal pass result, `in_height × out_width`.
     scratch: Vec<f32>,
+    /// One output row being accumulated.
+    acc: Vec<f32>,
 }
 
-fn axis_taps(n_in: usize, n_out: usize) -> Taps {
+fn axis_taps(n_in: usize, n_out: usize) -> Vec<Taps> {
     let scale = n_in as f64 / n_out as f64;
     (0..n_out)
         .map(|o| {
             let (lo, hi) = (o as f64 * scale, (o + 1) as f64 * scale);
             let first = lo.floor() as usize;
             let last = (hi.ceil() as usize).min(n_in);
-            (first..last)
-                .filter_map(|i| {
-                    let overlap = (hi.min(i as f64 + 1.0) - lo.max(i as f64)).max(0.0);
-                    (overlap > 1e-12).then_some((i, (overlap / scale) as f32))
-                })
-                .collect()
+            let mut weights = [0f32; MAX_TAPS];
+            for (k, i) in (first..last).enumerate() {
+                let overlap = (hi.min(i as f64 + 1.0) - lo.max(i as f64)).max(0.0);
+                weights[k] = (overlap / scale) as f32;
+            }
+            Taps { first, weights }
         })
         .collect()
 }
 
 impl AreaResize {
-    /// A resize from `in_height × in_width` to `out_height × out_width` (each no larger).
+    /// A resize from `in_height × in_width` to `out_height × out_width`, each shrunk by a
+    /// factor of at least 1 and below 3.
     pub fn new(in_height: usize, in_width: usize, out_height: usize, out_width: usize) -> Self {
-        assert!(out_height <= in_height && out_width <= in_width, "area resize only shrinks");
+        assert!(
+            out_height <= in_height
+                && out_width <= in_width
+                && in_height < 3 * out_height
+                && in_width < 3 * out_width,
+            "area resize shrinks by a factor in [1, 3)"
+        );
         Self {
             in_height,
             in_width,
@@ -64,6 +81,7 @@ impl AreaResize {
             rows: axis_taps(in_height, out_height),
             cols: axis_taps(in_width, out_width),
             scratch: vec![0.0; in_height * out_width],
+            acc: vec![0.0; out_width],
         }
     }
 
@@ -74,23 +92,42 @@ impl AreaResize {
 
     /// Resizes `src` (row-major, `in_height × in_width`) into `dst`, rounding to the nearest
     /// value with ties to even, as OpenCV's saturating cast does.
+    ///
+    /// The arithmetic is OpenCV's, in its order, so results agree to the last bit: each
+    /// source row is first summed horizontally in `f32` (taps left to right), then the output
+    /// row accumulates those sums top to bottom, each times its row weight. (Summing the
+    /// other way round is faster but flips the rounding of about one pixel in 10⁴.)
     pub fn apply(&mut self, src: &[u8], dst: &mut [u8]) {
         assert_eq!(src.len(), self.in_height * self.in_width);
         assert_eq!(dst.len(), self.out_height * self.out_width);
-        for (row, out) in src
-            .chunks_exact(self.in_width)
-            .zip(self.scratch.chunks_exact_mut(self.out_width))
-        {
-            for (o, taps) in out.iter_mut().zip(&self.cols) {
-                *o = taps.iter().map(|&(i, w)| w * row[i] as f32).sum();
+        let (iw, ow) = (self.in_width, self.out_width);
+        let mut row = [0f32; 512 + MAX_TAPS];
+        assert!(iw <= 512, "rows up to 512 pixels");
+        for (src_row, out) in src.chunks_exact(iw).zip(self.scratch.chunks_exact_mut(ow)) {
+            for (r, &v) in row.iter_mut().zip(src_row) {
+                *r = v as f32;
+            }
+            for (o, c) in out.iter_mut().zip(&self.cols) {
+                let w = &row[c.first..c.first + MAX_TAPS];
+                *o = w[0] * c.weights[0]
+                    + w[1] * c.weights[1]
+                    + w[2] * c.weights[2]
+                    + w[3] * c.weights[3];
             }
         }
-        let ow = self.out_width;
-        for (y, taps) in self.rows.iter().enumerate() {
-            let out = &mut dst[y * ow..(y + 1) * ow];
-            for (x, o) in out.iter_mut().enumerate() {
-                let v: f32 = taps.iter().map(|&(i, w)| w * self.scratch[i * ow + x]).sum();
-                *o = v.round_ties_even().clamp(0.0, 255.0) as u8;
+        for (t, out) in self.rows.iter().zip(dst.chunks_exact_mut(ow)) {
+            self.acc.fill(0.0);
+            for (k, &wk) in t.weights.iter().enumerate() {
+                if wk == 0.0 {
+                    continue;
+                }
+                let line = &self.scratch[(t.first + k) * ow..(t.first + k + 1) * ow];
+                for (a, &v) in self.acc.iter_mut().zip(line) {
+                    *a += wk * v;
+                }
+            }
+            for (o, &a) in out.iter_mut().zip(&self.acc) {
+                *o = a.round_ties_even().clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -198,7 +235,8 @@ mod tests {
 
     #[test]
     fn integer_factor_area_resize_is_the_block_mean() {
-        // 4 × 4 → 2 × 2: each output is the mean of a 2 × 2 block.
+        // 4 × 4 → 2 × 2: each output is the mean of a 2 × 2 block (25, 45: 24.999... and
+        // 45.000... in f32 both round to the block mean).
         let src: Vec<u8> = (0..16).map(|v| v * 10).collect();
         let mut r = AreaResize::new(4, 4, 2, 2);
         let mut dst = [0u8; 4];
@@ -228,13 +266,25 @@ mod tests {
         r.apply(&src, &mut dst);
         assert!(dst.iter().all(|&v| v == 137));
         for taps in r.rows.iter().chain(&r.cols) {
-            let s: f32 = taps.iter().map(|t| t.1).sum();
+            let s: f32 = taps.weights.iter().sum();
             assert!((s - 1.0).abs() < 1e-5, "{s}");
         }
-        // 210 / 84 = 2.5 rows per output row: taps alternate 3 rows (1, 1, ½) and (½, 1, 1).
-        assert_eq!(r.rows[0].len(), 3);
-        assert_eq!(r.rows[0][2], (2, 0.2));
-        assert_eq!(r.rows[1][0], (2, 0.2));
+        // 210 / 84 = 2.5 rows per output row: taps alternate 3 rows (1, 1, ½) and (½, 1, 1),
+        // each over the 2.5 rows.
+        assert_eq!(
+            r.rows[0],
+            Taps {
+                first: 0,
+                weights: [0.4, 0.4, 0.2, 0.0]
+            }
+        );
+        assert_eq!(
+            r.rows[1],
+            Taps {
+                first: 2,
+                weights: [0.2, 0.4, 0.4, 0.0]
+            }
+        );
     }
 
     #[test]

@@ -105,7 +105,12 @@ mod tests {
         assert_eq!(find_rom(pong, Some(&dir)).unwrap(), dir.join("pong.bin"));
         assert_eq!(search_path(Some(&dir))[0].1, dir);
         // A game with no file there (and a made-up ROM name nobody ships) is a clear error.
-        let fake = Game { name: "NoSuchGame", rom: "no_such_game", random: 0.0, human: 1.0 };
+        let fake = Game {
+            name: "NoSuchGame",
+            rom: "no_such_game",
+            random: 0.0,
+            human: 1.0,
+        };
         let err = find_rom(&fake, Some(&dir)).unwrap_err().to_string();
         assert!(err.contains("no_such_game.bin"), "{err}");
         assert!(err.contains(&dir.display().to_string()), "{err}");

@@ -33,7 +33,10 @@ pub struct AtariVecEnv<E: Emulator> {
 impl<E: Emulator> AtariVecEnv<E> {
     /// A vector env over `envs` (at least one, all of the same game and options).
     pub fn new(envs: Vec<AtariEnv<E>>) -> Self {
-        assert!(!envs.is_empty(), "a vector env needs at least one environment");
+        assert!(
+            !envs.is_empty(),
+            "a vector env needs at least one environment"
+        );
         let n = envs.len();
         let obs_len = envs[0].observation_len();
         Self {
@@ -131,7 +134,9 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
             .zip(self.final_frames.par_chunks_mut(len))
             .enumerate()
             .map(|(i, ((env, f), final_f))| {
-                let step = env.step_frames(actions[i] as usize, f).map_err(|e| e.in_env(i))?;
+                let step = env
+                    .step_frames(actions[i] as usize, f)
+                    .map_err(|e| e.in_env(i))?;
                 let mut game = None;
                 if step.terminated || step.truncated {
                     if step.game_ended {
@@ -226,13 +231,21 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
             episodes: Vec<EpisodeStats>,
         }
         let id = self.envs[0].id().to_string();
-        let bad = |reason: String| EnvError::BadState { id: id.clone(), reason };
+        let bad = |reason: String| EnvError::BadState {
+            id: id.clone(),
+            reason,
+        };
         let saved: Saved = serde_json::from_value(state.clone()).map_err(|e| bad(e.to_string()))?;
         let n = self.envs.len();
         if saved.envs.len() != n
-            || [saved.has_final.len(), saved.rewards.len(), saved.terminated.len(), saved.truncated.len()]
-                .iter()
-                .any(|&l| l != n)
+            || [
+                saved.has_final.len(),
+                saved.rewards.len(),
+                saved.terminated.len(),
+                saved.truncated.len(),
+            ]
+            .iter()
+            .any(|&l| l != n)
         {
             return Err(bad(format!(
                 "it holds {} environments, this vector env has {n}",
@@ -267,14 +280,21 @@ mod tests {
     fn vec_env(n: usize, o: AtariOptions) -> AtariVecEnv<Scripted> {
         AtariVecEnv::new(
             (0..n)
-                .map(|_| AtariEnv::new("Test-v5", Scripted::new(vec![0, 2, 3], 3, 10), o.clone()).unwrap())
+                .map(|_| {
+                    AtariEnv::new("Test-v5", Scripted::new(vec![0, 2, 3], 3, 10), o.clone())
+                        .unwrap()
+                })
                 .collect(),
         )
     }
 
     #[test]
     fn episode_stats_are_raw_whole_games_while_the_agent_sees_lives_and_clipped_rewards() {
-        let o = AtariOptions { noop_max: 0, fire_reset: false, ..AtariOptions::default() };
+        let o = AtariOptions {
+            noop_max: 0,
+            fire_reset: false,
+            ..AtariOptions::default()
+        };
         let mut v = vec_env(2, o);
         v.reset(0);
         let mut terminations = 0;
@@ -302,7 +322,10 @@ mod tests {
 
     #[test]
     fn saved_state_continues_identically() {
-        let o = AtariOptions { repeat_action_probability: 0.1, ..AtariOptions::default() };
+        let o = AtariOptions {
+            repeat_action_probability: 0.1,
+            ..AtariOptions::default()
+        };
         let mut a = vec_env(3, o.clone());
         a.reset(5);
         for t in 0..6u32 {

@@ -8,6 +8,7 @@
 use std::path::Path;
 
 use isorl_agents::{NetworkConfig, PpoConfig, PqnConfig};
+use isorl_envs::atari::AtariOptions;
 use isorl_geometry::Regularizer;
 use serde::{Deserialize, Serialize};
 
@@ -127,6 +128,9 @@ pub struct RunConfig {
     pub pqn: PqnConfig,
     /// PPO's hyper-parameters (`agent = "ppo"`).
     pub ppo: PpoConfig,
+    /// Atari preprocessing (`env = "<Game>-v5"`): envpool's defaults, the training-side
+    /// switches on; evaluation turns `episodic_life` and `reward_clip` off.
+    pub atari: AtariOptions,
     /// Logging and evaluation.
     pub log: LogConfig,
     /// Checkpointing.
@@ -147,6 +151,7 @@ impl Default for RunConfig {
             network: NetworkConfig::default(),
             pqn: PqnConfig::default(),
             ppo: PpoConfig::default(),
+            atari: AtariOptions::default(),
             log: LogConfig::default(),
             checkpoint: CheckpointConfig::default(),
         }
@@ -318,6 +323,9 @@ impl RunConfig {
             AgentKind::Pqn => self.pqn.check().map_err(|e| e.to_string())?,
             AgentKind::Ppo => self.ppo.check().map_err(|e| e.to_string())?,
         }
+        if self.is_atari() {
+            self.atari.validate()?;
+        }
         Ok(())
     }
 
@@ -329,14 +337,22 @@ impl RunConfig {
         }
     }
 
+    /// Whether the env is an Atari game (`<Game>-v5`).
+    pub fn is_atari(&self) -> bool {
+        isorl_envs::atari::games::looks_atari(&self.env)
+    }
+
     /// The resolved config as TOML (what `config.toml` in a run folder holds), without the
-    /// table of the agent it does not train.
+    /// table of the agent it does not train, and without `[atari]` for other envs.
     pub fn to_toml(&self) -> String {
         let mut table = toml::Table::try_from(self).expect("a run config serializes");
         table.remove(match self.agent {
             AgentKind::Pqn => "ppo",
             AgentKind::Ppo => "pqn",
         });
+        if !self.is_atari() {
+            table.remove("atari");
+        }
         toml::to_string(&table).expect("a run config serializes")
     }
 }

@@ -19,7 +19,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use isorl_agents::pqn::Counters;
 use isorl_agents::AgentError;
-use isorl_envs::{SyncVecEnv, VecEnv};
+use isorl_envs::VecEnv;
 use isorl_geometry::rng::mix64;
 use serde::{Deserialize, Serialize};
 
@@ -140,7 +140,7 @@ struct Session {
     config: RunConfig,
     dir: PathBuf,
     agent: Agent,
-    env: SyncVecEnv,
+    env: Box<dyn VecEnv>,
     sink: MetricsSink,
     state: RunnerState,
     verbosity: Verbosity,
@@ -151,16 +151,12 @@ fn device(config: &RunConfig) -> Result<burn::tensor::Device, String> {
     choice.device(true)
 }
 
-fn make_env(config: &RunConfig, n: usize) -> Result<SyncVecEnv, String> {
-    // One env first, so an unknown id fails with its message before anything is built.
-    isorl_envs::make(&config.env).map_err(|e| format!("env: {e}"))?;
-    let id = config.env.clone();
-    Ok(SyncVecEnv::new(n, move || {
-        isorl_envs::make(&id).expect("checked above")
-    }))
+/// The training environments: Atari games with the run's `[atari]` options.
+fn make_env(config: &RunConfig, n: usize) -> Result<Box<dyn VecEnv>, String> {
+    isorl_envs::make_vec(&config.env, n, &config.atari).map_err(|e| format!("env: {e}"))
 }
 
-fn build_agent(config: &RunConfig, env: &SyncVecEnv) -> Result<Agent, String> {
+fn build_agent(config: &RunConfig, env: &dyn VecEnv) -> Result<Agent, String> {
     Agent::build(config, env, &device(config)?)
 }
 
@@ -196,7 +192,7 @@ pub fn train(
 ) -> Result<(PathBuf, Summary), String> {
     let dir = run_dir(&config, out)?;
     let mut env = make_env(&config, config.num_envs())?;
-    let agent = build_agent(&config, &env)?;
+    let agent = build_agent(&config, env.as_ref())?;
     ensure_dir(&dir)?;
     ensure_dir(&dir.join("checkpoints"))?;
     write_atomic(&dir.join("config.toml"), config.to_toml().as_bytes())
@@ -235,8 +231,8 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
     let path = latest_checkpoint(dir)?;
     let ckpt = checkpoint::load(&path)?;
     let mut env = make_env(&config, config.num_envs())?;
-    let mut agent = build_agent(&config, &env)?;
-    restore(&mut agent, &mut env, &ckpt, &path)?;
+    let mut agent = build_agent(&config, env.as_ref())?;
+    restore(&mut agent, env.as_mut(), &ckpt, &path)?;
     let state: RunnerState = serde_json::from_value(ckpt.state.runner.clone()).map_err(|e| {
         format!(
             "checkpoint {}: runner state does not parse: {e}",
@@ -261,7 +257,7 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
 /// Puts a checkpoint's parameters, optimizer, counters and environment state into place.
 fn restore(
     agent: &mut Agent,
-    env: &mut SyncVecEnv,
+    env: &mut dyn VecEnv,
     ckpt: &Checkpoint,
     path: &Path,
 ) -> Result<(), String> {
@@ -325,16 +321,18 @@ pub fn load_agent(
     };
     let ckpt = checkpoint::load(&path)?;
     let mut env = make_env(&config, config.num_envs())?;
-    let mut agent = build_agent(&config, &env)?;
-    restore(&mut agent, &mut env, &ckpt, &path)?;
+    let mut agent = build_agent(&config, env.as_ref())?;
+    restore(&mut agent, env.as_mut(), &ckpt, &path)?;
     Ok((config, agent, path))
 }
 
-/// Greedy returns of `episodes` episodes, one per environment, on fresh environments seeded
-/// from `seed`; an episode longer than `max_steps` is cut and counts with its partial return.
+/// Greedy returns of `episodes` episodes, one per environment, on fresh environments of the
+/// run's env seeded from `seed`; an episode longer than `max_steps` is cut and counts with
+/// its partial return. Atari games are evaluated as scores are reported: whole games (no
+/// episodic life), raw rewards.
 pub fn greedy_returns(
     agent: &Agent,
-    env_id: &str,
+    config: &RunConfig,
     episodes: usize,
     seed: u64,
     max_steps: usize,
@@ -342,10 +340,8 @@ pub fn greedy_returns(
     if episodes == 0 {
         return Ok(vec![]);
     }
-    let id = env_id.to_string();
-    let mut env = SyncVecEnv::new(episodes, move || {
-        isorl_envs::make(&id).expect("a checked env id")
-    });
+    let mut env = isorl_envs::make_vec(&config.env, episodes, &config.atari.for_evaluation())
+        .map_err(|e| format!("env: {e}"))?;
     env.reset(seed);
     let mut returns = vec![0.0f64; episodes];
     let mut done = vec![false; episodes];
@@ -409,7 +405,7 @@ impl Session {
         let mut last_return = f64::NAN;
         while self.agent.counters().iterations < total {
             let t0 = Instant::now();
-            let stats = match self.agent.iterate(&mut self.env) {
+            let stats = match self.agent.iterate(self.env.as_mut()) {
                 Ok(s) => s,
                 Err(e) => return Err(self.fail(e, started)),
             };
@@ -531,7 +527,7 @@ impl Session {
         let eval_seed = mix64(self.config.seed ^ mix64(log_index ^ 0x4556_414c));
         let eval = greedy_returns(
             &self.agent,
-            &self.config.env,
+            &self.config,
             self.config.log.eval_episodes,
             eval_seed,
             self.config.log.eval_max_steps,
@@ -646,7 +642,7 @@ impl Session {
         let eval_seed = mix64(self.config.seed ^ 0x4649_4e41_4c);
         let returns = greedy_returns(
             &self.agent,
-            &self.config.env,
+            &self.config,
             self.config.log.final_eval_episodes,
             eval_seed,
             self.config.log.eval_max_steps,
