@@ -5,17 +5,29 @@ use isorl_envs::REGISTRY;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
-    /// Every environment id with its observation shape and action space.
-    List,
+    /// Every environment id with its observation shape and action space; `--set atari10` or
+    /// `--set atari57` lists a game set with its random and human scores instead.
+    List {
+        /// A named Atari game set: atari10 or atari57.
+        #[arg(long)]
+        set: Option<String>,
+    },
     /// Uniform random actions through the vector env: steps per second and episode statistics.
     Bench(BenchArgs),
-    /// Play a MinAtar game in the terminal, one frame per key press.
+    /// Play a MinAtar game in the terminal, one frame per key press; for an Atari id
+    /// (`Breakout-v5`), run random actions and write the preprocessed frames as a PNG strip.
     Play {
-        /// A MinAtar id, e.g. MinAtar/Breakout or Breakout-MinAtar.
+        /// A MinAtar id (MinAtar/Breakout, Breakout-MinAtar) or an Atari id (Breakout-v5).
         env: String,
         /// Seed of the game.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Atari: agent steps of random play to draw.
+        #[arg(long, default_value_t = 32)]
+        steps: usize,
+        /// Atari: the PNG to write (default `<ENV>-frames.png`).
+        #[arg(long)]
+        png: Option<std::path::PathBuf>,
     },
 }
 
@@ -40,9 +52,31 @@ pub struct BenchArgs {
     json: bool,
 }
 
+/// The games of a named set with their reference scores.
+fn list_game_set(set: &str) -> Result<()> {
+    use isorl_envs::atari::games;
+    let ids = games::game_set(set)
+        .ok_or_else(|| anyhow!("unknown game set '{set}'; the sets are atari10 and atari57"))?;
+    println!("{:<22} {:<20} {:>10} {:>10}", "id", "rom", "random", "human");
+    for id in ids {
+        let g = games::game_of_id(&id).expect("a set lists known games");
+        println!("{:<22} {:<20} {:>10.1} {:>10.1}", id, format!("{}.bin", g.rom), g.random, g.human);
+    }
+    println!(
+        "scores: Mnih et al. 2015 / Badia et al. 2020 (the DQN Zoo table); {}",
+        if isorl_envs::atari::ENABLED {
+            "this build runs them (feature atari)"
+        } else {
+            "this build lacks the `atari` feature: rebuild with `--features atari` to run them"
+        }
+    );
+    Ok(())
+}
+
 pub fn run(cmd: Command) -> Result<()> {
     match cmd {
-        Command::List => {
+        Command::List { set: Some(set) } => list_game_set(&set)?,
+        Command::List { set: None } => {
             println!(
                 "{:<18} {:<18} {:<28} {}",
                 "id", "observation", "action space", ""
@@ -63,8 +97,27 @@ pub fn run(cmd: Command) -> Result<()> {
                     spec.summary
                 );
             }
+            println!(
+                "{:<18} {:<18} {:<28} Atari 2600 games with envpool's preprocessing; {}",
+                "<Game>-v5",
+                "(4, 84, 84)",
+                "Discrete(minimal set)",
+                if isorl_envs::atari::ENABLED {
+                    "`isorl envs list --set atari57` lists them"
+                } else {
+                    "needs the `atari` cargo feature (ALE, GPL)"
+                }
+            );
         }
-        Command::Play { env, seed } => crate::play::run(&env, seed)?,
+        Command::Play { env, seed, .. } if !isorl_envs::atari::games::looks_atari(&env) => {
+            crate::play::run(&env, seed)?
+        }
+        Command::Play {
+            env,
+            seed,
+            steps,
+            png,
+        } => crate::play::atari_strip(&env, seed, steps, png)?,
         Command::Bench(a) => {
             let parallel = match a.parallel.as_str() {
                 "serial" => Some(isorl_envs::Parallelism::From(usize::MAX)),

@@ -183,3 +183,62 @@ mod tests {
         assert!(lines[3].contains('O'), "ball on row 3: {:?}", lines[3]);
     }
 }
+
+/// `isorl envs play <Game>-v5`: `steps` agent steps of uniform random play with the training
+/// preprocessing, the newest 84 × 84 frame of each observation drawn into a PNG strip (eight a
+/// row, at twice the size), and the last frame printed in the terminal as shades.
+pub fn atari_strip(
+    id: &str,
+    seed: u64,
+    steps: usize,
+    png: Option<std::path::PathBuf>,
+) -> Result<()> {
+    use isorl_envs::atari::{self, preprocess::FRAME_SIZE, AtariOptions};
+    use rand::{rngs::SmallRng, RngExt, SeedableRng};
+    if steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    let mut env = atari::make_env(id, &AtariOptions::default())?;
+    let n = env.action_codes().len();
+    let len = env.observation_len();
+    let frame = FRAME_SIZE * FRAME_SIZE;
+    let mut obs = vec![0u8; len];
+    let mut rng = SmallRng::seed_from_u64(seed);
+    env.reset_frames(Some(seed), &mut obs);
+    let mut frames: Vec<Vec<u8>> = vec![obs[len - frame..].to_vec()];
+    let mut total = 0.0;
+    for _ in 1..steps {
+        let s = env.step_frames(rng.random_range(0..n), &mut obs)?;
+        total += s.raw_reward;
+        frames.push(obs[len - frame..].to_vec());
+        if s.terminated || s.truncated {
+            env.reset_frames(None, &mut obs);
+        }
+    }
+    let path = png.unwrap_or_else(|| format!("{id}-frames.png").into());
+    let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
+    isorl_lab::plot::gray_strip(&path, &refs, FRAME_SIZE, FRAME_SIZE, 8, 2)
+        .map_err(|e| anyhow!(e))?;
+    // The last frame as text: 42 × 21 cells of 2 × 4 pixels, darkest to brightest.
+    const SHADES: &[u8] = b" .:-=+*#%@";
+    let last = frames.last().expect("at least one frame");
+    for cy in 0..FRAME_SIZE / 4 {
+        let line: String = (0..FRAME_SIZE / 2)
+            .map(|cx| {
+                let mut sum = 0u32;
+                for y in 0..4 {
+                    for x in 0..2 {
+                        sum += last[(cy * 4 + y) * FRAME_SIZE + cx * 2 + x] as u32;
+                    }
+                }
+                SHADES[(sum / 8) as usize * (SHADES.len() - 1) / 255] as char
+            })
+            .collect();
+        println!("{line}");
+    }
+    println!(
+        "{id}: {steps} preprocessed frames (random actions, seed {seed}, raw reward {total}) written to {}",
+        path.display()
+    );
+    Ok(())
+}

@@ -64,6 +64,42 @@ pub fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     }
 }
 
+/// Writes grayscale frames (`height × width` bytes each) side by side into a PNG, `per_row`
+/// frames a row with a 2-pixel gap, each frame drawn at `scale` × its size: the strip of
+/// `isorl envs play` for Atari.
+pub fn gray_strip(
+    path: &std::path::Path,
+    frames: &[&[u8]],
+    height: usize,
+    width: usize,
+    per_row: usize,
+    scale: usize,
+) -> Result<(), String> {
+    use plotters::prelude::*;
+    if frames.is_empty() {
+        return Err("no frames to draw".into());
+    }
+    let per_row = per_row.clamp(1, frames.len());
+    let rows = frames.len().div_ceil(per_row);
+    let gap = 2;
+    let (cell_w, cell_h) = (width * scale + gap, height * scale + gap);
+    let size = ((per_row * cell_w + gap) as u32, (rows * cell_h + gap) as u32);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&RGBColor(40, 40, 160)).map_err(|e| plot_error(path, e))?;
+    for (k, f) in frames.iter().enumerate() {
+        assert_eq!(f.len(), height * width, "frame {k} has the wrong size");
+        let (x0, y0) = (gap + (k % per_row) * cell_w, gap + (k / per_row) * cell_h);
+        for y in 0..height * scale {
+            for x in 0..width * scale {
+                let v = f[(y / scale) * width + x / scale];
+                root.draw_pixel(((x0 + x) as i32, (y0 + y) as i32), &RGBColor(v, v, v))
+                    .map_err(|e| plot_error(path, e))?;
+            }
+        }
+    }
+    root.present().map_err(|e| plot_error(path, e))
+}
+
 /// Maps a plotters error to a message naming the file.
 pub fn plot_error(path: &std::path::Path, e: impl std::fmt::Display) -> String {
     format!("cannot draw '{}': {e}", path.display())
