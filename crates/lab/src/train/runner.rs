@@ -68,6 +68,10 @@ pub struct Summary {
     pub sps: f64,
     /// Steps per second of rollouts and updates alone (no evaluation, diagnostics, I/O).
     pub train_sps: f64,
+    /// Atari only: `final_eval_return` normalized by the game's random and human scores,
+    /// `(score − random) / (human − random)` (absent for other envs).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub final_eval_human_normalized: Option<f64>,
 }
 
 /// Accumulators between log points, and everything else a resume needs to continue the
@@ -664,6 +668,8 @@ impl Session {
             wall_seconds,
             sps: c.env_steps as f64 / wall_seconds,
             train_sps: c.env_steps as f64 / self.state.train_seconds.max(1e-9),
+            final_eval_human_normalized: isorl_envs::atari::game_of_id(&self.config.env)
+                .map(|g| g.human_normalized(final_eval_return)),
         };
         let json =
             serde_json::to_string_pretty(&summary_json(&summary)).expect("summary serializes");

@@ -1,0 +1,166 @@
+//! `isorl train` / `isorl eval` on a real Atari game (feature `atari`): a tiny PQN run on
+//! Breakout-v5 through the Nature CNN leaves a run folder with a human-normalized final score,
+//! and resuming it from the middle (ALE states in the checkpoint) ends with the same
+//! parameters and metrics as the uninterrupted run. ROMs come from the ale-py that
+//! `$ISORL_PYTHON` (or `.venv`) has, as `.ci/run` installs it.
+#![cfg(feature = "atari")]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+/// A Python with ale-py for the ROMs, or `None` (a skip; an error under CI).
+fn python_with_ale() -> Option<String> {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+    let candidates = [
+        std::env::var("ISORL_PYTHON").ok(),
+        Some(format!("{root}/.venv/bin/python")),
+        Some("python3".into()),
+    ];
+    let found = candidates.into_iter().flatten().find(|py| {
+        Command::new(py)
+            .args(["-c", "import ale_py"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    });
+    if found.is_none() {
+        assert!(std::env::var("CI").is_err(), "CI must install ale-py (see .ci/run)");
+        eprintln!("SKIPPED: no Python with ale-py for the Atari ROMs");
+    }
+    found
+}
+
+fn isorl(py: &str, args: &[&str]) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(args)
+        .env("ISORL_PYTHON", py)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// 4 iterations of 2 envs × 8 steps, a checkpoint every 2 iterations.
+fn tiny_atari_config(dir: &Path) -> PathBuf {
+    let text = r#"agent = "pqn"
+env = "Breakout-v5"
+seed = 5
+total_steps = 64
+reg_coef = 1.0
+[pqn]
+num_envs = 2
+num_steps = 8
+num_minibatches = 2
+update_epochs = 1
+lr = 2.5e-4
+eps_decay_fraction = 0.5
+[network]
+encoder = "atari"
+layers = 1
+width = 32
+[atari]
+noop_max = 10
+[log]
+points = 2
+eval_episodes = 1
+final_eval_episodes = 2
+eval_max_steps = 40
+diagnostic_samples = 16
+[checkpoint]
+every_iterations = 2
+keep = 5
+"#;
+    let path = dir.join("atari.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn checkpoints(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+/// metrics.csv without the timing columns (the last two).
+fn metrics_without_timing(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            cells[..cells.len() - 2].join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
+    let Some(py) = python_with_ale() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_atari_config(tmp.path());
+    let full = tmp.path().join("full");
+    isorl(&py, &["train", "--config", cfg.to_str().unwrap(), "--out", full.to_str().unwrap(), "-q"]);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
+    let score = summary["final_eval_return"].as_f64().unwrap();
+    let normalized = summary["final_eval_human_normalized"].as_f64().unwrap();
+    assert!(((score - 1.7) / (30.5 - 1.7) - normalized).abs() < 1e-9, "{summary}");
+    let config = std::fs::read_to_string(full.join("config.toml")).unwrap();
+    assert!(config.contains("[atari]") && config.contains("noop_max = 10"), "{config}");
+
+    // Crash after the first checkpoint, resume, compare.
+    let half = tmp.path().join("half");
+    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
+    for e in std::fs::read_dir(&full).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() && p.file_name().unwrap() != "summary.json" {
+            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let first = &checkpoints(&full)[0];
+    std::fs::copy(first, half.join("checkpoints").join(first.file_name().unwrap())).unwrap();
+    isorl(&py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
+    assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
+    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
+    let params = |bytes: Vec<u8>| {
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let o = header["params"]["data_offsets"].as_array().unwrap();
+        let (a, b) = (o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize);
+        bytes[8 + n + a..8 + n + b].to_vec()
+    };
+    assert_eq!(params(last(&full)), params(last(&half)), "final parameters differ");
+
+    // `isorl eval` plays whole games with the checkpoint's greedy policy.
+    let out = isorl(&py, &["eval", full.to_str().unwrap(), "--episodes", "2", "--max-steps", "30"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("return"), "{out:?}");
+}
+
+#[test]
+fn without_roms_the_error_says_what_to_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_atari_config(tmp.path());
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(["train", "--config", cfg.to_str().unwrap(), "--out"])
+        .arg(tmp.path().join("run"))
+        .args(["--set", &format!("atari.rom_dir=\"{}\"", tmp.path().display())])
+        .env("ISORL_PYTHON", "/nonexistent/python")
+        .env_remove("ISORL_ATARI_ROMS")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("breakout.bin") && err.contains("pip install ale-py"), "{err}");
+}
