@@ -4,7 +4,7 @@ Three measurements per game, random actions:
 - raw ALE: ale-py's `ALEInterface.act` one frame at a time, no screens read (the emulator's
   own speed, the ceiling for one core);
 - ale-py's `AtariVectorEnv` (its C++ threaded, envpool-style vector env: frame skip 4,
-  max-pool, 84 x 84, stack 4, no-op starts) with 1 and 8 environments;
+  max-pool, 84 x 84, stack 4, no-op starts, episodic life) with 1 and 8 environments;
 - `isorl envs bench <Game>-v5` with 1 and 8 environments (the same preprocessing).
 Usage (isorl built with `--features atari`):
     .venv/bin/python scripts/bench_atari_vs_ale_py.py [--steps N] [--isorl target/release/isorl]
@@ -42,7 +42,10 @@ def raw_ale(game, frames):
 
 
 def ale_vector(game, num_envs, steps):
-    env = AtariVectorEnv(ROM[game], num_envs, num_threads=min(num_envs, os.cpu_count()))
+    # isorl's training defaults: episodic life and reward clipping on (the no-ops and FIRE
+    # after each lost life are emulated by both and counted by neither).
+    env = AtariVectorEnv(ROM[game], num_envs, num_threads=min(num_envs, os.cpu_count()),
+                         episodic_life=True, reward_clipping=True)
     env.reset(seed=0)
     n = env.single_action_space.n
     rng = np.random.default_rng(0)
