@@ -66,6 +66,11 @@ pub trait VecEnv {
     fn final_observation(&self, i: usize) -> Option<&[f32]>;
     /// Takes the episodes finished since the last call.
     fn drain_episodes(&mut self) -> Vec<EpisodeStats>;
+    /// Emulator frames run so far over all environments, where an emulator counts them
+    /// (Atari: every frame, no-op starts and game resets included); `None` elsewhere.
+    fn emulator_frames(&self) -> Option<u64> {
+        None
+    }
     /// Everything that decides what later steps return (each environment's state, the
     /// current observations, running episode returns) as JSON, for checkpoints.
     fn save_state(&self) -> serde_json::Value;

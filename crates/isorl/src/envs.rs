@@ -44,7 +44,8 @@ pub struct BenchArgs {
     /// Seed of the environments and of the random actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Thread pool: auto (chosen by measured step cost), serial, or pool.
+    /// Thread pool: auto (chosen by measured step cost), serial, or pool (Atari games always
+    /// step on the pool).
     #[arg(long, default_value = "auto", value_parser = ["auto", "serial", "pool"])]
     parallel: String,
     /// Print one JSON object.
@@ -57,10 +58,19 @@ fn list_game_set(set: &str) -> Result<()> {
     use isorl_envs::atari::games;
     let ids = games::game_set(set)
         .ok_or_else(|| anyhow!("unknown game set '{set}'; the sets are atari10 and atari57"))?;
-    println!("{:<22} {:<20} {:>10} {:>10}", "id", "rom", "random", "human");
+    println!(
+        "{:<22} {:<20} {:>10} {:>10}",
+        "id", "rom", "random", "human"
+    );
     for id in ids {
         let g = games::game_of_id(&id).expect("a set lists known games");
-        println!("{:<22} {:<20} {:>10.1} {:>10.1}", id, format!("{}.bin", g.rom), g.random, g.human);
+        println!(
+            "{:<22} {:<20} {:>10.1} {:>10.1}",
+            id,
+            format!("{}.bin", g.rom),
+            g.random,
+            g.human
+        );
     }
     println!(
         "scores: Mnih et al. 2015 / Badia et al. 2020 (the DQN Zoo table); {}",
@@ -129,10 +139,12 @@ pub fn run(cmd: Command) -> Result<()> {
             if a.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
-                let frames = if r.frames_per_second != r.steps_per_second {
-                    format!(" ({:.0} frames/s)", r.frames_per_second)
-                } else {
-                    String::new()
+                let frames = match r.emulated_frames_per_second {
+                    Some(all) => format!(
+                        " ({:.0} frames/s; {all:.0} emulated frames/s with no-op starts and resets)",
+                        r.frames_per_second
+                    ),
+                    None => String::new(),
                 };
                 println!(
                     "{}: {} envs, {} steps, {:.0} steps/s{frames}; {} episodes, mean return {:.2}, mean length {:.1}",

@@ -25,7 +25,10 @@ fn python_with_ale() -> Option<String> {
             .is_ok_and(|s| s.success())
     });
     if found.is_none() {
-        assert!(std::env::var("CI").is_err(), "CI must install ale-py (see .ci/run)");
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI must install ale-py (see .ci/run)"
+        );
         eprintln!("SKIPPED: no Python with ale-py for the Atari ROMs");
     }
     found
@@ -110,14 +113,30 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tiny_atari_config(tmp.path());
     let full = tmp.path().join("full");
-    isorl(&py, &["train", "--config", cfg.to_str().unwrap(), "--out", full.to_str().unwrap(), "-q"]);
+    isorl(
+        &py,
+        &[
+            "train",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            full.to_str().unwrap(),
+            "-q",
+        ],
+    );
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
     let score = summary["final_eval_return"].as_f64().unwrap();
     let normalized = summary["final_eval_human_normalized"].as_f64().unwrap();
-    assert!(((score - 1.7) / (30.5 - 1.7) - normalized).abs() < 1e-9, "{summary}");
+    assert!(
+        ((score - 1.7) / (30.5 - 1.7) - normalized).abs() < 1e-9,
+        "{summary}"
+    );
     let config = std::fs::read_to_string(full.join("config.toml")).unwrap();
-    assert!(config.contains("[atari]") && config.contains("noop_max = 10"), "{config}");
+    assert!(
+        config.contains("[atari]") && config.contains("noop_max = 10"),
+        "{config}"
+    );
 
     // Crash after the first checkpoint, resume, compare.
     let half = tmp.path().join("half");
@@ -129,7 +148,11 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
         }
     }
     let first = &checkpoints(&full)[0];
-    std::fs::copy(first, half.join("checkpoints").join(first.file_name().unwrap())).unwrap();
+    std::fs::copy(
+        first,
+        half.join("checkpoints").join(first.file_name().unwrap()),
+    )
+    .unwrap();
     isorl(&py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
     assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
     let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
@@ -137,14 +160,34 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
         let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
         let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
         let o = header["params"]["data_offsets"].as_array().unwrap();
-        let (a, b) = (o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize);
+        let (a, b) = (
+            o[0].as_u64().unwrap() as usize,
+            o[1].as_u64().unwrap() as usize,
+        );
         bytes[8 + n + a..8 + n + b].to_vec()
     };
-    assert_eq!(params(last(&full)), params(last(&half)), "final parameters differ");
+    assert_eq!(
+        params(last(&full)),
+        params(last(&half)),
+        "final parameters differ"
+    );
 
     // `isorl eval` plays whole games with the checkpoint's greedy policy.
-    let out = isorl(&py, &["eval", full.to_str().unwrap(), "--episodes", "2", "--max-steps", "30"]);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("return"), "{out:?}");
+    let out = isorl(
+        &py,
+        &[
+            "eval",
+            full.to_str().unwrap(),
+            "--episodes",
+            "2",
+            "--max-steps",
+            "30",
+        ],
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("return"),
+        "{out:?}"
+    );
 }
 
 #[test]
@@ -154,7 +197,10 @@ fn without_roms_the_error_says_what_to_run() {
     let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
         .args(["train", "--config", cfg.to_str().unwrap(), "--out"])
         .arg(tmp.path().join("run"))
-        .args(["--set", &format!("atari.rom_dir=\"{}\"", tmp.path().display())])
+        .args([
+            "--set",
+            &format!("atari.rom_dir=\"{}\"", tmp.path().display()),
+        ])
         .env("ISORL_PYTHON", "/nonexistent/python")
         .env_remove("ISORL_ATARI_ROMS")
         .current_dir(tmp.path())
@@ -162,5 +208,8 @@ fn without_roms_the_error_says_what_to_run() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("breakout.bin") && err.contains("pip install ale-py"), "{err}");
+    assert!(
+        err.contains("breakout.bin") && err.contains("pip install ale-py"),
+        "{err}"
+    );
 }

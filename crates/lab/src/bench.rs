@@ -114,9 +114,13 @@ pub struct EnvBenchResult {
     pub steps: usize,
     /// Environment steps per second, observations included.
     pub steps_per_second: f64,
-    /// Emulator frames per second (Atari: steps × frame skip, reset no-ops not counted);
-    /// equal to `steps_per_second` elsewhere.
+    /// Agent-step frames per second (Atari: steps × frame skip, as ale-py and envpool
+    /// report); equal to `steps_per_second` elsewhere.
     pub frames_per_second: f64,
+    /// Atari: every frame the emulators ran per second, the no-op starts, FIRE presses and
+    /// game resets included (what the hardware did); absent elsewhere.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub emulated_frames_per_second: Option<f64>,
     /// Episodes finished.
     pub episodes: usize,
     /// Mean raw return of the finished episodes (NaN, serialised null, if none).
@@ -165,6 +169,7 @@ pub fn envs(
     // Actions are drawn up front per iteration but outside the timed region's inner loop cost
     // is negligible next to stepping; they are part of what a random policy costs.
     let start = Instant::now();
+    let frames_before = v.emulator_frames();
     let mut episodes = Vec::new();
     for _ in 0..iterations {
         match &space {
@@ -197,6 +202,10 @@ pub fn envs(
         steps: total,
         steps_per_second: total as f64 / elapsed,
         frames_per_second: (total * frame_skip) as f64 / elapsed,
+        emulated_frames_per_second: v
+            .emulator_frames()
+            .zip(frames_before)
+            .map(|(after, before)| (after - before) as f64 / elapsed),
         episodes: episodes.len(),
         mean_return: episodes.iter().map(|e| e.episode_return).sum::<f64>() / n,
         mean_length: episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,

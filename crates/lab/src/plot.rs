@@ -83,9 +83,13 @@ pub fn gray_strip(
     let rows = frames.len().div_ceil(per_row);
     let gap = 2;
     let (cell_w, cell_h) = (width * scale + gap, height * scale + gap);
-    let size = ((per_row * cell_w + gap) as u32, (rows * cell_h + gap) as u32);
+    let size = (
+        (per_row * cell_w + gap) as u32,
+        (rows * cell_h + gap) as u32,
+    );
     let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&RGBColor(40, 40, 160)).map_err(|e| plot_error(path, e))?;
+    root.fill(&RGBColor(40, 40, 160))
+        .map_err(|e| plot_error(path, e))?;
     for (k, f) in frames.iter().enumerate() {
         assert_eq!(f.len(), height * width, "frame {k} has the wrong size");
         let (x0, y0) = (gap + (k % per_row) * cell_w, gap + (k / per_row) * cell_h);

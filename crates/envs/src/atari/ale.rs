@@ -113,6 +113,10 @@ impl Emulator for Ale {
         unsafe { sys::lives(self.ptr) }
     }
 
+    fn frame_number(&self) -> u64 {
+        unsafe { sys::getFrameNumber(self.ptr) as u64 }
+    }
+
     fn reset_game(&mut self) {
         unsafe { sys::reset_game(self.ptr) }
     }

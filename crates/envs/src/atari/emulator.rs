@@ -22,6 +22,11 @@ pub trait Emulator: Send {
     fn lives(&self) -> i32;
     /// Restarts the game (ALE's `reset_game`: a power cycle plus the game's start-up frames).
     fn reset_game(&mut self);
+    /// Frames emulated since the ROM was loaded, the console's own start-up frames of each
+    /// `reset_game` included (0 where unknown).
+    fn frame_number(&self) -> u64 {
+        0
+    }
     /// The current screen as 210 × 160 luminance values.
     fn grayscale_screen(&self, out: &mut [u8]);
     /// The whole console state, for checkpoints.

@@ -204,6 +204,10 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
         self.has_final[i].then(|| &self.final_obs[i * self.obs_len..(i + 1) * self.obs_len])
     }
 
+    fn emulator_frames(&self) -> Option<u64> {
+        Some(self.envs.iter().map(|e| e.emulator().frame_number()).sum())
+    }
+
     fn drain_episodes(&mut self) -> Vec<EpisodeStats> {
         std::mem::take(&mut self.episodes)
     }
