@@ -468,7 +468,7 @@ impl Ppo {
         let (mut params, param_layout) = params::flatten(&net);
         let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
             AgentError::Config(
-                "PPO runs on the CPU path, which has no Atari CNN yet; use the MLP or MinAtar network".into(),
+                "PPO runs on the CPU path, which has no Atari CNN yet; use the MLP or MinAtar network (on Atari games, PQN runs: --preset pqn-atari)".into(),
             )
         })?;
         // The critic column: orthogonal init of a 1-output layer is a random unit vector (gain 1).
