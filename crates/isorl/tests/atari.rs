@@ -5,6 +5,9 @@
 //! `$ISORL_PYTHON` (or `.venv`) has, as `.ci/run` installs it.
 #![cfg(feature = "atari")]
 
+mod common;
+
+use common::{checkpoints, metrics_without_timing, safetensors_params};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
@@ -84,27 +87,6 @@ keep = 5
     path
 }
 
-fn checkpoints(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    v.sort();
-    v
-}
-
-/// metrics.csv without the timing columns (the last two).
-fn metrics_without_timing(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("metrics.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            cells[..cells.len() - 2].join(",")
-        })
-        .collect()
-}
-
 #[test]
 fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
     let Some(py) = python_with_ale() else {
@@ -156,19 +138,9 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
     isorl(&py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
     assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
     let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
-    let params = |bytes: Vec<u8>| {
-        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-        let o = header["params"]["data_offsets"].as_array().unwrap();
-        let (a, b) = (
-            o[0].as_u64().unwrap() as usize,
-            o[1].as_u64().unwrap() as usize,
-        );
-        bytes[8 + n + a..8 + n + b].to_vec()
-    };
     assert_eq!(
-        params(last(&full)),
-        params(last(&half)),
+        safetensors_params(&last(&full)),
+        safetensors_params(&last(&half)),
         "final parameters differ"
     );
 
