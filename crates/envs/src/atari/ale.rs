@@ -155,16 +155,3 @@ impl Emulator for Ale {
         Ok(())
     }
 }
-
-/// Raw access for the oracle test and `isorl envs bench --raw`: the screen without the
-/// preprocessing.
-pub fn raw_frames_per_second(ale: &mut Ale, frames: usize, actions: &[u8]) -> f64 {
-    let start = std::time::Instant::now();
-    for i in 0..frames {
-        ale.act(actions[i % actions.len()]);
-        if ale.game_over() {
-            ale.reset_game();
-        }
-    }
-    frames as f64 / start.elapsed().as_secs_f64()
-}

@@ -164,6 +164,19 @@ impl<E: Emulator> AtariEnv<E> {
     /// Starts an episode (see the module doc for what it restarts) and writes the first
     /// observation, `u8`, into `obs`.
     pub fn reset_frames(&mut self, seed: Option<u64>, obs: &mut [u8]) {
+        self.start_episode(seed);
+        self.stack.write(obs);
+    }
+
+    /// One agent step; the next observation, `u8`, goes into `obs`.
+    pub fn step_frames(&mut self, action: usize, obs: &mut [u8]) -> Result<AtariStep, EnvError> {
+        let step = self.advance(action)?;
+        self.stack.write(obs);
+        Ok(step)
+    }
+
+    /// [`AtariEnv::reset_frames`] without writing the observation.
+    fn start_episode(&mut self, seed: Option<u64>) {
         if let Some(seed) = seed {
             self.rng = SmallRng::seed_from_u64(seed);
             self.game_ended = true;
@@ -196,13 +209,12 @@ impl<E: Emulator> AtariEnv<E> {
         } else {
             self.stack.push(&self.frame);
         }
-        self.stack.write(obs);
         self.needs_reset = false;
         self.game_ended = false;
     }
 
-    /// One agent step; the next observation, `u8`, goes into `obs`.
-    pub fn step_frames(&mut self, action: usize, obs: &mut [u8]) -> Result<AtariStep, EnvError> {
+    /// [`AtariEnv::step_frames`] without writing the observation.
+    fn advance(&mut self, action: usize) -> Result<AtariStep, EnvError> {
         if self.needs_reset {
             return Err(EnvError::NeedsReset { env_index: None });
         }
@@ -237,7 +249,6 @@ impl<E: Emulator> AtariEnv<E> {
         }
         self.resize.apply(&self.pooled, &mut self.frame);
         self.stack.push(&self.frame);
-        self.stack.write(obs);
 
         let raw_reward = raw as f64;
         self.game_steps += 1;
@@ -361,16 +372,13 @@ impl<E: Emulator> Env for AtariEnv<E> {
     }
 
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
-        let mut frames = vec![0u8; self.observation_len()];
-        self.reset_frames(seed, &mut frames);
-        widen(&frames, obs);
+        self.start_episode(seed);
+        self.stack.write_widened(obs);
     }
 
     fn step(&mut self, action: Action<'_>, obs: &mut [f32]) -> Result<Step, EnvError> {
-        let a = check_discrete(action, self.actions.len())?;
-        let mut frames = vec![0u8; self.observation_len()];
-        let s = self.step_frames(a, &mut frames)?;
-        widen(&frames, obs);
+        let s = self.advance(check_discrete(action, self.actions.len())?)?;
+        self.stack.write_widened(obs);
         Ok(Step {
             reward: s.reward,
             terminated: s.terminated,
@@ -486,8 +494,8 @@ pub(crate) mod tests {
             self.resets += 1;
         }
         fn grayscale_screen(&self, out: &mut [u8]) {
-            // A flat screen whose value tells the frame (mod 200) and the action.
-            out.fill(((self.frame % 200) as u8).wrapping_add(self.last * 0));
+            // A flat screen whose value tells the frame (mod 200).
+            out.fill((self.frame % 200) as u8);
             // Odd frames light the top-left 10 × 10 block (a "flickering sprite").
             if self.frame % 2 == 1 {
                 for r in 0..10 {

@@ -170,12 +170,34 @@ impl FrameStack {
         self.head = (h + 1) % self.depth;
     }
 
+    /// The frames, oldest first.
+    fn frames_in_order(&self) -> impl Iterator<Item = &[u8]> {
+        let n = self.frame_len;
+        (0..self.depth).map(move |k| {
+            let slot = (self.head + k) % self.depth;
+            &self.frames[slot * n..(slot + 1) * n]
+        })
+    }
+
     /// The stack, oldest frame first, into `out` (`depth × frame_len` values).
     pub fn write(&self, out: &mut [u8]) {
-        let n = self.frame_len;
-        for k in 0..self.depth {
-            let slot = (self.head + k) % self.depth;
-            out[k * n..(k + 1) * n].copy_from_slice(&self.frames[slot * n..(slot + 1) * n]);
+        for (o, f) in out
+            .chunks_exact_mut(self.frame_len)
+            .zip(self.frames_in_order())
+        {
+            o.copy_from_slice(f);
+        }
+    }
+
+    /// The same as `f32` copies of the 0–255 values (the [`crate::Env`] view).
+    pub fn write_widened(&self, out: &mut [f32]) {
+        for (o, f) in out
+            .chunks_exact_mut(self.frame_len)
+            .zip(self.frames_in_order())
+        {
+            for (o, &v) in o.iter_mut().zip(f) {
+                *o = v as f32;
+            }
         }
     }
 
@@ -299,6 +321,9 @@ mod tests {
         s.push(&[4, 4]);
         s.write(&mut out);
         assert_eq!(out, [2, 2, 3, 3, 4, 4]);
+        let mut wide = [0f32; 6];
+        s.write_widened(&mut wide);
+        assert_eq!(wide, [2.0, 2.0, 3.0, 3.0, 4.0, 4.0]);
         let bytes = s.to_bytes();
         let mut t = FrameStack::new(3, 2);
         t.load_bytes(&bytes).unwrap();
