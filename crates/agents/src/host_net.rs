@@ -18,6 +18,7 @@ use crate::encoders::{unfold_3x3_into, InputLayout};
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
+use isorl_geometry::lanes;
 
 /// LayerNorm's ε (burn's default, as the burn path uses).
 const LN_EPS: f32 = 1e-5;
@@ -237,6 +238,11 @@ impl HostQNet {
         }
     }
 
+    /// Width of the embedding (the trunk's output).
+    pub fn embedding_dim(&self) -> usize {
+        self.blocks.last().map_or(0, |b| b.dense.d_out)
+    }
+
     /// Forward pass of `batch` observations on `params`.
     pub fn forward(&self, params: &[f32], obs: &[f32], batch: usize) -> HostForward {
         let mut f = HostForward::default();
@@ -246,6 +252,14 @@ impl HostQNet {
 
     /// Forward pass into `f`, reusing its buffers.
     pub fn forward_into(&self, params: &[f32], obs: &[f32], batch: usize, f: &mut HostForward) {
+        lanes::vectorized(
+            #[inline(always)]
+            || self.forward_impl(params, obs, batch, f),
+        )
+    }
+
+    #[inline(always)]
+    fn forward_impl(&self, params: &[f32], obs: &[f32], batch: usize, f: &mut HostForward) {
         let mut rows = self.input_into(obs, batch, &mut f.input);
         f.batch = batch;
         f.caches.resize_with(self.blocks.len(), BlockCache::default);
@@ -282,13 +296,9 @@ impl HostQNet {
                         .zip(c.out.chunks_exact_mut(d.d_out))
                         .zip(c.inv_std.iter_mut())
                     {
-                        let mut sum = 0.0f32;
-                        for (y, b) in yrow.iter_mut().zip(bias) {
-                            *y += b;
-                            sum += *y;
-                        }
-                        let mean = sum * inv_d;
-                        let var = yrow.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_d;
+                        yrow.iter_mut().zip(bias).for_each(|(y, b)| *y += b);
+                        let mean = lanes::sum(yrow) * inv_d;
+                        let var = lanes::sum_sq_dev(yrow, mean) * inv_d;
                         let is = 1.0 / (var + LN_EPS).sqrt();
                         *is_out = is;
                         for ((y, o), (g, bt)) in yrow
@@ -342,6 +352,21 @@ impl HostQNet {
     /// (added at the embedding, e.g. the regularizer's), written into `grads` (zeroed first).
     /// `fwd` is the forward pass of the same batch (its scratch buffers are reused).
     pub fn backward(
+        &self,
+        params: &[f32],
+        fwd: &mut HostForward,
+        dq: &[f32],
+        dembedding: Option<&[f32]>,
+        grads: &mut [f32],
+    ) {
+        lanes::vectorized(
+            #[inline(always)]
+            || self.backward_impl(params, fwd, dq, dembedding, grads),
+        )
+    }
+
+    #[inline(always)]
+    fn backward_impl(
         &self,
         params: &[f32],
         fwd: &mut HostForward,
@@ -410,20 +435,20 @@ impl HostQNet {
                     .zip(c.xhat.chunks_exact(d.d_out))
                     .zip(&c.inv_std)
                 {
-                    let mut mean_dxh = 0.0f32;
-                    let mut mean_dxh_xh = 0.0f32;
-                    for j in 0..d.d_out {
-                        g_gamma[j] += drow[j] * xh[j];
-                        g_beta[j] += drow[j];
-                        let dxh = drow[j] * gamma[j];
-                        drow[j] = dxh;
-                        mean_dxh += dxh;
-                        mean_dxh_xh += dxh * xh[j];
+                    for (((dv, &x), (gg, gb)), &gm) in drow
+                        .iter_mut()
+                        .zip(xh)
+                        .zip(g_gamma.iter_mut().zip(g_beta.iter_mut()))
+                        .zip(gamma)
+                    {
+                        *gg += *dv * x;
+                        *gb += *dv;
+                        *dv *= gm;
                     }
-                    mean_dxh *= inv_n;
-                    mean_dxh_xh *= inv_n;
-                    for j in 0..d.d_out {
-                        drow[j] = is * (drow[j] - mean_dxh - xh[j] * mean_dxh_xh);
+                    let mean_dxh = lanes::sum(drow) * inv_n;
+                    let mean_dxh_xh = lanes::dot(drow, xh) * inv_n;
+                    for (dv, &x) in drow.iter_mut().zip(xh) {
+                        *dv = is * (*dv - mean_dxh - x * mean_dxh_xh);
                     }
                 }
             }

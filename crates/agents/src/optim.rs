@@ -7,6 +7,7 @@
 //! published update rules. burn ships no RAdam, and its gradient clipping by norm clips each
 //! tensor on its own, while PQN and PPO clip the norm over all parameters together.
 
+use isorl_geometry::lanes;
 use serde::{Deserialize, Serialize};
 
 /// Which update rule.
@@ -72,6 +73,14 @@ impl OptimizerState {
 impl OptimizerConfig {
     /// One update of `params` along `grads` with learning rate `lr`.
     pub fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
+        lanes::vectorized(
+            #[inline(always)]
+            || self.step_impl(state, params, grads, lr),
+        )
+    }
+
+    #[inline(always)]
+    fn step_impl(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
         assert_eq!(params.len(), grads.len(), "one gradient per parameter");
         assert_eq!(
             params.len(),
@@ -128,11 +137,11 @@ impl OptimizerConfig {
 /// `torch.nn.utils.clip_grad_norm_`: factor `max_norm / (norm + 1e-6)` when below 1), and
 /// returns the norm before clipping. `None` leaves them alone and only measures.
 pub fn clip_global_norm(grads: &mut [f32], max_norm: Option<f64>) -> f64 {
-    let norm = grads
-        .iter()
-        .map(|&g| (g as f64) * (g as f64))
-        .sum::<f64>()
-        .sqrt();
+    let norm = lanes::vectorized(
+        #[inline(always)]
+        || lanes::sum_sq_f64(grads),
+    )
+    .sqrt();
     if let Some(max_norm) = max_norm {
         let coef = max_norm / (norm + 1e-6);
         if coef < 1.0 {

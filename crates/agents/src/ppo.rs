@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 use burn::tensor::Device;
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
-use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
+use isorl_geometry::{FastScratch, Regularizer, SigReg, SigRegConfig};
+use std::cell::RefCell;
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -424,6 +425,9 @@ pub struct Ppo {
     rollout: Rollout,
     pass: HostForward,
     grads: Vec<f32>,
+    /// SIGReg's reused buffers (directions, and its evaluation's; a cell because the loss is
+    /// computed through `&self`).
+    sigreg_buffers: RefCell<(Vec<f32>, FastScratch)>,
 }
 
 impl Ppo {
@@ -542,6 +546,7 @@ impl Ppo {
             normalizers,
             rollout: Rollout::default(),
             pass: HostForward::default(),
+            sigreg_buffers: RefCell::default(),
             grads: Vec::new(),
         })
     }
@@ -991,19 +996,26 @@ impl Ppo {
         }
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
-        let mut dz = None;
+        let mut buffers = self.sigreg_buffers.borrow_mut();
+        let (dirs, scratch) = &mut *buffers;
+        let mut with_sigreg = false;
         if self.reg_coef > 0.0 {
             if let Some(sig) = &self.sigreg {
                 let width = pass.embedding().len() / b;
-                let dirs = sig.directions(width, step);
-                let r = sig.evaluate_fast(pass.embedding(), b, &dirs);
+                sig.directions_into(width, step, dirs);
+                let r = sig.evaluate_fast_into(
+                    pass.embedding(),
+                    b,
+                    dirs,
+                    self.reg_coef as f32,
+                    scratch,
+                );
                 if !r.total.is_finite() {
                     return Err(nonfinite("regularizer loss", r.total, env_steps));
                 }
                 reg_loss = r.total;
                 reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
-                let c = self.reg_coef as f32;
-                dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
+                with_sigreg = true;
             }
         }
         g.resize(self.params.len(), 0.0);
@@ -1011,7 +1023,7 @@ impl Ppo {
             &self.params[..self.net_len],
             pass,
             &dout,
-            dz.as_deref(),
+            with_sigreg.then_some(scratch.grad.as_slice()),
             &mut g[..self.net_len],
         );
         g[self.net_len..].copy_from_slice(&d_log_std);

@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::stream;
 use isorl_geometry::{
-    BuiltRegularizer, Diagnostics, Embeddings, Regularizer, SigReg, SigRegConfig,
+    BuiltRegularizer, Diagnostics, Embeddings, FastScratch, Regularizer, SigReg, SigRegConfig,
 };
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -302,6 +302,9 @@ pub struct Pqn {
     train_pass: HostForward,
     act_pass: RefCell<HostForward>,
     grad_buf: Vec<f32>,
+    /// SIGReg's reused buffers on the fast path (directions, and its evaluation's).
+    sigreg_dirs: Vec<f32>,
+    sigreg_scratch: FastScratch,
 }
 
 /// What a checkpoint holds of the agent.
@@ -404,6 +407,8 @@ impl Pqn {
             train_pass: HostForward::default(),
             act_pass: RefCell::new(HostForward::default()),
             grad_buf: Vec::new(),
+            sigreg_dirs: Vec::new(),
+            sigreg_scratch: FastScratch::default(),
         })
     }
 
@@ -724,8 +729,8 @@ impl Pqn {
         let mb = target.len();
         let a = self.actions;
         let mut fwd = std::mem::take(&mut self.train_pass);
-        host.forward_into(&self.params, obs, mb, &mut fwd);
         let step = self.counters.grad_steps;
+        host.forward_into(&self.params, obs, mb, &mut fwd);
         let mut dq = vec![0.0f32; mb * a];
         let (mut td, mut q_sum) = (0.0f64, 0.0f64);
         for k in 0..mb {
@@ -755,24 +760,29 @@ impl Pqn {
         }
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
-        let mut dz = None;
+        let mut with_sigreg = false;
         if self.reg_coef > 0.0 {
             if let BuiltRegularizer::SigReg(sig) = &self.regularizer {
-                let width = fwd.embedding().len() / mb;
-                let dirs = sig.directions(width, step);
-                let r = sig.evaluate_fast(fwd.embedding(), mb, &dirs);
+                sig.directions_into(host.embedding_dim(), step, &mut self.sigreg_dirs);
+                let r = sig.evaluate_fast_into(
+                    fwd.embedding(),
+                    mb,
+                    &self.sigreg_dirs,
+                    self.reg_coef as f32,
+                    &mut self.sigreg_scratch,
+                );
                 if !r.total.is_finite() {
                     return Err(nonfinite("regularizer loss", r.total));
                 }
                 reg_loss = r.total;
                 reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
-                let c = self.reg_coef as f32;
-                dz = Some(r.grad.into_iter().map(|g| g * c).collect::<Vec<f32>>());
+                with_sigreg = true;
             }
         }
+        let dz = with_sigreg.then_some(self.sigreg_scratch.grad.as_slice());
         let mut g = std::mem::take(&mut self.grad_buf);
         g.resize(self.params.len(), 0.0);
-        host.backward(&self.params, &mut fwd, &dq, dz.as_deref(), &mut g);
+        host.backward(&self.params, &mut fwd, &dq, dz, &mut g);
         self.train_pass = fwd;
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);

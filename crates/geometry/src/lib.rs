@@ -13,6 +13,7 @@
 
 pub mod diagnostics;
 pub mod error;
+pub mod lanes;
 pub mod regularizers;
 pub mod rng;
 pub mod sigreg;
@@ -20,4 +21,6 @@ pub mod sigreg;
 pub use diagnostics::{Diagnostics, DormancyReport, Embeddings};
 pub use error::GeometryError;
 pub use regularizers::{BuiltRegularizer, Regularizer, RegularizerLoss};
-pub use sigreg::{Flavour, Parts, SigReg, SigRegConfig, SigRegOutput, Target};
+pub use sigreg::{
+    FastScratch, Flavour, Parts, SigReg, SigRegConfig, SigRegOutput, SigRegValue, Target,
+};

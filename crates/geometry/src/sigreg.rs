@@ -20,7 +20,6 @@ use std::fmt;
 use std::str::FromStr;
 
 use burn::tensor::{Tensor, TensorData};
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::GeometryError;
@@ -284,6 +283,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 /// `sin` and `cos` of every value in `x` (f32, error < 2e-6 for |x| < 1e3): reduction to
 /// [−π, π] by a multiple of 2π and the Taylor series to degree 17 / 18, branch-free so the
 /// loop vectorises.
+#[inline(always)]
 pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
     const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
     const T1: f32 = 6.283_185_5;
@@ -323,6 +323,36 @@ pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
         }
         *so = r * s;
         *co = c;
+    }
+}
+
+/// `n` draws of `rng`. Not inlined on purpose: compiled inside [`crate::lanes::vectorized`]
+/// the compiler kept Xoshiro's four state words in one vector register and paid an extract
+/// per draw (a third of the directions' time, measured).
+#[inline(never)]
+fn draw_u64s(rng: &mut impl rand::Rng, n: usize) -> Vec<u64> {
+    (0..n).map(|_| rng.next_u64()).collect()
+}
+
+/// Natural logarithm of every value in `x`, in place, for positive normal f32 (relative
+/// error < 1e-6): `x = m·2^e` with m ∈ [√½, √2), then `ln m = 2 atanh((m−1)/(m+1))` by its
+/// series to degree 11. Branch-free, so the loop vectorises.
+#[inline(always)]
+pub fn ln_lanes(x: &mut [f32]) {
+    const LN2: f32 = std::f32::consts::LN_2;
+    for v in x.iter_mut() {
+        let bits = v.to_bits();
+        let mut e = ((bits >> 23) & 0xff) as i32 - 127;
+        let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+        let big = m > std::f32::consts::SQRT_2;
+        m = if big { m * 0.5 } else { m };
+        e += i32::from(big);
+        let f = (m - 1.0) / (m + 1.0);
+        let f2 = f * f;
+        let series = 1.0
+            + f2 * (1.0 / 3.0
+                + f2 * (1.0 / 5.0 + f2 * (1.0 / 7.0 + f2 * (1.0 / 9.0 + f2 * (1.0 / 11.0)))));
+        *v = e as f32 * LN2 + 2.0 * f * series;
     }
 }
 
@@ -381,6 +411,49 @@ pub struct HostSigRegF32 {
     pub grad: Vec<f32>,
 }
 
+/// [`SigReg::evaluate_fast_into`]'s values (its gradient stays in the scratch).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SigRegValue {
+    /// The minimised loss.
+    pub total: f64,
+    /// Real part.
+    pub real: f64,
+    /// Imaginary part.
+    pub imag: f64,
+}
+
+/// Reusable buffers of [`SigReg::evaluate_fast_into`]: a training loop keeps one, so a step
+/// allocates nothing. Why: a fresh B × D gradient per call (128 KiB at B = 128, D = 256)
+/// cost more than the matmul that fills it (50 vs 15 µs measured here: blocks of that size
+/// come from the allocator as new, page-faulting mappings).
+#[derive(Debug, Clone, Default)]
+pub struct FastScratch {
+    s: Vec<f32>,
+    cs: Vec<f32>,
+    sn: Vec<f32>,
+    step_c: Vec<f32>,
+    step_s: Vec<f32>,
+    scaled: Vec<f32>,
+    sum_c: Vec<f64>,
+    sum_q: Vec<f64>,
+    gr: Vec<f32>,
+    gi: Vec<f32>,
+    ds: Vec<f32>,
+    /// `grad_scale · ∂ total / ∂ Z` of the last evaluation, row-major B × D.
+    pub grad: Vec<f32>,
+}
+
+/// Resizes without caring about the old contents (the caller overwrites all of it).
+fn resized<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
+    v.resize(n, T::default());
+}
+
+/// Resizes and zeroes.
+fn zeroed<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
+    v.clear();
+    v.resize(n, T::default());
+}
+
 impl SigReg {
     /// The configuration it was built from.
     pub fn config(&self) -> &SigRegConfig {
@@ -405,20 +478,64 @@ impl SigReg {
     /// The K unit directions of step `step` for embeddings of width `dim`, laid out D × K
     /// row-major (column k is direction a_k), ready for `Z · A`.
     pub fn directions(&self, dim: usize, step: u64) -> Vec<f32> {
+        let mut a = Vec::new();
+        self.directions_into(dim, step, &mut a);
+        a
+    }
+
+    /// [`SigReg::directions`] into `a` (resized to D × K).
+    ///
+    /// The normals come from Box–Muller on 24-bit uniforms (one 64-bit draw per pair) with
+    /// the vectorised [`sin_cos_lanes`] and [`ln_lanes`]: measured here, rand_distr's f64
+    /// ziggurat took 33 µs for the 4 096 normals of a step at D = 256, a third of SIGReg's
+    /// whole cost on `pqn-cartpole`. The tails stop at 5.8 σ (u₁ ≥ 2⁻²⁴), which a direction
+    /// normalised over D coordinates cannot tell from a true normal.
+    pub fn directions_into(&self, dim: usize, step: u64, a: &mut Vec<f32>) {
+        crate::lanes::vectorized(
+            #[inline(always)]
+            || self.directions_impl(dim, step, a),
+        )
+    }
+
+    #[inline(always)]
+    fn directions_impl(&self, dim: usize, step: u64, a: &mut Vec<f32>) {
+        const INV_2_24: f32 = 1.0 / 16_777_216.0;
         let k = self.config.slices;
+        let n = dim * k;
+        let pairs = n.div_ceil(2);
         let mut rng = rng::fast_stream(self.seed, step, rng::purpose::SIGREG_DIRECTIONS);
-        let mut a = vec![0f32; dim * k];
-        let mut g = vec![0f64; dim];
-        for slice in 0..k {
-            for x in g.iter_mut() {
-                *x = StandardNormal.sample(&mut rng);
-            }
-            let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt() + 1e-12;
-            for (d, x) in g.iter().enumerate() {
-                a[d * k + slice] = (x / norm) as f32;
+        // u₁ ∈ (0, 1] from the high 24 bits, u₂ ∈ [0, 1) from the next 24.
+        let bits = draw_u64s(&mut rng, pairs);
+        // (Through i32, which converts in one instruction; the values fit in 24 bits.)
+        let mut radius: Vec<f32> = bits
+            .iter()
+            .map(|&x| ((x >> 40) as i32 + 1) as f32 * INV_2_24)
+            .collect();
+        let angle: Vec<f32> = bits
+            .iter()
+            .map(|&x| ((x >> 16) & 0xFF_FFFF) as i32 as f32 * (INV_2_24 * std::f32::consts::TAU))
+            .collect();
+        ln_lanes(&mut radius);
+        radius.iter_mut().for_each(|r| *r = (-2.0 * *r).sqrt());
+        let mut sin = vec![0f32; pairs];
+        let mut cos = vec![0f32; pairs];
+        sin_cos_lanes(&angle, &mut sin, &mut cos);
+        // g = [r cos θ …, r sin θ …]; direction `slice` is g[slice·D .. (slice + 1)·D].
+        let mut g = Vec::with_capacity(2 * pairs);
+        g.extend(radius.iter().zip(&cos).map(|(r, c)| r * c));
+        g.extend(radius.iter().zip(&sin).map(|(r, s)| r * s));
+        a.clear();
+        a.resize(n, 0.0);
+        let g = &g[..n];
+        let inv_norm: Vec<f32> = g
+            .chunks_exact(dim)
+            .map(|col| (1.0 / (crate::lanes::sum_sq_f64(col).sqrt() + 1e-12)) as f32)
+            .collect();
+        for (d, row) in a.chunks_exact_mut(k).enumerate() {
+            for ((v, &inv), col) in row.iter_mut().zip(&inv_norm).zip(g.chunks_exact(dim)) {
+                *v = col[d] * inv;
             }
         }
-        a
     }
 
     /// SIGReg of `z` (B × D) with the directions of gradient step `step`.
@@ -468,13 +585,62 @@ impl SigReg {
     /// [`SigReg::evaluate_host`] (a test holds them together); the CPU training fast path
     /// uses it.
     pub fn evaluate_fast(&self, z: &[f32], batch: usize, directions: &[f32]) -> HostSigRegF32 {
+        let mut scratch = FastScratch::default();
+        let v = self.evaluate_fast_into(z, batch, directions, 1.0, &mut scratch);
+        HostSigRegF32 {
+            total: v.total,
+            real: v.real,
+            imag: v.imag,
+            grad: scratch.grad,
+        }
+    }
+
+    /// [`SigReg::evaluate_fast`] into reusable buffers, the gradient scaled by `grad_scale`
+    /// (a training loop passes λ_sig) and left in `scratch.grad`.
+    pub fn evaluate_fast_into(
+        &self,
+        z: &[f32],
+        batch: usize,
+        directions: &[f32],
+        grad_scale: f32,
+        scratch: &mut FastScratch,
+    ) -> SigRegValue {
+        crate::lanes::vectorized(
+            #[inline(always)]
+            || self.evaluate_fast_impl(z, batch, directions, grad_scale, scratch),
+        )
+    }
+
+    #[inline(always)]
+    fn evaluate_fast_impl(
+        &self,
+        z: &[f32],
+        batch: usize,
+        directions: &[f32],
+        grad_scale: f32,
+        scratch: &mut FastScratch,
+    ) -> SigRegValue {
         use faer::linalg::matmul::matmul;
         use faer::{Accum, MatMut, MatRef, Par};
         let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());
+        let FastScratch {
+            s,
+            cs,
+            sn,
+            step_c,
+            step_s,
+            scaled,
+            sum_c,
+            sum_q,
+            gr,
+            gi,
+            ds,
+            grad,
+        } = scratch;
         // s = Z A: [B, K].
-        let mut s = vec![0f32; batch * k];
+        resized(s, batch * k);
         matmul(
-            MatMut::from_row_major_slice_mut(&mut s, batch, k),
+            MatMut::from_row_major_slice_mut(s, batch, k),
             Accum::Replace,
             MatRef::from_row_major_slice(z, batch, dim),
             MatRef::from_row_major_slice(directions, dim, k),
@@ -492,21 +658,27 @@ impl SigReg {
         } else {
             0.0
         };
-        let mut cs = vec![0f32; t_count * n];
-        let mut sn = vec![0f32; t_count * n];
-        let mut step_c = vec![0f32; n];
-        let mut step_s = vec![0f32; n];
-        let scaled: Vec<f32> = s.iter().map(|&x| t0 * x).collect();
-        sin_cos_lanes(&scaled, &mut sn[..n], &mut cs[..n]);
-        let scaled: Vec<f32> = s.iter().map(|&x| dt * x).collect();
-        sin_cos_lanes(&scaled, &mut step_s, &mut step_c);
+        resized(cs, t_count * n);
+        resized(sn, t_count * n);
+        resized(step_c, n);
+        resized(step_s, n);
+        scaled.clear();
+        scaled.extend(s.iter().map(|&x| t0 * x));
+        sin_cos_lanes(scaled, &mut sn[..n], &mut cs[..n]);
+        scaled.clear();
+        scaled.extend(s.iter().map(|&x| dt * x));
+        sin_cos_lanes(scaled, step_s, step_c);
         for j in 1..t_count {
             let (prev_c, next_c) = cs.split_at_mut(j * n);
             let (prev_s, next_s) = sn.split_at_mut(j * n);
             let (pc, ps) = (&prev_c[(j - 1) * n..], &prev_s[(j - 1) * n..]);
-            for l in 0..n {
-                next_c[l] = pc[l] * step_c[l] - ps[l] * step_s[l];
-                next_s[l] = ps[l] * step_c[l] + pc[l] * step_s[l];
+            for ((nc, ns), ((&c, &s), (&sc, &ss))) in next_c[..n]
+                .iter_mut()
+                .zip(&mut next_s[..n])
+                .zip(pc.iter().zip(ps).zip(step_c.iter().zip(step_s.iter())))
+            {
+                *nc = c * sc - s * ss;
+                *ns = s * sc + c * ss;
             }
         }
         let (use_real, use_imag) = match self.config.parts {
@@ -516,21 +688,30 @@ impl SigReg {
         };
         let bf = batch as f64;
         // The empirical characteristic function per (j, slice), summed over the batch in f64.
-        let mut sum_c = vec![0f64; t_count * k];
-        let mut sum_q = vec![0f64; t_count * k];
-        for j in 0..t_count {
-            for i in 0..batch {
-                let at = j * n + i * k;
-                for slice in 0..k {
-                    sum_c[j * k + slice] += cs[at + slice] as f64;
-                    sum_q[j * k + slice] += sn[at + slice] as f64;
+        zeroed(sum_c, t_count * k);
+        zeroed(sum_q, t_count * k);
+        for (((acc_c, acc_q), c_j), s_j) in sum_c
+            .chunks_exact_mut(k)
+            .zip(sum_q.chunks_exact_mut(k))
+            .zip(cs.chunks_exact(n))
+            .zip(sn.chunks_exact(n))
+        {
+            for (c_row, s_row) in c_j.chunks_exact(k).zip(s_j.chunks_exact(k)) {
+                for ((ac, aq), (&c, &s)) in acc_c
+                    .iter_mut()
+                    .zip(acc_q.iter_mut())
+                    .zip(c_row.iter().zip(s_row))
+                {
+                    *ac += c as f64;
+                    *aq += s as f64;
                 }
             }
         }
         let (mut real, mut imag) = (0.0, 0.0);
         // Per (j, slice): coefficients of sin and cos in ∂/∂s_i.
-        let mut gr = vec![0f32; t_count * k];
-        let mut gi = vec![0f32; t_count * k];
+        zeroed(gr, t_count * k);
+        zeroed(gi, t_count * k);
+        let gs = grad_scale as f64;
         for j in 0..t_count {
             let wj = self.weights[j] * scale;
             let tj = self.t[j];
@@ -541,31 +722,41 @@ impl SigReg {
                 real += wj * (c - self.phi[j]).powi(2);
                 imag += wj * q * q;
                 if use_real {
-                    gr[at] = (-2.0 * wj * (c - self.phi[j]) * tj / bf) as f32;
+                    gr[at] = (gs * -2.0 * wj * (c - self.phi[j]) * tj / bf) as f32;
                 }
                 if use_imag {
-                    gi[at] = (2.0 * wj * q * tj / bf) as f32;
+                    gi[at] = (gs * 2.0 * wj * q * tj / bf) as f32;
                 }
             }
         }
         // ∂/∂s_i = Σ_j gr·sin + gi·cos.
-        let mut ds = vec![0f32; n];
-        for j in 0..t_count {
-            let (c, q) = (&cs[j * n..(j + 1) * n], &sn[j * n..(j + 1) * n]);
-            for i in 0..batch {
-                let row = i * k;
-                for slice in 0..k {
-                    ds[row + slice] +=
-                        gr[j * k + slice] * q[row + slice] + gi[j * k + slice] * c[row + slice];
+        zeroed(ds, n);
+        for (((gr_j, gi_j), c_j), s_j) in gr
+            .chunks_exact(k)
+            .zip(gi.chunks_exact(k))
+            .zip(cs.chunks_exact(n))
+            .zip(sn.chunks_exact(n))
+        {
+            for ((d_row, c_row), s_row) in ds
+                .chunks_exact_mut(k)
+                .zip(c_j.chunks_exact(k))
+                .zip(s_j.chunks_exact(k))
+            {
+                for ((d, (&r, &i)), (&c, &s)) in d_row
+                    .iter_mut()
+                    .zip(gr_j.iter().zip(gi_j))
+                    .zip(c_row.iter().zip(s_row))
+                {
+                    *d += r * s + i * c;
                 }
             }
         }
         // ∂/∂Z = ds Aᵀ: [B, D].
-        let mut grad = vec![0f32; batch * dim];
+        resized(grad, batch * dim);
         matmul(
-            MatMut::from_row_major_slice_mut(&mut grad, batch, dim),
+            MatMut::from_row_major_slice_mut(grad, batch, dim),
             Accum::Replace,
-            MatRef::from_row_major_slice(&ds, batch, k),
+            MatRef::from_row_major_slice(ds, batch, k),
             MatRef::from_row_major_slice(directions, dim, k).transpose(),
             1.0f32,
             Par::Seq,
@@ -575,12 +766,7 @@ impl SigReg {
             Parts::Real => real,
             Parts::Imaginary => imag,
         };
-        HostSigRegF32 {
-            total,
-            real,
-            imag,
-            grad,
-        }
+        SigRegValue { total, real, imag }
     }
 
     /// (K, D, T, the per-point weight factor) of a host evaluation of `z_len` values in

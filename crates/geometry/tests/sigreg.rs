@@ -367,3 +367,55 @@ fn the_f32_lane_sin_cos_matches_libm() {
     // |x| reaches 370: the f32 argument reduction costs a few ulps of the argument.
     assert!(worst < 5e-5, "worst error {worst:e}");
 }
+
+/// The Box–Muller normals behind the directions: scaled by √D, the coordinates of a
+/// uniform unit direction in D = 1024 dimensions are close to N(0, 1); distinct directions
+/// are nearly orthogonal.
+#[test]
+fn direction_coordinates_are_gaussian_and_directions_independent() {
+    let sig = SigRegConfig::default().build(7).unwrap();
+    let (dim, k) = (1024usize, 16usize);
+    let mut coords = Vec::new();
+    let mut max_cos = 0.0f64;
+    for step in 0..4 {
+        let a = sig.directions(dim, step);
+        coords.extend(a.iter().map(|&v| v as f64 * (dim as f64).sqrt()));
+        for i in 0..k {
+            for j in 0..i {
+                let c: f64 = (0..dim)
+                    .map(|d| a[d * k + i] as f64 * a[d * k + j] as f64)
+                    .sum();
+                max_cos = max_cos.max(c.abs());
+            }
+        }
+    }
+    let n = coords.len() as f64;
+    let mean = coords.iter().sum::<f64>() / n;
+    let var = coords.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+    let kurt = coords.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / n / (var * var);
+    let within_1 = coords.iter().filter(|x| x.abs() < 1.0).count() as f64 / n;
+    let within_2 = coords.iter().filter(|x| x.abs() < 2.0).count() as f64 / n;
+    assert!(mean.abs() < 0.02, "mean {mean}");
+    assert!((var - 1.0).abs() < 0.03, "variance {var}");
+    assert!((kurt - 3.0).abs() < 0.15, "kurtosis {kurt}");
+    assert!((within_1 - 0.6827).abs() < 0.01, "P(|x| < 1) = {within_1}");
+    assert!((within_2 - 0.9545).abs() < 0.006, "P(|x| < 2) = {within_2}");
+    // |cos| of two independent directions is ≈ N(0, 1/D): 4.5 σ over 480 pairs.
+    assert!(max_cos < 4.5 / (dim as f64).sqrt(), "max |cos| {max_cos}");
+}
+
+#[test]
+fn ln_lanes_matches_the_natural_logarithm() {
+    let mut x: Vec<f32> = (1..=4000)
+        .map(|i| (i as f32 / 4000.0).powi(3))
+        .chain([1.0, 0.5, 2.0, 1e-7, 5.96e-8, 3.0e5])
+        .collect();
+    let want: Vec<f64> = x.iter().map(|&v| (v as f64).ln()).collect();
+    isorl_geometry::sigreg::ln_lanes(&mut x);
+    for (got, want) in x.iter().zip(&want) {
+        assert!(
+            (*got as f64 - want).abs() <= 2e-6 * want.abs().max(1.0),
+            "ln: {got} vs {want}"
+        );
+    }
+}

@@ -54,6 +54,12 @@ pub struct TrainArgs {
     /// Which agent's presets: pqn, ppo or all.
     #[arg(long, default_value = "pqn")]
     agent: String,
+    /// Only the cases on this environment id (e.g. CartPole-v1).
+    #[arg(long)]
+    env: Option<String>,
+    /// Interleaved rounds over all cases; each row reports the median (and the range).
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
@@ -140,11 +146,21 @@ pub fn run(cmd: Command) -> Result<()> {
                 other => return Err(anyhow!("--agent {other}: expected pqn, ppo or all")),
             };
             for (preset, env, coef) in chosen {
+                if a.env.as_deref().is_some_and(|want| want != env) {
+                    continue;
+                }
                 for coef in [0.0, coef] {
                     cases.push((preset.to_string(), env.to_string(), coef));
                 }
             }
-            let rows = isorl_lab::bench::train_speed(&cases, a.steps, &a.engine)
+            if cases.is_empty() {
+                return Err(anyhow!(
+                    "--env {}: no {} benchmark case runs on it",
+                    a.env.as_deref().unwrap_or(""),
+                    a.agent
+                ));
+            }
+            let rows = isorl_lab::bench::train_speed(&cases, a.steps, &a.engine, a.repeats)
                 .map_err(|e| anyhow!(e))?;
             if a.json {
                 for r in &rows {
@@ -153,19 +169,28 @@ pub fn run(cmd: Command) -> Result<()> {
                 return Ok(());
             }
             println!(
-                "| preset | env | engine | steps/s λ_sig=0 | λ_sig | steps/s with SIGReg | SIGReg overhead |"
+                "| preset | env | engine | steps/s λ_sig=0 (median, range) | λ_sig | steps/s with SIGReg (median, range) | SIGReg overhead (of medians) |"
             );
             println!("|---|---|---|---|---|---|---|");
+            let range = |r: &isorl_lab::bench::TrainBenchRow| {
+                let lo = r
+                    .train_sps_runs
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min);
+                let hi = r.train_sps_runs.iter().copied().fold(0.0, f64::max);
+                format!("{:.0} ({lo:.0}–{hi:.0})", r.train_sps)
+            };
             for pair in rows.chunks(2) {
                 let (base, sig) = (&pair[0], &pair[1]);
                 println!(
-                    "| {} | {} | {} | {:.0} | {} | {:.0} | {:+.1}% |",
+                    "| {} | {} | {} | {} | {} | {} | {:+.1}% |",
                     base.preset,
                     base.env,
                     base.engine,
-                    base.train_sps,
+                    range(base),
                     sig.reg_coef,
-                    sig.train_sps,
+                    range(sig),
                     100.0 * (base.train_sps / sig.train_sps - 1.0)
                 );
             }

@@ -225,20 +225,50 @@ pub struct TrainBenchRow {
     pub engine: String,
     /// Environment steps timed.
     pub steps: u64,
-    /// Steps per second of rollouts and updates (evaluation and diagnostics off).
+    /// Steps per second of rollouts and updates (evaluation and diagnostics off): the median
+    /// of `train_sps_runs`.
     pub train_sps: f64,
+    /// Every repeat's steps per second, in the order they ran.
+    pub train_sps_runs: Vec<f64>,
 }
 
 /// Trains each `(preset, env, λ_sig)` for `steps` with evaluation and checkpoints minimal,
 /// in a temporary folder, and reports the training throughput. `engine` is `auto` or `burn`.
+///
+/// With `repeats > 1` the cases run in interleaved rounds (all cases, then all again) and
+/// each row reports the median: this machine's throughput drifts by ±25 % over minutes, and
+/// interleaving puts a baseline and its SIGReg twin under the same drift.
 pub fn train_speed(
     cases: &[(String, String, f64)],
     steps: u64,
     engine: &str,
+    repeats: usize,
 ) -> Result<Vec<TrainBenchRow>, String> {
+    let mut rows: Vec<TrainBenchRow> = Vec::new();
+    for _ in 0..repeats.max(1) {
+        for (i, case) in cases.iter().enumerate() {
+            let row = train_speed_once(case, steps, engine, i)?;
+            match rows.get_mut(i) {
+                Some(r) => r.train_sps_runs.push(row.train_sps),
+                None => rows.push(row),
+            }
+        }
+    }
+    for r in &mut rows {
+        r.train_sps = median(r.train_sps_runs.clone());
+    }
+    Ok(rows)
+}
+
+fn train_speed_once(
+    case: &(String, String, f64),
+    steps: u64,
+    engine: &str,
+    i: usize,
+) -> Result<TrainBenchRow, String> {
     use crate::train::{self, ConfigSource, Overrides, Verbosity};
-    let mut rows = Vec::new();
-    for (i, (preset, env, coef)) in cases.iter().enumerate() {
+    let (preset, env, coef) = case;
+    {
         let overrides = Overrides {
             env: Some(env.clone()),
             steps: Some(steps),
@@ -258,16 +288,16 @@ pub fn train_speed(
         let result = train::train(config, Some(&dir), Verbosity::Quiet);
         let _ = std::fs::remove_dir_all(&dir);
         let (_, summary) = result?;
-        rows.push(TrainBenchRow {
+        Ok(TrainBenchRow {
             preset: preset.clone(),
             env: env.clone(),
             reg_coef: *coef,
             engine: engine.to_string(),
             steps: summary.steps,
             train_sps: summary.train_sps,
-        });
+            train_sps_runs: vec![summary.train_sps],
+        })
     }
-    Ok(rows)
 }
 
 /// One finished run of the learning benchmark.

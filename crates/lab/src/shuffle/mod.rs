@@ -431,6 +431,8 @@ pub fn run(
     let mut step = 0u64;
     let mut rows = Vec::with_capacity(config.epochs());
     let dim = net.embedding_dim();
+    let mut sigreg_dirs = Vec::new();
+    let mut sigreg_scratch = isorl_geometry::FastScratch::default();
     for epoch in 0..config.epochs() {
         let phase = epoch / config.epochs_per_phase;
         if epoch % config.epochs_per_phase == 0 {
@@ -452,11 +454,16 @@ pub fn run(
             let (loss, right) = cross_entropy(&fwd.logits, &batch_y, net.classes(), &mut dlogits);
             let mut total = loss;
             let dz = if sigreg_coef > 0.0 {
-                let dirs = sigreg.directions(dim, step);
-                let s = sigreg.evaluate_fast(fwd.embedding(), b, &dirs);
+                sigreg.directions_into(dim, step, &mut sigreg_dirs);
+                let s = sigreg.evaluate_fast_into(
+                    fwd.embedding(),
+                    b,
+                    &sigreg_dirs,
+                    sigreg_coef as f32,
+                    &mut sigreg_scratch,
+                );
                 total += sigreg_coef * s.total;
-                let c = sigreg_coef as f32;
-                Some(s.grad.iter().map(|g| g * c).collect::<Vec<f32>>())
+                Some(sigreg_scratch.grad.as_slice())
             } else {
                 None
             };
@@ -470,7 +477,7 @@ pub fn run(
                     value: format!("{total}"),
                 });
             }
-            net.backward(&params, &mut fwd, &dlogits, dz.as_deref(), &mut grads);
+            net.backward(&params, &mut fwd, &dlogits, dz, &mut grads);
             config
                 .optimizer
                 .step(&mut opt, &mut params, &grads, config.lr);
