@@ -283,10 +283,13 @@ impl AtariConv {
             let mut conv = Conv2dConfig::new([c, out], [k, k])
                 .with_stride([s, s])
                 .with_padding(PaddingConfig2d::Valid)
-                .with_initializer(Initializer::Orthogonal {
-                    gain: std::f64::consts::SQRT_2,
-                })
+                .with_initializer(Initializer::Zeros)
                 .init(device);
+            conv.weight = burn::module::Param::from_tensor(crate::nets::orthogonal(
+                [out, c, k, k],
+                std::f64::consts::SQRT_2,
+                device,
+            ));
             conv.bias = Some(burn::module::Param::from_tensor(Tensor::zeros(
                 [out],
                 device,

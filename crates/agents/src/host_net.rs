@@ -1,6 +1,7 @@
 //! A CPU fast path for Q-networks built only of Linear, LayerNorm and ReLU: the classic
 //! control MLP and the MinAtar network (whose 3×3 convolution is a Linear over host-cut
-//! patches, see [`crate::encoders`]).
+//! patches, see [`crate::encoders`]), plus the Nature CNN without LayerNorm in front of the
+//! trunk ([`crate::host_conv`]).
 //!
 //! Why: on these small networks burn-flex spends most of a training step outside the
 //! arithmetic. Measured here (2 cores, release): LayerNorm forward + backward on the MinAtar
@@ -15,6 +16,7 @@
 //! ([`isorl_geometry::SigReg::evaluate_fast`]); other regularizers use the burn path.
 
 use crate::encoders::{unfold_3x3_into, InputLayout};
+use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
@@ -52,6 +54,8 @@ struct Block {
 #[derive(Debug, Clone)]
 pub struct HostQNet {
     layout: InputLayout,
+    /// The Nature CNN in front of the trunk (Atari frames, no LayerNorm).
+    cnn: Option<HostNatureCnn>,
     blocks: Vec<Block>,
     head: Dense,
     actions: usize,
@@ -85,6 +89,8 @@ pub struct HostForward {
     /// Backward scratch: the gradient flowing down, and the one below it.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
+    /// The CNN's pass (Atari frames).
+    cnn: CnnPass,
 }
 
 impl HostForward {
@@ -95,6 +101,10 @@ impl HostForward {
 
     /// Post-ReLU activations of the encoder block (`[batch·H·W, channels]`) if there is one.
     pub fn encoder_activations(&self, net: &HostQNet) -> Option<(&[f32], usize, usize)> {
+        if let Some(cnn) = &net.cnn {
+            // The last conv's post-ReLU output, one column per unit (as the burn path).
+            return Some((&self.input, self.batch, cnn.output_size()));
+        }
         match net.layout {
             InputLayout::Grid { .. } => {
                 let c = &self.caches[0];
@@ -121,7 +131,7 @@ impl HostForward {
 
 impl HostQNet {
     /// The fast path for `config` on `layout`, or `None` when the network has parts it does
-    /// not implement (the Atari CNN). `params` must be the burn network's layout.
+    /// not implement (the Atari CNN with LayerNorm). `params` must be the burn network's layout.
     pub fn new(
         config: &NetworkConfig,
         layout: InputLayout,
@@ -129,6 +139,24 @@ impl HostQNet {
         params: &ParamLayout,
     ) -> Option<Self> {
         let mut slot = 0usize;
+        let cnn = match layout {
+            // LayerNorm over (C, H, W) after each conv is not written here (PQN's Atari
+            // network runs on burn).
+            InputLayout::Image { .. } if config.layer_norm => return None,
+            InputLayout::Image {
+                channels,
+                height,
+                width,
+            } => Some(HostNatureCnn::new(
+                channels,
+                height,
+                width,
+                config.input_scale,
+                params,
+                &mut slot,
+            )?),
+            _ => None,
+        };
         let mut take = |shape: &[usize]| -> Option<usize> {
             let s = params.slots.get(slot)?;
             if s.shape != shape {
@@ -168,7 +196,7 @@ impl HostQNet {
                 });
                 (height * width * c, height * width)
             }
-            InputLayout::Image { .. } => return None,
+            InputLayout::Image { .. } => (cnn.as_ref()?.output_size(), 1),
         };
         let _ = merge;
         // Trunk: all Linear layers, then all LayerNorms (the module's field order).
@@ -210,6 +238,7 @@ impl HostQNet {
         }
         Some(Self {
             layout,
+            cnn,
             blocks,
             head,
             actions,
@@ -234,7 +263,7 @@ impl HostQNet {
                 unfold_3x3_into(obs, batch, height, width, channels, out);
                 batch * height * width
             }
-            InputLayout::Image { .. } => unreachable!("no fast path for images"),
+            InputLayout::Image { .. } => unreachable!("images go through the CNN"),
         }
     }
 
@@ -260,7 +289,14 @@ impl HostQNet {
 
     #[inline(always)]
     fn forward_impl(&self, params: &[f32], obs: &[f32], batch: usize, f: &mut HostForward) {
-        let mut rows = self.input_into(obs, batch, &mut f.input);
+        let mut rows = match &self.cnn {
+            Some(cnn) => {
+                cnn.forward(params, obs, batch, &mut f.cnn);
+                std::mem::swap(&mut f.input, &mut f.cnn.features);
+                batch
+            }
+            None => self.input_into(obs, batch, &mut f.input),
+        };
         f.batch = batch;
         f.caches.resize_with(self.blocks.len(), BlockCache::default);
         for (bi, block) in self.blocks.iter().enumerate() {
@@ -469,7 +505,7 @@ impl HostQNet {
             for row in dy.chunks_exact(d.d_out) {
                 gb.iter_mut().zip(row).for_each(|(g, v)| *g += v);
             }
-            if bi == 0 {
+            if bi == 0 && self.cnn.is_none() {
                 break;
             }
             sized(&mut spare, rows * d.d_in);
@@ -481,6 +517,12 @@ impl HostQNet {
                 d.d_out,
                 d.d_in,
             );
+            if bi == 0 {
+                // ∂L/∂features into the CNN.
+                let cnn = self.cnn.as_ref().expect("checked above");
+                cnn.backward(params, &mut fwd.cnn, &spare, grads);
+                break;
+            }
             std::mem::swap(&mut dx, &mut spare);
         }
         fwd.grad_a = dx;
@@ -508,9 +550,15 @@ mod tests {
         }
         let net = params::load(net, &flat, &playout);
         let host = HostQNet::new(&config, layout, actions, &playout).expect("a fast path");
-        let obs: Vec<f32> = (0..batch * layout.obs_size())
-            .map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2)
-            .collect();
+        let obs: Vec<f32> = match layout {
+            // Raw frames, 0–255 (the network scales them).
+            InputLayout::Image { .. } => (0..batch * layout.obs_size())
+                .map(|i| ((i * 31 + i / 97) % 256) as f32)
+                .collect(),
+            _ => (0..batch * layout.obs_size())
+                .map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2)
+                .collect(),
+        };
         let mut fwd = host.forward(&flat, &obs, batch);
         let out = net.forward(
             layout.prepare(&obs, batch, &device),
@@ -572,6 +620,48 @@ mod tests {
             ..Default::default()
         };
         agree(config, InputLayout::Flat { size: 5 }, 2, 6);
+    }
+
+    /// The Nature CNN (no LayerNorm) on frames whose sizes make every layer's output
+    /// rectangular (10 × 12, 4 × 5, 2 × 3), so a swapped height and width or a wrong flatten
+    /// order shows.
+    #[test]
+    fn the_atari_cnn_fast_path_matches_burn_autodiff() {
+        let config = NetworkConfig {
+            layers: 2,
+            width: 16,
+            layer_norm: false,
+            ..Default::default()
+        };
+        agree(
+            config,
+            InputLayout::Image {
+                channels: 2,
+                height: 44,
+                width: 52,
+            },
+            3,
+            3,
+        );
+    }
+
+    #[test]
+    fn the_atari_cnn_with_layer_norm_has_no_fast_path() {
+        let device = Device::flex().autodiff();
+        let config = NetworkConfig {
+            layers: 1,
+            width: 8,
+            layer_norm: true,
+            ..Default::default()
+        };
+        let layout = InputLayout::Image {
+            channels: 1,
+            height: 36,
+            width: 36,
+        };
+        let net = QNetwork::new(&config, layout, 2, &device);
+        let (_, playout) = params::flatten(&net);
+        assert!(HostQNet::new(&config, layout, 2, &playout).is_none());
     }
 
     #[test]

@@ -17,6 +17,7 @@
 pub mod classifier;
 pub mod encoders;
 pub mod error;
+pub mod host_conv;
 pub mod host_net;
 mod host_ops;
 pub mod nets;

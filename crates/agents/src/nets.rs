@@ -35,10 +35,50 @@ impl Default for MlpTrunkConfig {
 /// A Linear layer with orthogonal weights of the given gain and zero bias (SPEC §4).
 pub fn orthogonal_linear(d_input: usize, d_output: usize, gain: f64, device: &Device) -> Linear {
     let mut linear = LinearConfig::new(d_input, d_output)
-        .with_initializer(Initializer::Orthogonal { gain })
+        .with_initializer(Initializer::Zeros)
         .init(device);
+    linear.weight = Param::from_tensor(orthogonal([d_input, d_output], gain, device));
     linear.bias = Some(Param::from_tensor(Tensor::zeros([d_output], device)));
     linear
+}
+
+/// An orthogonal weight of `shape` times `gain`, as PyTorch's `orthogonal_`: the weight seen
+/// as a matrix `shape[0] × (product of the rest)` has orthonormal columns when it has at least
+/// as many rows as columns, orthonormal rows otherwise. Drawn as the Q of the QR of a standard
+/// normal matrix from the device's generator, columns signed by R's diagonal (so Q is
+/// Haar-distributed).
+///
+/// Why not burn's `Initializer::Orthogonal`: its QR on burn-flex took 70 s for the Atari
+/// network (3 136 × 512 and seven 512 × 512 Linears, measured), where faer's takes well under
+/// a second.
+pub fn orthogonal<const D: usize>(shape: [usize; D], gain: f64, device: &Device) -> Tensor<D> {
+    use burn::tensor::{Distribution, TensorData};
+    let rows = shape[0];
+    let cols: usize = shape[1..].iter().product();
+    let normal: Vec<f32> = Tensor::<2>::random([rows, cols], Distribution::Normal(0.0, 1.0), device)
+        .into_data()
+        .try_to_vec()
+        .expect("f32 draws");
+    // Q of a tall matrix: transpose a wide one and back.
+    let tall = rows >= cols;
+    let (m, n) = if tall { (rows, cols) } else { (cols, rows) };
+    let g = faer::Mat::<f64>::from_fn(m, n, |i, j| {
+        let (r, c) = if tall { (i, j) } else { (j, i) };
+        normal[r * cols + c] as f64
+    });
+    let qr = g.qr();
+    let q = qr.compute_thin_Q();
+    let r = qr.thin_R();
+    let mut out = vec![0f32; rows * cols];
+    for i in 0..m {
+        for j in 0..n {
+            let sign = if r[(j, j)] < 0.0 { -1.0 } else { 1.0 };
+            let v = (gain * sign * q[(i, j)]) as f32;
+            let (row, col) = if tall { (i, j) } else { (j, i) };
+            out[row * cols + col] = v;
+        }
+    }
+    Tensor::from_data(TensorData::new(out, shape), device)
 }
 
 impl MlpTrunkConfig {
@@ -129,6 +169,55 @@ mod tests {
             let var = row.iter().map(|x| (x - m).powi(2)).sum::<f32>() / 16.0;
             assert!(m.abs() < 1e-4 && (var - 1.0).abs() < 1e-2, "{m} {var}");
         }
+    }
+
+    /// Gram matrix of the rows (`rows_gram`) or the columns of a row-major matrix.
+    fn gram(w: &[f32], rows: usize, cols: usize, of_rows: bool) -> Vec<f64> {
+        let (n, len) = if of_rows { (rows, cols) } else { (cols, rows) };
+        let at = |v: usize, t: usize| {
+            if of_rows {
+                w[v * cols + t]
+            } else {
+                w[t * cols + v]
+            }
+        };
+        let mut g = vec![0.0; n * n];
+        for a in 0..n {
+            for b in 0..n {
+                g[a * n + b] = (0..len).map(|t| at(a, t) as f64 * at(b, t) as f64).sum();
+            }
+        }
+        g
+    }
+
+    /// Wide matrices get orthonormal rows (a 4 → 16 Linear, the Nature CNN's first conv seen
+    /// as 32 × 256), tall ones orthonormal columns; different draws differ.
+    #[test]
+    fn orthogonal_weights_follow_pytorch_for_wide_tall_and_conv_shapes() {
+        let device = Device::flex();
+        device.seed(5);
+        let check = |w: Vec<f32>, rows: usize, cols: usize, gain: f64| {
+            let of_rows = rows < cols;
+            let g = gram(&w, rows, cols, of_rows);
+            let n = rows.min(cols);
+            for a in 0..n {
+                for b in 0..n {
+                    let want = if a == b { gain * gain } else { 0.0 };
+                    assert!((g[a * n + b] - want).abs() < 1e-4, "{rows}×{cols} gram[{a},{b}]");
+                }
+            }
+        };
+        let wide: Vec<f32> = orthogonal([4, 16], 1.5, &device).into_data().try_to_vec().unwrap();
+        check(wide.clone(), 4, 16, 1.5);
+        let tall: Vec<f32> = orthogonal([16, 4], 1.0, &device).into_data().try_to_vec().unwrap();
+        check(tall, 16, 4, 1.0);
+        let conv: Vec<f32> = orthogonal([32, 4, 8, 8], std::f64::consts::SQRT_2, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        check(conv, 32, 256, std::f64::consts::SQRT_2);
+        let again: Vec<f32> = orthogonal([4, 16], 1.5, &device).into_data().try_to_vec().unwrap();
+        assert_ne!(wide, again);
     }
 
     #[test]

@@ -116,9 +116,17 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
 
 fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) -> Result<()> {
     if !quiet {
+        let final_eval = if s.final_eval_return.is_finite() {
+            format!(
+                "final greedy return {:.1} ± {:.1}",
+                s.final_eval_return, s.final_eval_std
+            )
+        } else {
+            "no final evaluation (log.final_eval_episodes = 0)".to_string()
+        };
         eprintln!(
-            "done: {} steps in {:.1} s ({:.0} steps/s, {:.0} training only); final greedy return {:.1} ± {:.1}; AUC {:.1}",
-            s.steps, s.wall_seconds, s.sps, s.train_sps, s.final_eval_return, s.final_eval_std, s.auc_return
+            "done: {} steps in {:.1} s ({:.0} steps/s, {:.0} training only); {final_eval}; AUC {:.1}",
+            s.steps, s.wall_seconds, s.sps, s.train_sps, s.auc_return
         );
         eprintln!("run folder: {}", dir.display());
     }

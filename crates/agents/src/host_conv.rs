@@ -1,0 +1,324 @@
+//! The Nature CNN without LayerNorm (PPO's Atari encoder, SPEC §4) on the CPU fast path:
+//! Conv(32, 8, s4) → Conv(64, 4, s2) → Conv(64, 3, s1), each with ReLU, valid padding, on raw
+//! frames times `input_scale`; the output flattened channel-major as burn's
+//! `[B, C, H, W] → [B, C·H·W]` reshape, so the trunk's first Linear reads the same weights.
+//!
+//! Each convolution is a matmul over patches cut out by the host (im2col) and its input
+//! gradient a matmul followed by the scatter-add of the patches (col2im). Activations are kept
+//! position-major with channels last (`[B·H·W, C]`), so the second and third layers cut their
+//! patches as runs of C contiguous channels; their weights are permuted into that order
+//! (`[out, kh, kw, in]`) on each pass and their gradients permuted back to burn's
+//! `[out, in, kh, kw]`. The first layer reads the CHW frames in burn's own order. The parameters
+//! are burn's `Conv2d` weights and biases in the network's flat vector, so checkpoints and
+//! optimizers do not care which path ran (a test holds it to burn's autodiff).
+
+use rayon::prelude::*;
+
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::params::ParamLayout;
+
+/// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
+const LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+
+#[derive(Debug, Clone, Copy)]
+struct ConvLayer {
+    /// Offsets of the weight `[out, in, k, k]` and bias `[out]` in the flat vector.
+    w: usize,
+    b: usize,
+    c_in: usize,
+    c_out: usize,
+    k: usize,
+    s: usize,
+    h_in: usize,
+    w_in: usize,
+    h_out: usize,
+    w_out: usize,
+}
+
+impl ConvLayer {
+    /// Values per patch.
+    fn patch(&self) -> usize {
+        self.c_in * self.k * self.k
+    }
+
+    /// Output positions per sample.
+    fn positions(&self) -> usize {
+        self.h_out * self.w_out
+    }
+}
+
+/// The CNN's structure as offsets into the flat parameter vector.
+#[derive(Debug, Clone)]
+pub struct HostNatureCnn {
+    layers: [ConvLayer; 3],
+    scale: f32,
+}
+
+/// What one pass keeps for backward; buffers are reused from call to call.
+#[derive(Debug, Clone, Default)]
+pub struct CnnPass {
+    /// Patches of each layer's input, `[B·positions, patch]`.
+    patches: [Vec<f32>; 3],
+    /// Post-ReLU outputs of each layer, `[B·positions, out]`.
+    outs: [Vec<f32>; 3],
+    /// Layers 2 and 3's weights in patch order `[out, kh, kw, in]` (index 0 unused).
+    permuted: [Vec<f32>; 3],
+    /// `[B, C·H·W]` features (post-ReLU, channel-major): the trunk's input.
+    pub features: Vec<f32>,
+    batch: usize,
+    // Backward scratch.
+    dy: Vec<f32>,
+    dpatch: Vec<f32>,
+    dweight: Vec<f32>,
+}
+
+impl HostNatureCnn {
+    /// The CNN for `channels × height × width` frames whose parameters are the next six
+    /// slots of `params` from `*slot` (advanced past them), or `None` if they do not match.
+    pub(crate) fn new(
+        channels: usize,
+        height: usize,
+        width: usize,
+        scale: f64,
+        params: &ParamLayout,
+        slot: &mut usize,
+    ) -> Option<Self> {
+        let (mut c, mut h, mut w) = (channels, height, width);
+        let mut layers = Vec::new();
+        for (out, k, s) in LAYERS {
+            if h < k || w < k {
+                return None;
+            }
+            let weight = params.slots.get(*slot)?;
+            let bias = params.slots.get(*slot + 1)?;
+            if weight.shape != [out, c, k, k] || bias.shape != [out] {
+                return None;
+            }
+            *slot += 2;
+            let (h_out, w_out) = ((h - k) / s + 1, (w - k) / s + 1);
+            layers.push(ConvLayer {
+                w: weight.offset,
+                b: bias.offset,
+                c_in: c,
+                c_out: out,
+                k,
+                s,
+                h_in: h,
+                w_in: w,
+                h_out,
+                w_out,
+            });
+            (c, h, w) = (out, h_out, w_out);
+        }
+        Some(Self {
+            layers: [layers[0], layers[1], layers[2]],
+            scale: scale as f32,
+        })
+    }
+
+    /// Width of the flattened output (3 136 for 84 × 84 frames).
+    pub fn output_size(&self) -> usize {
+        let l = self.layers[2];
+        l.c_out * l.positions()
+    }
+
+    /// Forward pass of `batch` CHW frames into `pass` (`pass.features` is the output).
+    pub fn forward(&self, params: &[f32], obs: &[f32], batch: usize, pass: &mut CnnPass) {
+        pass.batch = batch;
+        for (li, l) in self.layers.iter().enumerate() {
+            let rows = batch * l.positions();
+            let mut patches = std::mem::take(&mut pass.patches[li]);
+            sized(&mut patches, rows * l.patch());
+            if li == 0 {
+                im2col_chw(obs, l, self.scale, &mut patches);
+            } else {
+                im2col_hwc(&pass.outs[li - 1], l, &mut patches);
+                permute_to_patch_order(
+                    &params[l.w..l.w + l.c_out * l.patch()],
+                    l,
+                    &mut pass.permuted[li],
+                );
+            }
+            let weight: &[f32] = if li == 0 {
+                &params[l.w..l.w + l.c_out * l.patch()]
+            } else {
+                &pass.permuted[li]
+            };
+            let out = &mut pass.outs[li];
+            sized(out, rows * l.c_out);
+            mm_a_bt(out, &patches, weight, rows, l.patch(), l.c_out);
+            let bias = &params[l.b..l.b + l.c_out];
+            out.par_chunks_mut(l.c_out * 64).for_each(|block| {
+                for row in block.chunks_exact_mut(l.c_out) {
+                    for (v, b) in row.iter_mut().zip(bias) {
+                        *v = (*v + b).max(0.0);
+                    }
+                }
+            });
+            pass.patches[li] = patches;
+        }
+        // [B·P, C] → [B, C·P].
+        let last = self.layers[2];
+        let (p, c) = (last.positions(), last.c_out);
+        sized(&mut pass.features, batch * p * c);
+        for (dst, src) in pass
+            .features
+            .chunks_exact_mut(p * c)
+            .zip(pass.outs[2].chunks_exact(p * c))
+        {
+            for (pos, row) in src.chunks_exact(c).enumerate() {
+                for (ch, &v) in row.iter().enumerate() {
+                    dst[ch * p + pos] = v;
+                }
+            }
+        }
+    }
+
+    /// Gradients of the CNN's parameters from `dfeatures = ∂L/∂features` (`[B, C·H·W]`),
+    /// added into `grads`. `pass` is the forward pass of the same batch.
+    pub fn backward(&self, params: &[f32], pass: &mut CnnPass, dfeatures: &[f32], grads: &mut [f32]) {
+        let batch = pass.batch;
+        let last = self.layers[2];
+        let (p, c) = (last.positions(), last.c_out);
+        // [B, C·P] → [B·P, C], through the last ReLU.
+        let mut dy = std::mem::take(&mut pass.dy);
+        sized(&mut dy, batch * p * c);
+        for ((dst, src), out) in dy
+            .chunks_exact_mut(p * c)
+            .zip(dfeatures.chunks_exact(p * c))
+            .zip(pass.outs[2].chunks_exact(p * c))
+        {
+            for (pos, (drow, orow)) in dst.chunks_exact_mut(c).zip(out.chunks_exact(c)).enumerate() {
+                for (ch, (d, &o)) in drow.iter_mut().zip(orow).enumerate() {
+                    *d = if o > 0.0 { src[ch * p + pos] } else { 0.0 };
+                }
+            }
+        }
+        let mut dpatch = std::mem::take(&mut pass.dpatch);
+        let mut dweight = std::mem::take(&mut pass.dweight);
+        for li in (0..3).rev() {
+            let l = self.layers[li];
+            let rows = batch * l.positions();
+            let gb = &mut grads[l.b..l.b + l.c_out];
+            for row in dy.chunks_exact(l.c_out) {
+                gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
+            }
+            // ∂W (patch order) = dYᵀ · patches: [out, patch].
+            sized(&mut dweight, l.c_out * l.patch());
+            dweight.iter_mut().for_each(|v| *v = 0.0);
+            mm_at_b(&mut dweight, &dy, &pass.patches[li], rows, l.c_out, l.patch());
+            let gw = &mut grads[l.w..l.w + l.c_out * l.patch()];
+            if li == 0 {
+                gw.iter_mut().zip(&dweight).for_each(|(g, d)| *g += d);
+                break;
+            }
+            add_from_patch_order(&dweight, &l, gw);
+            // ∂patches = dY · W: [rows, patch], then scattered back onto the input grid and
+            // through the ReLU of the layer below.
+            sized(&mut dpatch, rows * l.patch());
+            mm(&mut dpatch, &dy, &pass.permuted[li], rows, l.c_out, l.patch());
+            let below = &pass.outs[li - 1];
+            sized(&mut dy, below.len());
+            col2im_hwc(&dpatch, &l, &mut dy);
+            dy.iter_mut().zip(below).for_each(|(d, &o)| {
+                if o <= 0.0 {
+                    *d = 0.0;
+                }
+            });
+        }
+        let _ = params;
+        pass.dy = dy;
+        pass.dpatch = dpatch;
+        pass.dweight = dweight;
+    }
+}
+
+/// Patches of CHW frames in burn's weight order `(in, kh, kw)`, times `scale`.
+fn im2col_chw(obs: &[f32], l: &ConvLayer, scale: f32, patches: &mut [f32]) {
+    let frame = l.c_in * l.h_in * l.w_in;
+    let per_sample = l.positions() * l.patch();
+    patches
+        .par_chunks_mut(per_sample)
+        .zip(obs.par_chunks(frame))
+        .for_each(|(dst, src)| {
+            for (pos, patch) in dst.chunks_exact_mut(l.patch()).enumerate() {
+                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
+                let mut at = 0;
+                for ic in 0..l.c_in {
+                    for kh in 0..l.k {
+                        let start = (ic * l.h_in + oh * l.s + kh) * l.w_in + ow * l.s;
+                        for (d, &v) in patch[at..at + l.k].iter_mut().zip(&src[start..start + l.k]) {
+                            *d = v * scale;
+                        }
+                        at += l.k;
+                    }
+                }
+            }
+        });
+}
+
+/// Patches of a `[B·H·W, C]` activation in order `(kh, kw, in)`.
+fn im2col_hwc(x: &[f32], l: &ConvLayer, patches: &mut [f32]) {
+    let grid = l.h_in * l.w_in * l.c_in;
+    let per_sample = l.positions() * l.patch();
+    let run = l.k * l.c_in;
+    patches
+        .par_chunks_mut(per_sample)
+        .zip(x.par_chunks(grid))
+        .for_each(|(dst, src)| {
+            for (pos, patch) in dst.chunks_exact_mut(l.patch()).enumerate() {
+                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
+                for kh in 0..l.k {
+                    let start = ((oh * l.s + kh) * l.w_in + ow * l.s) * l.c_in;
+                    patch[kh * run..(kh + 1) * run].copy_from_slice(&src[start..start + run]);
+                }
+            }
+        });
+}
+
+/// The transpose of [`im2col_hwc`]: every patch value added back onto its grid cell.
+fn col2im_hwc(dpatch: &[f32], l: &ConvLayer, dx: &mut [f32]) {
+    let grid = l.h_in * l.w_in * l.c_in;
+    let per_sample = l.positions() * l.patch();
+    let run = l.k * l.c_in;
+    dx.par_chunks_mut(grid)
+        .zip(dpatch.par_chunks(per_sample))
+        .for_each(|(dst, src)| {
+            dst.iter_mut().for_each(|v| *v = 0.0);
+            for (pos, patch) in src.chunks_exact(l.patch()).enumerate() {
+                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
+                for kh in 0..l.k {
+                    let start = ((oh * l.s + kh) * l.w_in + ow * l.s) * l.c_in;
+                    dst[start..start + run]
+                        .iter_mut()
+                        .zip(&patch[kh * run..(kh + 1) * run])
+                        .for_each(|(d, v)| *d += v);
+                }
+            }
+        });
+}
+
+/// burn's `[out, in, kh, kw]` weight → `[out, kh, kw, in]`.
+fn permute_to_patch_order(w: &[f32], l: &ConvLayer, out: &mut Vec<f32>) {
+    sized(out, w.len());
+    let kk = l.k * l.k;
+    for (src, dst) in w.chunks_exact(l.patch()).zip(out.chunks_exact_mut(l.patch())) {
+        for ic in 0..l.c_in {
+            for t in 0..kk {
+                dst[t * l.c_in + ic] = src[ic * kk + t];
+            }
+        }
+    }
+}
+
+/// Adds a `[out, kh, kw, in]` gradient into burn's `[out, in, kh, kw]` layout.
+fn add_from_patch_order(dw: &[f32], l: &ConvLayer, grads: &mut [f32]) {
+    let kk = l.k * l.k;
+    for (src, dst) in dw.chunks_exact(l.patch()).zip(grads.chunks_exact_mut(l.patch())) {
+        for ic in 0..l.c_in {
+            for t in 0..kk {
+                dst[ic * kk + t] += src[t * l.c_in + ic];
+            }
+        }
+    }
+}
