@@ -176,7 +176,13 @@ impl HostNatureCnn {
 
     /// Gradients of the CNN's parameters from `dfeatures = ∂L/∂features` (`[B, C·H·W]`),
     /// added into `grads`. `pass` is the forward pass of the same batch.
-    pub fn backward(&self, params: &[f32], pass: &mut CnnPass, dfeatures: &[f32], grads: &mut [f32]) {
+    pub fn backward(
+        &self,
+        params: &[f32],
+        pass: &mut CnnPass,
+        dfeatures: &[f32],
+        grads: &mut [f32],
+    ) {
         let batch = pass.batch;
         let last = self.layers[2];
         let (p, c) = (last.positions(), last.c_out);
@@ -188,7 +194,8 @@ impl HostNatureCnn {
             .zip(dfeatures.chunks_exact(p * c))
             .zip(pass.outs[2].chunks_exact(p * c))
         {
-            for (pos, (drow, orow)) in dst.chunks_exact_mut(c).zip(out.chunks_exact(c)).enumerate() {
+            for (pos, (drow, orow)) in dst.chunks_exact_mut(c).zip(out.chunks_exact(c)).enumerate()
+            {
                 for (ch, (d, &o)) in drow.iter_mut().zip(orow).enumerate() {
                     *d = if o > 0.0 { src[ch * p + pos] } else { 0.0 };
                 }
@@ -206,7 +213,14 @@ impl HostNatureCnn {
             // ∂W (patch order) = dYᵀ · patches: [out, patch].
             sized(&mut dweight, l.c_out * l.patch());
             dweight.iter_mut().for_each(|v| *v = 0.0);
-            mm_at_b(&mut dweight, &dy, &pass.patches[li], rows, l.c_out, l.patch());
+            mm_at_b(
+                &mut dweight,
+                &dy,
+                &pass.patches[li],
+                rows,
+                l.c_out,
+                l.patch(),
+            );
             let gw = &mut grads[l.w..l.w + l.c_out * l.patch()];
             if li == 0 {
                 gw.iter_mut().zip(&dweight).for_each(|(g, d)| *g += d);
@@ -216,7 +230,14 @@ impl HostNatureCnn {
             // ∂patches = dY · W: [rows, patch], then scattered back onto the input grid and
             // through the ReLU of the layer below.
             sized(&mut dpatch, rows * l.patch());
-            mm(&mut dpatch, &dy, &pass.permuted[li], rows, l.c_out, l.patch());
+            mm(
+                &mut dpatch,
+                &dy,
+                &pass.permuted[li],
+                rows,
+                l.c_out,
+                l.patch(),
+            );
             let below = &pass.outs[li - 1];
             sized(&mut dy, below.len());
             col2im_hwc(&dpatch, &l, &mut dy);
@@ -247,7 +268,8 @@ fn im2col_chw(obs: &[f32], l: &ConvLayer, scale: f32, patches: &mut [f32]) {
                 for ic in 0..l.c_in {
                     for kh in 0..l.k {
                         let start = (ic * l.h_in + oh * l.s + kh) * l.w_in + ow * l.s;
-                        for (d, &v) in patch[at..at + l.k].iter_mut().zip(&src[start..start + l.k]) {
+                        for (d, &v) in patch[at..at + l.k].iter_mut().zip(&src[start..start + l.k])
+                        {
                             *d = v * scale;
                         }
                         at += l.k;
@@ -302,7 +324,10 @@ fn col2im_hwc(dpatch: &[f32], l: &ConvLayer, dx: &mut [f32]) {
 fn permute_to_patch_order(w: &[f32], l: &ConvLayer, out: &mut Vec<f32>) {
     sized(out, w.len());
     let kk = l.k * l.k;
-    for (src, dst) in w.chunks_exact(l.patch()).zip(out.chunks_exact_mut(l.patch())) {
+    for (src, dst) in w
+        .chunks_exact(l.patch())
+        .zip(out.chunks_exact_mut(l.patch()))
+    {
         for ic in 0..l.c_in {
             for t in 0..kk {
                 dst[t * l.c_in + ic] = src[ic * kk + t];
@@ -314,7 +339,10 @@ fn permute_to_patch_order(w: &[f32], l: &ConvLayer, out: &mut Vec<f32>) {
 /// Adds a `[out, kh, kw, in]` gradient into burn's `[out, in, kh, kw]` layout.
 fn add_from_patch_order(dw: &[f32], l: &ConvLayer, grads: &mut [f32]) {
     let kk = l.k * l.k;
-    for (src, dst) in dw.chunks_exact(l.patch()).zip(grads.chunks_exact_mut(l.patch())) {
+    for (src, dst) in dw
+        .chunks_exact(l.patch())
+        .zip(grads.chunks_exact_mut(l.patch()))
+    {
         for ic in 0..l.c_in {
             for t in 0..kk {
                 dst[ic * kk + t] += src[t * l.c_in + ic];

@@ -55,10 +55,11 @@ pub fn orthogonal<const D: usize>(shape: [usize; D], gain: f64, device: &Device)
     use burn::tensor::{Distribution, TensorData};
     let rows = shape[0];
     let cols: usize = shape[1..].iter().product();
-    let normal: Vec<f32> = Tensor::<2>::random([rows, cols], Distribution::Normal(0.0, 1.0), device)
-        .into_data()
-        .try_to_vec()
-        .expect("f32 draws");
+    let normal: Vec<f32> =
+        Tensor::<2>::random([rows, cols], Distribution::Normal(0.0, 1.0), device)
+            .into_data()
+            .try_to_vec()
+            .expect("f32 draws");
     // Q of a tall matrix: transpose a wide one and back.
     let tall = rows >= cols;
     let (m, n) = if tall { (rows, cols) } else { (cols, rows) };
@@ -203,20 +204,32 @@ mod tests {
             for a in 0..n {
                 for b in 0..n {
                     let want = if a == b { gain * gain } else { 0.0 };
-                    assert!((g[a * n + b] - want).abs() < 1e-4, "{rows}×{cols} gram[{a},{b}]");
+                    assert!(
+                        (g[a * n + b] - want).abs() < 1e-4,
+                        "{rows}×{cols} gram[{a},{b}]"
+                    );
                 }
             }
         };
-        let wide: Vec<f32> = orthogonal([4, 16], 1.5, &device).into_data().try_to_vec().unwrap();
+        let wide: Vec<f32> = orthogonal([4, 16], 1.5, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
         check(wide.clone(), 4, 16, 1.5);
-        let tall: Vec<f32> = orthogonal([16, 4], 1.0, &device).into_data().try_to_vec().unwrap();
+        let tall: Vec<f32> = orthogonal([16, 4], 1.0, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
         check(tall, 16, 4, 1.0);
         let conv: Vec<f32> = orthogonal([32, 4, 8, 8], std::f64::consts::SQRT_2, &device)
             .into_data()
             .try_to_vec()
             .unwrap();
         check(conv, 32, 256, std::f64::consts::SQRT_2);
-        let again: Vec<f32> = orthogonal([4, 16], 1.5, &device).into_data().try_to_vec().unwrap();
+        let again: Vec<f32> = orthogonal([4, 16], 1.5, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
         assert_ne!(wide, again);
     }
 

@@ -87,6 +87,108 @@ keep = 5
     path
 }
 
+/// Copies `full` as it stood at its first checkpoint (a crash), resumes it, and checks the
+/// metrics and final parameters equal the uninterrupted run's.
+fn resume_matches_the_uninterrupted_run(py: &str, full: &Path, half: &Path) {
+    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
+    for e in std::fs::read_dir(full).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() && p.file_name().unwrap() != "summary.json" {
+            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let first = &checkpoints(full)[0];
+    std::fs::copy(
+        first,
+        half.join("checkpoints").join(first.file_name().unwrap()),
+    )
+    .unwrap();
+    isorl(py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
+    assert_eq!(metrics_without_timing(full), metrics_without_timing(half));
+    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
+    assert_eq!(
+        safetensors_params(&last(full)),
+        safetensors_params(&last(half)),
+        "final parameters differ"
+    );
+}
+
+/// PPO through the Nature CNN without LayerNorm (the host path): a tiny run on Breakout-v5
+/// writes the PPO columns and resumes exactly.
+#[test]
+fn a_tiny_ppo_breakout_run_trains_through_the_cnn_and_resumes_exactly() {
+    let Some(py) = python_with_ale() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("ppo-atari.toml");
+    std::fs::write(
+        &cfg,
+        r#"agent = "ppo"
+env = "Breakout-v5"
+seed = 3
+total_steps = 96
+reg_coef = 0.2
+[ppo]
+num_envs = 2
+num_steps = 16
+num_minibatches = 2
+update_epochs = 2
+clip_vloss = true
+[ppo.optimizer]
+kind = "radam"
+eps = 1e-5
+[network]
+encoder = "atari"
+layers = 2
+width = 32
+layer_norm = false
+[atari]
+noop_max = 10
+[log]
+points = 3
+eval_episodes = 1
+final_eval_episodes = 1
+eval_max_steps = 30
+diagnostic_samples = 16
+[checkpoint]
+every_iterations = 1
+keep = 5
+"#,
+    )
+    .unwrap();
+    let full = tmp.path().join("full");
+    isorl(
+        &py,
+        &[
+            "train",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            full.to_str().unwrap(),
+            "-q",
+        ],
+    );
+    let metrics = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    for column in [
+        "policy_loss",
+        "approx_kl",
+        "dormant_encoder_pct",
+        "feature_rank",
+    ] {
+        assert!(header.contains(&column), "{column} missing from {header:?}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"].as_u64(), Some(96), "{summary}");
+    assert!(
+        summary["final_eval_human_normalized"].is_number(),
+        "{summary}"
+    );
+    resume_matches_the_uninterrupted_run(&py, &full, &tmp.path().join("half"));
+}
+
 #[test]
 fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
     let Some(py) = python_with_ale() else {
@@ -120,29 +222,7 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
         "{config}"
     );
 
-    // Crash after the first checkpoint, resume, compare.
-    let half = tmp.path().join("half");
-    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
-    for e in std::fs::read_dir(&full).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() && p.file_name().unwrap() != "summary.json" {
-            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-    let first = &checkpoints(&full)[0];
-    std::fs::copy(
-        first,
-        half.join("checkpoints").join(first.file_name().unwrap()),
-    )
-    .unwrap();
-    isorl(&py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
-    assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
-    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
-    assert_eq!(
-        safetensors_params(&last(&full)),
-        safetensors_params(&last(&half)),
-        "final parameters differ"
-    );
+    resume_matches_the_uninterrupted_run(&py, &full, &tmp.path().join("half"));
 
     // `isorl eval` plays whole games with the checkpoint's greedy policy.
     let out = isorl(
