@@ -1,7 +1,8 @@
-//! The Nature CNN without LayerNorm (PPO's Atari encoder, SPEC §4) on the CPU fast path:
-//! Conv(32, 8, s4) → Conv(64, 4, s2) → Conv(64, 3, s1), each with ReLU, valid padding, on raw
-//! frames times `input_scale`; the output flattened channel-major as burn's
-//! `[B, C, H, W] → [B, C·H·W]` reshape, so the trunk's first Linear reads the same weights.
+//! The Nature CNN (SPEC §4) on the CPU fast path: Conv(32, 8, s4) → Conv(64, 4, s2) →
+//! Conv(64, 3, s1), valid padding, each followed by LayerNorm over (C, H, W) when the network
+//! has it (PQN; PPO's has not) and ReLU, on raw frames times `input_scale`; the output
+//! flattened channel-major as burn's `[B, C, H, W] → [B, C·H·W]` reshape, so the trunk's first
+//! Linear reads the same weights (and LayerNorm's γ, β the same CHW order).
 //!
 //! Each convolution is a matmul over patches cut out by the host (im2col) and its input
 //! gradient a matmul followed by the scatter-add of the patches (col2im). Activations are kept
@@ -16,6 +17,10 @@ use rayon::prelude::*;
 
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
+use isorl_geometry::lanes;
+
+/// LayerNorm's ε (burn's default, as the burn network uses).
+const LN_EPS: f32 = 1e-5;
 
 /// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
 const LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
@@ -33,6 +38,8 @@ struct ConvLayer {
     w_in: usize,
     h_out: usize,
     w_out: usize,
+    /// Offsets of LayerNorm's γ and β (`[C·H·W]`, CHW order) when the layer has one.
+    norm: Option<(usize, usize)>,
 }
 
 impl ConvLayer {
@@ -61,6 +68,9 @@ pub struct CnnPass {
     patches: [Vec<f32>; 3],
     /// Post-ReLU outputs of each layer, `[B·positions, out]`.
     outs: [Vec<f32>; 3],
+    /// With LayerNorm: the normalised pre-activations x̂ and 1/σ per sample.
+    xhat: [Vec<f32>; 3],
+    inv_std: [Vec<f32>; 3],
     /// Layers 2 and 3's weights in patch order `[out, kh, kw, in]` (index 0 unused).
     permuted: [Vec<f32>; 3],
     /// `[B, C·H·W]` features (post-ReLU, channel-major): the trunk's input.
@@ -73,13 +83,16 @@ pub struct CnnPass {
 }
 
 impl HostNatureCnn {
-    /// The CNN for `channels × height × width` frames whose parameters are the next six
-    /// slots of `params` from `*slot` (advanced past them), or `None` if they do not match.
+    /// The CNN for `channels × height × width` frames whose parameters are the next slots
+    /// of `params` from `*slot` (the three convs' weights and biases, then with `layer_norm`
+    /// the three norms' γ and β; `*slot` is advanced past them), or `None` if they do not
+    /// match.
     pub(crate) fn new(
         channels: usize,
         height: usize,
         width: usize,
         scale: f64,
+        layer_norm: bool,
         params: &ParamLayout,
         slot: &mut usize,
     ) -> Option<Self> {
@@ -107,8 +120,21 @@ impl HostNatureCnn {
                 w_in: w,
                 h_out,
                 w_out,
+                norm: None,
             });
             (c, h, w) = (out, h_out, w_out);
+        }
+        if layer_norm {
+            for l in layers.iter_mut() {
+                let n = l.c_out * l.positions();
+                let gamma = params.slots.get(*slot)?;
+                let beta = params.slots.get(*slot + 1)?;
+                if gamma.shape != [n] || beta.shape != [n] {
+                    return None;
+                }
+                *slot += 2;
+                l.norm = Some((gamma.offset, beta.offset));
+            }
         }
         Some(Self {
             layers: [layers[0], layers[1], layers[2]],
@@ -148,13 +174,29 @@ impl HostNatureCnn {
             sized(out, rows * l.c_out);
             mm_a_bt(out, &patches, weight, rows, l.patch(), l.c_out);
             let bias = &params[l.b..l.b + l.c_out];
-            out.par_chunks_mut(l.c_out * 64).for_each(|block| {
-                for row in block.chunks_exact_mut(l.c_out) {
-                    for (v, b) in row.iter_mut().zip(bias) {
-                        *v = (*v + b).max(0.0);
+            match l.norm {
+                None => out.par_chunks_mut(l.c_out * 64).for_each(|block| {
+                    for row in block.chunks_exact_mut(l.c_out) {
+                        for (v, b) in row.iter_mut().zip(bias) {
+                            *v = (*v + b).max(0.0);
+                        }
                     }
+                }),
+                Some((g, bt)) => {
+                    let n = l.positions() * l.c_out;
+                    let (gamma, beta) = (&params[g..g + n], &params[bt..bt + n]);
+                    let xhat = &mut pass.xhat[li];
+                    sized(xhat, rows * l.c_out);
+                    let inv_std = &mut pass.inv_std[li];
+                    sized(inv_std, batch);
+                    out.par_chunks_mut(n)
+                        .zip(xhat.par_chunks_mut(n))
+                        .zip(inv_std.par_iter_mut())
+                        .for_each(|((o, xh), is)| {
+                            *is = layer_norm_relu(o, xh, bias, gamma, beta, l.c_out, l.positions());
+                        });
                 }
-            });
+            }
             pass.patches[li] = patches;
         }
         // [B·P, C] → [B, C·P].
@@ -206,6 +248,20 @@ impl HostNatureCnn {
         for li in (0..3).rev() {
             let l = self.layers[li];
             let rows = batch * l.positions();
+            if let Some((g, bt)) = l.norm {
+                // dy is ∂L/∂(γ x̂ + β): into ∂γ, ∂β and ∂L/∂(pre-norm).
+                let n = l.positions() * l.c_out;
+                let gamma = &params[g..g + n];
+                let (head, tail) = grads.split_at_mut(bt);
+                let (g_gamma, g_beta) = (&mut head[g..g + n], &mut tail[..n]);
+                for ((d, xh), &is) in dy
+                    .chunks_exact_mut(n)
+                    .zip(pass.xhat[li].chunks_exact(n))
+                    .zip(&pass.inv_std[li])
+                {
+                    layer_norm_backward(d, xh, is, gamma, g_gamma, g_beta, l.c_out, l.positions());
+                }
+            }
             let gb = &mut grads[l.b..l.b + l.c_out];
             for row in dy.chunks_exact(l.c_out) {
                 gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
@@ -247,10 +303,71 @@ impl HostNatureCnn {
                 }
             });
         }
-        let _ = params;
         pass.dy = dy;
         pass.dpatch = dpatch;
         pass.dweight = dweight;
+    }
+}
+
+/// One sample's conv output `o` (`[P, C]`, before bias) → `relu(γ x̂ + β)` in place, x̂ into
+/// `xh`; γ and β are indexed in CHW order (`c·P + p`). Returns 1/σ.
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_relu(
+    o: &mut [f32],
+    xh: &mut [f32],
+    bias: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    c: usize,
+    p: usize,
+) -> f32 {
+    for row in o.chunks_exact_mut(c) {
+        row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
+    }
+    let inv_n = 1.0 / o.len() as f32;
+    let mean = lanes::sum(o) * inv_n;
+    let var = lanes::sum_sq_dev(o, mean) * inv_n;
+    let is = 1.0 / (var + LN_EPS).sqrt();
+    for (pos, (orow, xrow)) in o
+        .chunks_exact_mut(c)
+        .zip(xh.chunks_exact_mut(c))
+        .enumerate()
+    {
+        for (ch, (v, x)) in orow.iter_mut().zip(xrow.iter_mut()).enumerate() {
+            let at = ch * p + pos;
+            *x = (*v - mean) * is;
+            *v = (gamma[at] * *x + beta[at]).max(0.0);
+        }
+    }
+    is
+}
+
+/// LayerNorm's backward for one sample: `d` (`[P, C]`) goes from ∂L/∂(γ x̂ + β) to
+/// ∂L/∂(pre-norm), adding into ∂γ and ∂β (CHW order).
+#[allow(clippy::too_many_arguments)]
+fn layer_norm_backward(
+    d: &mut [f32],
+    xh: &[f32],
+    is: f32,
+    gamma: &[f32],
+    g_gamma: &mut [f32],
+    g_beta: &mut [f32],
+    c: usize,
+    p: usize,
+) {
+    for (pos, (drow, xrow)) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)).enumerate() {
+        for (ch, (dv, &x)) in drow.iter_mut().zip(xrow).enumerate() {
+            let at = ch * p + pos;
+            g_gamma[at] += *dv * x;
+            g_beta[at] += *dv;
+            *dv *= gamma[at];
+        }
+    }
+    let inv_n = 1.0 / d.len() as f32;
+    let mean_d = lanes::sum(d) * inv_n;
+    let mean_dx = lanes::dot(d, xh) * inv_n;
+    for (dv, &x) in d.iter_mut().zip(xh) {
+        *dv = is * (*dv - mean_d - x * mean_dx);
     }
 }
 

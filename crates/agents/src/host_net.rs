@@ -131,7 +131,7 @@ impl HostForward {
 
 impl HostQNet {
     /// The fast path for `config` on `layout`, or `None` when the network has parts it does
-    /// not implement (the Atari CNN with LayerNorm). `params` must be the burn network's layout.
+    /// not implement. `params` must be the burn network's layout.
     pub fn new(
         config: &NetworkConfig,
         layout: InputLayout,
@@ -140,9 +140,6 @@ impl HostQNet {
     ) -> Option<Self> {
         let mut slot = 0usize;
         let cnn = match layout {
-            // LayerNorm over (C, H, W) after each conv is not written here (PQN's Atari
-            // network runs on burn).
-            InputLayout::Image { .. } if config.layer_norm => return None,
             InputLayout::Image {
                 channels,
                 height,
@@ -152,6 +149,7 @@ impl HostQNet {
                 height,
                 width,
                 config.input_scale,
+                config.layer_norm,
                 params,
                 &mut slot,
             )?),
@@ -645,23 +643,25 @@ mod tests {
         );
     }
 
+    /// PQN's Atari network: LayerNorm over (C, H, W) after every conv, and in the trunk.
     #[test]
-    fn the_atari_cnn_with_layer_norm_has_no_fast_path() {
-        let device = Device::flex().autodiff();
+    fn the_atari_cnn_with_layer_norm_matches_burn_autodiff() {
         let config = NetworkConfig {
-            layers: 1,
-            width: 8,
+            layers: 2,
+            width: 16,
             layer_norm: true,
             ..Default::default()
         };
-        let layout = InputLayout::Image {
-            channels: 1,
-            height: 36,
-            width: 36,
-        };
-        let net = QNetwork::new(&config, layout, 2, &device);
-        let (_, playout) = params::flatten(&net);
-        assert!(HostQNet::new(&config, layout, 2, &playout).is_none());
+        agree(
+            config,
+            InputLayout::Image {
+                channels: 2,
+                height: 44,
+                width: 52,
+            },
+            4,
+            3,
+        );
     }
 
     #[test]

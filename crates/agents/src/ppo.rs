@@ -20,8 +20,8 @@
 //! are clipped to the action box only where they enter the environment.
 //!
 //! The forward and backward passes are [`crate::host_net`]'s (CPU, by hand, checked against
-//! burn autodiff): the classic-control MLP, the MinAtar network and the Nature CNN without
-//! LayerNorm ([`crate::host_conv`]); a LayerNorm CNN is refused with a clear error.
+//! burn autodiff): the classic-control MLP, the MinAtar network and the Nature CNN
+//! ([`crate::host_conv`]).
 
 use rand::RngExt;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -472,7 +472,7 @@ impl Ppo {
         let (mut params, param_layout) = params::flatten(&net);
         let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
             AgentError::Config(
-                "PPO runs on the CPU path, whose Atari CNN has no LayerNorm: set network.layer_norm = false (as the ppo-atari preset does)".into(),
+                "PPO runs on the CPU path, which does not implement this network (its parameters do not match the MLP, MinAtar or Nature CNN layout)".into(),
             )
         })?;
         // The critic column: orthogonal init of a 1-output layer is a random unit vector (gain 1).
