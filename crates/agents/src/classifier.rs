@@ -21,10 +21,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use crate::encoders::unfold_3x3_into;
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
-
-/// LayerNorm's ε (PyTorch's and burn's default).
-const LN_EPS: f32 = 1e-5;
+use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 
 /// The classifier's sizes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -633,7 +630,6 @@ fn layer_norm_relu_forward(
     let bias = &params[d.b..d.b + d.d_out];
     let gamma = &params[layer.gamma..layer.gamma + d.d_out];
     let beta = &params[layer.beta..layer.beta + d.d_out];
-    let inv_d = 1.0 / d.d_out as f32;
     for ((y, o), is_out) in c
         .xhat
         .chunks_exact_mut(d.d_out)
@@ -641,9 +637,7 @@ fn layer_norm_relu_forward(
         .zip(c.inv_std.iter_mut())
     {
         y.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-        let mean = y.iter().sum::<f32>() * inv_d;
-        let var = y.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() * inv_d;
-        let is = 1.0 / (var + LN_EPS).sqrt();
+        let (mean, is) = layer_norm_stats(y);
         *is_out = is;
         for ((v, o), (g, b)) in y.iter_mut().zip(o.iter_mut()).zip(gamma.iter().zip(beta)) {
             *v = (*v - mean) * is;
@@ -666,31 +660,21 @@ fn layer_norm_relu_backward(
     let d = layer.dense;
     let n = d.d_out;
     let gamma = &params[layer.gamma..layer.gamma + n];
-    let inv_n = 1.0 / n as f32;
     for (((drow, orow), xh), &is) in dy
         .chunks_exact_mut(n)
         .zip(c.out.chunks_exact(n))
         .zip(c.xhat.chunks_exact(n))
         .zip(&c.inv_std)
     {
-        let mut mean_dxh = 0.0f32;
-        let mut mean_dxh_xh = 0.0f32;
         for j in 0..n {
             if orow[j] <= 0.0 {
                 drow[j] = 0.0;
             }
             grads[layer.gamma + j] += drow[j] * xh[j];
             grads[layer.beta + j] += drow[j];
-            let dxh = drow[j] * gamma[j];
-            drow[j] = dxh;
-            mean_dxh += dxh;
-            mean_dxh_xh += dxh * xh[j];
+            drow[j] *= gamma[j];
         }
-        mean_dxh *= inv_n;
-        mean_dxh_xh *= inv_n;
-        for j in 0..n {
-            drow[j] = is * (drow[j] - mean_dxh - xh[j] * mean_dxh_xh);
-        }
+        layer_norm_input_grad(drow, xh, is);
     }
     mm_at_b(&mut grads[d.w..d.w + d.d_in * n], x, dy, batch, d.d_in, n);
     add_row_sums(&mut grads[d.b..d.b + n], dy);
@@ -917,7 +901,7 @@ mod tests {
             let mean = y.clone().mean_dim(1);
             let centred = y - mean;
             let var = centred.clone().square().mean_dim(1);
-            let xhat = centred / (var + LN_EPS).sqrt();
+            let xhat = centred / (var + crate::host_ops::LN_EPS).sqrt();
             z = (xhat * g.unsqueeze() + be.unsqueeze()).clamp_min(0.0);
             mats.push((ws, wt));
             d_in = 6;

@@ -15,12 +15,8 @@
 
 use rayon::prelude::*;
 
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
-use isorl_geometry::lanes;
-
-/// LayerNorm's ε (burn's default, as the burn network uses).
-const LN_EPS: f32 = 1e-5;
 
 /// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
 const LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
@@ -324,10 +320,7 @@ fn layer_norm_relu(
     for row in o.chunks_exact_mut(c) {
         row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
     }
-    let inv_n = 1.0 / o.len() as f32;
-    let mean = lanes::sum(o) * inv_n;
-    let var = lanes::sum_sq_dev(o, mean) * inv_n;
-    let is = 1.0 / (var + LN_EPS).sqrt();
+    let (mean, is) = layer_norm_stats(o);
     for (pos, (orow, xrow)) in o
         .chunks_exact_mut(c)
         .zip(xh.chunks_exact_mut(c))
@@ -363,12 +356,7 @@ fn layer_norm_backward(
             *dv *= gamma[at];
         }
     }
-    let inv_n = 1.0 / d.len() as f32;
-    let mean_d = lanes::sum(d) * inv_n;
-    let mean_dx = lanes::dot(d, xh) * inv_n;
-    for (dv, &x) in d.iter_mut().zip(xh) {
-        *dv = is * (*dv - mean_d - x * mean_dx);
-    }
+    layer_norm_input_grad(d, xh, is);
 }
 
 /// Patches of CHW frames in burn's weight order `(in, kh, kw)`, times `scale`.

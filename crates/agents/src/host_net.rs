@@ -17,13 +17,10 @@
 
 use crate::encoders::{unfold_3x3_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
 use isorl_geometry::lanes;
-
-/// LayerNorm's ε (burn's default, as the burn path uses).
-const LN_EPS: f32 = 1e-5;
 
 #[derive(Debug, Clone, Copy)]
 struct Dense {
@@ -318,7 +315,6 @@ impl HostQNet {
                 d.d_out,
             );
             let bias = &params[d.b..d.b + d.d_out];
-            let inv_d = 1.0 / d.d_out as f32;
             match block.norm {
                 Some(n) => {
                     let gamma = &params[n.gamma..n.gamma + d.d_out];
@@ -331,9 +327,7 @@ impl HostQNet {
                         .zip(c.inv_std.iter_mut())
                     {
                         yrow.iter_mut().zip(bias).for_each(|(y, b)| *y += b);
-                        let mean = lanes::sum(yrow) * inv_d;
-                        let var = lanes::sum_sq_dev(yrow, mean) * inv_d;
-                        let is = 1.0 / (var + LN_EPS).sqrt();
+                        let (mean, is) = layer_norm_stats(yrow);
                         *is_out = is;
                         for ((y, o), (g, bt)) in yrow
                             .iter_mut()
@@ -463,7 +457,6 @@ impl HostQNet {
                 let g_gamma = &mut head[n.gamma..n.gamma + d.d_out];
                 let g_beta = &mut tail[..d.d_out];
                 let gamma = &params[n.gamma..n.gamma + d.d_out];
-                let inv_n = 1.0 / d.d_out as f32;
                 for ((drow, xh), &is) in dy
                     .chunks_exact_mut(d.d_out)
                     .zip(c.xhat.chunks_exact(d.d_out))
@@ -479,11 +472,7 @@ impl HostQNet {
                         *gb += *dv;
                         *dv *= gm;
                     }
-                    let mean_dxh = lanes::sum(drow) * inv_n;
-                    let mean_dxh_xh = lanes::dot(drow, xh) * inv_n;
-                    for (dv, &x) in drow.iter_mut().zip(xh) {
-                        *dv = is * (*dv - mean_dxh - x * mean_dxh_xh);
-                    }
+                    layer_norm_input_grad(drow, xh, is);
                 }
             }
             let input: &[f32] = if bi == 0 {
