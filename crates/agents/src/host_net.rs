@@ -609,48 +609,34 @@ mod tests {
         agree(config, InputLayout::Flat { size: 5 }, 2, 6);
     }
 
-    /// The Nature CNN (no LayerNorm) on frames whose sizes make every layer's output
-    /// rectangular (10 × 12, 4 × 5, 2 × 3), so a swapped height and width or a wrong flatten
-    /// order shows.
-    #[test]
-    fn the_atari_cnn_fast_path_matches_burn_autodiff() {
+    /// The Nature CNN + a 2 × 16 trunk on 3 frames of 2 × 44 × 52, sizes that make every
+    /// conv output rectangular (10 × 12, 4 × 5, 2 × 3), so a swapped height and width or a
+    /// wrong flatten order shows.
+    fn atari_cnn_agrees(layer_norm: bool, actions: usize) {
         let config = NetworkConfig {
             layers: 2,
             width: 16,
-            layer_norm: false,
+            layer_norm,
             ..Default::default()
         };
-        agree(
-            config,
-            InputLayout::Image {
-                channels: 2,
-                height: 44,
-                width: 52,
-            },
-            3,
-            3,
-        );
+        let layout = InputLayout::Image {
+            channels: 2,
+            height: 44,
+            width: 52,
+        };
+        agree(config, layout, actions, 3);
+    }
+
+    /// PPO's Atari network: no LayerNorm.
+    #[test]
+    fn the_atari_cnn_fast_path_matches_burn_autodiff() {
+        atari_cnn_agrees(false, 3);
     }
 
     /// PQN's Atari network: LayerNorm over (C, H, W) after every conv, and in the trunk.
     #[test]
     fn the_atari_cnn_with_layer_norm_matches_burn_autodiff() {
-        let config = NetworkConfig {
-            layers: 2,
-            width: 16,
-            layer_norm: true,
-            ..Default::default()
-        };
-        agree(
-            config,
-            InputLayout::Image {
-                channels: 2,
-                height: 44,
-                width: 52,
-            },
-            4,
-            3,
-        );
+        atari_cnn_agrees(true, 4);
     }
 
     #[test]

@@ -729,8 +729,8 @@ impl Pqn {
         let mb = target.len();
         let a = self.actions;
         let mut fwd = std::mem::take(&mut self.train_pass);
-        let step = self.counters.grad_steps;
         host.forward_into(&self.params, obs, mb, &mut fwd);
+        let step = self.counters.grad_steps;
         let mut dq = vec![0.0f32; mb * a];
         let (mut td, mut q_sum) = (0.0f64, 0.0f64);
         for k in 0..mb {

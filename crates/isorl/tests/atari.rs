@@ -87,6 +87,21 @@ keep = 5
     path
 }
 
+/// `isorl train --config cfg --out out -q`.
+fn train(py: &str, cfg: &Path, out: &Path) {
+    isorl(
+        py,
+        &[
+            "train",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ],
+    );
+}
+
 /// Copies `full` as it stood at its first checkpoint (a crash), resumes it, and checks the
 /// metrics and final parameters equal the uninterrupted run's.
 fn resume_matches_the_uninterrupted_run(py: &str, full: &Path, half: &Path) {
@@ -158,17 +173,7 @@ keep = 5
     )
     .unwrap();
     let full = tmp.path().join("full");
-    isorl(
-        &py,
-        &[
-            "train",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            full.to_str().unwrap(),
-            "-q",
-        ],
-    );
+    train(&py, &cfg, &full);
     let metrics = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
     let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
     for column in [
@@ -197,17 +202,7 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tiny_atari_config(tmp.path());
     let full = tmp.path().join("full");
-    isorl(
-        &py,
-        &[
-            "train",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            full.to_str().unwrap(),
-            "-q",
-        ],
-    );
+    train(&py, &cfg, &full);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
     let score = summary["final_eval_return"].as_f64().unwrap();
