@@ -25,6 +25,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::GeometryError;
 use crate::rng;
 
+mod fast;
+pub use fast::{FastScratch, HostSigRegF32, SigRegValue};
+
 /// The distribution whose characteristic function the slices are pushed toward.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -223,7 +226,8 @@ impl SigRegConfig {
                 (t, w, true)
             }
         };
-        let phi = t.iter().map(|&tj| self.target.characteristic(tj)).collect();
+        let phi: Vec<f64> = t.iter().map(|&tj| self.target.characteristic(tj)).collect();
+        let folded = fast::FoldedGrid::new(&t, &weights, &phi);
         Ok(SigReg {
             config: self.clone(),
             seed,
@@ -231,6 +235,7 @@ impl SigRegConfig {
             phi,
             weights,
             batch_factor,
+            folded,
         })
     }
 }
@@ -280,6 +285,30 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     (r * s, c)
 }
 
+/// `1 / ((2n)(2n + 1))`, n = 1..=8: the nested Taylor series of sin r / r to degree 16.
+const SIN_TAYLOR: [f32; 8] = [
+    1.0 / 6.0,
+    1.0 / 20.0,
+    1.0 / 42.0,
+    1.0 / 72.0,
+    1.0 / 110.0,
+    1.0 / 156.0,
+    1.0 / 210.0,
+    1.0 / 272.0,
+];
+/// `1 / ((2n − 1)(2n))`, n = 1..=9: the nested Taylor series of cos r to degree 18.
+const COS_TAYLOR: [f32; 9] = [
+    1.0 / 2.0,
+    1.0 / 12.0,
+    1.0 / 30.0,
+    1.0 / 56.0,
+    1.0 / 90.0,
+    1.0 / 132.0,
+    1.0 / 182.0,
+    1.0 / 240.0,
+    1.0 / 306.0,
+];
+
 /// `sin` and `cos` of every value in `x` (f32, error < 2e-6 for |x| < 1e3): reduction to
 /// [−π, π] by a multiple of 2π and the Taylor series to degree 17 / 18, branch-free so the
 /// loop vectorises.
@@ -288,37 +317,16 @@ pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
     const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
     const T1: f32 = 6.283_185_5;
     const T2: f32 = -1.748_455_5e-7; // 2π − T1
-    const S: [f32; 8] = [
-        1.0 / 6.0,
-        1.0 / 20.0,
-        1.0 / 42.0,
-        1.0 / 72.0,
-        1.0 / 110.0,
-        1.0 / 156.0,
-        1.0 / 210.0,
-        1.0 / 272.0,
-    ];
-    const C: [f32; 9] = [
-        1.0 / 2.0,
-        1.0 / 12.0,
-        1.0 / 30.0,
-        1.0 / 56.0,
-        1.0 / 90.0,
-        1.0 / 132.0,
-        1.0 / 182.0,
-        1.0 / 240.0,
-        1.0 / 306.0,
-    ];
     for ((&v, so), co) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
         let k = (v * (1.0 / T1) + ROUND) - ROUND;
         let r = (v - k * T1) - k * T2;
         let r2 = r * r;
         let mut s = 1.0f32;
-        for &a in S.iter().rev() {
+        for &a in SIN_TAYLOR.iter().rev() {
             s = 1.0 - r2 * a * s;
         }
         let mut c = 1.0f32;
-        for &a in C.iter().rev() {
+        for &a in COS_TAYLOR.iter().rev() {
             c = 1.0 - r2 * a * c;
         }
         *so = r * s;
@@ -371,6 +379,8 @@ pub struct SigReg {
     phi: Vec<f64>,
     weights: Vec<f64>,
     batch_factor: bool,
+    /// The grid as [`SigReg::evaluate_fast`] walks it.
+    folded: fast::FoldedGrid,
 }
 
 /// The loss of one batch. `total` carries the graph for backward; `real` and `imag` are
@@ -396,62 +406,6 @@ pub struct HostSigReg {
     pub imag: f64,
     /// `∂ total / ∂ Z`, row-major B × D.
     pub grad: Vec<f64>,
-}
-
-/// [`SigReg::evaluate_fast`]'s result: values in f64, the gradient in f32.
-#[derive(Debug, Clone, PartialEq)]
-pub struct HostSigRegF32 {
-    /// The minimised loss.
-    pub total: f64,
-    /// Real part.
-    pub real: f64,
-    /// Imaginary part.
-    pub imag: f64,
-    /// `∂ total / ∂ Z`, row-major B × D.
-    pub grad: Vec<f32>,
-}
-
-/// [`SigReg::evaluate_fast_into`]'s values (its gradient stays in the scratch).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SigRegValue {
-    /// The minimised loss.
-    pub total: f64,
-    /// Real part.
-    pub real: f64,
-    /// Imaginary part.
-    pub imag: f64,
-}
-
-/// Reusable buffers of [`SigReg::evaluate_fast_into`]: a training loop keeps one, so a step
-/// allocates nothing. Why: a fresh B × D gradient per call (128 KiB at B = 128, D = 256)
-/// cost more than the matmul that fills it (50 vs 15 µs measured here: blocks of that size
-/// come from the allocator as new, page-faulting mappings).
-#[derive(Debug, Clone, Default)]
-pub struct FastScratch {
-    s: Vec<f32>,
-    cs: Vec<f32>,
-    sn: Vec<f32>,
-    step_c: Vec<f32>,
-    step_s: Vec<f32>,
-    scaled: Vec<f32>,
-    sum_c: Vec<f64>,
-    sum_q: Vec<f64>,
-    gr: Vec<f32>,
-    gi: Vec<f32>,
-    ds: Vec<f32>,
-    /// `grad_scale · ∂ total / ∂ Z` of the last evaluation, row-major B × D.
-    pub grad: Vec<f32>,
-}
-
-/// Resizes without caring about the old contents (the caller overwrites all of it).
-fn resized<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
-    v.resize(n, T::default());
-}
-
-/// Resizes and zeroes.
-fn zeroed<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
-    v.clear();
-    v.resize(n, T::default());
 }
 
 impl SigReg {
@@ -577,196 +531,6 @@ impl SigReg {
             real: real.detach(),
             imag: imag.detach(),
         }
-    }
-
-    /// SIGReg of f32 embeddings and its analytic gradient, fast: the projections and the
-    /// gradient's back-projection are matmuls, and the sines and cosines come from a
-    /// polynomial [`sin_cos`] instead of libm. Sums are in f64. Same value and gradient as
-    /// [`SigReg::evaluate_host`] (a test holds them together); the CPU training fast path
-    /// uses it.
-    pub fn evaluate_fast(&self, z: &[f32], batch: usize, directions: &[f32]) -> HostSigRegF32 {
-        let mut scratch = FastScratch::default();
-        let v = self.evaluate_fast_into(z, batch, directions, 1.0, &mut scratch);
-        HostSigRegF32 {
-            total: v.total,
-            real: v.real,
-            imag: v.imag,
-            grad: scratch.grad,
-        }
-    }
-
-    /// [`SigReg::evaluate_fast`] into reusable buffers, the gradient scaled by `grad_scale`
-    /// (a training loop passes λ_sig) and left in `scratch.grad`.
-    pub fn evaluate_fast_into(
-        &self,
-        z: &[f32],
-        batch: usize,
-        directions: &[f32],
-        grad_scale: f32,
-        scratch: &mut FastScratch,
-    ) -> SigRegValue {
-        crate::lanes::vectorized(
-            #[inline(always)]
-            || self.evaluate_fast_impl(z, batch, directions, grad_scale, scratch),
-        )
-    }
-
-    #[inline(always)]
-    fn evaluate_fast_impl(
-        &self,
-        z: &[f32],
-        batch: usize,
-        directions: &[f32],
-        grad_scale: f32,
-        scratch: &mut FastScratch,
-    ) -> SigRegValue {
-        use faer::linalg::matmul::matmul;
-        use faer::{Accum, MatMut, MatRef, Par};
-        let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());
-        let FastScratch {
-            s,
-            cs,
-            sn,
-            step_c,
-            step_s,
-            scaled,
-            sum_c,
-            sum_q,
-            gr,
-            gi,
-            ds,
-            grad,
-        } = scratch;
-        // s = Z A: [B, K].
-        resized(s, batch * k);
-        matmul(
-            MatMut::from_row_major_slice_mut(s, batch, k),
-            Accum::Replace,
-            MatRef::from_row_major_slice(z, batch, dim),
-            MatRef::from_row_major_slice(directions, dim, k),
-            1.0f32,
-            Par::Seq,
-        );
-        // e^{i t_j s} for all B·K projections at once, laid out [j][i·K + slice]: the sine
-        // and cosine of t_0·s and Δ·s from a branch-free f32 polynomial, then T − 1
-        // rotations by e^{iΔs}. Every inner loop runs over independent lanes, so it
-        // vectorises (measured: libm's sincos alone cost 130–180 ns a call here).
-        let n = batch * k;
-        let t0 = self.t[0] as f32;
-        let dt = if t_count > 1 {
-            (self.t[1] - self.t[0]) as f32
-        } else {
-            0.0
-        };
-        resized(cs, t_count * n);
-        resized(sn, t_count * n);
-        resized(step_c, n);
-        resized(step_s, n);
-        scaled.clear();
-        scaled.extend(s.iter().map(|&x| t0 * x));
-        sin_cos_lanes(scaled, &mut sn[..n], &mut cs[..n]);
-        scaled.clear();
-        scaled.extend(s.iter().map(|&x| dt * x));
-        sin_cos_lanes(scaled, step_s, step_c);
-        for j in 1..t_count {
-            let (prev_c, next_c) = cs.split_at_mut(j * n);
-            let (prev_s, next_s) = sn.split_at_mut(j * n);
-            let (pc, ps) = (&prev_c[(j - 1) * n..], &prev_s[(j - 1) * n..]);
-            for ((nc, ns), ((&c, &s), (&sc, &ss))) in next_c[..n]
-                .iter_mut()
-                .zip(&mut next_s[..n])
-                .zip(pc.iter().zip(ps).zip(step_c.iter().zip(step_s.iter())))
-            {
-                *nc = c * sc - s * ss;
-                *ns = s * sc + c * ss;
-            }
-        }
-        let (use_real, use_imag) = match self.config.parts {
-            Parts::Both => (true, true),
-            Parts::Real => (true, false),
-            Parts::Imaginary => (false, true),
-        };
-        let bf = batch as f64;
-        // The empirical characteristic function per (j, slice), summed over the batch in f64.
-        zeroed(sum_c, t_count * k);
-        zeroed(sum_q, t_count * k);
-        for (((acc_c, acc_q), c_j), s_j) in sum_c
-            .chunks_exact_mut(k)
-            .zip(sum_q.chunks_exact_mut(k))
-            .zip(cs.chunks_exact(n))
-            .zip(sn.chunks_exact(n))
-        {
-            for (c_row, s_row) in c_j.chunks_exact(k).zip(s_j.chunks_exact(k)) {
-                for ((ac, aq), (&c, &s)) in acc_c
-                    .iter_mut()
-                    .zip(acc_q.iter_mut())
-                    .zip(c_row.iter().zip(s_row))
-                {
-                    *ac += c as f64;
-                    *aq += s as f64;
-                }
-            }
-        }
-        let (mut real, mut imag) = (0.0, 0.0);
-        // Per (j, slice): coefficients of sin and cos in ∂/∂s_i.
-        zeroed(gr, t_count * k);
-        zeroed(gi, t_count * k);
-        let gs = grad_scale as f64;
-        for j in 0..t_count {
-            let wj = self.weights[j] * scale;
-            let tj = self.t[j];
-            for slice in 0..k {
-                let at = j * k + slice;
-                let c = sum_c[at] / bf;
-                let q = sum_q[at] / bf;
-                real += wj * (c - self.phi[j]).powi(2);
-                imag += wj * q * q;
-                if use_real {
-                    gr[at] = (gs * -2.0 * wj * (c - self.phi[j]) * tj / bf) as f32;
-                }
-                if use_imag {
-                    gi[at] = (gs * 2.0 * wj * q * tj / bf) as f32;
-                }
-            }
-        }
-        // ∂/∂s_i = Σ_j gr·sin + gi·cos.
-        zeroed(ds, n);
-        for (((gr_j, gi_j), c_j), s_j) in gr
-            .chunks_exact(k)
-            .zip(gi.chunks_exact(k))
-            .zip(cs.chunks_exact(n))
-            .zip(sn.chunks_exact(n))
-        {
-            for ((d_row, c_row), s_row) in ds
-                .chunks_exact_mut(k)
-                .zip(c_j.chunks_exact(k))
-                .zip(s_j.chunks_exact(k))
-            {
-                for ((d, (&r, &i)), (&c, &s)) in d_row
-                    .iter_mut()
-                    .zip(gr_j.iter().zip(gi_j))
-                    .zip(c_row.iter().zip(s_row))
-                {
-                    *d += r * s + i * c;
-                }
-            }
-        }
-        // ∂/∂Z = ds Aᵀ: [B, D].
-        resized(grad, batch * dim);
-        matmul(
-            MatMut::from_row_major_slice_mut(grad, batch, dim),
-            Accum::Replace,
-            MatRef::from_row_major_slice(ds, batch, k),
-            MatRef::from_row_major_slice(directions, dim, k).transpose(),
-            1.0f32,
-            Par::Seq,
-        );
-        let total = match self.config.parts {
-            Parts::Both => real + imag,
-            Parts::Real => real,
-            Parts::Imaginary => imag,
-        };
-        SigRegValue { total, real, imag }
     }
 
     /// (K, D, T, the per-point weight factor) of a host evaluation of `z_len` values in

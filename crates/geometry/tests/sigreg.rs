@@ -298,11 +298,21 @@ fn bad_hyper_parameters_are_refused_by_name() {
 
 #[test]
 fn the_fast_f32_evaluation_matches_the_f64_reference() {
-    for (flavour, points) in [(Flavour::Paper, 8), (Flavour::Lejepa, 17)] {
+    // (batch, dim, slices, points, flavour): folded even and odd grids (t = 0 in the middle),
+    // the unfolded lejepa grid, slice counts below, at and above one 16-lane register, and
+    // batches that end mid-way through a 32-row f32 block.
+    let cases = [
+        (64, 24, 12, 8, Flavour::Paper),
+        (61, 24, 16, 8, Flavour::Paper),
+        (70, 40, 20, 7, Flavour::Paper),
+        (33, 16, 5, 2, Flavour::Paper),
+        (64, 24, 12, 17, Flavour::Lejepa),
+        (37, 16, 5, 9, Flavour::Lejepa),
+    ];
+    for (batch, dim, slices, points, flavour) in cases {
         for parts in [Parts::Both, Parts::Real, Parts::Imaginary] {
-            let (batch, dim) = (64, 24);
             let cfg = SigRegConfig {
-                slices: 12,
+                slices,
                 points,
                 flavour,
                 parts,
@@ -326,14 +336,14 @@ fn the_fast_f32_evaluation_matches_the_f64_reference() {
             ] {
                 assert!(
                     (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
-                    "{flavour:?} {parts:?}: {a} vs {b}"
+                    "{flavour:?} {parts:?} B{batch} D{dim} K{slices} T{points}: {a} vs {b}"
                 );
             }
             let gmax = host.grad.iter().fold(0.0f64, |m, g| m.max(g.abs()));
             for (a, b) in fast.grad.iter().zip(&host.grad) {
                 assert!(
                     (*a as f64 - b).abs() <= 1e-4 * gmax,
-                    "{flavour:?} {parts:?}: {a} vs {b}"
+                    "{flavour:?} {parts:?} B{batch} D{dim} K{slices} T{points}: {a} vs {b}"
                 );
             }
         }
