@@ -20,7 +20,7 @@ use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
-use isorl_geometry::lanes;
+use isorl_geometry::{lanes, FastScratch};
 
 #[derive(Debug, Clone, Copy)]
 struct Dense {
@@ -68,6 +68,22 @@ struct BlockCache {
     /// Output after norm and ReLU: the next block's input (or the embedding for the last).
     out: Vec<f32>,
     rows: usize,
+}
+
+/// A regularizer's term of ∂L/∂embedding, added by [`HostQNet::backward`] to the head's.
+#[derive(Debug, Clone, Copy)]
+pub enum EmbeddingGrad<'a> {
+    /// A B × D gradient.
+    Dense(&'a [f32]),
+    /// SIGReg's gradient still as the slopes of its projections (after
+    /// [`isorl_geometry::SigReg::evaluate_fast_slopes_into`]): the back-projection `ds Aᵀ` is
+    /// accumulated straight into ∂L/∂embedding, one B × D buffer pass fewer.
+    SigReg {
+        /// The evaluation's buffers.
+        scratch: &'a FastScratch,
+        /// The directions it used, D × K.
+        directions: &'a [f32],
+    },
 }
 
 /// A forward pass: Q values, the embedding, and the caches for backward. Keep one and pass
@@ -384,7 +400,7 @@ impl HostQNet {
         params: &[f32],
         fwd: &mut HostForward,
         dq: &[f32],
-        dembedding: Option<&[f32]>,
+        dembedding: Option<EmbeddingGrad<'_>>,
         grads: &mut [f32],
     ) {
         lanes::vectorized(
@@ -399,7 +415,7 @@ impl HostQNet {
         params: &[f32],
         fwd: &mut HostForward,
         dq: &[f32],
-        dembedding: Option<&[f32]>,
+        dembedding: Option<EmbeddingGrad<'_>>,
         grads: &mut [f32],
     ) {
         grads.iter_mut().for_each(|g| *g = 0.0);
@@ -436,8 +452,13 @@ impl HostQNet {
                 *g = 0.0;
             }
         }
-        if let Some(dz) = dembedding {
-            dx.iter_mut().zip(dz).for_each(|(g, d)| *g += d);
+        match dembedding {
+            Some(EmbeddingGrad::Dense(dz)) => dx.iter_mut().zip(dz).for_each(|(g, d)| *g += d),
+            Some(EmbeddingGrad::SigReg {
+                scratch,
+                directions,
+            }) => scratch.add_gradient_to(&mut dx, directions),
+            None => {}
         }
         for (bi, block) in self.blocks.iter().enumerate().rev() {
             let c = &fwd.caches[bi];
@@ -571,7 +592,13 @@ mod tests {
             .sum();
         let g_burn = params::flatten_grads(&net, &loss.backward());
         let mut g_host = vec![0.0f32; flat.len()];
-        host.backward(&flat, &mut fwd, &cq, Some(&ce), &mut g_host);
+        host.backward(
+            &flat,
+            &mut fwd,
+            &cq,
+            Some(EmbeddingGrad::Dense(&ce)),
+            &mut g_host,
+        );
         let scale = g_burn.iter().fold(0.0f32, |m, g| m.max(g.abs()));
         for (slot, s) in playout.slots.iter().enumerate() {
             for k in s.offset..s.offset + s.len() {

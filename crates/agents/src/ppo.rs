@@ -35,7 +35,7 @@ use std::cell::RefCell;
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{HostForward, HostQNet};
+use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::pqn::{argmax, host_report, sample_rows, Counters, RepresentationReport};
@@ -1023,7 +1023,7 @@ impl Ppo {
             &self.params[..self.net_len],
             pass,
             &dout,
-            with_sigreg.then_some(scratch.grad.as_slice()),
+            with_sigreg.then_some(EmbeddingGrad::Dense(scratch.grad.as_slice())),
             &mut g[..self.net_len],
         );
         g[self.net_len..].copy_from_slice(&d_log_std);

@@ -16,14 +16,15 @@ use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::stream;
 use isorl_geometry::{
-    BuiltRegularizer, Diagnostics, Embeddings, FastScratch, Regularizer, SigReg, SigRegConfig,
+    BuiltRegularizer, Diagnostics, DirectionPrefetch, Embeddings, FastScratch, Regularizer, SigReg,
+    SigRegConfig,
 };
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{HostForward, HostQNet};
+use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
@@ -305,6 +306,9 @@ pub struct Pqn {
     /// SIGReg's reused buffers on the fast path (directions, and its evaluation's).
     sigreg_dirs: Vec<f32>,
     sigreg_scratch: FastScratch,
+    /// SIGReg's directions drawn a step ahead on a second thread (fast path; started at the
+    /// first regularised step).
+    sigreg_prefetch: Option<DirectionPrefetch>,
 }
 
 /// What a checkpoint holds of the agent.
@@ -409,6 +413,7 @@ impl Pqn {
             grad_buf: Vec::new(),
             sigreg_dirs: Vec::new(),
             sigreg_scratch: FastScratch::default(),
+            sigreg_prefetch: None,
         })
     }
 
@@ -763,8 +768,13 @@ impl Pqn {
         let mut with_sigreg = false;
         if self.reg_coef > 0.0 {
             if let BuiltRegularizer::SigReg(sig) = &self.regularizer {
-                sig.directions_into(host.embedding_dim(), step, &mut self.sigreg_dirs);
-                let r = sig.evaluate_fast_into(
+                let dim = host.embedding_dim();
+                let prefetch = match &mut self.sigreg_prefetch {
+                    Some(p) if p.dim() == dim => p,
+                    slot => slot.insert(DirectionPrefetch::new(sig, dim)),
+                };
+                prefetch.take(step, &mut self.sigreg_dirs);
+                let r = sig.evaluate_fast_slopes_into(
                     fwd.embedding(),
                     mb,
                     &self.sigreg_dirs,
@@ -779,7 +789,10 @@ impl Pqn {
                 with_sigreg = true;
             }
         }
-        let dz = with_sigreg.then_some(self.sigreg_scratch.grad.as_slice());
+        let dz = with_sigreg.then_some(EmbeddingGrad::SigReg {
+            scratch: &self.sigreg_scratch,
+            directions: &self.sigreg_dirs,
+        });
         let mut g = std::mem::take(&mut self.grad_buf);
         g.resize(self.params.len(), 0.0);
         host.backward(&self.params, &mut fwd, &dq, dz, &mut g);

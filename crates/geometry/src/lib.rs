@@ -22,5 +22,6 @@ pub use diagnostics::{Diagnostics, DormancyReport, Embeddings};
 pub use error::GeometryError;
 pub use regularizers::{BuiltRegularizer, Regularizer, RegularizerLoss};
 pub use sigreg::{
-    FastScratch, Flavour, Parts, SigReg, SigRegConfig, SigRegOutput, SigRegValue, Target,
+    DirectionPrefetch, FastScratch, Flavour, Parts, SigReg, SigRegConfig, SigRegOutput,
+    SigRegValue, Target,
 };

@@ -26,7 +26,9 @@ use crate::error::GeometryError;
 use crate::rng;
 
 mod fast;
+mod prefetch;
 pub use fast::{FastScratch, HostSigRegF32, SigRegValue};
+pub use prefetch::DirectionPrefetch;
 
 /// The distribution whose characteristic function the slices are pushed toward.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

@@ -429,3 +429,19 @@ fn ln_lanes_matches_the_natural_logarithm() {
         );
     }
 }
+
+#[test]
+fn prefetched_directions_equal_the_directions_of_each_step_across_jumps() {
+    use isorl_geometry::DirectionPrefetch;
+    let sig = SigRegConfig::default().build(3).unwrap();
+    let dim = 24;
+    let mut prefetch = DirectionPrefetch::new(&sig, dim);
+    let mut out = Vec::new();
+    // A run from 0, a jump back (a resume from an earlier checkpoint), then a jump ahead;
+    // long enough stretches to use several of the worker's 8-step jobs.
+    let steps: Vec<u64> = (0..20).chain(5..30).chain(100..103).collect();
+    for step in steps {
+        prefetch.take(step, &mut out);
+        assert_eq!(out, sig.directions(dim, step), "step {step}");
+    }
+}

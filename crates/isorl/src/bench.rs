@@ -169,9 +169,9 @@ pub fn run(cmd: Command) -> Result<()> {
                 return Ok(());
             }
             println!(
-                "| preset | env | engine | steps/s λ_sig=0 (median, range) | λ_sig | steps/s with SIGReg (median, range) | SIGReg overhead (of medians) |"
+                "| preset | env | engine | steps/s λ_sig=0 (median, range) | λ_sig | steps/s with SIGReg (median, range) | SIGReg overhead (of medians) | SIGReg overhead (paired by round: median, range) |"
             );
-            println!("|---|---|---|---|---|---|---|");
+            println!("|---|---|---|---|---|---|---|---|");
             let range = |r: &isorl_lab::bench::TrainBenchRow| {
                 let lo = r
                     .train_sps_runs
@@ -183,15 +183,19 @@ pub fn run(cmd: Command) -> Result<()> {
             };
             for pair in rows.chunks(2) {
                 let (base, sig) = (&pair[0], &pair[1]);
+                let (mid, lo, hi) = isorl_lab::bench::paired_overhead(base, sig);
                 println!(
-                    "| {} | {} | {} | {} | {} | {} | {:+.1}% |",
+                    "| {} | {} | {} | {} | {} | {} | {:+.1}% | {:+.1}% ({:+.1}% … {:+.1}%) |",
                     base.preset,
                     base.env,
                     base.engine,
                     range(base),
                     sig.reg_coef,
                     range(sig),
-                    100.0 * (base.train_sps / sig.train_sps - 1.0)
+                    100.0 * (base.train_sps / sig.train_sps - 1.0),
+                    100.0 * mid,
+                    100.0 * lo,
+                    100.0 * hi
                 );
             }
             Ok(())

@@ -260,6 +260,23 @@ pub fn train_speed(
     Ok(rows)
 }
 
+/// SIGReg's overhead measured round by round: for each round, the baseline's steps per
+/// second over its SIGReg twin's from the same round (they ran back to back), minus one.
+/// Returns (median, lowest, highest) over the rounds. Why beside the ratio of medians: the
+/// machine's speed drifts between rounds by more than the overhead being measured, and a
+/// pair from one round shares its drift.
+pub fn paired_overhead(base: &TrainBenchRow, with_sigreg: &TrainBenchRow) -> (f64, f64, f64) {
+    let ratios: Vec<f64> = base
+        .train_sps_runs
+        .iter()
+        .zip(&with_sigreg.train_sps_runs)
+        .map(|(b, s)| b / s - 1.0)
+        .collect();
+    let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (median(ratios), lo, hi)
+}
+
 fn train_speed_once(
     case: &(String, String, f64),
     steps: u64,
@@ -368,4 +385,34 @@ pub fn learning(
     }
     plots::curves_figure(&out.join("curves.png"), &curves)?;
     Ok(rows)
+}
+
+#[cfg(test)]
+mod paired_tests {
+    use super::*;
+
+    fn row(runs: &[f64]) -> TrainBenchRow {
+        TrainBenchRow {
+            preset: "p".into(),
+            env: "e".into(),
+            reg_coef: 0.0,
+            engine: "auto".into(),
+            steps: 1,
+            train_sps: median(runs.to_vec()),
+            train_sps_runs: runs.to_vec(),
+        }
+    }
+
+    #[test]
+    fn paired_overhead_compares_runs_of_the_same_round() {
+        // The machine halves its speed in round 2; each round's pair shows 10 % and 4 %.
+        let base = row(&[110.0, 52.0, 100.0]);
+        let sig = row(&[100.0, 50.0, 100.0]);
+        let (mid, lo, hi) = paired_overhead(&base, &sig);
+        assert!((mid - 0.04).abs() < 1e-12, "{mid}");
+        assert!(
+            (lo - 0.0).abs() < 1e-12 && (hi - 0.1).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+    }
 }

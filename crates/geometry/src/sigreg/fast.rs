@@ -27,6 +27,7 @@
 //! even point counts, and shapes that leave tails everywhere.
 
 use super::{Parts, SigReg};
+use faer::Accum;
 use pulp::Simd;
 
 /// Slices handled together: one AVX-512 register of f32 (two AVX2 ones).
@@ -63,8 +64,9 @@ impl FoldedGrid {
         let n = t.len();
         let scale = t.iter().fold(1.0f64, |m, x| m.max(x.abs()));
         let tol = 1e-9 * scale;
-        let symmetric = (0..n)
-            .all(|j| (t[j] + t[n - 1 - j]).abs() <= tol && (phi[j] - phi[n - 1 - j]).abs() <= 1e-12);
+        let symmetric = (0..n).all(|j| {
+            (t[j] + t[n - 1 - j]).abs() <= tol && (phi[j] - phi[n - 1 - j]).abs() <= 1e-12
+        });
         let (mut u, mut weight, mut phis) = (Vec::new(), Vec::new(), Vec::new());
         if symmetric {
             for j in n / 2..n {
@@ -153,8 +155,17 @@ pub struct FastScratch {
     /// Coefficients of sin and cos in ∂/∂s, M × KP (zero on padding lanes).
     gr: Vec<f32>,
     gi: Vec<f32>,
-    /// `grad_scale · ∂ total / ∂ Z` of the last evaluation, row-major B × D.
+    /// `grad_scale · ∂ total / ∂ Z` of the last [`SigReg::evaluate_fast_into`], row-major
+    /// B × D.
     pub grad: Vec<f32>,
+    /// (B, D, K, KP) of the last evaluation.
+    shape: (usize, usize, usize, usize),
+}
+
+/// Resizes without clearing: for buffers a matmul overwrites whole (a 128 KiB memset of the
+/// gradient cost more than the loops around it).
+fn resized(v: &mut Vec<f32>, n: usize) {
+    v.resize(n, 0.0);
 }
 
 /// Resizes and zeroes.
@@ -188,17 +199,35 @@ impl SigReg {
         grad_scale: f32,
         scratch: &mut FastScratch,
     ) -> SigRegValue {
+        let v = self.evaluate_fast_slopes_into(z, batch, directions, grad_scale, scratch);
+        let mut grad = std::mem::take(&mut scratch.grad);
+        resized(&mut grad, z.len());
+        scratch.back_project(&mut grad, directions, Accum::Replace);
+        scratch.grad = grad;
+        v
+    }
+
+    /// [`SigReg::evaluate_fast_into`] without the last step: the gradient is left as the
+    /// slopes `∂L/∂s` of the projections (`grad_scale` included), for
+    /// [`FastScratch::add_gradient_to`] to add `ds Aᵀ` straight into the caller's ∂L/∂Z.
+    /// Why: a training step adds SIGReg's gradient to the head's anyway, and writing it to a
+    /// buffer of its own first costs a B × D write and read.
+    pub fn evaluate_fast_slopes_into(
+        &self,
+        z: &[f32],
+        batch: usize,
+        directions: &[f32],
+        grad_scale: f32,
+        scratch: &mut FastScratch,
+    ) -> SigRegValue {
         use faer::linalg::matmul::matmul;
-        use faer::{Accum, MatMut, MatRef, Par};
+        use faer::{MatMut, MatRef, Par};
         let (k, dim, _, scale) = self.host_shape(z.len(), batch, directions.len());
         let grid = &self.folded;
         let m_count = grid.len();
         let kp = k.div_ceil(W) * W;
-        let sh = Shape {
-            batch,
-            kp,
-            m_count,
-        };
+        let sh = Shape { batch, kp, m_count };
+        scratch.shape = (batch, dim, k, kp);
         let FastScratch {
             s,
             part_c,
@@ -207,15 +236,19 @@ impl SigReg {
             sum_q,
             gr,
             gi,
-            grad,
+            ..
         } = scratch;
         // s = Z A: [B, K] in rows of KP (the padding lanes stay 0). The view is built as the
         // transpose of a column-major one: faer 0.24.4's `from_row_major_slice_with_stride_mut`
         // swaps the two strides (it gives a column-major matrix).
-        zeroed(s, batch * kp);
+        if kp == k {
+            resized(s, batch * kp);
+        } else {
+            zeroed(s, batch * kp);
+        }
         matmul(
             MatMut::from_column_major_slice_with_stride_mut(s, k, batch, kp).transpose_mut(),
-            Accum::Replace,
+            faer::Accum::Replace,
             MatRef::from_row_major_slice(z, batch, dim),
             MatRef::from_row_major_slice(directions, dim, k),
             1.0f32,
@@ -266,7 +299,7 @@ impl SigReg {
             }
         }
 
-        // Pass 2: ∂/∂s_i = Σ_m gr·sin + gi·cos over s; then ∂/∂Z = ds Aᵀ: [B, D].
+        // Pass 2: ∂/∂s_i = Σ_m gr·sin + gi·cos over s.
         arch.dispatch(ProjectionSlopes {
             sh,
             rot: &rot,
@@ -274,21 +307,41 @@ impl SigReg {
             gi,
             s,
         });
-        zeroed(grad, batch * dim);
-        matmul(
-            MatMut::from_row_major_slice_mut(grad, batch, dim),
-            Accum::Replace,
-            MatRef::from_row_major_slice_with_stride(s, batch, k, kp),
-            MatRef::from_row_major_slice(directions, dim, k).transpose(),
-            1.0f32,
-            Par::Seq,
-        );
         let total = match self.config.parts {
             Parts::Both => real + imag,
             Parts::Real => real,
             Parts::Imaginary => imag,
         };
         SigRegValue { total, real, imag }
+    }
+}
+
+impl FastScratch {
+    /// Adds the gradient of the last [`SigReg::evaluate_fast_slopes_into`], `ds Aᵀ`, into
+    /// `dz` (B × D, row-major). `directions` must be the ones that evaluation used.
+    pub fn add_gradient_to(&self, dz: &mut [f32], directions: &[f32]) {
+        self.back_project(dz, directions, Accum::Add);
+    }
+
+    /// `dz (=|+=) ds Aᵀ` from the slopes in `s`.
+    fn back_project(&self, dz: &mut [f32], directions: &[f32], accum: Accum) {
+        use faer::linalg::matmul::matmul;
+        use faer::{MatMut, MatRef, Par};
+        let (batch, dim, k, kp) = self.shape;
+        assert_eq!(
+            dz.len(),
+            batch * dim,
+            "dz must be B × D of the last evaluation"
+        );
+        assert_eq!(directions.len(), dim * k, "directions must be D × K");
+        matmul(
+            MatMut::from_row_major_slice_mut(dz, batch, dim),
+            accum,
+            MatRef::from_row_major_slice_with_stride(&self.s, batch, k, kp),
+            MatRef::from_row_major_slice(directions, dim, k).transpose(),
+            1.0f32,
+            Par::Seq,
+        );
     }
 }
 
@@ -345,7 +398,8 @@ impl Rotor {
         for m in 0..count {
             f(m, c, sn);
             if m + 1 < count {
-                let next_c = simd.mul_add_e_f32s(c, step_c, simd.neg_f32s(simd.mul_f32s(sn, step_s)));
+                let next_c =
+                    simd.mul_add_e_f32s(c, step_c, simd.neg_f32s(simd.mul_f32s(sn, step_s)));
                 sn = simd.mul_add_e_f32s(sn, step_c, simd.mul_f32s(c, step_s));
                 c = next_c;
             }
@@ -400,22 +454,19 @@ impl pulp::WithSimd for CharacteristicSums<'_> {
 
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) {
-        let Shape {
-            batch,
-            kp,
-            m_count,
-        } = self.sh;
+        let Shape { batch, kp, m_count } = self.sh;
         let nc = kp / S::F32_LANES;
         let (s, _) = S::as_simd_f32s(self.s);
         for i in 0..batch {
             let (part_c, _) = S::as_mut_simd_f32s(self.part_c);
             let (part_q, _) = S::as_mut_simd_f32s(self.part_q);
             for c in 0..nc {
-                self.rot.for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
-                    let at = m * nc + c;
-                    part_c[at] = simd.add_f32s(part_c[at], cos);
-                    part_q[at] = simd.add_f32s(part_q[at], sin);
-                });
+                self.rot
+                    .for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
+                        let at = m * nc + c;
+                        part_c[at] = simd.add_f32s(part_c[at], cos);
+                        part_q[at] = simd.add_f32s(part_q[at], sin);
+                    });
             }
             if (i + 1) % FLUSH_ROWS == 0 || i + 1 == batch {
                 flush(self.part_c, self.sum_c);
@@ -448,11 +499,7 @@ impl pulp::WithSimd for ProjectionSlopes<'_> {
 
     #[inline(always)]
     fn with_simd<S: Simd>(self, simd: S) {
-        let Shape {
-            batch,
-            kp,
-            m_count,
-        } = self.sh;
+        let Shape { batch, kp, m_count } = self.sh;
         let nc = kp / S::F32_LANES;
         let (gr, _) = S::as_simd_f32s(self.gr);
         let (gi, _) = S::as_simd_f32s(self.gi);
@@ -460,10 +507,11 @@ impl pulp::WithSimd for ProjectionSlopes<'_> {
         for i in 0..batch {
             for c in 0..nc {
                 let mut ds = simd.splat_f32s(0.0);
-                self.rot.for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
-                    let at = m * nc + c;
-                    ds = simd.mul_add_e_f32s(gr[at], sin, simd.mul_add_e_f32s(gi[at], cos, ds));
-                });
+                self.rot
+                    .for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
+                        let at = m * nc + c;
+                        ds = simd.mul_add_e_f32s(gr[at], sin, simd.mul_add_e_f32s(gi[at], cos, ds));
+                    });
                 s[i * nc + c] = ds;
             }
         }
