@@ -154,7 +154,7 @@ impl Default for SimplicialEmbedding {
 impl SimplicialEmbedding {
     /// Checks that the groups tile an embedding of width `dim`.
     pub fn check(&self, dim: usize) -> Result<(), GeometryError> {
-        if self.group_size == 0 || dim % self.group_size != 0 {
+        if self.group_size == 0 || !dim.is_multiple_of(self.group_size) {
             return Err(GeometryError::InvalidParameter {
                 name: "group_size",
                 reason: format!(

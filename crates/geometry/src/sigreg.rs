@@ -205,7 +205,7 @@ impl SigRegConfig {
                 (t, vec![1.0 / t_count as f64; t_count], false)
             }
             Flavour::Lejepa => {
-                if t_count % 2 == 0 {
+                if t_count.is_multiple_of(2) {
                     return Err(invalid(
                         "points",
                         "the lejepa flavour needs an odd number of points including t = 0 (e.g. 17)",
@@ -242,50 +242,11 @@ impl SigRegConfig {
     }
 }
 
-/// `(sin x, cos x)` to about 1e-12 for |x| up to 1e4: reduction to r ∈ [−π, π] by a
-/// multiple of 2π (rounded with the 1.5·2⁵² trick, no libm call), then the Taylor series to
-/// degree 23 / 24 in nested form. Branch-free, so loops over it pipeline and vectorise.
-/// Written out because libm's `sincos` cost 130–180 ns a call between the matmuls of a
-/// training step here, and SIGReg needs thousands per step.
-#[inline(always)]
-pub fn sin_cos(x: f64) -> (f64, f64) {
-    const ROUND: f64 = 6_755_399_441_055_744.0; // 1.5 · 2⁵²
-                                                // Two-part 2π (Cody–Waite) keeps the reduction accurate for large multiples.
-    const T1: f64 = 6.283_185_307_179_586;
-    const T2: f64 = 2.449_293_598_294_706_4e-16;
-    // 1 / ((2n)(2n+1)) and 1 / ((2n−1)(2n)), n = 1..=12.
-    const SIN_R: [f64; 12] = {
-        let mut a = [0.0; 12];
-        let mut n = 1;
-        while n <= 12 {
-            a[n - 1] = 1.0 / ((2 * n) * (2 * n + 1)) as f64;
-            n += 1;
-        }
-        a
-    };
-    const COS_R: [f64; 12] = {
-        let mut a = [0.0; 12];
-        let mut n = 1;
-        while n <= 12 {
-            a[n - 1] = 1.0 / ((2 * n - 1) * (2 * n)) as f64;
-            n += 1;
-        }
-        a
-    };
-    let k = (x * (1.0 / T1) + ROUND) - ROUND;
-    let r = (x - k * T1) - k * T2;
-    let r2 = r * r;
-    let (mut s, mut c) = (1.0, 1.0);
-    let mut n = 12;
-    while n >= 1 {
-        if n <= 11 {
-            s = 1.0 - r2 * SIN_R[n - 1] * s;
-        }
-        c = 1.0 - r2 * COS_R[n - 1] * c;
-        n -= 1;
-    }
-    (r * s, c)
-}
+/// `(x + 1.5 · 2²³) − 1.5 · 2²³` rounds an f32 of magnitude below 2²² to the nearest integer.
+const TO_NEAREST: f32 = 12_582_912.0;
+/// 2π in two parts (Cody–Waite): the f32 nearest 2π, and the rest.
+const TAU_HI: f32 = 6.283_185_5;
+const TAU_LO: f32 = -1.748_455_5e-7;
 
 /// `1 / ((2n)(2n + 1))`, n = 1..=8: the nested Taylor series of sin r / r to degree 16.
 const SIN_TAYLOR: [f32; 8] = [
@@ -316,9 +277,7 @@ const COS_TAYLOR: [f32; 9] = [
 /// loop vectorises.
 #[inline(always)]
 pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
-    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
-    const T1: f32 = 6.283_185_5;
-    const T2: f32 = -1.748_455_5e-7; // 2π − T1
+    use self::{TAU_HI as T1, TAU_LO as T2, TO_NEAREST as ROUND};
     for ((&v, so), co) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
         let k = (v * (1.0 / T1) + ROUND) - ROUND;
         let r = (v - k * T1) - k * T2;
@@ -544,7 +503,7 @@ impl SigReg {
         directions_len: usize,
     ) -> (usize, usize, usize, f64) {
         let k = self.config.slices;
-        assert!(batch > 0 && z_len % batch == 0, "z must be B × D");
+        assert!(batch > 0 && z_len.is_multiple_of(batch), "z must be B × D");
         let dim = z_len / batch;
         assert_eq!(directions_len, dim * k, "directions must be D × K");
         let scale = if self.batch_factor { batch as f64 } else { 1.0 } / k as f64;

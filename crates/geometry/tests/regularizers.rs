@@ -48,7 +48,7 @@ fn parseval_is_zero_on_orthonormal_units_and_sums_over_layers() {
     let s = std::f32::consts::FRAC_1_SQRT_2;
     let rotation = t2(vec![s, -s, s, s], 2, 2);
     let p = Parseval::default();
-    assert!(scalar(p.loss(&[rotation.clone()], &device())).abs() < 1e-6);
+    assert!(scalar(p.loss(std::slice::from_ref(&rotation), &device())).abs() < 1e-6);
     // 2 I: WᵀW − I = 3 I → ‖·‖² = 18; two layers add.
     let doubled = t2(vec![2.0, 0.0, 0.0, 2.0], 2, 2);
     assert!((scalar(p.loss(&[doubled.clone(), rotation], &device())) - 18.0).abs() < 1e-4);

@@ -351,18 +351,6 @@ fn the_fast_f32_evaluation_matches_the_f64_reference() {
 }
 
 #[test]
-fn the_polynomial_sin_cos_matches_libm() {
-    let mut worst: f64 = 0.0;
-    for i in -200_000..=200_000 {
-        let x = i as f64 * 0.000_731 * (1.0 + (i as f64).abs() * 1e-3);
-        let (s, c) = isorl_geometry::sigreg::sin_cos(x);
-        worst = worst.max((s - x.sin()).abs()).max((c - x.cos()).abs());
-    }
-    // |x| reaches ≈ 3e4 here, where the reduction costs a few ulps of the argument.
-    assert!(worst < 1e-11, "worst error {worst:e}");
-}
-
-#[test]
 fn the_f32_lane_sin_cos_matches_libm() {
     let x: Vec<f32> = (-100_000..=100_000).map(|i| i as f32 * 0.003_7).collect();
     let (mut s, mut c) = (vec![0f32; x.len()], vec![0f32; x.len()]);

@@ -33,7 +33,7 @@ use pulp::Simd;
 /// Slices handled together: one AVX-512 register of f32 (two AVX2 ones).
 const W: usize = 16;
 /// Rows summed in f32 before the partial sums move to f64.
-pub const FLUSH_ROWS: usize = 32;
+const FLUSH_ROWS: usize = 32;
 
 /// How the first rotation and the step rotation of a folded grid are made.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,7 +74,7 @@ impl FoldedGrid {
                 if mirror == j {
                     // The odd grid's middle point, t = 0: its own weight only.
                     u.push(0.0);
-                    weight.push(w[j] + w[mirror]);
+                    weight.push(w[j]);
                 } else {
                     u.push(t[j]);
                     weight.push(w[j] + w[mirror]);
@@ -411,9 +411,7 @@ impl Rotor {
 /// explicit SIMD.
 #[inline(always)]
 fn sin_cos<S: Simd>(simd: S, x: S::f32s) -> (S::f32s, S::f32s) {
-    const ROUND: f32 = 12_582_912.0; // 1.5 · 2²³
-    const T1: f32 = 6.283_185_5;
-    const T2: f32 = -1.748_455_5e-7; // 2π − T1
+    use super::{TAU_HI as T1, TAU_LO as T2, TO_NEAREST as ROUND};
     let round = simd.splat_f32s(ROUND);
     let n = simd.sub_f32s(
         simd.mul_add_e_f32s(x, simd.splat_f32s(1.0 / T1), round),
