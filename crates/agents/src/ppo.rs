@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use burn::tensor::Device;
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
-use isorl_geometry::{FastScratch, Regularizer, SigReg, SigRegConfig};
+use isorl_geometry::{DirectionPrefetch, FastScratch, Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
 use crate::encoders::InputLayout;
@@ -425,9 +425,9 @@ pub struct Ppo {
     rollout: Rollout,
     pass: HostForward,
     grads: Vec<f32>,
-    /// SIGReg's reused buffers (directions, and its evaluation's; a cell because the loss is
-    /// computed through `&self`).
-    sigreg_buffers: RefCell<(Vec<f32>, FastScratch)>,
+    /// SIGReg's reused buffers: the directions, the evaluation's buffers, and the worker that
+    /// draws the next steps' directions (a cell because the loss is computed through `&self`).
+    sigreg_buffers: RefCell<(Vec<f32>, FastScratch, Option<DirectionPrefetch>)>,
 }
 
 impl Ppo {
@@ -997,13 +997,17 @@ impl Ppo {
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
         let mut buffers = self.sigreg_buffers.borrow_mut();
-        let (dirs, scratch) = &mut *buffers;
+        let (dirs, scratch, prefetch) = &mut *buffers;
         let mut with_sigreg = false;
         if self.reg_coef > 0.0 {
             if let Some(sig) = &self.sigreg {
                 let width = pass.embedding().len() / b;
-                sig.directions_into(width, step, dirs);
-                let r = sig.evaluate_fast_into(
+                let prefetch = match prefetch {
+                    Some(p) if p.dim() == width => p,
+                    slot => slot.insert(DirectionPrefetch::new(sig, width)),
+                };
+                prefetch.take(step, dirs);
+                let r = sig.evaluate_fast_slopes_into(
                     pass.embedding(),
                     b,
                     dirs,
@@ -1023,7 +1027,10 @@ impl Ppo {
             &self.params[..self.net_len],
             pass,
             &dout,
-            with_sigreg.then_some(EmbeddingGrad::Dense(scratch.grad.as_slice())),
+            with_sigreg.then_some(EmbeddingGrad::SigReg {
+                scratch: &*scratch,
+                directions: &*dirs,
+            }),
             &mut g[..self.net_len],
         );
         g[self.net_len..].copy_from_slice(&d_log_std);
