@@ -370,70 +370,103 @@ impl Rotor {
         }
     }
 
-    /// Calls `f(m, cos(u_m x), sin(u_m x))` for m = 0..count, in order.
+    /// Calls `f(m, cos(u_m x), sin(u_m x))` for m = 0..count, in order, for `R` registers of
+    /// projections at once: their polynomials and rotations are independent chains, which
+    /// the core runs side by side (one register at a time, each pass waited on one chain of
+    /// ≈ 80 cycles of latency).
     #[inline(always)]
-    fn for_each<S: Simd>(
+    fn for_each<S: Simd, const R: usize>(
         &self,
         simd: S,
-        x: S::f32s,
+        x: [S::f32s; R],
         count: usize,
-        mut f: impl FnMut(usize, S::f32s, S::f32s),
+        mut f: impl FnMut(usize, &[S::f32s; R], &[S::f32s; R]),
     ) {
+        // No `array::map` / `from_fn` here: library code that is not inlined runs without
+        // the dispatched target features (see `lanes::vectorized`); plain loops stay inline.
+        let scaled = |u: f32| {
+            let u = simd.splat_f32s(u);
+            let mut y = x;
+            for v in y.iter_mut() {
+                *v = simd.mul_f32s(u, *v);
+            }
+            y
+        };
         let (mut c, mut sn, step_c, step_s);
         match self.start {
             Start::Zero => {
-                (c, sn) = (simd.splat_f32s(1.0), simd.splat_f32s(0.0));
-                (step_s, step_c) = sin_cos(simd, simd.mul_f32s(simd.splat_f32s(self.du), x));
+                c = [simd.splat_f32s(1.0); R];
+                sn = [simd.splat_f32s(0.0); R];
+                (step_s, step_c) = sin_cos(simd, scaled(self.du));
             }
             Start::Half => {
-                (sn, c) = sin_cos(simd, simd.mul_f32s(simd.splat_f32s(self.u0), x));
-                step_c = simd.mul_add_e_f32s(c, c, simd.neg_f32s(simd.mul_f32s(sn, sn)));
-                step_s = simd.mul_f32s(simd.add_f32s(c, c), sn);
+                (sn, c) = sin_cos(simd, scaled(self.u0));
+                let (mut sc, mut ss) = (c, sn);
+                for r in 0..R {
+                    sc[r] = simd.mul_add_e_f32s(c[r], c[r], simd.neg_f32s(simd.mul_f32s(sn[r], sn[r])));
+                    ss[r] = simd.mul_f32s(simd.add_f32s(c[r], c[r]), sn[r]);
+                }
+                (step_c, step_s) = (sc, ss);
             }
             Start::General => {
-                (sn, c) = sin_cos(simd, simd.mul_f32s(simd.splat_f32s(self.u0), x));
-                (step_s, step_c) = sin_cos(simd, simd.mul_f32s(simd.splat_f32s(self.du), x));
+                (sn, c) = sin_cos(simd, scaled(self.u0));
+                (step_s, step_c) = sin_cos(simd, scaled(self.du));
             }
         }
         for m in 0..count {
-            f(m, c, sn);
+            f(m, &c, &sn);
             if m + 1 < count {
-                let next_c =
-                    simd.mul_add_e_f32s(c, step_c, simd.neg_f32s(simd.mul_f32s(sn, step_s)));
-                sn = simd.mul_add_e_f32s(sn, step_c, simd.mul_f32s(c, step_s));
-                c = next_c;
+                for r in 0..R {
+                    let next_c = simd.mul_add_e_f32s(
+                        c[r],
+                        step_c[r],
+                        simd.neg_f32s(simd.mul_f32s(sn[r], step_s[r])),
+                    );
+                    sn[r] = simd.mul_add_e_f32s(sn[r], step_c[r], simd.mul_f32s(c[r], step_s[r]));
+                    c[r] = next_c;
+                }
             }
         }
     }
 }
 
-/// `(sin x, cos x)` lane by lane: [`super::sin_cos_lanes`]'s reduction and polynomial in
-/// explicit SIMD.
+/// `(sin x, cos x)` lane by lane for `R` registers: [`super::sin_cos_lanes`]'s reduction and
+/// polynomial in explicit SIMD.
 #[inline(always)]
-fn sin_cos<S: Simd>(simd: S, x: S::f32s) -> (S::f32s, S::f32s) {
+fn sin_cos<S: Simd, const R: usize>(simd: S, x: [S::f32s; R]) -> ([S::f32s; R], [S::f32s; R]) {
     use super::{TAU_HI as T1, TAU_LO as T2, TO_NEAREST as ROUND};
     let round = simd.splat_f32s(ROUND);
-    let n = simd.sub_f32s(
-        simd.mul_add_e_f32s(x, simd.splat_f32s(1.0 / T1), round),
-        round,
-    );
-    let r = simd.sub_f32s(
-        simd.sub_f32s(x, simd.mul_f32s(n, simd.splat_f32s(T1))),
-        simd.mul_f32s(n, simd.splat_f32s(T2)),
-    );
-    let r2 = simd.mul_f32s(r, r);
     let one = simd.splat_f32s(1.0);
-    let neg_r2 = simd.neg_f32s(r2);
-    let mut s = one;
+    let inv_tau = simd.splat_f32s(1.0 / T1);
+    let (t1, t2) = (simd.splat_f32s(T1), simd.splat_f32s(T2));
+    let (mut r, mut neg_r2) = (x, x);
+    for i in 0..R {
+        let n = simd.sub_f32s(simd.mul_add_e_f32s(x[i], inv_tau, round), round);
+        r[i] = simd.sub_f32s(simd.sub_f32s(x[i], simd.mul_f32s(n, t1)), simd.mul_f32s(n, t2));
+        neg_r2[i] = simd.neg_f32s(simd.mul_f32s(r[i], r[i]));
+    }
+    let mut s = [one; R];
     for a in super::SIN_TAYLOR.iter().rev() {
-        s = simd.mul_add_e_f32s(simd.mul_f32s(neg_r2, simd.splat_f32s(*a)), s, one);
+        let a = simd.splat_f32s(*a);
+        for i in 0..R {
+            s[i] = simd.mul_add_e_f32s(simd.mul_f32s(neg_r2[i], a), s[i], one);
+        }
     }
-    let mut c = one;
+    let mut c = [one; R];
     for a in super::COS_TAYLOR.iter().rev() {
-        c = simd.mul_add_e_f32s(simd.mul_f32s(neg_r2, simd.splat_f32s(*a)), c, one);
+        let a = simd.splat_f32s(*a);
+        for i in 0..R {
+            c[i] = simd.mul_add_e_f32s(simd.mul_f32s(neg_r2[i], a), c[i], one);
+        }
     }
-    (simd.mul_f32s(r, s), c)
+    for i in 0..R {
+        s[i] = simd.mul_f32s(r[i], s[i]);
+    }
+    (s, c)
 }
+
+/// Registers of projections a pass handles at once (see [`Rotor::for_each`]).
+const GROUP: usize = 8;
 
 /// Pass 1: `sum_c[m][slice] = Σ_i cos(u_m s_i,slice)` and `sum_q` with sin, in f32 within
 /// [`FLUSH_ROWS`] rows and in f64 across them.
@@ -455,23 +488,56 @@ impl pulp::WithSimd for CharacteristicSums<'_> {
         let Shape { batch, kp, m_count } = self.sh;
         let nc = kp / S::F32_LANES;
         let (s, _) = S::as_simd_f32s(self.s);
-        for i in 0..batch {
+        let mut i = 0;
+        while i < batch {
+            // Rows up to the next f32 flush, in groups of GROUP rows when one register holds
+            // a row's slices, else a row at a time (its registers side by side).
+            let block_end = ((i / FLUSH_ROWS + 1) * FLUSH_ROWS).min(batch);
             let (part_c, _) = S::as_mut_simd_f32s(self.part_c);
             let (part_q, _) = S::as_mut_simd_f32s(self.part_q);
-            for c in 0..nc {
-                self.rot
-                    .for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
-                        let at = m * nc + c;
-                        part_c[at] = simd.add_f32s(part_c[at], cos);
-                        part_q[at] = simd.add_f32s(part_q[at], sin);
+            if nc == 1 {
+                while i + GROUP <= block_end {
+                    let mut x = [simd.splat_f32s(0.0); GROUP];
+                    x.copy_from_slice(&s[i..i + GROUP]);
+                    self.rot.for_each(simd, x, m_count, |m, cos, sin| {
+                        part_c[m] = simd.add_f32s(part_c[m], tree_sum(simd, cos));
+                        part_q[m] = simd.add_f32s(part_q[m], tree_sum(simd, sin));
                     });
+                    i += GROUP;
+                }
             }
-            if (i + 1) % FLUSH_ROWS == 0 || i + 1 == batch {
-                flush(self.part_c, self.sum_c);
-                flush(self.part_q, self.sum_q);
+            while i < block_end {
+                for c in 0..nc {
+                    self.rot.for_each(simd, [s[i * nc + c]], m_count, |m, cos, sin| {
+                        let at = m * nc + c;
+                        part_c[at] = simd.add_f32s(part_c[at], cos[0]);
+                        part_q[at] = simd.add_f32s(part_q[at], sin[0]);
+                    });
+                }
+                i += 1;
             }
+            flush(self.part_c, self.sum_c);
+            flush(self.part_q, self.sum_q);
         }
     }
+}
+
+/// `Σ x` over a group as a pairwise tree.
+#[inline(always)]
+fn tree_sum<S: Simd, const R: usize>(simd: S, x: &[S::f32s; R]) -> S::f32s {
+    let mut v = *x;
+    let mut n = R;
+    while n > 1 {
+        let half = n / 2;
+        for i in 0..half {
+            v[i] = simd.add_f32s(v[i], v[i + half]);
+        }
+        if n % 2 == 1 {
+            v[0] = simd.add_f32s(v[0], v[n - 1]);
+        }
+        n = half;
+    }
+    v[0]
 }
 
 /// Adds f32 partial sums into f64 totals and zeroes them.
@@ -502,16 +568,31 @@ impl pulp::WithSimd for ProjectionSlopes<'_> {
         let (gr, _) = S::as_simd_f32s(self.gr);
         let (gi, _) = S::as_simd_f32s(self.gi);
         let (s, _) = S::as_mut_simd_f32s(self.s);
-        for i in 0..batch {
-            for c in 0..nc {
-                let mut ds = simd.splat_f32s(0.0);
-                self.rot
-                    .for_each(simd, s[i * nc + c], m_count, |m, cos, sin| {
-                        let at = m * nc + c;
-                        ds = simd.mul_add_e_f32s(gr[at], sin, simd.mul_add_e_f32s(gi[at], cos, ds));
-                    });
-                s[i * nc + c] = ds;
-            }
+        // Registers of projections in groups of GROUP (with nc registers a row, the group's
+        // slice of register c is that of item v: c = v mod nc).
+        let items = batch * nc;
+        let mut v = 0;
+        while v + GROUP <= items {
+            let mut x = [simd.splat_f32s(0.0); GROUP];
+            x.copy_from_slice(&s[v..v + GROUP]);
+            let mut ds = [simd.splat_f32s(0.0); GROUP];
+            self.rot.for_each(simd, x, m_count, |m, cos, sin| {
+                for r in 0..GROUP {
+                    let at = m * nc + (v + r) % nc;
+                    ds[r] = simd.mul_add_e_f32s(gr[at], sin[r], simd.mul_add_e_f32s(gi[at], cos[r], ds[r]));
+                }
+            });
+            s[v..v + GROUP].copy_from_slice(&ds);
+            v += GROUP;
+        }
+        while v < items {
+            let mut ds = simd.splat_f32s(0.0);
+            self.rot.for_each(simd, [s[v]], m_count, |m, cos, sin| {
+                let at = m * nc + v % nc;
+                ds = simd.mul_add_e_f32s(gr[at], sin[0], simd.mul_add_e_f32s(gi[at], cos[0], ds));
+            });
+            s[v] = ds;
+            v += 1;
         }
     }
 }
