@@ -17,6 +17,7 @@
 
 use crate::encoders::{unfold_3x3_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
+use crate::host_head;
 use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
@@ -102,6 +103,8 @@ pub struct HostForward {
     /// Backward scratch: the gradient flowing down, and the one below it.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
+    /// Backward scratch: the head's weights, transposed.
+    head_w_t: Vec<f32>,
     /// The CNN's pass (Atari frames).
     cnn: CnnPass,
 }
@@ -439,17 +442,17 @@ impl HostQNet {
         let mut dx = std::mem::take(&mut fwd.grad_a);
         let mut spare = std::mem::take(&mut fwd.grad_b);
         sized(&mut dx, batch * hd.d_in);
-        mm_a_bt(
-            &mut dx,
-            dq,
-            &params[hd.w..hd.w + hd.d_in * hd.d_out],
-            batch,
-            hd.d_out,
-            hd.d_in,
-        );
-        for (g, h) in dx.iter_mut().zip(&fwd.head_input) {
-            if *h <= 0.0 {
-                *g = 0.0;
+        let head_w = &params[hd.w..hd.w + hd.d_in * hd.d_out];
+        if host_head::fits(hd.d_in) {
+            // One pass (see `host_head`).
+            host_head::transpose_into(&mut fwd.head_w_t, head_w, hd.d_in, hd.d_out);
+            host_head::head_grad(&mut dx, dq, &fwd.head_w_t, &fwd.head_input, hd.d_in);
+        } else {
+            mm_a_bt(&mut dx, dq, head_w, batch, hd.d_out, hd.d_in);
+            for (g, h) in dx.iter_mut().zip(&fwd.head_input) {
+                if *h <= 0.0 {
+                    *g = 0.0;
+                }
             }
         }
         match dembedding {
@@ -623,6 +626,61 @@ mod tests {
             ..Default::default()
         };
         agree(config, InputLayout::Flat { size: 4 }, 3, 8);
+    }
+
+    /// A width the one-pass embedding gradient (`host_head`) takes.
+    #[test]
+    fn the_mlp_fast_path_at_a_fused_width_matches_burn_autodiff() {
+        let config = NetworkConfig {
+            layers: 2,
+            width: 128,
+            layer_norm: true,
+            ..Default::default()
+        };
+        agree(config, InputLayout::Flat { size: 4 }, 3, 8);
+    }
+
+    /// SIGReg's gradient given as slopes (back-projected inside `backward`) gives the same
+    /// parameter gradient as the same gradient given dense, on both routes (a width the
+    /// one-pass kernel takes, and one it does not).
+    #[test]
+    fn sigreg_slopes_and_their_dense_gradient_give_the_same_parameter_gradient() {
+        use isorl_geometry::SigRegConfig;
+        for width in [128usize, 24] {
+            let config = NetworkConfig {
+                layers: 2,
+                width,
+                layer_norm: true,
+                ..Default::default()
+            };
+            let device = Device::flex().autodiff();
+            device.seed(5);
+            let (layout, actions, batch) = (InputLayout::Flat { size: 4 }, 3usize, 40usize);
+            let net = QNetwork::new(&config, layout, actions, &device);
+            let (flat, playout) = params::flatten(&net);
+            let host = HostQNet::new(&config, layout, actions, &playout).expect("a fast path");
+            let obs: Vec<f32> = (0..batch * 4).map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2).collect();
+            let mut fwd = host.forward(&flat, &obs, batch);
+            let dq: Vec<f32> = (0..batch * actions).map(|i| (i % 5) as f32 * 0.1 - 0.2).collect();
+            let sig = SigRegConfig::default().build(4).unwrap();
+            let dirs = sig.directions(width, 2);
+            let mut scratch = FastScratch::default();
+            sig.evaluate_fast_slopes_into(fwd.embedding(), batch, &dirs, 0.7, &mut scratch);
+            let mut g_slopes = vec![0.0f32; flat.len()];
+            let grad = EmbeddingGrad::SigReg {
+                scratch: &scratch,
+                directions: &dirs,
+            };
+            host.backward(&flat, &mut fwd, &dq, Some(grad), &mut g_slopes);
+            let dense = sig.evaluate_fast(fwd.embedding(), batch, &dirs).grad;
+            let dense: Vec<f32> = dense.iter().map(|g| g * 0.7).collect();
+            let mut g_dense = vec![0.0f32; flat.len()];
+            host.backward(&flat, &mut fwd, &dq, Some(EmbeddingGrad::Dense(&dense)), &mut g_dense);
+            let scale = g_dense.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+            for (a, b) in g_slopes.iter().zip(&g_dense) {
+                assert!((a - b).abs() <= 1e-5 * scale, "width {width}: {a} vs {b}");
+            }
+        }
     }
 
     #[test]

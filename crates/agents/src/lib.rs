@@ -18,6 +18,7 @@ pub mod classifier;
 pub mod encoders;
 pub mod error;
 pub mod host_conv;
+mod host_head;
 pub mod host_net;
 mod host_ops;
 pub mod nets;

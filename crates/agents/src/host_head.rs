@@ -1,0 +1,123 @@
+//! The head's term of ∂L/∂embedding in one pass: `(dQ W_headᵀ) ⊙ [relu input > 0]`.
+//!
+//! Why (measured in place on `pqn-cartpole`, B 128, D 256, 2 actions): through faer this was
+//! a K = 2 matmul (12 µs: a matmul that thin spends its time writing its output) and a pass
+//! for the ReLU mask (5 µs); here each row's D values are made in registers, 8 at a time,
+//! from broadcasts of the row's `dQ` against `W_headᵀ`, masked and stored once (≈ 7 µs).
+//!
+//! Tried and dropped: folding SIGReg's back-projection `ds Aᵀ` (K = 16) into the same pass.
+//! Its multiply-adds ran slower here than in faer's matmul (fused 25–30 µs against 19–20 µs
+//! for this kernel plus faer's accumulating matmul, B 128, D 256, interleaved), so SIGReg's
+//! term is still added by faer.
+
+use pulp::Simd;
+
+/// Registers of one row made side by side (8 independent multiply-add chains keep both FMA
+/// ports busy).
+const C: usize = 8;
+
+/// Whether [`head_grad`] handles width `d` (a whole number of `C` registers on every
+/// instruction set the dispatch may pick: 8 × 16 lanes).
+pub(crate) fn fits(d: usize) -> bool {
+    d > 0 && d.is_multiple_of(C * 16)
+}
+
+/// `dx = (dq · w_tᵀ) ⊙ [head_input > 0]`: `dq` B × a, `w_t` a × D (the head's weights
+/// transposed), `head_input` and `dx` B × D. `d` must [`fits`].
+pub(crate) fn head_grad(dx: &mut [f32], dq: &[f32], w_t: &[f32], head_input: &[f32], d: usize) {
+    assert!(fits(d), "embedding width {d} is not a multiple of {}", C * 16);
+    let batch = dx.len() / d;
+    let a = dq.len() / batch;
+    assert_eq!(dq.len(), batch * a);
+    assert_eq!(w_t.len(), a * d);
+    assert_eq!(head_input.len(), batch * d);
+    pulp::Arch::new().dispatch(Kernel {
+        dx,
+        dq,
+        w_t,
+        head_input,
+        d,
+        a,
+    });
+}
+
+struct Kernel<'a> {
+    dx: &'a mut [f32],
+    dq: &'a [f32],
+    w_t: &'a [f32],
+    head_input: &'a [f32],
+    d: usize,
+    a: usize,
+}
+
+impl pulp::WithSimd for Kernel<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let nb = self.d / S::F32_LANES;
+        let (dx, _) = S::as_mut_simd_f32s(self.dx);
+        let (w_t, _) = S::as_simd_f32s(self.w_t);
+        let (hi, _) = S::as_simd_f32s(self.head_input);
+        let zero = simd.splat_f32s(0.0);
+        let a = self.a;
+        for (r, (out, h)) in dx.chunks_exact_mut(nb).zip(hi.chunks_exact(nb)).enumerate() {
+            let dq = &self.dq[r * a..(r + 1) * a];
+            for g in (0..nb).step_by(C) {
+                let mut acc = [zero; C];
+                for (j, &q) in dq.iter().enumerate() {
+                    let b = simd.splat_f32s(q);
+                    let w = &w_t[j * nb + g..j * nb + g + C];
+                    for c in 0..C {
+                        acc[c] = simd.mul_add_e_f32s(b, w[c], acc[c]);
+                    }
+                }
+                for c in 0..C {
+                    acc[c] = simd.select_f32s(simd.greater_than_f32s(h[g + c], zero), acc[c], zero);
+                }
+                out[g..g + C].copy_from_slice(&acc);
+            }
+        }
+    }
+}
+
+/// `out = m` transposed: `m` is rows × cols row-major, `out` cols × rows.
+pub(crate) fn transpose_into(out: &mut Vec<f32>, m: &[f32], rows: usize, cols: usize) {
+    out.clear();
+    out.resize(rows * cols, 0.0);
+    for (r, row) in m.chunks_exact(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            out[c * rows + r] = v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use isorl_geometry::lanes;
+
+    #[test]
+    fn the_one_pass_head_gradient_equals_matmul_then_mask() {
+        let (b, d, a) = (5usize, 256usize, 3usize);
+        let val = |i: usize, m: usize| ((i * 7919 + m) % 23) as f32 / 11.0 - 1.0;
+        let dq: Vec<f32> = (0..b * a).map(|i| val(i, 1)).collect();
+        let w: Vec<f32> = (0..d * a).map(|i| val(i, 2)).collect(); // D × a
+        let h: Vec<f32> = (0..b * d).map(|i| val(i, 3).max(0.0)).collect();
+        let mut w_t = Vec::new();
+        transpose_into(&mut w_t, &w, d, a);
+        let mut want = vec![0f32; b * d];
+        for r in 0..b {
+            for col in 0..d {
+                let v: f32 = (0..a).map(|j| dq[r * a + j] * w[col * a + j]).sum();
+                want[r * d + col] = if h[r * d + col] > 0.0 { v } else { 0.0 };
+            }
+        }
+        let mut got = vec![f32::NAN; b * d];
+        lanes::vectorized(|| head_grad(&mut got, &dq, &w_t, &h, d));
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "{g} vs {w}");
+        }
+        assert!(fits(128) && fits(512) && !fits(96) && !fits(0));
+    }
+}
