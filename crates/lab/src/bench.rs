@@ -244,20 +244,33 @@ pub fn train_speed(
     engine: &str,
     repeats: usize,
 ) -> Result<Vec<TrainBenchRow>, String> {
-    let mut rows: Vec<TrainBenchRow> = Vec::new();
-    for _ in 0..repeats.max(1) {
-        for (i, case) in cases.iter().enumerate() {
-            let row = train_speed_once(case, steps, engine, i)?;
-            match rows.get_mut(i) {
+    let mut rows: Vec<Option<TrainBenchRow>> = vec![None; cases.len()];
+    for round in 0..repeats.max(1) {
+        for i in round_order(round, cases.len()) {
+            let row = train_speed_once(&cases[i], steps, engine, i)?;
+            match &mut rows[i] {
                 Some(r) => r.train_sps_runs.push(row.train_sps),
-                None => rows.push(row),
+                slot => *slot = Some(row),
             }
         }
     }
+    let mut rows: Vec<TrainBenchRow> = rows.into_iter().flatten().collect();
     for r in &mut rows {
         r.train_sps = median(r.train_sps_runs.clone());
     }
     Ok(rows)
+}
+
+/// The order of the cases in round `round`: as given in even rounds, reversed in odd ones.
+/// Why: a pair (baseline, SIGReg) always runs back to back, but a fixed order would give one
+/// of them every first slot of a round (warm-ups, the machine's drift within a round); with
+/// the order alternating, such effects fall on each side equally often.
+pub fn round_order(round: usize, cases: usize) -> Vec<usize> {
+    if round % 2 == 0 {
+        (0..cases).collect()
+    } else {
+        (0..cases).rev().collect()
+    }
 }
 
 /// SIGReg's overhead measured round by round: for each round, the baseline's steps per
@@ -414,5 +427,19 @@ mod paired_tests {
             (lo - 0.0).abs() < 1e-12 && (hi - 0.1).abs() < 1e-12,
             "{lo} {hi}"
         );
+    }
+
+    #[test]
+    fn rounds_alternate_the_order_of_the_cases_and_keep_pairs_adjacent() {
+        assert_eq!(round_order(0, 4), vec![0, 1, 2, 3]);
+        assert_eq!(round_order(1, 4), vec![3, 2, 1, 0]);
+        assert_eq!(round_order(2, 4), vec![0, 1, 2, 3]);
+        // Each (baseline, SIGReg) pair (2i, 2i + 1) runs back to back in every round.
+        for round in 0..4 {
+            let order = round_order(round, 6);
+            for pair in order.chunks(2) {
+                assert_eq!(pair[0] / 2, pair[1] / 2, "round {round}: {order:?}");
+            }
+        }
     }
 }
