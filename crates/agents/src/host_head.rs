@@ -81,6 +81,81 @@ impl pulp::WithSimd for Kernel<'_> {
     }
 }
 
+/// Heads with at most this many actions get [`head_weight_grad`] (it reads the head's
+/// input once per two actions).
+pub(crate) const FEW_ACTIONS: usize = 4;
+
+/// `g_w += head_inputᵀ · dq` (`g_w` D × a row-major, the head weights' gradient), through a
+/// transposed `a × D` buffer `scratch`. Why: faer took ≈ 24 µs in place for this 256 × 2
+/// output (B 128) — a matmul that thin is all overhead — where these 4 096 multiply-adds
+/// take a few. `d` must [`fits`], `a` ≤ [`FEW_ACTIONS`].
+pub(crate) fn head_weight_grad(
+    g_w: &mut [f32],
+    head_input: &[f32],
+    dq: &[f32],
+    d: usize,
+    scratch: &mut Vec<f32>,
+) {
+    assert!(fits(d), "embedding width {d} is not a multiple of {}", C * 16);
+    let batch = head_input.len() / d;
+    let a = dq.len() / batch;
+    assert!(a <= FEW_ACTIONS && dq.len() == batch * a && g_w.len() == d * a);
+    scratch.clear();
+    scratch.resize(a * d, 0.0);
+    pulp::Arch::new().dispatch(WeightGrad {
+        out_t: scratch,
+        head_input,
+        dq,
+        d,
+        a,
+    });
+    for (row, g) in g_w.chunks_exact_mut(a).enumerate() {
+        for (j, v) in g.iter_mut().enumerate() {
+            *v += scratch[j * d + row];
+        }
+    }
+}
+
+struct WeightGrad<'a> {
+    out_t: &'a mut [f32],
+    head_input: &'a [f32],
+    dq: &'a [f32],
+    d: usize,
+    a: usize,
+}
+
+impl pulp::WithSimd for WeightGrad<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let nb = self.d / S::F32_LANES;
+        let (out, _) = S::as_mut_simd_f32s(self.out_t);
+        let (hi, _) = S::as_simd_f32s(self.head_input);
+        let zero = simd.splat_f32s(0.0);
+        let (a, batch) = (self.a, self.head_input.len() / self.d);
+        for j0 in (0..a).step_by(2) {
+            let pair = j0 + 1 < a;
+            for g in (0..nb).step_by(C) {
+                let (mut acc0, mut acc1) = ([zero; C], [zero; C]);
+                for r in 0..batch {
+                    let h = &hi[r * nb + g..r * nb + g + C];
+                    let b0 = simd.splat_f32s(self.dq[r * a + j0]);
+                    let b1 = simd.splat_f32s(if pair { self.dq[r * a + j0 + 1] } else { 0.0 });
+                    for c in 0..C {
+                        acc0[c] = simd.mul_add_e_f32s(b0, h[c], acc0[c]);
+                        acc1[c] = simd.mul_add_e_f32s(b1, h[c], acc1[c]);
+                    }
+                }
+                out[j0 * nb + g..j0 * nb + g + C].copy_from_slice(&acc0);
+                if pair {
+                    out[(j0 + 1) * nb + g..(j0 + 1) * nb + g + C].copy_from_slice(&acc1);
+                }
+            }
+        }
+    }
+}
+
 /// `out = m` transposed: `m` is rows × cols row-major, `out` cols × rows.
 pub(crate) fn transpose_into(out: &mut Vec<f32>, m: &[f32], rows: usize, cols: usize) {
     out.clear();
@@ -119,5 +194,27 @@ mod tests {
             assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "{g} vs {w}");
         }
         assert!(fits(128) && fits(512) && !fits(96) && !fits(0));
+    }
+
+    #[test]
+    fn the_head_weight_gradient_equals_the_matmul_and_accumulates() {
+        let d = 128usize;
+        let val = |i: usize, m: usize| ((i * 7919 + m) % 23) as f32 / 11.0 - 1.0;
+        for (b, a) in [(7usize, 2usize), (5, 3), (4, 1)] {
+            let h: Vec<f32> = (0..b * d).map(|i| val(i, 3).max(0.0)).collect();
+            let dq: Vec<f32> = (0..b * a).map(|i| val(i, 1)).collect();
+            let start: Vec<f32> = (0..d * a).map(|i| val(i, 7)).collect();
+            let mut want = start.clone();
+            for row in 0..d {
+                for j in 0..a {
+                    want[row * a + j] += (0..b).map(|r| h[r * d + row] * dq[r * a + j]).sum::<f32>();
+                }
+            }
+            let (mut got, mut scratch) = (start, Vec::new());
+            lanes::vectorized(|| head_weight_grad(&mut got, &h, &dq, d, &mut scratch));
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "B{b} a{a}: {g} vs {w}");
+            }
+        }
     }
 }

@@ -103,7 +103,7 @@ pub struct HostForward {
     /// Backward scratch: the gradient flowing down, and the one below it.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
-    /// Backward scratch: the head's weights, transposed.
+    /// Backward scratch: the head weights, transposed (and their gradient, transposed).
     head_w_t: Vec<f32>,
     /// The CNN's pass (Atari frames).
     cnn: CnnPass,
@@ -424,14 +424,24 @@ impl HostQNet {
         grads.iter_mut().for_each(|g| *g = 0.0);
         let batch = fwd.batch;
         let hd = self.head;
-        mm_at_b(
-            &mut grads[hd.w..hd.w + hd.d_in * hd.d_out],
-            &fwd.head_input,
-            dq,
-            batch,
-            hd.d_in,
-            hd.d_out,
-        );
+        if host_head::fits(hd.d_in) && hd.d_out <= host_head::FEW_ACTIONS {
+            host_head::head_weight_grad(
+                &mut grads[hd.w..hd.w + hd.d_in * hd.d_out],
+                &fwd.head_input,
+                dq,
+                hd.d_in,
+                &mut fwd.head_w_t,
+            );
+        } else {
+            mm_at_b(
+                &mut grads[hd.w..hd.w + hd.d_in * hd.d_out],
+                &fwd.head_input,
+                dq,
+                batch,
+                hd.d_in,
+                hd.d_out,
+            );
+        }
         for row in dq.chunks_exact(hd.d_out) {
             grads[hd.b..hd.b + hd.d_out]
                 .iter_mut()
