@@ -18,7 +18,9 @@
 use crate::encoders::{unfold_3x3_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_head;
-use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{
+    layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, mm_at_b_replace, sized,
+};
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
 use isorl_geometry::{lanes, FastScratch};
@@ -57,6 +59,10 @@ pub struct HostQNet {
     blocks: Vec<Block>,
     head: Dense,
     actions: usize,
+    /// The parameter ranges `backward` overwrites whole (the blocks' weight matrices, each
+    /// written by one matmul), sorted; everything else is accumulated into, so zeroed first.
+    /// Why: zeroing the whole gradient (≈ 270 KiB on `pqn-cartpole`) cost ≈ 11 µs a step.
+    overwritten: Vec<(usize, usize)>,
 }
 
 /// What the backward pass needs of one block. Buffers are reused from call to call.
@@ -250,12 +256,18 @@ impl HostQNet {
         if slot != params.slots.len() {
             return None;
         }
+        let mut overwritten: Vec<(usize, usize)> = blocks
+            .iter()
+            .map(|b| (b.dense.w, b.dense.w + b.dense.d_in * b.dense.d_out))
+            .collect();
+        overwritten.sort_unstable();
         Some(Self {
             layout,
             cnn,
             blocks,
             head,
             actions,
+            overwritten,
         })
     }
 
@@ -421,7 +433,12 @@ impl HostQNet {
         dembedding: Option<EmbeddingGrad<'_>>,
         grads: &mut [f32],
     ) {
-        grads.iter_mut().for_each(|g| *g = 0.0);
+        let mut from = 0;
+        for &(lo, hi) in &self.overwritten {
+            grads[from..lo].fill(0.0);
+            from = hi;
+        }
+        grads[from..].fill(0.0);
         let batch = fwd.batch;
         let hd = self.head;
         if host_head::fits(hd.d_in) && hd.d_out <= host_head::FEW_ACTIONS {
@@ -514,7 +531,7 @@ impl HostQNet {
             } else {
                 &fwd.caches[bi - 1].out
             };
-            mm_at_b(
+            mm_at_b_replace(
                 &mut grads[d.w..d.w + d.d_in * d.d_out],
                 input,
                 dy,
@@ -604,7 +621,8 @@ mod tests {
                 * Tensor::<2>::from_data(TensorData::new(ce.clone(), [batch, width]), &device))
             .sum();
         let g_burn = params::flatten_grads(&net, &loss.backward());
-        let mut g_host = vec![0.0f32; flat.len()];
+        // Garbage in: `backward` must write every element (it zeroes only what it accumulates).
+        let mut g_host = vec![f32::NAN; flat.len()];
         host.backward(
             &flat,
             &mut fwd,

@@ -84,6 +84,25 @@ pub(crate) fn mm_at_b(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize,
     );
 }
 
+/// `out = aᵀ · b` with a `[m, k]`, b `[m, n]`, out `[k, n]` (overwritten: no need to zero it).
+pub(crate) fn mm_at_b_replace(
+    out: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    matmul(
+        view_mut(out, k, n),
+        Accum::Replace,
+        view(a, m, k).transpose(),
+        view(b, m, n),
+        1.0f32,
+        par(m, k, n),
+    );
+}
+
 /// `out = a · bᵀ` with a `[m, n]`, b `[k, n]`, out `[m, k]`.
 pub(crate) fn mm_a_bt(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize) {
     matmul(
