@@ -100,8 +100,8 @@ impl OptimizerConfig {
                 let step_size = (lr / bc1) as f32;
                 let bc2_sqrt = bc2.sqrt() as f32;
                 for ((p, &g), (m, v)) in params.iter_mut().zip(grads).zip(moments) {
-                    *m = b1f * *m + (1.0 - b1f) * g;
-                    *v = b2f * *v + (1.0 - b2f) * g * g;
+                    *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
+                    *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);
                     *p -= step_size * *m / (v.sqrt() / bc2_sqrt + eps);
                 }
             }
@@ -120,8 +120,8 @@ impl OptimizerConfig {
                 let rect_scale = (lr / bc1 * rect) as f32;
                 let bc2_sqrt = bc2.sqrt() as f32;
                 for ((p, &g), (m, v)) in params.iter_mut().zip(grads).zip(moments) {
-                    *m = b1f * *m + (1.0 - b1f) * g;
-                    *v = b2f * *v + (1.0 - b2f) * g * g;
+                    *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
+                    *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);
                     if rectified {
                         *p -= rect_scale * *m * (bc2_sqrt / (v.sqrt() + eps));
                     } else {
@@ -130,6 +130,25 @@ impl OptimizerConfig {
                 }
             }
         }
+    }
+}
+
+/// `x`, or 0 where `x` is subnormal (|x| < `f32::MIN_POSITIVE`, 1.2e-38).
+///
+/// Why: where a parameter's gradient is exactly 0 for long (a unit that never fires), its
+/// first moment decays by β₁ each step into the subnormal range and stays there for hundreds
+/// of steps, and arithmetic on subnormals is slow (a microcode assist per operation). On
+/// `ppo-cartpole` at λ_sig 0, ≈ 5 000 of 68 000 first moments were subnormal at any time, and
+/// training ran at 26.6k steps/s (36.4k after this; 38.0k with SIGReg, whose gradients keep
+/// the moments normal). Flushing here, rather than setting the CPU's flush-to-zero flag (which
+/// Rust treats as undefined behaviour), changes an update by at most lr · 1.2e-38 / ε, below
+/// any f32 parameter's resolution.
+#[inline(always)]
+fn flush_subnormal(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        x
     }
 }
 
@@ -205,6 +224,29 @@ mod tests {
         let mut p = [0.0f32];
         cfg.step(&mut state, &mut p, &[2.0], 0.1);
         assert!((p[0] + 0.2).abs() < 1e-7, "{}", p[0]);
+    }
+
+    #[test]
+    fn moments_of_a_gradient_gone_to_zero_decay_to_exactly_zero_never_subnormal() {
+        for kind in [OptimizerKind::Adam, OptimizerKind::Radam] {
+            let cfg = OptimizerConfig {
+                kind,
+                ..Default::default()
+            };
+            let mut state = OptimizerState::new(2);
+            let mut p = [0.5f32, 0.5];
+            cfg.step(&mut state, &mut p, &[1e-3, 1.0], 1e-3);
+            // The first unit's gradient stops; m decays by β₁ = 0.9 a step, past 1e-38 after
+            // ≈ 800 steps.
+            for _ in 0..1500 {
+                cfg.step(&mut state, &mut p, &[0.0, 1.0], 1e-3);
+                for x in state.m.iter().chain(&state.v) {
+                    assert!(!x.is_subnormal(), "{kind:?}: subnormal moment {x:e}");
+                }
+            }
+            assert_eq!(state.m[0], 0.0, "{kind:?}");
+            assert!(state.m[1] > 0.5 && p.iter().all(|x| x.is_finite()), "{kind:?}");
+        }
     }
 
     #[test]
