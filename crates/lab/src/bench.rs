@@ -266,7 +266,7 @@ pub fn train_speed(
 /// of them every first slot of a round (warm-ups, the machine's drift within a round); with
 /// the order alternating, such effects fall on each side equally often.
 pub fn round_order(round: usize, cases: usize) -> Vec<usize> {
-    if round % 2 == 0 {
+    if round.is_multiple_of(2) {
         (0..cases).collect()
     } else {
         (0..cases).rev().collect()
