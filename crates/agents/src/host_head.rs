@@ -25,7 +25,11 @@ pub(crate) fn fits(d: usize) -> bool {
 /// `dx = (dq · w_tᵀ) ⊙ [head_input > 0]`: `dq` B × a, `w_t` a × D (the head's weights
 /// transposed), `head_input` and `dx` B × D. `d` must [`fits`].
 pub(crate) fn head_grad(dx: &mut [f32], dq: &[f32], w_t: &[f32], head_input: &[f32], d: usize) {
-    assert!(fits(d), "embedding width {d} is not a multiple of {}", C * 16);
+    assert!(
+        fits(d),
+        "embedding width {d} is not a multiple of {}",
+        C * 16
+    );
     let batch = dx.len() / d;
     let a = dq.len() / batch;
     assert_eq!(dq.len(), batch * a);
@@ -96,7 +100,11 @@ pub(crate) fn head_weight_grad(
     d: usize,
     scratch: &mut Vec<f32>,
 ) {
-    assert!(fits(d), "embedding width {d} is not a multiple of {}", C * 16);
+    assert!(
+        fits(d),
+        "embedding width {d} is not a multiple of {}",
+        C * 16
+    );
     let batch = head_input.len() / d;
     let a = dq.len() / batch;
     assert!(a <= FEW_ACTIONS && dq.len() == batch * a && g_w.len() == d * a);
@@ -207,13 +215,17 @@ mod tests {
             let mut want = start.clone();
             for row in 0..d {
                 for j in 0..a {
-                    want[row * a + j] += (0..b).map(|r| h[r * d + row] * dq[r * a + j]).sum::<f32>();
+                    want[row * a + j] +=
+                        (0..b).map(|r| h[r * d + row] * dq[r * a + j]).sum::<f32>();
                 }
             }
             let (mut got, mut scratch) = (start, Vec::new());
             lanes::vectorized(|| head_weight_grad(&mut got, &h, &dq, d, &mut scratch));
             for (g, w) in got.iter().zip(&want) {
-                assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "B{b} a{a}: {g} vs {w}");
+                assert!(
+                    (g - w).abs() <= 1e-5 * (1.0 + w.abs()),
+                    "B{b} a{a}: {g} vs {w}"
+                );
             }
         }
     }

@@ -687,9 +687,13 @@ mod tests {
             let net = QNetwork::new(&config, layout, actions, &device);
             let (flat, playout) = params::flatten(&net);
             let host = HostQNet::new(&config, layout, actions, &playout).expect("a fast path");
-            let obs: Vec<f32> = (0..batch * 4).map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2).collect();
+            let obs: Vec<f32> = (0..batch * 4)
+                .map(|i| ((i * 31) % 7) as f32 / 7.0 - 0.2)
+                .collect();
             let mut fwd = host.forward(&flat, &obs, batch);
-            let dq: Vec<f32> = (0..batch * actions).map(|i| (i % 5) as f32 * 0.1 - 0.2).collect();
+            let dq: Vec<f32> = (0..batch * actions)
+                .map(|i| (i % 5) as f32 * 0.1 - 0.2)
+                .collect();
             let sig = SigRegConfig::default().build(4).unwrap();
             let dirs = sig.directions(width, 2);
             let mut scratch = FastScratch::default();
@@ -703,7 +707,13 @@ mod tests {
             let dense = sig.evaluate_fast(fwd.embedding(), batch, &dirs).grad;
             let dense: Vec<f32> = dense.iter().map(|g| g * 0.7).collect();
             let mut g_dense = vec![0.0f32; flat.len()];
-            host.backward(&flat, &mut fwd, &dq, Some(EmbeddingGrad::Dense(&dense)), &mut g_dense);
+            host.backward(
+                &flat,
+                &mut fwd,
+                &dq,
+                Some(EmbeddingGrad::Dense(&dense)),
+                &mut g_dense,
+            );
             let scale = g_dense.iter().fold(0.0f32, |m, g| m.max(g.abs()));
             for (a, b) in g_slopes.iter().zip(&g_dense) {
                 assert!((a - b).abs() <= 1e-5 * scale, "width {width}: {a} vs {b}");

@@ -74,28 +74,18 @@ pub(crate) fn mm(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: u
 
 /// `out += aᵀ · b` with a `[m, k]`, b `[m, n]`, out `[k, n]`.
 pub(crate) fn mm_at_b(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
-    matmul(
-        view_mut(out, k, n),
-        Accum::Add,
-        view(a, m, k).transpose(),
-        view(b, m, n),
-        1.0f32,
-        par(m, k, n),
-    );
+    at_b(out, Accum::Add, a, b, m, k, n);
 }
 
 /// `out = aᵀ · b` with a `[m, k]`, b `[m, n]`, out `[k, n]` (overwritten: no need to zero it).
-pub(crate) fn mm_at_b_replace(
-    out: &mut [f32],
-    a: &[f32],
-    b: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-) {
+pub(crate) fn mm_at_b_replace(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
+    at_b(out, Accum::Replace, a, b, m, k, n);
+}
+
+fn at_b(out: &mut [f32], accum: Accum, a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
     matmul(
         view_mut(out, k, n),
-        Accum::Replace,
+        accum,
         view(a, m, k).transpose(),
         view(b, m, n),
         1.0f32,

@@ -245,7 +245,10 @@ mod tests {
                 }
             }
             assert_eq!(state.m[0], 0.0, "{kind:?}");
-            assert!(state.m[1] > 0.5 && p.iter().all(|x| x.is_finite()), "{kind:?}");
+            assert!(
+                state.m[1] > 0.5 && p.iter().all(|x| x.is_finite()),
+                "{kind:?}"
+            );
         }
     }
 

@@ -403,7 +403,8 @@ impl Rotor {
                 (sn, c) = sin_cos(simd, scaled(self.u0));
                 let (mut sc, mut ss) = (c, sn);
                 for r in 0..R {
-                    sc[r] = simd.mul_add_e_f32s(c[r], c[r], simd.neg_f32s(simd.mul_f32s(sn[r], sn[r])));
+                    sc[r] =
+                        simd.mul_add_e_f32s(c[r], c[r], simd.neg_f32s(simd.mul_f32s(sn[r], sn[r])));
                     ss[r] = simd.mul_f32s(simd.add_f32s(c[r], c[r]), sn[r]);
                 }
                 (step_c, step_s) = (sc, ss);
@@ -442,7 +443,10 @@ fn sin_cos<S: Simd, const R: usize>(simd: S, x: [S::f32s; R]) -> ([S::f32s; R], 
     let (mut r, mut neg_r2) = (x, x);
     for i in 0..R {
         let n = simd.sub_f32s(simd.mul_add_e_f32s(x[i], inv_tau, round), round);
-        r[i] = simd.sub_f32s(simd.sub_f32s(x[i], simd.mul_f32s(n, t1)), simd.mul_f32s(n, t2));
+        r[i] = simd.sub_f32s(
+            simd.sub_f32s(x[i], simd.mul_f32s(n, t1)),
+            simd.mul_f32s(n, t2),
+        );
         neg_r2[i] = simd.neg_f32s(simd.mul_f32s(r[i], r[i]));
     }
     let mut s = [one; R];
@@ -508,11 +512,12 @@ impl pulp::WithSimd for CharacteristicSums<'_> {
             }
             while i < block_end {
                 for c in 0..nc {
-                    self.rot.for_each(simd, [s[i * nc + c]], m_count, |m, cos, sin| {
-                        let at = m * nc + c;
-                        part_c[at] = simd.add_f32s(part_c[at], cos[0]);
-                        part_q[at] = simd.add_f32s(part_q[at], sin[0]);
-                    });
+                    self.rot
+                        .for_each(simd, [s[i * nc + c]], m_count, |m, cos, sin| {
+                            let at = m * nc + c;
+                            part_c[at] = simd.add_f32s(part_c[at], cos[0]);
+                            part_q[at] = simd.add_f32s(part_q[at], sin[0]);
+                        });
                 }
                 i += 1;
             }
@@ -579,7 +584,11 @@ impl pulp::WithSimd for ProjectionSlopes<'_> {
             self.rot.for_each(simd, x, m_count, |m, cos, sin| {
                 for r in 0..GROUP {
                     let at = m * nc + (v + r) % nc;
-                    ds[r] = simd.mul_add_e_f32s(gr[at], sin[r], simd.mul_add_e_f32s(gi[at], cos[r], ds[r]));
+                    ds[r] = simd.mul_add_e_f32s(
+                        gr[at],
+                        sin[r],
+                        simd.mul_add_e_f32s(gi[at], cos[r], ds[r]),
+                    );
                 }
             });
             s[v..v + GROUP].copy_from_slice(&ds);
