@@ -109,8 +109,9 @@ pub struct HostForward {
     /// Backward scratch: the gradient flowing down, and the one below it.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
-    /// Backward scratch: the head weights, transposed (and their gradient, transposed).
+    /// Backward scratch: the head weights, transposed, and their gradient, transposed.
     head_w_t: Vec<f32>,
+    head_w_grad_t: Vec<f32>,
     /// The CNN's pass (Atari frames).
     cnn: CnnPass,
 }
@@ -447,7 +448,7 @@ impl HostQNet {
                 &fwd.head_input,
                 dq,
                 hd.d_in,
-                &mut fwd.head_w_t,
+                &mut fwd.head_w_grad_t,
             );
         } else {
             mm_at_b(

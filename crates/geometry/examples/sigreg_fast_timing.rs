@@ -28,7 +28,8 @@ fn main() {
     // Interleaved rounds of 200 calls each; medians over rounds (this machine's speed drifts
     // by ±25 % over minutes).
     let mut scratch = FastScratch::default();
-    let (mut total, mut s) = (0.0, vec![0f32; batch * 16]);
+    let k = sig.config().slices;
+    let (mut total, mut s) = (0.0, vec![0f32; batch * k]);
     let mut grad = vec![0f32; batch * dim];
     let (rounds, per) = (40usize, 200usize);
     let mut times = [Vec::new(), Vec::new(), Vec::new()];
@@ -50,8 +51,8 @@ fn main() {
         // The two projections alone, as the evaluation calls faer for them.
         let start = Instant::now();
         for _ in 0..per {
-            project(&mut s, &z, &dirs, batch, dim, 16);
-            back_project(&mut grad, &s, &dirs, batch, dim, 16);
+            project(&mut s, &z, &dirs, batch, dim, k);
+            back_project(&mut grad, &s, &dirs, batch, dim, k);
         }
         times[2].push(start.elapsed().as_secs_f64() * 1e6 / per as f64);
     }
