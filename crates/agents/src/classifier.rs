@@ -760,7 +760,7 @@ mod tests {
     use burn::tensor::module::{conv2d, max_pool2d};
     use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
     use burn::tensor::{Device, Tensor, TensorData};
-    use rand::rngs::StdRng;
+    use rand::rngs::ChaCha12Rng;
     use rand::SeedableRng;
 
     #[test]
@@ -814,7 +814,7 @@ mod tests {
         };
         let (batch, classes) = (3, 4);
         let net = ClassifierNet::new(&config, shape, classes).unwrap();
-        let mut rng = StdRng::seed_from_u64(5);
+        let mut rng = ChaCha12Rng::seed_from_u64(5);
         let mut params = net.init(&mut rng);
         // γ, β off their trivial values.
         for (i, v) in params.iter_mut().enumerate() {

@@ -48,6 +48,25 @@ impl Default for OptimizerConfig {
     }
 }
 
+impl OptimizerConfig {
+    /// β₁, β₂ in [0, 1) and ε a positive number; `prefix` names the table in messages
+    /// (`pqn.optimizer`).
+    pub fn check(&self, prefix: &str) -> Result<(), String> {
+        for (key, v) in [("beta1", self.beta1), ("beta2", self.beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(format!("{prefix}.{key}: {v} must be in [0, 1)"));
+            }
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(format!(
+                "{prefix}.eps: {} must be a positive number (it keeps the update's division finite)",
+                self.eps
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The moments and step count; everything a checkpoint needs to continue the same updates.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OptimizerState {

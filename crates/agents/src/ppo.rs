@@ -164,7 +164,15 @@ impl PpoConfig {
                 return bad(format!("{name} = {v} must be a number ≥ 0"));
             }
         }
-        Ok(())
+        if !(self.log_std_init.is_finite() && self.log_std_init.abs() <= 20.0) {
+            return bad(format!(
+                "ppo.log_std_init = {} must be a number in [-20, 20]",
+                self.log_std_init
+            ));
+        }
+        self.optimizer
+            .check("ppo.optimizer")
+            .map_err(AgentError::Config)
     }
 }
 

@@ -154,7 +154,9 @@ impl PqnConfig {
                 format!("{} must be ≥ 0", self.max_grad_norm),
             );
         }
-        Ok(())
+        self.optimizer
+            .check("pqn.optimizer")
+            .map_err(AgentError::Config)
     }
 }
 

@@ -110,6 +110,12 @@ pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
 /// `n` environments of `id` stepped as one: an [`atari::AtariVecEnv`] on worker threads for
 /// Atari ids (with `atari` options), a [`SyncVecEnv`] for the rest.
 pub fn make_vec(id: &str, n: usize, atari: &AtariOptions) -> Result<Box<dyn VecEnv>, EnvError> {
+    if n == 0 || n > MAX_VEC_ENVS {
+        return Err(EnvError::BadOptions {
+            id: id.to_string(),
+            reason: format!("{n} environments: a vector env holds 1 to {MAX_VEC_ENVS}"),
+        });
+    }
     if atari::games::looks_atari(id) {
         return atari::make_vec(id, n, atari);
     }
@@ -119,6 +125,10 @@ pub fn make_vec(id: &str, n: usize, atari: &AtariOptions) -> Result<Box<dyn VecE
         make(&id).expect("made once above")
     })))
 }
+
+/// The most environments one vector env steps (each keeps its observation buffers; far above
+/// any real run, low enough that a typo is refused instead of aborting on memory).
+pub const MAX_VEC_ENVS: usize = 65_536;
 
 /// Registered ids within a small edit distance of `id` (case-insensitive), closest first.
 pub fn close_matches(id: &str) -> Vec<String> {

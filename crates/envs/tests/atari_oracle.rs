@@ -34,9 +34,7 @@ fn ale_py_roms(py: &str) -> PathBuf {
 }
 
 fn replay_matches(name: &str) {
-    let Some(py) = oracle::python_with("ale_py") else {
-        return;
-    };
+    let py = oracle::python_with("ale_py");
     let game = atari::games::game(name).unwrap();
     let rom = atari::roms::find_rom(game, Some(&ale_py_roms(&py))).unwrap();
     let mut ale = Ale::load(game, &rom, 7).unwrap();
@@ -127,9 +125,7 @@ fn options(py: &str) -> AtariOptions {
 
 #[test]
 fn a_checkpointed_real_game_continues_identically() {
-    let Some(py) = oracle::python_with("ale_py") else {
-        return;
-    };
+    let py = oracle::python_with("ale_py");
     let o = AtariOptions {
         repeat_action_probability: 0.25,
         ..options(&py)
@@ -169,9 +165,7 @@ fn a_checkpointed_real_game_continues_identically() {
 
 #[test]
 fn the_vector_env_plays_whole_games_of_breakout() {
-    let Some(py) = oracle::python_with("ale_py") else {
-        return;
-    };
+    let py = oracle::python_with("ale_py");
     let mut v = atari::make_vec("Breakout-v5", 4, &options(&py)).unwrap();
     assert_eq!(v.observation_space().shape(), vec![4, 84, 84]);
     assert_eq!(v.action_space(), isorl_envs::Space::Discrete(4));
@@ -206,9 +200,7 @@ fn the_vector_env_plays_whole_games_of_breakout() {
 /// older than a game's start (ale-py zero-fills them, envpool repeats the first frame), and
 /// the observation of a game over (see below).
 fn preprocessing_matches(name: &str, steps: usize) {
-    let Some(py) = oracle::python_with("ale_py") else {
-        return;
-    };
+    let py = oracle::python_with("ale_py");
     let game = atari::games::game(name).unwrap();
     let o = AtariOptions {
         noop_max: 0,

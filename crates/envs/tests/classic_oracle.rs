@@ -63,9 +63,7 @@ fn record<D: Dynamics + Default>(policies: &[Policy], seed: u64) -> Vec<Recorded
 }
 
 fn compare<D: Dynamics + Default>(policies: &[Policy]) {
-    let Some(py) = oracle::python_with("gymnasium") else {
-        return;
-    };
+    let py = oracle::python_with("gymnasium");
     let recorded = record::<D>(policies, 7);
     let plan = json!({
         "id": D::ID,
@@ -184,9 +182,7 @@ fn mountain_car_matches_gymnasium() {
 fn pendulum_matches_gymnasium() {
     // Pendulum never terminates; a one-off policy that stops early is not possible, so the
     // termination check is skipped by giving it a task that truncates only.
-    let Some(_) = oracle::python_with("gymnasium") else {
-        return;
-    };
+    oracle::python_with("gymnasium");
     let recorded = record::<Pendulum>(&[random_torque, random_torque, random_torque], 3);
     assert!(recorded
         .iter()
@@ -195,7 +191,7 @@ fn pendulum_matches_gymnasium() {
 }
 
 fn compare_pendulum(recorded: &[Recorded]) {
-    let py = oracle::python_with("gymnasium").unwrap();
+    let py = oracle::python_with("gymnasium");
     let plan = json!({"id": "Pendulum-v1", "episodes": recorded.iter().map(|r| json!({"state": r.state, "actions": r.actions})).collect::<Vec<_>>()});
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),

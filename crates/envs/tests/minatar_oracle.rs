@@ -54,9 +54,7 @@ fn isorl_episodes(id: &str) -> (Vec<f64>, Vec<f64>) {
 }
 
 fn check(game: &str, id_original: &str, id_gymnax: &str, gymnax_cap: usize) {
-    let Some(py) = oracle::python_with("minatar") else {
-        return;
-    };
+    let py = oracle::python_with("minatar");
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/oracle/minatar_random.py"

@@ -1,11 +1,12 @@
-//! Shared helpers of the oracle tests: find a Python with the reference packages, or skip.
+//! Shared helpers of the oracle tests: find a Python with the reference packages, or fail
+//! saying how to install them (an oracle test never passes without having run).
 
 use std::io::Write;
 use std::process::{Command, Stdio};
 
 /// The Python to run oracles with: `$ISORL_PYTHON`, else the workspace's `.venv`, else
-/// `python3`; `None` (and a message on stderr) when it lacks `module`.
-pub fn python_with(module: &str) -> Option<String> {
+/// `python3`. Panics, naming the install command, when none has `module`.
+pub fn python_with(module: &str) -> String {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
     let candidates = [
         std::env::var("ISORL_PYTHON").ok(),
@@ -21,14 +22,14 @@ pub fn python_with(module: &str) -> Option<String> {
             .map(|s| s.success())
             .unwrap_or(false);
         if ok {
-            return Some(py);
+            return py;
         }
     }
-    if std::env::var("CI").is_ok() {
-        panic!("CI must install the Python package '{module}' for the oracle tests (see .ci/run)");
-    }
-    eprintln!("SKIPPED: Python package '{module}' not found (set ISORL_PYTHON or run .ci/run's set-up); oracle test not run");
-    None
+    panic!(
+        "oracle test not run: no Python with the reference package '{module}'. Run the tests \
+         with `scripts/test` (it installs the pinned packages into .venv), or set ISORL_PYTHON \
+         to a Python that has them (`pip install -r scripts/oracle-requirements.txt`)"
+    );
 }
 
 /// Runs `script` with `input` on stdin and parses its JSON stdout.

@@ -4,8 +4,12 @@
 //! gradient step (SIGReg's projection directions), the stream is derived from the pair
 //! `(seed, step)` and a purpose tag, so that step `n` draws the same numbers whether the run
 //! got there uninterrupted or after a resume, and two purposes never share a stream.
+//!
+//! Both generators are named algorithms (ChaCha12 and Xoshiro256++), never `StdRng`, which
+//! rand documents as free to change between versions: a checkpoint written today must
+//! resume to the same numbers after a dependency update. A golden-value test pins them.
 
-use rand::rngs::{StdRng, Xoshiro256PlusPlus};
+use rand::rngs::{ChaCha12Rng, Xoshiro256PlusPlus};
 use rand::SeedableRng;
 
 /// SplitMix64 finaliser: a cheap, well-mixed bijection on `u64`.
@@ -17,14 +21,14 @@ pub fn mix64(mut x: u64) -> u64 {
 }
 
 /// A generator for one `(seed, step, purpose)` triple.
-pub fn stream(seed: u64, step: u64, purpose: u64) -> StdRng {
+pub fn stream(seed: u64, step: u64, purpose: u64) -> ChaCha12Rng {
     let key = mix64(mix64(mix64(seed) ^ step) ^ purpose);
-    StdRng::seed_from_u64(key)
+    ChaCha12Rng::seed_from_u64(key)
 }
 
 /// A fast generator (Xoshiro256++) for one `(seed, step, purpose)` triple, where thousands of
 /// numbers are drawn per gradient step (SIGReg's directions: 4 096 normals a step at D = 256,
-/// 54 µs from ChaCha12, 3× less from this).
+/// where ChaCha12 is about 3× slower).
 pub fn fast_stream(seed: u64, step: u64, purpose: u64) -> Xoshiro256PlusPlus {
     let key = mix64(mix64(mix64(seed) ^ step) ^ purpose);
     Xoshiro256PlusPlus::seed_from_u64(key)
@@ -52,4 +56,32 @@ mod tests {
         let e: u64 = stream(1, 7, 4).random();
         assert!(c != b[0] && d != b[0] && e != b[0]);
     }
+
+    /// The first outputs of both streams, recorded from this code: a dependency update
+    /// that changes either generator (or its seeding) fails here instead of silently
+    /// breaking exact resume of old checkpoints.
+    #[test]
+    fn streams_keep_their_golden_values() {
+        let slow: Vec<u64> = {
+            let mut s = stream(1, 2, 3);
+            (0..3).map(|_| s.random()).collect()
+        };
+        let fast: Vec<u64> = {
+            let mut s = fast_stream(1, 2, 3);
+            (0..3).map(|_| s.random()).collect()
+        };
+        assert_eq!(slow, GOLDEN_STREAM);
+        assert_eq!(fast, GOLDEN_FAST_STREAM);
+    }
+
+    const GOLDEN_STREAM: [u64; 3] = [
+        14_575_963_436_943_940_302,
+        134_857_971_185_206_486,
+        4_197_857_015_776_319_198,
+    ];
+    const GOLDEN_FAST_STREAM: [u64; 3] = [
+        5_298_041_080_994_355_231,
+        17_864_264_540_299_904_093,
+        12_163_302_920_390_429_877,
+    ];
 }

@@ -4,13 +4,13 @@
 use faer::Mat;
 use isorl_geometry::diagnostics::{self, condition_number, dormancy, top_pc_fractions};
 use isorl_geometry::{Diagnostics, Embeddings, SigRegConfig};
-use rand::rngs::StdRng;
+use rand::rngs::ChaCha12Rng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
 /// A random matrix with orthonormal columns, `rows × cols` (rows ≥ cols).
 fn orthonormal(rows: usize, cols: usize, seed: u64) -> Mat<f64> {
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = ChaCha12Rng::seed_from_u64(seed);
     let g = Mat::from_fn(rows, cols, |_, _| -> f64 {
         StandardNormal.sample(&mut rng)
     });

@@ -2,7 +2,7 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use isorl_geometry::{Flavour, Parts, SigRegConfig, Target};
-use rand::rngs::StdRng;
+use rand::rngs::ChaCha12Rng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
@@ -11,7 +11,7 @@ fn device() -> Device {
 }
 
 fn gaussian(rows: usize, cols: usize, seed: u64) -> Vec<f64> {
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = ChaCha12Rng::seed_from_u64(seed);
     (0..rows * cols)
         .map(|_| StandardNormal.sample(&mut rng))
         .collect()

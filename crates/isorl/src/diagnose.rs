@@ -37,6 +37,16 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    use isorl_lab::train::config::limits;
+    if args.slices > limits::SLICES || args.points > limits::POINTS {
+        anyhow::bail!(
+            "--slices {} / --points {}: the limits are {} slices and {} points",
+            args.slices,
+            args.points,
+            limits::SLICES,
+            limits::POINTS
+        );
+    }
     let config = SigRegConfig {
         slices: args.slices,
         points: args.points,
@@ -48,7 +58,14 @@ pub fn run(args: Args) -> Result<()> {
     let sigreg = config.build(args.seed)?;
     let m = read_matrix(&args.file, 2)?;
     let phi = Embeddings::new(m.rows, m.cols, m.data)?;
-    let d = Diagnostics::compute(&phi, &sigreg, 0)?;
+    let d = Diagnostics::compute(&phi, &sigreg, 0)
+        .map_err(|e| anyhow::anyhow!("'{}': {e}", args.file.display()))?;
+    if !d.sigreg.is_finite() {
+        anyhow::bail!(
+            "'{}': SIGReg is not a finite number for these values; rescale the embeddings",
+            args.file.display()
+        );
+    }
     if args.json {
         println!("{}", serde_json::to_string(&d)?);
     } else {

@@ -57,7 +57,10 @@ fn main() {
         Command::Plot(args) => train::run_plot(args),
     };
     if let Err(e) = result {
-        eprintln!("error: {e:#}");
+        eprintln!(
+            "error: {}",
+            isorl_lab::output::printable(&format!("{e:#}"))
+        );
         std::process::exit(1);
     }
 }

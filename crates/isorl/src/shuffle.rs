@@ -111,12 +111,16 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(v) = args.batch_size {
         config.batch_size = v;
     }
-    if args.compare {
-        if let Some(l) = args.sigreg {
-            config.sigreg_coef = l;
-        }
+    // The config written with the study says the λ_sig that ran: --sigreg's, else the
+    // preset's for --compare and 0 (the baseline) for a single method.
+    match (args.sigreg, args.compare) {
+        (Some(l), _) => config.sigreg_coef = l,
+        (None, false) => config.sigreg_coef = 0.0,
+        (None, true) => {}
     }
-    config.validate().map_err(|e| anyhow!(e))?;
+    config
+        .validate()
+        .map_err(|e| anyhow!(e.replace("sigreg_coef", "--sigreg (sigreg_coef)")))?;
     let methods = if args.compare {
         if config.sigreg_coef == 0.0 {
             return Err(anyhow!(
@@ -125,7 +129,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         vec![Method::for_coef(0.0), Method::for_coef(config.sigreg_coef)]
     } else {
-        vec![Method::for_coef(args.sigreg.unwrap_or(0.0))]
+        vec![Method::for_coef(config.sigreg_coef)]
     };
     let data = data::load(config.dataset, config.data_dir.as_deref()).map_err(|e| anyhow!(e))?;
     let threads = args.threads.unwrap_or_else(|| {

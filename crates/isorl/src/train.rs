@@ -134,6 +134,13 @@ fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) -> Result<()> 
 }
 
 pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let max = train::config::limits::EPISODES;
+    if args.episodes == 0 || args.episodes > max {
+        return Err(anyhow!("--episodes {}: must be 1 to {max}", args.episodes));
+    }
+    if args.max_steps == 0 {
+        return Err(anyhow!("--max-steps must be at least 1"));
+    }
     let (config, agent, path) =
         runner::load_agent(&args.dir, args.checkpoint.as_deref()).map_err(|e| anyhow!(e))?;
     let returns = train::greedy_returns(&agent, &config, args.episodes, args.seed, args.max_steps)

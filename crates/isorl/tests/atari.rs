@@ -11,30 +11,31 @@ use common::{checkpoints, metrics_without_timing, safetensors_params};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-/// A Python with ale-py for the ROMs, or `None` (a skip; an error under CI).
-fn python_with_ale() -> Option<String> {
+/// A Python with ale-py for the ROMs; panics, naming the install command, when none has it.
+fn python_with_ale() -> String {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
     let candidates = [
         std::env::var("ISORL_PYTHON").ok(),
         Some(format!("{root}/.venv/bin/python")),
         Some("python3".into()),
     ];
-    let found = candidates.into_iter().flatten().find(|py| {
-        Command::new(py)
-            .args(["-c", "import ale_py"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    });
-    if found.is_none() {
-        assert!(
-            std::env::var("CI").is_err(),
-            "CI must install ale-py (see .ci/run)"
-        );
-        eprintln!("SKIPPED: no Python with ale-py for the Atari ROMs");
-    }
-    found
+    candidates
+        .into_iter()
+        .flatten()
+        .find(|py| {
+            Command::new(py)
+                .args(["-c", "import ale_py"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+        .unwrap_or_else(|| {
+            panic!(
+                "Atari test not run: no Python with ale-py for the ROMs. Run `scripts/test` once \
+                 (it installs the pinned packages into .venv) or set ISORL_PYTHON"
+            )
+        })
 }
 
 fn isorl(py: &str, args: &[&str]) -> Output {
@@ -132,9 +133,7 @@ fn resume_matches_the_uninterrupted_run(py: &str, full: &Path, half: &Path) {
 /// writes the PPO columns and resumes exactly.
 #[test]
 fn a_tiny_ppo_breakout_run_trains_through_the_cnn_and_resumes_exactly() {
-    let Some(py) = python_with_ale() else {
-        return;
-    };
+    let py = python_with_ale();
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tmp.path().join("ppo-atari.toml");
     std::fs::write(
@@ -196,9 +195,7 @@ keep = 5
 
 #[test]
 fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
-    let Some(py) = python_with_ale() else {
-        return;
-    };
+    let py = python_with_ale();
     let tmp = tempfile::tempdir().unwrap();
     let cfg = tiny_atari_config(tmp.path());
     let full = tmp.path().join("full");

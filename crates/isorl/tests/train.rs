@@ -330,10 +330,28 @@ fn a_corrupt_or_truncated_checkpoint_is_refused_by_name() {
     let at = bytes.len() - 100;
     flipped[at] ^= 0x10;
     std::fs::write(&last, &flipped).unwrap();
+    // A resume passes over the corrupt newest checkpoint, saying so, and continues from the
+    // older one to the same end.
+    let before = metrics_without_timing(&run);
+    let out = isorl(&["train", "--resume", run.to_str().unwrap(), "-q"]);
+    ok(&out);
+    let err = stderr(&out);
+    assert!(
+        err.contains("warning: skipped")
+            && err.contains("checksum mismatch")
+            && err.contains(last.file_name().unwrap().to_str().unwrap()),
+        "{err}"
+    );
+    assert_eq!(metrics_without_timing(&run), before);
+    // With every checkpoint corrupt there is nothing to resume from: refused by name.
+    for c in checkpoints(&run) {
+        let b = std::fs::read(&c).unwrap();
+        std::fs::write(&c, &b[..b.len() / 2]).unwrap();
+    }
     let out = isorl(&["train", "--resume", run.to_str().unwrap(), "-q"]);
     assert!(!out.status.success());
     assert!(
-        stderr(&out).contains("checksum mismatch"),
+        stderr(&out).contains("no checkpoint of") && stderr(&out).contains("truncated"),
         "{}",
         stderr(&out)
     );

@@ -141,8 +141,14 @@ pub fn envs(
     use isorl_envs::{make, Actions, Parallelism, Space, SyncVecEnv, VecEnv};
     use rand::{rngs::SmallRng, RngExt, SeedableRng};
 
-    if num_envs == 0 {
-        return Err("--num-envs must be at least 1".into());
+    if num_envs == 0 || num_envs > isorl_envs::registry::MAX_VEC_ENVS {
+        return Err(format!(
+            "--num-envs {num_envs}: must be 1 to {}",
+            isorl_envs::registry::MAX_VEC_ENVS
+        ));
+    }
+    if steps == 0 {
+        return Err("--steps must be at least 1".into());
     }
     let atari = isorl_envs::atari::AtariOptions::default();
     let frame_skip = if isorl_envs::atari::games::looks_atari(id) {

@@ -213,6 +213,9 @@ fn find_idx(dir: &Path, name: &str) -> Result<PathBuf, DataError> {
     })
 }
 
+/// The most bytes a gzipped data file may unpack to (Fashion-MNIST's largest is 47 MB).
+const MAX_DECOMPRESSED: u64 = 1 << 30;
+
 /// The whole file, gunzipped when it starts with gzip's magic bytes.
 fn read_bytes(path: &Path, hint: &'static str) -> Result<Vec<u8>, DataError> {
     let raw = std::fs::read(path).map_err(|e| match e.kind() {
@@ -228,11 +231,21 @@ fn read_bytes(path: &Path, hint: &'static str) -> Result<Vec<u8>, DataError> {
     if raw.starts_with(&[0x1f, 0x8b]) {
         let mut out = Vec::new();
         flate2::read::GzDecoder::new(raw.as_slice())
+            .take(MAX_DECOMPRESSED + 1)
             .read_to_end(&mut out)
             .map_err(|e| DataError::Read {
                 path: path.to_path_buf(),
                 reason: format!("bad gzip data ({e}); the file may be truncated"),
             })?;
+        if out.len() as u64 > MAX_DECOMPRESSED {
+            return Err(DataError::Read {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "it unpacks to more than {MAX_DECOMPRESSED} bytes, far more than a data \
+                     set file holds"
+                ),
+            });
+        }
         Ok(out)
     } else {
         Ok(raw)
@@ -271,7 +284,15 @@ fn read_idx(
     let sizes: Vec<usize> = (0..dims as usize)
         .map(|i| u32::from_be_bytes(bytes[4 + 4 * i..8 + 4 * i].try_into().unwrap()) as usize)
         .collect();
-    let expected_len = header + sizes.iter().product::<usize>();
+    let Some(expected_len) = sizes
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .and_then(|n| n.checked_add(header))
+    else {
+        return Err(format(format!(
+            "sizes {sizes:?} whose product overflows; the header is corrupt"
+        )));
+    };
     if bytes.len() != expected_len {
         return Err(DataError::Size {
             path: path.to_path_buf(),

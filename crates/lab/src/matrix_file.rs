@@ -71,12 +71,53 @@ pub enum MatrixFileError {
     },
     #[error("'{path}' has rows of width 0")]
     NoColumns { path: PathBuf },
+    #[error("'{path}' is too large: {reason}")]
+    TooLarge { path: PathBuf, reason: String },
+    #[error("'{path}' holds {value:e} at {place}; the diagnostics take values up to {MAX_MAGNITUDE:e} in magnitude (rescale the embeddings)")]
+    OutOfRange {
+        path: PathBuf,
+        value: f64,
+        place: String,
+    },
+}
+
+/// The most values a matrix file may hold (2 GiB of f64).
+pub const MAX_CELLS: usize = 1 << 28;
+/// The most columns: the diagnostics form a D × D covariance (2 GiB at this width).
+pub const MAX_COLS: usize = 16_384;
+/// The largest magnitude accepted: beyond it SIGReg's projections and the SVD overflow f64.
+pub const MAX_MAGNITUDE: f64 = 1e100;
+
+/// `text` fit to quote in a message: control characters escaped, at most 40 characters.
+pub fn quoted(text: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in text.chars().enumerate() {
+        if i == 40 {
+            out.push('…');
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 /// Reads `path` (by extension) and checks it has at least `min_rows` rows and only finite values.
 pub fn read_matrix(path: &Path, min_rows: usize) -> Result<Matrix, MatrixFileError> {
+    let bytes = std::fs::read(path).map_err(|cause| MatrixFileError::Io {
+        path: path.to_path_buf(),
+        cause,
+    })?;
+    parse_matrix(path, &bytes, min_rows)
+}
+
+/// [`read_matrix`] on bytes already read; `path` gives the format (by extension) and the
+/// name in messages.
+pub fn parse_matrix(path: &Path, bytes: &[u8], min_rows: usize) -> Result<Matrix, MatrixFileError> {
     let p = || path.to_path_buf();
-    let bytes = std::fs::read(path).map_err(|cause| MatrixFileError::Io { path: p(), cause })?;
     if bytes.is_empty() {
         return Err(MatrixFileError::Empty { path: p() });
     }
@@ -86,9 +127,9 @@ pub fn read_matrix(path: &Path, min_rows: usize) -> Result<Matrix, MatrixFileErr
         .unwrap_or("")
         .to_ascii_lowercase();
     let (m, csv) = match ext.as_str() {
-        "npy" => (parse_npy(&bytes).map_err(|e| e.at(path))?, None),
+        "npy" => (parse_npy(bytes).map_err(|e| e.at(path))?, None),
         "csv" => {
-            let (m, lines) = parse_csv(&bytes).map_err(|e| e.at(path))?;
+            let (m, lines) = parse_csv(bytes).map_err(|e| e.at(path))?;
             (m, Some(lines))
         }
         _ => return Err(MatrixFileError::UnknownFormat { path: p(), ext }),
@@ -96,16 +137,38 @@ pub fn read_matrix(path: &Path, min_rows: usize) -> Result<Matrix, MatrixFileErr
     if m.cols == 0 {
         return Err(MatrixFileError::NoColumns { path: p() });
     }
-    if let Some(i) = m.data.iter().position(|x| !x.is_finite()) {
+    if m.cols > MAX_COLS {
+        return Err(MatrixFileError::TooLarge {
+            path: p(),
+            reason: format!(
+                "{} columns; the diagnostics' D × D covariance takes at most {MAX_COLS}",
+                m.cols
+            ),
+        });
+    }
+    let place_of = |i: usize| {
         let (row, col) = (i / m.cols, i % m.cols);
-        let place = match &csv {
+        match &csv {
             Some(lines) => format!("line {}, column {}", lines[row], col + 1),
             None => format!("row {row}, column {col}"),
-        };
+        }
+    };
+    if let Some(i) = m
+        .data
+        .iter()
+        .position(|x| x.is_finite() && x.abs() > MAX_MAGNITUDE)
+    {
+        return Err(MatrixFileError::OutOfRange {
+            path: p(),
+            value: m.data[i],
+            place: place_of(i),
+        });
+    }
+    if let Some(i) = m.data.iter().position(|x| !x.is_finite()) {
         return Err(MatrixFileError::NonFinite {
             path: p(),
             value: m.data[i],
-            place,
+            place: place_of(i),
         });
     }
     if m.rows < min_rows {
@@ -204,6 +267,9 @@ fn parse_npy(bytes: &[u8]) -> Result<Matrix, ParseError> {
         .get(start..start + header_len)
         .ok_or_else(|| bad("the header is truncated"))?;
     let header = std::str::from_utf8(header).map_err(|_| bad("the header is not text"))?;
+    if header.chars().any(|c| c.is_control() && c != '\n') {
+        return Err(bad("the header holds control characters"));
+    }
     let descr = dict_value(header, "descr").ok_or_else(|| bad("the header has no 'descr'"))?;
     let descr = descr.trim_matches(|c| c == '\'' || c == '"');
     let fortran = dict_value(header, "fortran_order")
@@ -240,7 +306,15 @@ fn parse_npy(bytes: &[u8]) -> Result<Matrix, ParseError> {
     }
     let (rows, cols) = (shape[0], shape[1]);
     let payload = &bytes[start + header_len..];
-    let expected = rows * cols * size;
+    let cells = rows
+        .checked_mul(cols)
+        .filter(|&n| n <= MAX_CELLS)
+        .ok_or_else(|| {
+            ParseError::BadNpy(format!(
+                "the shape ({rows}, {cols}) is larger than the {MAX_CELLS} values isorl reads"
+            ))
+        })?;
+    let expected = cells * size;
     if payload.len() < expected {
         return Err(ParseError::BadNpy(format!(
             "the data is truncated: shape ({rows}, {cols}) needs {expected} bytes but {} are present",
@@ -286,6 +360,8 @@ fn split_fields(line: &str) -> Vec<&str> {
 /// Parses CSV; also returns the 1-based line number of each data row.
 fn parse_csv(bytes: &[u8]) -> Result<(Matrix, Vec<usize>), ParseError> {
     let text = String::from_utf8_lossy(bytes);
+    // A UTF-8 byte-order mark (spreadsheets write one) is not part of the first field.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut lines = text
         .lines()
         .enumerate()
@@ -322,7 +398,7 @@ fn parse_csv(bytes: &[u8]) -> Result<(Matrix, Vec<usize>), ParseError> {
             let v = f.parse::<f64>().map_err(|_| ParseError::NotANumber {
                 line,
                 col: col + 1,
-                field: f.to_string(),
+                field: quoted(f),
             })?;
             data.push(v);
         }

@@ -221,19 +221,14 @@ fn the_installed_fashion_mnist_agrees_with_numpy() {
     if !dir.join("train-images-idx3-ubyte.gz").exists()
         && !dir.join("train-images-idx3-ubyte").exists()
     {
-        if std::env::var("CI").is_ok() {
-            panic!("CI must install Debian's dataset-fashion-mnist (see .ci/run)");
-        }
-        eprintln!(
-            "SKIPPED: {FASHION_MNIST_DIR} not installed (apt-get install dataset-fashion-mnist)"
+        panic!(
+            "loader test not run: {FASHION_MNIST_DIR} is not installed; run \
+             `sudo apt-get install dataset-fashion-mnist` (scripts/test does it when root)"
         );
-        return;
     }
     let d = data::load(DatasetKind::FashionMnist, None).unwrap();
     assert_eq!((d.train.len(), d.test.len()), (60_000, 10_000));
-    let Some(py) = oracle::python_with("numpy") else {
-        return;
-    };
+    let py = oracle::python_with("numpy");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/oracle/idx_read.py");
     let out = oracle::run_json(&py, script, &serde_json::json!({"dir": dir}));
     for (prefix, set) in [("train", &d.train), ("t10k", &d.test)] {

@@ -8,9 +8,7 @@ use isorl_lab::train::tensorboard::EventWriter;
 
 #[test]
 fn tensorboard_reads_our_event_files() {
-    let Some(py) = oracle::python_with("tensorboard") else {
-        return;
-    };
+    let py = oracle::python_with("tensorboard");
     let dir = tempfile::tempdir().unwrap();
     let mut w = EventWriter::create(dir.path()).unwrap();
     let expected: Vec<(u64, f64, f64)> = (1..=5)

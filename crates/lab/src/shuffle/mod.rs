@@ -149,9 +149,9 @@ impl ShuffleConfig {
     /// A study config from a TOML file (a study folder's `config.toml` works); unknown keys
     /// and wrong types are errors naming the key.
     pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read config '{}': {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| format!("config '{}': {e}", path.display()))
+        let text = crate::train::config::read_config_text(path)?;
+        toml::from_str(&text)
+            .map_err(|e| crate::output::printable(&format!("config '{}': {e}", path.display())))
     }
 
     /// Total epochs.

@@ -22,7 +22,7 @@ pub mod report;
 use std::fmt;
 use std::str::FromStr;
 
-use rand::rngs::StdRng;
+use rand::rngs::ChaCha12Rng;
 use rand::RngExt;
 use rand_distr::{Distribution as _, StandardNormal};
 use serde::Serialize;
@@ -53,7 +53,7 @@ impl FeatureDistribution {
     }
 
     /// One unit-variance draw.
-    fn sample(self, rng: &mut StdRng) -> f64 {
+    fn sample(self, rng: &mut ChaCha12Rng) -> f64 {
         match self {
             FeatureDistribution::Gaussian => StandardNormal.sample(rng),
             FeatureDistribution::Laplace => {
@@ -272,7 +272,7 @@ fn norm(v: &[f64]) -> f64 {
 const TARGETS: u64 = 0x7461_7267;
 const FEATURES: u64 = 0x6665_6174;
 
-fn unit_vector(dim: usize, rng: &mut StdRng) -> Vec<f64> {
+fn unit_vector(dim: usize, rng: &mut ChaCha12Rng) -> Vec<f64> {
     loop {
         let v: Vec<f64> = (0..dim).map(|_| StandardNormal.sample(rng)).collect();
         let n = norm(&v);
@@ -290,7 +290,7 @@ fn sgd_step(
     dist: FeatureDistribution,
     batch: usize,
     lr: f64,
-    rng: &mut StdRng,
+    rng: &mut ChaCha12Rng,
 ) -> Vec<f64> {
     let dim = w.len();
     let mut grad = vec![0.0; dim];

@@ -25,6 +25,10 @@ const VERSION: &str = "1";
 pub struct CheckpointState {
     /// `pqn` or `ppo`.
     pub agent: String,
+    /// The environment id the run trained on (empty in checkpoints of isorl before 0.1.1,
+    /// which did not record it).
+    #[serde(default)]
+    pub env_id: String,
     /// Agent counters.
     pub counters: isorl_agents::pqn::Counters,
     /// Optimizer updates taken.
@@ -107,11 +111,11 @@ pub fn save(path: &Path, checkpoint: &Checkpoint) -> Result<(), String> {
 /// Reads and verifies a checkpoint; every failure names the file and what is wrong.
 pub fn load(path: &Path) -> Result<Checkpoint, String> {
     let bad = |why: String| {
-        format!(
+        crate::output::printable(&format!(
             "checkpoint {} is unusable: {why}. Resume from an older checkpoint by deleting this one, \
              or start the run again",
             path.display()
-        )
+        ))
     };
     let bytes = std::fs::read(path)
         .map_err(|e| format!("cannot read checkpoint {}: {e}", path.display()))?;
@@ -218,6 +222,7 @@ mod tests {
             v: vec![0.01, 0.02, 0.03],
             state: CheckpointState {
                 agent: "pqn".into(),
+                env_id: "CartPole-v1".into(),
                 counters: Default::default(),
                 optimizer_step: 4,
                 layout: vec![("w".into(), vec![3])],

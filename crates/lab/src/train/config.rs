@@ -13,6 +13,7 @@ use isorl_geometry::Regularizer;
 use serde::{Deserialize, Serialize};
 
 use crate::device::BackendChoice;
+use crate::output::printable;
 
 /// The shipped presets: name, TOML text. Each file comments its sources.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -43,6 +44,71 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../presets/ppo-locomotion.toml"),
     ),
 ];
+
+/// Upper bounds on the sizes a config asks for: far above any real run, low enough that a
+/// typo fails with a message instead of an allocation abort.
+pub mod limits {
+    /// `network.width`.
+    pub const WIDTH: usize = 65_536;
+    /// `network.layers`.
+    pub const LAYERS: usize = 1_024;
+    /// `network.conv_channels`.
+    pub const CONV_CHANNELS: usize = 4_096;
+    /// Bytes of the trunk's weights, gradients and optimizer moments, and of one rollout's
+    /// activations (16 GiB).
+    pub const NETWORK_BYTES: f64 = 16.0 * 1024.0 * 1024.0 * 1024.0;
+    /// `*.num_envs`.
+    pub const ENVS: usize = 65_536;
+    /// `num_envs × num_steps`.
+    pub const ROLLOUT: usize = 1 << 24;
+    /// `log.eval_episodes`, `log.final_eval_episodes` (one environment each).
+    pub const EPISODES: usize = 10_000;
+    /// `log.diagnostic_samples`.
+    pub const DIAGNOSTIC_SAMPLES: usize = 1 << 20;
+    /// `log.points`.
+    pub const LOG_POINTS: usize = 1_000_000;
+    /// `checkpoint.keep`.
+    pub const KEEP: usize = 10_000;
+    /// `regularizer.slices`.
+    pub const SLICES: usize = 65_536;
+    /// `regularizer.points`.
+    pub const POINTS: usize = 4_096;
+    /// Bytes of a config file.
+    pub const CONFIG_BYTES: u64 = 1 << 20;
+}
+
+/// `1.5 GiB`, `4.0 TiB`: a size for messages.
+pub fn human_bytes(bytes: f64) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut v = bytes;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < units.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    format!("{v:.1} {}", units[u])
+}
+
+/// Reads a config file of at most [`limits::CONFIG_BYTES`] (a device or a huge file is
+/// refused instead of read until memory runs out).
+pub fn read_config_text(path: &Path) -> Result<String, String> {
+    use std::io::Read;
+    let file = std::fs::File::open(path)
+        .map_err(|e| format!("cannot read config file {}: {e}", path.display()))?;
+    let mut bytes = Vec::new();
+    file.take(limits::CONFIG_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read config file {}: {e}", path.display()))?;
+    if bytes.len() as u64 > limits::CONFIG_BYTES {
+        return Err(format!(
+            "config file {} is larger than {}; a run config is a small TOML file",
+            path.display(),
+            human_bytes(limits::CONFIG_BYTES as f64)
+        ));
+    }
+    String::from_utf8(bytes)
+        .map_err(|_| format!("config file {} is not UTF-8 text", path.display()))
+}
 
 /// Which agent a run trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -209,8 +275,7 @@ pub fn resolve(source: ConfigSource<'_>, overrides: &Overrides) -> Result<RunCon
             name.to_string(),
         ),
         ConfigSource::File(path) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| format!("cannot read config file {}: {e}", path.display()))?;
+            let text = read_config_text(path)?;
             let stem = path
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -218,7 +283,8 @@ pub fn resolve(source: ConfigSource<'_>, overrides: &Overrides) -> Result<RunCon
             (format!("config file {}", path.display()), text, stem)
         }
     };
-    let mut table: toml::Table = toml::from_str(&text).map_err(|e| format!("{origin}: {e}"))?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| printable(&format!("{origin}: {e}")))?;
     table
         .entry("name")
         .or_insert_with(|| toml::Value::String(default_name));
@@ -244,17 +310,17 @@ pub fn resolve(source: ConfigSource<'_>, overrides: &Overrides) -> Result<RunCon
     };
     // Through text, so toml's errors point at the line with the bad key.
     let text = toml::to_string(&table).map_err(|e| format!("{with}: {e}"))?;
-    let config: RunConfig = toml::from_str(&text).map_err(|e| format!("{with}: {e}"))?;
+    let config: RunConfig =
+        toml::from_str(&text).map_err(|e| printable(&format!("{with}: {e}")))?;
     config.check()?;
     Ok(config)
 }
 
 /// Reads a run folder's resolved `config.toml`.
 pub fn load_resolved(path: &Path) -> Result<RunConfig, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let text = read_config_text(path)?;
     let config: RunConfig =
-        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| printable(&format!("{}: {e}", path.display())))?;
     config.check()?;
     Ok(config)
 }
@@ -323,8 +389,130 @@ impl RunConfig {
             AgentKind::Pqn => self.pqn.check().map_err(|e| e.to_string())?,
             AgentKind::Ppo => self.ppo.check().map_err(|e| e.to_string())?,
         }
+        self.check_sizes()?;
+        self.check_regularizer()?;
         if self.is_atari() {
             self.atari.validate()?;
+        }
+        Ok(())
+    }
+
+    /// Sizes a run allocates from: each non-zero, bounded, and what it would cost named.
+    fn check_sizes(&self) -> Result<(), String> {
+        let n = &self.network;
+        for (key, value, max) in [
+            ("network.width", n.width, limits::WIDTH),
+            ("network.layers", n.layers, limits::LAYERS),
+            ("network.conv_channels", n.conv_channels, limits::CONV_CHANNELS),
+            ("log.eval_episodes", self.log.eval_episodes, limits::EPISODES),
+            ("log.final_eval_episodes", self.log.final_eval_episodes, limits::EPISODES),
+            ("log.diagnostic_samples", self.log.diagnostic_samples, limits::DIAGNOSTIC_SAMPLES),
+            ("log.points", self.log.points, limits::LOG_POINTS),
+            ("checkpoint.keep", self.checkpoint.keep, limits::KEEP),
+        ] {
+            if value > max {
+                return Err(format!("{key}: {value} is above the limit of {max}"));
+            }
+        }
+        for (key, value) in [
+            ("network.width", n.width),
+            ("network.layers", n.layers),
+            ("network.conv_channels", n.conv_channels),
+        ] {
+            if value == 0 {
+                return Err(format!("{key}: must be at least 1"));
+            }
+        }
+        if !(n.input_scale.is_finite() && n.input_scale > 0.0) {
+            return Err(format!(
+                "network.input_scale: {} must be a positive number",
+                n.input_scale
+            ));
+        }
+        // The trunk's weights with their gradient and two optimizer moments.
+        let trunk_bytes = (n.layers as f64) * (n.width as f64).powi(2) * 4.0 * 4.0;
+        if trunk_bytes > limits::NETWORK_BYTES {
+            return Err(format!(
+                "network.width {} with network.layers {} needs {} for the trunk's weights, \
+                 gradients and optimizer moments; the limit is {}",
+                n.width,
+                n.layers,
+                human_bytes(trunk_bytes),
+                human_bytes(limits::NETWORK_BYTES)
+            ));
+        }
+        let (key, envs, steps) = match self.agent {
+            AgentKind::Pqn => ("pqn", self.pqn.num_envs, self.pqn.num_steps),
+            AgentKind::Ppo => ("ppo", self.ppo.num_envs, self.ppo.num_steps),
+        };
+        if envs > limits::ENVS {
+            return Err(format!(
+                "{key}.num_envs: {envs} is above the limit of {}",
+                limits::ENVS
+            ));
+        }
+        // Activations of one rollout as a batch through the trunk.
+        let rollout = envs as f64 * steps as f64;
+        let activation_bytes = rollout * n.width as f64 * 4.0;
+        if rollout > limits::ROLLOUT as f64 || activation_bytes > limits::NETWORK_BYTES {
+            return Err(format!(
+                "{key}.num_envs × {key}.num_steps = {rollout} transitions of width {} need {} \
+                 per rollout; the limits are {} transitions and {}",
+                n.width,
+                human_bytes(activation_bytes),
+                limits::ROLLOUT,
+                human_bytes(limits::NETWORK_BYTES)
+            ));
+        }
+        Ok(())
+    }
+
+    /// The regularizer's own parameters, before any work.
+    fn check_regularizer(&self) -> Result<(), String> {
+        let finite_nonneg = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("regularizer.{key}: {v} must be a finite number ≥ 0"))
+            }
+        };
+        match &self.regularizer {
+            Regularizer::None => {}
+            Regularizer::SigReg(c) => {
+                if c.slices > limits::SLICES {
+                    return Err(format!(
+                        "regularizer.slices: {} is above the limit of {} (each step draws \
+                         slices × width directions)",
+                        c.slices,
+                        limits::SLICES
+                    ));
+                }
+                if c.points > limits::POINTS {
+                    return Err(format!(
+                        "regularizer.points: {} is above the limit of {}",
+                        c.points,
+                        limits::POINTS
+                    ));
+                }
+                c.build(0).map_err(|e| format!("regularizer: {e}"))?;
+            }
+            Regularizer::CovarianceWhitening(c) => {
+                finite_nonneg("variance_weight", c.variance_weight)?;
+                finite_nonneg("covariance_weight", c.covariance_weight)?;
+                if !(c.eps.is_finite() && c.eps > 0.0) {
+                    return Err(format!("regularizer.eps: {} must be a positive number", c.eps));
+                }
+            }
+            Regularizer::EmbeddingNorm(c) => {
+                if let Some(t) = c.target {
+                    finite_nonneg("target", t)?;
+                }
+            }
+            Regularizer::Parseval(c) => finite_nonneg("scale", c.scale)?,
+            Regularizer::SimplicialEmbedding(c) => {
+                c.check(self.network.width)
+                    .map_err(|e| format!("regularizer: {e}"))?;
+            }
         }
         Ok(())
     }

@@ -129,22 +129,70 @@ impl MetricsSink {
 
     /// Reopens the files of `dir` cut back to `lengths` (the state of a checkpoint), so rows
     /// logged after it are written again, exactly once.
-    pub fn reopen(dir: &Path, lengths: &FileLengths) -> std::io::Result<Self> {
+    ///
+    /// Nothing recorded is trusted: the event file must be a plain `events.out.tfevents.*`
+    /// name inside `dir`, all three files must be regular files at least as long as recorded
+    /// (files are only ever cut back, never extended), and `metrics.csv` must end a row at
+    /// its recorded length. Every check runs before any file is touched.
+    pub fn reopen(dir: &Path, lengths: &FileLengths) -> Result<Self, String> {
         let csv_path = dir.join("metrics.csv");
         let jsonl_path = dir.join("metrics.jsonl");
-        let events_path = dir.join(&lengths.events_file);
-        for (path, len) in [
+        let events_path = dir.join(checked_events_name(&lengths.events_file)?);
+        let targets = [
             (&csv_path, lengths.csv),
             (&jsonl_path, lengths.jsonl),
             (&events_path, lengths.events),
-        ] {
-            let f = OpenOptions::new().write(true).open(path)?;
-            f.set_len(len)?;
+        ];
+        for (path, len) in targets {
+            let meta = std::fs::symlink_metadata(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            if !meta.is_file() {
+                return Err(format!("{} is not a regular file", path.display()));
+            }
+            if meta.len() < len {
+                return Err(format!(
+                    "{} has {} bytes but the checkpoint recorded {len}: rows written before \
+                     the checkpoint are missing",
+                    path.display(),
+                    meta.len()
+                ));
+            }
+        }
+        if lengths.csv > 0 {
+            use std::io::{Read, Seek, SeekFrom};
+            let mut f = File::open(&csv_path)
+                .map_err(|e| format!("cannot read {}: {e}", csv_path.display()))?;
+            let mut last = [0u8; 1];
+            f.seek(SeekFrom::Start(lengths.csv - 1))
+                .and_then(|_| f.read_exact(&mut last))
+                .map_err(|e| format!("cannot read {}: {e}", csv_path.display()))?;
+            if last[0] != b'\n' {
+                return Err(format!(
+                    "{} does not end a row at the {} bytes the checkpoint recorded: it was \
+                     changed after the checkpoint was written",
+                    csv_path.display(),
+                    lengths.csv
+                ));
+            }
+        }
+        let io = |path: &Path, e: std::io::Error| format!("cannot reopen {}: {e}", path.display());
+        for (path, len) in targets {
+            OpenOptions::new()
+                .write(true)
+                .open(path)
+                .and_then(|f| f.set_len(len))
+                .map_err(|e| io(path, e))?;
         }
         Ok(Self {
-            csv: OpenOptions::new().append(true).open(&csv_path)?,
-            jsonl: OpenOptions::new().append(true).open(&jsonl_path)?,
-            events: EventWriter::append(&events_path)?,
+            csv: OpenOptions::new()
+                .append(true)
+                .open(&csv_path)
+                .map_err(|e| io(&csv_path, e))?,
+            jsonl: OpenOptions::new()
+                .append(true)
+                .open(&jsonl_path)
+                .map_err(|e| io(&jsonl_path, e))?,
+            events: EventWriter::append(&events_path).map_err(|e| io(&events_path, e))?,
             csv_path,
             jsonl_path,
         })
@@ -189,6 +237,22 @@ impl MetricsSink {
             .map(|(c, &v)| (*c, v))
             .collect();
         self.events.scalars(step, &scalars)
+    }
+}
+
+/// The event file's name as a checkpoint recorded it, if it is one file of the run folder
+/// (`events.out.tfevents.*`, no separators, no `..`).
+fn checked_events_name(name: &str) -> Result<&str, String> {
+    let plain = name.starts_with("events.out.tfevents.")
+        && !name.contains(['/', '\\', '\0'])
+        && name != "."
+        && name != "..";
+    if plain {
+        Ok(name)
+    } else {
+        Err(format!(
+            "the checkpoint names the event file {name:?}, which is not a file of the run folder"
+        ))
     }
 }
 

@@ -6,6 +6,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod metrics;
 pub mod plots;
+pub mod run_folder;
 pub mod runner;
 pub mod tensorboard;
 

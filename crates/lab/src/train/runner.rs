@@ -27,6 +27,7 @@ use super::agent::{Agent, AgentSnapshot, IterationMetrics, LAST_VALUE};
 use super::checkpoint::{self, Checkpoint, CheckpointState};
 use super::config::RunConfig;
 use super::metrics::{FileLengths, MetricsSink, Row};
+use super::run_folder::{self, RunFolder};
 use crate::device::BackendChoice;
 use crate::output::{ensure_dir, write_atomic};
 
@@ -143,6 +144,8 @@ mod nan_pairs_as_null {
 struct Session {
     config: RunConfig,
     dir: PathBuf,
+    /// Held for the run's life: no other process writes the folder meanwhile.
+    _folder: RunFolder,
     agent: Agent,
     env: Box<dyn VecEnv>,
     sink: MetricsSink,
@@ -164,17 +167,11 @@ fn build_agent(config: &RunConfig, env: &dyn VecEnv) -> Result<Agent, String> {
     Agent::build(config, env, &device(config)?)
 }
 
-/// A fresh folder for a run: `out` if given (it must not hold a run already), else
-/// `runs/<name>-<env>-s<seed>` with `-2`, `-3`, ... appended until it is new.
+/// The folder a new run goes to: `out` if given, else `runs/<name>-<env>-s<seed>` with `-2`,
+/// `-3`, ... appended until it is new. [`train`] claims it (and refuses a folder that holds
+/// a run or someone else's files).
 pub fn run_dir(config: &RunConfig, out: Option<&Path>) -> Result<PathBuf, String> {
     if let Some(out) = out {
-        if out.join("config.toml").exists() {
-            return Err(format!(
-                "{} already holds a run; continue it with `isorl train --resume {}` or choose another --out",
-                out.display(),
-                out.display()
-            ));
-        }
         return Ok(out.to_path_buf());
     }
     let env = config.env.replace('/', "_");
@@ -195,9 +192,28 @@ pub fn train(
     verbosity: Verbosity,
 ) -> Result<(PathBuf, Summary), String> {
     let dir = run_dir(&config, out)?;
-    let mut env = make_env(&config, config.num_envs())?;
+    let env = make_env(&config, config.num_envs())?;
     let agent = build_agent(&config, env.as_ref())?;
-    ensure_dir(&dir)?;
+    let (folder, claimed) = run_folder::claim_new(&dir)?;
+    if claimed == run_folder::Claimed::Restarted {
+        eprintln!(
+            "warning: {} held a run that stopped before its first checkpoint; starting it anew",
+            dir.display()
+        );
+    }
+    let summary = start(config, folder, env, agent, verbosity)?;
+    Ok((dir, summary))
+}
+
+/// Starts a run from iteration 0 in an owned folder: writes its config and fresh metrics.
+fn start(
+    config: RunConfig,
+    folder: RunFolder,
+    mut env: Box<dyn VecEnv>,
+    agent: Agent,
+    verbosity: Verbosity,
+) -> Result<Summary, String> {
+    let dir = folder.dir().to_path_buf();
     ensure_dir(&dir.join("checkpoints"))?;
     write_atomic(&dir.join("config.toml"), config.to_toml().as_bytes())
         .map_err(|e| format!("cannot write {}: {e}", dir.join("config.toml").display()))?;
@@ -206,15 +222,15 @@ pub fn train(
     env.reset(mix64(config.seed ^ 0x454e_5653));
     let session = Session {
         config,
-        dir: dir.clone(),
+        dir,
+        _folder: folder,
         agent,
         env,
         sink,
         state: RunnerState::default(),
         verbosity,
     };
-    let summary = session.run()?;
-    Ok((dir, summary))
+    session.run()
 }
 
 /// The newest checkpoint of a run folder.
@@ -229,14 +245,81 @@ pub fn latest_checkpoint(dir: &Path) -> Result<PathBuf, String> {
         })
 }
 
-/// Continues the run in `dir` from its newest checkpoint.
+/// Continues the run in `dir` from its newest usable checkpoint (a run that stopped before
+/// its first checkpoint starts again from its config).
+///
+/// Nothing in the folder is trusted: a checkpoint that does not load, does not fit the
+/// run's network and environments, or records metrics files longer than they are (or
+/// naming a file outside the folder) is skipped with a warning, and the next older one is
+/// tried.
 pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), String> {
+    let folder = run_folder::open_existing(dir)?;
+    if !dir.join("config.toml").exists() {
+        return Err(format!(
+            "{} has no config.toml: the run stopped before writing it; start it again with \
+             `isorl train ... --out {}`",
+            dir.display(),
+            dir.display()
+        ));
+    }
     let config = super::config::load_resolved(&dir.join("config.toml"))?;
-    let path = latest_checkpoint(dir)?;
-    let ckpt = checkpoint::load(&path)?;
-    let mut env = make_env(&config, config.num_envs())?;
-    let mut agent = build_agent(&config, env.as_ref())?;
-    restore(&mut agent, env.as_mut(), &ckpt, &path)?;
+    let candidates = checkpoint::list(&dir.join("checkpoints"));
+    if candidates.is_empty() {
+        let env = make_env(&config, config.num_envs())?;
+        let agent = build_agent(&config, env.as_ref())?;
+        run_folder::remove_event_files(dir);
+        eprintln!(
+            "warning: {} has no checkpoint yet (the run stopped before its first); starting it anew",
+            dir.display()
+        );
+        let summary = start(config, folder, env, agent, verbosity)?;
+        return Ok((dir.to_path_buf(), summary));
+    }
+    let mut skipped: Vec<String> = Vec::new();
+    for path in candidates.iter().rev() {
+        match resume_from(&config, dir, path) {
+            Ok((agent, env, state, sink)) => {
+                // Even when quiet: the user must learn that a checkpoint was passed over.
+                for why in &skipped {
+                    eprintln!("warning: skipped {why}");
+                }
+                if !skipped.is_empty() {
+                    eprintln!("warning: resuming from the older {}", path.display());
+                }
+                let session = Session {
+                    config,
+                    dir: dir.to_path_buf(),
+                    _folder: folder,
+                    agent,
+                    env,
+                    sink,
+                    state,
+                    verbosity,
+                };
+                let summary = session.run()?;
+                return Ok((dir.to_path_buf(), summary));
+            }
+            Err(e) => skipped.push(e),
+        }
+    }
+    Err(format!(
+        "no checkpoint of {} can be resumed: {}",
+        dir.display(),
+        skipped.join("; ")
+    ))
+}
+
+/// Everything a resume from `path` needs, checked; files are cut back only once all of it
+/// fits.
+fn resume_from(
+    config: &RunConfig,
+    dir: &Path,
+    path: &Path,
+) -> Result<(Agent, Box<dyn VecEnv>, RunnerState, MetricsSink), String> {
+    let ckpt = checkpoint::load(path)?;
+    let mut env = make_env(config, config.num_envs())?;
+    let mut agent = build_agent(config, env.as_ref())?;
+    restore(&mut agent, env.as_mut(), &ckpt, path, config)?;
     let state: RunnerState = serde_json::from_value(ckpt.state.runner.clone()).map_err(|e| {
         format!(
             "checkpoint {}: runner state does not parse: {e}",
@@ -244,18 +327,8 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
         )
     })?;
     let sink = MetricsSink::reopen(dir, &state.files)
-        .map_err(|e| format!("cannot reopen the metrics of {}: {e}", dir.display()))?;
-    let session = Session {
-        config,
-        dir: dir.to_path_buf(),
-        agent,
-        env,
-        sink,
-        state,
-        verbosity,
-    };
-    let summary = session.run()?;
-    Ok((dir.to_path_buf(), summary))
+        .map_err(|e| format!("checkpoint {}: {e}", path.display()))?;
+    Ok((agent, env, state, sink))
 }
 
 /// Puts a checkpoint's parameters, optimizer, counters and environment state into place.
@@ -264,7 +337,16 @@ fn restore(
     env: &mut dyn VecEnv,
     ckpt: &Checkpoint,
     path: &Path,
+    config: &RunConfig,
 ) -> Result<(), String> {
+    if !ckpt.state.env_id.is_empty() && ckpt.state.env_id != config.env {
+        return Err(format!(
+            "checkpoint {} was trained on {}, but the run's config.toml says env = {:?}",
+            path.display(),
+            ckpt.state.env_id,
+            config.env
+        ));
+    }
     let layout: Vec<(String, Vec<usize>)> = agent
         .param_layout()
         .slots
@@ -326,7 +408,7 @@ pub fn load_agent(
     let ckpt = checkpoint::load(&path)?;
     let mut env = make_env(&config, config.num_envs())?;
     let mut agent = build_agent(&config, env.as_ref())?;
-    restore(&mut agent, env.as_mut(), &ckpt, &path)?;
+    restore(&mut agent, env.as_mut(), &ckpt, &path, &config)?;
     Ok((config, agent, path))
 }
 
@@ -584,6 +666,7 @@ impl Session {
             v: agent.optimizer.v,
             state: CheckpointState {
                 agent: self.agent.name().into(),
+                env_id: self.config.env.clone(),
                 agent_state: agent.extra,
                 counters: agent.counters,
                 optimizer_step: agent.optimizer.step,
