@@ -29,7 +29,7 @@ import time
 CONFIG = """agent = "pqn"
 env = "CartPole-v1"
 seed = 11
-total_steps = 16384
+total_steps = 65536
 reg_coef = 1.0
 [pqn]
 num_envs = 8
@@ -100,7 +100,7 @@ def main():
     max_delay = args.max_delay or 0.8 * ref_seconds
     print(f"reference run: {ref_seconds:.2f} s, {len(ref_metrics) - 1} log points; "
           f"kills after 0–{max_delay:.2f} s")
-    failures, total_kills = 0, 0
+    failures, total_kills, mid_write = 0, 0, 0
     for trial in range(args.trials):
         run = os.path.join(work, f"trial-{trial}")
         cmd = [args.isorl, "train", "--config", config, "--out", run, "-q"]
@@ -120,6 +120,9 @@ def main():
                 proc.send_signal(signal.SIGKILL)
                 proc.communicate()
                 kills += 1
+                # A temporary left behind: this kill landed inside an atomic write.
+                if os.path.isdir(run) and temps(run):
+                    mid_write += 1
             # Killed before its config was written: nothing to resume, start it again.
             if os.path.exists(os.path.join(run, "config.toml")):
                 cmd = [args.isorl, "train", "--resume", run, "-q"]
@@ -143,7 +146,8 @@ def main():
               + ("; ".join(problems) if problems else "identical, no temporaries"))
         shutil.rmtree(run, ignore_errors=True)
     shutil.rmtree(work, ignore_errors=True)
-    print(f"{args.trials} trials, {total_kills} kills, {failures} failed")
+    print(f"{args.trials} trials, {total_kills} kills ({mid_write} inside a checkpoint or "
+          f"summary write, leaving a temporary), {failures} failed")
     sys.exit(1 if failures else 0)
 
 

@@ -488,3 +488,53 @@ fn shuffle_labels_refuses_a_negative_or_nan_coefficient() {
         }
     }
 }
+
+/// A Fashion-MNIST-shaped folder of `n` random 28 × 28 images (the loader's format).
+fn write_fashion(dir: &Path, n: u32) {
+    for prefix in ["train", "t10k"] {
+        let mut images = vec![0, 0, 8, 3];
+        for d in [n, 28, 28] {
+            images.extend(d.to_be_bytes());
+        }
+        images.extend((0..n * 784).map(|i| (i * 37 % 256) as u8));
+        let mut labels = vec![0, 0, 8, 1];
+        labels.extend(n.to_be_bytes());
+        labels.extend((0..n).map(|i| (i % 10) as u8));
+        std::fs::write(dir.join(format!("{prefix}-images-idx3-ubyte")), images).unwrap();
+        std::fs::write(dir.join(format!("{prefix}-labels-idx1-ubyte")), labels).unwrap();
+    }
+}
+
+#[test]
+fn the_shuffle_labels_config_records_the_coefficient_that_ran() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_fashion(tmp.path(), 32);
+    for (sigreg, expected) in [(Some("0.5"), "sigreg_coef = 0.5"), (None, "sigreg_coef = 0.0")] {
+        let out = tmp.path().join(format!("study-{}", sigreg.unwrap_or("none")));
+        let mut args = vec![
+            "shuffle-labels",
+            "--data",
+            tmp.path().to_str().unwrap(),
+            "--images",
+            "32",
+            "--phases",
+            "1",
+            "--epochs-per-phase",
+            "1",
+            "--batch-size",
+            "16",
+            "--seeds",
+            "1",
+            "--no-plots",
+            "-q",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(l) = sigreg {
+            args.extend(["--sigreg", l]);
+        }
+        ok(&isorl(&args));
+        let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+        assert!(config.contains(expected), "{expected} not in:\n{config}");
+    }
+}

@@ -122,6 +122,35 @@ fn truncated_wrong_magic_and_missing_idx_files_are_named() {
 }
 
 #[test]
+fn an_idx_header_whose_sizes_overflow_is_refused_not_wrapped() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("train-images-idx3-ubyte");
+    // 2²² · 2²² · 2²⁰ = 2⁶⁴ wraps to 0 in unchecked arithmetic, which a header-only file
+    // would then match.
+    std::fs::write(&path, idx(&[1 << 22, 1 << 22, 1 << 20], &[])).unwrap();
+    let e = data::read_idx_images(&path).unwrap_err();
+    assert!(
+        e.to_string().contains("overflows") && e.to_string().contains("train-images-idx3-ubyte"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_gzip_bomb_is_refused_by_its_unpacked_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("train-labels-idx1-ubyte.gz");
+    // 1.1 GiB of zeros packs into about a megabyte.
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    let zeros = vec![0u8; 1 << 20];
+    for _ in 0..1100 {
+        e.write_all(&zeros).unwrap();
+    }
+    std::fs::write(&path, e.finish().unwrap()).unwrap();
+    let err = data::read_idx_labels(&path).unwrap_err().to_string();
+    assert!(err.contains("unpacks to more than"), "{err}");
+}
+
+#[test]
 fn images_and_labels_of_different_counts_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     write_fashion(dir.path(), 5, false);
