@@ -70,7 +70,78 @@ const TOKENS: &[&str] = &[
     "true",
 ];
 
-fn mutate(base: &[u8], rng: &mut Xoshiro256PlusPlus, text: bool) -> Vec<u8> {
+/// What a base input is, for the mutator.
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Binary,
+    Text,
+    /// JSON: most mutants edit the parsed tree (values at the edges of their types, arrays
+    /// shortened, lengthened or emptied), so they get past the parser.
+    Json,
+}
+
+fn edge_value(rng: &mut Xoshiro256PlusPlus) -> serde_json::Value {
+    use serde_json::json;
+    match rng.random_range(0..12) {
+        0 => json!(0),
+        1 => json!(-1),
+        2 => json!(1_000_000_000u64),
+        3 => json!(u64::MAX),
+        4 => json!(i64::MIN),
+        5 => json!(1e308),
+        6 => json!(-1e308),
+        7 => serde_json::Value::Null,
+        8 => json!(""),
+        9 => json!([]),
+        10 => json!(rng.random_range(-100..100)),
+        _ => json!(rng.random::<f64>() * 1e6 - 5e5),
+    }
+}
+
+/// Edits one random node of `v` (depth-first, choosing children at random).
+fn mutate_tree(v: &mut serde_json::Value, rng: &mut Xoshiro256PlusPlus) {
+    use serde_json::Value;
+    match v {
+        Value::Array(items) if !items.is_empty() && rng.random_range(0..4) != 0 => {
+            match rng.random_range(0..6) {
+                0 => {
+                    let i = rng.random_range(0..items.len());
+                    items.remove(i);
+                }
+                1 => {
+                    let i = rng.random_range(0..items.len());
+                    let copy = items[i].clone();
+                    items.insert(i, copy);
+                }
+                2 => items.clear(),
+                _ => {
+                    let i = rng.random_range(0..items.len());
+                    mutate_tree(&mut items[i], rng);
+                }
+            }
+        }
+        Value::Object(map) if !map.is_empty() && rng.random_range(0..6) != 0 => {
+            let keys: Vec<String> = map.keys().cloned().collect();
+            let k = &keys[rng.random_range(0..keys.len())];
+            if rng.random_range(0..8) == 0 {
+                map.remove(k);
+            } else {
+                mutate_tree(map.get_mut(k).unwrap(), rng);
+            }
+        }
+        other => *other = edge_value(rng),
+    }
+}
+
+fn mutate(base: &[u8], rng: &mut Xoshiro256PlusPlus, kind: Kind) -> Vec<u8> {
+    if kind == Kind::Json && rng.random_range(0..10) < 8 {
+        let mut v: serde_json::Value = serde_json::from_slice(base).expect("a JSON base");
+        for _ in 0..1 + rng.random_range(0..3) {
+            mutate_tree(&mut v, rng);
+        }
+        return v.to_string().into_bytes();
+    }
+    let text = kind != Kind::Binary;
     let mut b = base.to_vec();
     let edits = 1 + rng.random_range(0..4);
     for _ in 0..edits {
@@ -145,7 +216,7 @@ struct Tally {
 fn fuzz(
     name: &str,
     base: &[u8],
-    text: bool,
+    kind: Kind,
     mut read: impl FnMut(&[u8]) -> Result<(), String>,
 ) -> Tally {
     // The base itself is accepted: mutants start from a file that gets all the way in.
@@ -155,7 +226,7 @@ fn fuzz(
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let started = Instant::now();
     for case in 0..cases() {
-        let input = mutate(base, &mut rng, text);
+        let input = mutate(base, &mut rng, kind);
         let t0 = Instant::now();
         let result = catch_unwind(AssertUnwindSafe(|| read(&input)));
         let dt = t0.elapsed();
@@ -220,7 +291,7 @@ fn npy_base() -> Vec<u8> {
 #[test]
 fn the_npy_reader_survives_mutants() {
     let path = Path::new("fuzz.npy");
-    let t = fuzz("npy", &npy_base(), false, |b| {
+    let t = fuzz("npy", &npy_base(), Kind::Binary, |b| {
         parse_matrix(path, b, 2).map(drop).map_err(|e| e.to_string())
     });
     assert!(t.refused > 0 && t.accepted > 0, "{t:?}");
@@ -230,7 +301,7 @@ fn the_npy_reader_survives_mutants() {
 fn the_csv_reader_survives_mutants() {
     let base = b"a,b,c\n1.5,-2,3e-3\n0.25,4,5\n6,7.5,-8\n".to_vec();
     let path = Path::new("fuzz.csv");
-    let t = fuzz("csv", &base, true, |b| {
+    let t = fuzz("csv", &base, Kind::Text, |b| {
         parse_matrix(path, b, 2).map(drop).map_err(|e| e.to_string())
     });
     assert!(t.refused > 0 && t.accepted > 0, "{t:?}");
@@ -253,7 +324,7 @@ fn the_idx_readers_survive_mutants() {
     fuzz(
         "idx3",
         &idx(3, &[3, 4, 5]),
-        false,
+        Kind::Binary,
         via_file(&images, |p| {
             isorl_lab::data::read_idx_images(p)
                 .map(drop)
@@ -264,7 +335,7 @@ fn the_idx_readers_survive_mutants() {
     fuzz(
         "idx1",
         &[0, 0, 8, 1, 0, 0, 0, 4, 1, 2, 3, 9],
-        false,
+        Kind::Binary,
         via_file(&labels, |p| {
             isorl_lab::data::read_idx_labels(p)
                 .map(drop)
@@ -280,7 +351,7 @@ fn the_idx_readers_survive_mutants() {
     fuzz(
         "idx3.gz",
         &gz,
-        false,
+        Kind::Binary,
         via_file(&gz_path, |p| {
             isorl_lab::data::read_idx_images(p)
                 .map(drop)
@@ -301,7 +372,7 @@ fn the_cifar_reader_survives_mutants() {
     fuzz(
         "cifar",
         &base,
-        false,
+        Kind::Binary,
         via_file(&path, |p| {
             isorl_lab::data::read_cifar_batch(p)
                 .map(drop)
@@ -321,7 +392,7 @@ fn the_run_config_reader_survives_mutants() {
     let t = fuzz(
         "config",
         base.as_bytes(),
-        true,
+        Kind::Text,
         via_file(&path, |p| {
             resolve(ConfigSource::File(p), &Overrides::default()).map(drop)
         }),
@@ -355,8 +426,86 @@ fn the_checkpoint_reader_survives_mutants() {
     let t = fuzz(
         "checkpoint",
         &base,
-        false,
+        Kind::Binary,
         via_file(&path, |p| checkpoint::load(p).map(drop)),
     );
     assert!(t.refused > 0, "{t:?}");
+}
+
+/// The lengths a checkpoint records for the metrics files, mutated, through the resume's
+/// reopen: whatever they say, no file grows, nothing outside the run folder is touched.
+#[test]
+fn the_resume_reopen_survives_mutated_recorded_lengths() {
+    use isorl_lab::train::metrics::{FileLengths, MetricsSink};
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    std::fs::create_dir(&run).unwrap();
+    let victim = tmp.path().join("victim.txt");
+    let events = "events.out.tfevents.1.isorl";
+    let files: [(&str, &[u8]); 3] = [
+        ("metrics.csv", b"step,x\n1,2\n3,4\n"),
+        ("metrics.jsonl", b"{\"step\":1}\n{\"step\":3}\n"),
+        (events, b"0123456789abcdef"),
+    ];
+    let base = serde_json::json!({"csv": 11, "jsonl": 11, "events_file": events, "events": 8})
+        .to_string();
+    let t = fuzz("reopen", base.as_bytes(), Kind::Json, |bytes| {
+        for (name, content) in files {
+            std::fs::write(run.join(name), content).unwrap();
+        }
+        std::fs::write(&victim, b"precious").unwrap();
+        let lengths: FileLengths = serde_json::from_slice(bytes).map_err(|e| e.to_string())?;
+        let result = MetricsSink::reopen(&run, &lengths).map(drop);
+        for (name, content) in files {
+            let len = std::fs::metadata(run.join(name)).unwrap().len();
+            assert!(len <= content.len() as u64, "{name} grew to {len}");
+        }
+        assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
+        let entries = std::fs::read_dir(tmp.path()).unwrap().count();
+        assert_eq!(entries, 2, "a file was made beside the run folder");
+        result
+    });
+    assert!(t.refused > 0 && t.accepted > 0, "{t:?}");
+}
+
+/// The environments' state a checkpoint holds, mutated, through `load_state` and then 20
+/// steps: a state that loads must also step without a panic (MinAtar games index their
+/// grids with positions from the state).
+#[test]
+fn the_env_state_loader_survives_mutants() {
+    use isorl_envs::{make_vec, Actions};
+    let atari = isorl_envs::atari::AtariOptions::default();
+    for id in [
+        "CartPole-v1",
+        "Acrobot-v1",
+        "Breakout-MinAtar",
+        "MinAtar/SpaceInvaders",
+        "Seaquest-MinAtar",
+        "Asterix-MinAtar",
+        "Freeway-MinAtar",
+    ] {
+        let mut env = make_vec(id, 2, &atari).unwrap();
+        env.reset(3);
+        let n = match env.action_space() {
+            isorl_envs::Space::Discrete(n) => n as u32,
+            other => panic!("{id}: {other:?}"),
+        };
+        for k in 0..5 {
+            env.step(Actions::Discrete(&[k % n, (k + 1) % n])).unwrap();
+        }
+        let base = env.save_state().to_string();
+        let name = format!("env-state {id}");
+        fuzz(&name, base.as_bytes(), Kind::Json, |bytes| {
+            let state: serde_json::Value =
+                serde_json::from_slice(bytes).map_err(|e| e.to_string())?;
+            let mut fresh = make_vec(id, 2, &atari).unwrap();
+            fresh.load_state(&state).map_err(|e| e.to_string())?;
+            for k in 0..20 {
+                fresh
+                    .step(Actions::Discrete(&[k % n, (k + 2) % n]))
+                    .map_err(|e| e.to_string())?;
+            }
+            Ok(())
+        });
+    }
 }

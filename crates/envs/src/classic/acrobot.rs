@@ -55,6 +55,9 @@ fn add(y: [f64; 4], k: [f64; 4], h: f64) -> [f64; 4] {
 
 /// Wraps `x` into `[lo, hi]` by whole periods, as Gymnasium's `wrap`.
 fn wrap(mut x: f64, lo: f64, hi: f64) -> f64 {
+    if !x.is_finite() {
+        return x;
+    }
     let diff = hi - lo;
     while x > hi {
         x -= diff;

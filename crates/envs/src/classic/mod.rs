@@ -130,6 +130,11 @@ impl<D: Dynamics> Env for Classic<D> {
                 D::STATE
             )));
         }
+        // Physical states of these tasks stay far inside this; anything else would not be a
+        // state the dynamics can reach (and an infinite angle never wraps).
+        if let Some(x) = saved.state.iter().find(|x| !(x.is_finite() && x.abs() <= 1e6)) {
+            return Err(bad(format!("state variable {x} is not a finite number within ±1e6")));
+        }
         self.rng = saved.rng;
         self.state = saved.state;
         self.elapsed = saved.elapsed;
@@ -176,4 +181,33 @@ impl<D: Dynamics> Env for Classic<D> {
 fn uniform(rng: &mut SmallRng, low: f64, high: f64) -> f64 {
     use rand::RngExt;
     low + (high - low) * rng.random::<f64>()
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{make, Action};
+
+    /// A checkpoint's state once made Acrobot's angle wrap loop forever (an infinite or
+    /// 1e308 angle never comes back into [−π, π]); such states are refused on load.
+    #[test]
+    fn states_no_dynamics_can_reach_are_refused_on_load() {
+        for id in ["Acrobot-v1", "CartPole-v1", "MountainCar-v0", "Pendulum-v1"] {
+            let mut env = make(id).unwrap();
+            let mut obs = vec![0.0f32; env.observation_space().flat_size()];
+            env.reset(Some(1), &mut obs);
+            let mut state = env.save_state();
+            state["state"][0] = serde_json::json!(1e308);
+            let err = env.load_state(&state).unwrap_err().to_string();
+            assert!(err.contains("within ±1e6"), "{id}: {err}");
+            state["state"][0] = serde_json::json!(0.01);
+            env.load_state(&state).unwrap();
+            let torque = [0.5f32];
+            let action = if id == "Pendulum-v1" {
+                Action::Continuous(&torque)
+            } else {
+                Action::Discrete(1)
+            };
+            env.step(action, &mut obs).unwrap();
+        }
+    }
 }

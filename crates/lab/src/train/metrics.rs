@@ -244,7 +244,8 @@ impl MetricsSink {
 /// (`events.out.tfevents.*`, no separators, no `..`).
 fn checked_events_name(name: &str) -> Result<&str, String> {
     let plain = name.starts_with("events.out.tfevents.")
-        && !name.contains(['/', '\\', '\0'])
+        && !name.contains(['/', '\\'])
+        && !name.chars().any(char::is_control)
         && name != "."
         && name != "..";
     if plain {
