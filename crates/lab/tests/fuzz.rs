@@ -225,9 +225,11 @@ fn fuzz(
     let seed = base_seed() ^ name.bytes().fold(0u64, |h, c| h.wrapping_mul(31) ^ c as u64);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let started = Instant::now();
+    let watchdog = Watchdog::start(name);
     for case in 0..cases() {
         let input = mutate(base, &mut rng, kind);
         let t0 = Instant::now();
+        watchdog.case(case);
         let result = catch_unwind(AssertUnwindSafe(|| read(&input)));
         let dt = t0.elapsed();
         tally.slowest = tally.slowest.max(dt);
@@ -260,6 +262,45 @@ fn fuzz(
         tally.slowest.as_secs_f64() * 1e3
     );
     tally
+}
+
+/// Ends the process, naming the reader and the case, when one case runs past a minute: a
+/// hang must fail the test run, not stall it.
+struct Watchdog {
+    state: std::sync::Arc<(std::sync::Mutex<Option<(u64, Instant)>>, std::sync::atomic::AtomicBool)>,
+}
+
+impl Watchdog {
+    fn start(name: &str) -> Self {
+        let state = std::sync::Arc::new((
+            std::sync::Mutex::new(None::<(u64, Instant)>),
+            std::sync::atomic::AtomicBool::new(false),
+        ));
+        let watched = state.clone();
+        let name = name.to_string();
+        std::thread::spawn(move || {
+            while !watched.1.load(std::sync::atomic::Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(200));
+                if let Some((case, since)) = *watched.0.lock().unwrap() {
+                    if since.elapsed() > Duration::from_secs(60) {
+                        eprintln!("fuzz {name}: case {case} has run for a minute: a hang");
+                        std::process::abort();
+                    }
+                }
+            }
+        });
+        Self { state }
+    }
+
+    fn case(&self, case: u64) {
+        *self.state.0.lock().unwrap() = Some((case, Instant::now()));
+    }
+}
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        self.state.1.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 /// Writes `bytes` to `path` and runs `read` on the path.

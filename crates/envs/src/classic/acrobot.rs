@@ -59,6 +59,12 @@ fn wrap(mut x: f64, lo: f64, hi: f64) -> f64 {
         return x;
     }
     let diff = hi - lo;
+    // Gymnasium's loops below, one subtraction at a time, are what a reachable angle gets
+    // (bit for bit); an angle far outside (a state loaded from elsewhere) is reduced first,
+    // or the loops would run for hours.
+    if (x - lo).abs() > 1e3 * diff {
+        x = lo + (x - lo).rem_euclid(diff);
+    }
     while x > hi {
         x -= diff;
     }

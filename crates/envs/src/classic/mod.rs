@@ -210,4 +210,23 @@ mod tests {
             env.step(action, &mut obs).unwrap();
         }
     }
+
+    /// Velocities of 1e6 blow Acrobot's next angles up to ~1e11; they are wrapped at once,
+    /// not one period at a time.
+    #[test]
+    fn acrobot_steps_from_an_extreme_loaded_state_in_bounded_time() {
+        let mut env = make("Acrobot-v1").unwrap();
+        let mut obs = vec![0.0f32; env.observation_space().flat_size()];
+        env.reset(Some(1), &mut obs);
+        let mut state = env.save_state();
+        state["state"] = serde_json::json!([5e5, -5e5, 1e6, -1e6]);
+        env.load_state(&state).unwrap();
+        let t = std::time::Instant::now();
+        for _ in 0..20 {
+            if env.step(Action::Discrete(2), &mut obs).unwrap().terminated {
+                break;
+            }
+        }
+        assert!(t.elapsed().as_secs() < 5, "{:?}", t.elapsed());
+    }
 }

@@ -167,6 +167,25 @@ impl Game for Asterix {
         (reward, self.over)
     }
 
+    fn check(&self) -> Result<(), String> {
+        super::within("x", self.x, 0, 9)?;
+        super::within("y", self.y, 1, 8)?;
+        for o in self.lanes.iter().flatten() {
+            super::within("lanes[].x", o.x, 0, 9)?;
+        }
+        for (name, v) in [
+            ("spawn_speed", self.spawn_speed),
+            ("spawn_timer", self.spawn_timer),
+            ("move_speed", self.move_speed),
+            ("move_timer", self.move_timer),
+            ("ramp_timer", self.ramp_timer),
+            ("ramp_index", self.ramp_index),
+        ] {
+            super::counter(name, v)?;
+        }
+        Ok(())
+    }
+
     fn observe(&self, obs: &mut [f32]) {
         obs.fill(0.0);
         let c = Self::CHANNELS;

@@ -137,6 +137,24 @@ impl Game for Breakout {
         (reward, terminal)
     }
 
+    fn check(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("paddle", self.paddle),
+            ("ball_x", self.ball_x),
+            ("ball_y", self.ball_y),
+            ("last.0", self.last.0),
+            ("last.1", self.last.1),
+        ] {
+            super::within(name, v, 0, 9)?;
+        }
+        for (name, v) in [("dir.0", self.dir.0), ("dir.1", self.dir.1)] {
+            if v.abs() != 1 {
+                return Err(format!("{name} = {v}, a heading is ±1"));
+            }
+        }
+        Ok(())
+    }
+
     fn observe(&self, obs: &mut [f32]) {
         obs.fill(0.0);
         let c = Self::CHANNELS;

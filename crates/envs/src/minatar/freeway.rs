@@ -136,6 +136,20 @@ impl Game for Freeway {
         (reward, self.over)
     }
 
+    fn check(&self) -> Result<(), String> {
+        super::within("pos", self.pos, 0, 9)?;
+        super::counter("move_timer", self.move_timer)?;
+        super::counter("terminate_timer", self.terminate_timer)?;
+        for car in &self.cars {
+            super::within("cars[].x", car.x, 0, 9)?;
+            super::counter("cars[].timer", car.timer)?;
+            if !(1..=5).contains(&car.speed.abs()) {
+                return Err(format!("cars[].speed = {}, |speed| is 1..=5", car.speed));
+            }
+        }
+        Ok(())
+    }
+
     fn observe(&self, obs: &mut [f32]) {
         obs.fill(0.0);
         let c = Self::CHANNELS;

@@ -90,6 +90,24 @@ pub trait Game: Send + Clone + Serialize + DeserializeOwned {
     fn act(&mut self, m: Move, rng: &mut SmallRng) -> (f64, bool);
     /// Writes the 10 × 10 × C observation (every value, 0 or 1).
     fn observe(&self, obs: &mut [f32]);
+    /// Whether a loaded state is one the rules can continue from: positions on the grid,
+    /// headings and counts in their ranges, timers bounded. A checkpoint is untrusted input;
+    /// a state that fails here would index outside the grid or loop for hours.
+    fn check(&self) -> Result<(), String>;
+}
+
+/// `value` within `lo..=hi`, or a message naming the field.
+pub(crate) fn within(name: &str, value: i32, lo: i32, hi: i32) -> Result<(), String> {
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(format!("{name} = {value} is outside {lo}..={hi}"))
+    }
+}
+
+/// A counter or timer: any value a game can reach lies far inside ±10⁶.
+pub(crate) fn counter(name: &str, value: i32) -> Result<(), String> {
+    within(name, value, -1_000_000, 1_000_000)
 }
 
 /// Which ecosystem's setting.
@@ -223,6 +241,12 @@ impl<G: Game> Env for MinAtar<G> {
                 id: self.id.clone(),
                 reason: e.to_string(),
             })?;
+        if let Some(game) = &saved.game {
+            game.check().map_err(|reason| EnvError::BadState {
+                id: self.id.clone(),
+                reason,
+            })?;
+        }
         self.game = saved.game;
         self.rng = saved.rng;
         self.last_move = saved.last_move;
@@ -244,4 +268,47 @@ impl<G: Game> Env for MinAtar<G> {
 #[inline]
 pub(crate) fn cell(y: usize, x: usize, c: usize, channels: usize) -> usize {
     (y * SIZE + x) * channels + c
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{make, Action, Space};
+    use rand::rngs::Xoshiro256PlusPlus;
+    use rand::{RngExt, SeedableRng};
+
+    /// Every state reached by random play passes the load-time checks (they refuse only
+    /// states the rules cannot reach), and a state with the ball off the grid is refused.
+    #[test]
+    fn every_reachable_state_loads_and_an_off_grid_one_is_refused() {
+        for game in ["Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders"] {
+            for id in [format!("MinAtar/{game}"), format!("{game}-MinAtar")] {
+                let mut env = make(&id).unwrap();
+                let mut copy = make(&id).unwrap();
+                let n = match env.action_space() {
+                    Space::Discrete(n) => n,
+                    other => panic!("{other:?}"),
+                };
+                let mut obs = vec![0.0f32; env.observation_space().flat_size()];
+                let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+                env.reset(Some(1), &mut obs);
+                for step in 0..3000 {
+                    let s = env
+                        .step(Action::Discrete(rng.random_range(0..n)), &mut obs)
+                        .unwrap();
+                    copy.load_state(&env.save_state())
+                        .unwrap_or_else(|e| panic!("{id} step {step}: {e}"));
+                    if s.terminated || s.truncated {
+                        env.reset(Some(step as u64), &mut obs);
+                    }
+                }
+            }
+        }
+        let mut env = make("Breakout-MinAtar").unwrap();
+        let mut obs = vec![0.0f32; env.observation_space().flat_size()];
+        env.reset(Some(1), &mut obs);
+        let mut state = env.save_state();
+        state["game"]["ball_y"] = serde_json::json!(1_000_000_000);
+        let err = env.load_state(&state).unwrap_err().to_string();
+        assert!(err.contains("ball_y"), "{err}");
+    }
 }

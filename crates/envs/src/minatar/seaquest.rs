@@ -396,6 +396,43 @@ impl Game for Seaquest {
         (reward, self.over)
     }
 
+    fn check(&self) -> Result<(), String> {
+        super::within("x", self.x, 0, 9)?;
+        super::within("y", self.y, 0, 8)?;
+        super::within("oxygen", self.oxygen, -1_000, MAX_OXYGEN)?;
+        super::within("divers_held", self.divers_held, 0, 6)?;
+        for (name, v) in [
+            ("spawn_speed", self.spawn_speed),
+            ("spawn_timer", self.spawn_timer),
+            ("diver_timer", self.diver_timer),
+            ("move_speed", self.move_speed),
+            ("ramp_index", self.ramp_index),
+            ("shot_timer", self.shot_timer),
+        ] {
+            super::counter(name, v)?;
+        }
+        for (name, bullets) in [("friendly", &self.friendly), ("enemy_bullets", &self.enemy_bullets)] {
+            if bullets.len() > 100 {
+                return Err(format!("{name} holds {} bullets", bullets.len()));
+            }
+            for b in bullets {
+                super::counter(name, b.x)?;
+                super::counter(name, b.y)?;
+            }
+        }
+        for (name, movers) in [("fish", &self.fish), ("subs", &self.subs), ("divers", &self.divers)] {
+            if movers.len() > 100 {
+                return Err(format!("{name} holds {} entries", movers.len()));
+            }
+            for m in movers {
+                for v in [m.x, m.y, m.move_timer, m.shot_timer] {
+                    super::counter(name, v)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn observe(&self, obs: &mut [f32]) {
         obs.fill(0.0);
         let c = Self::CHANNELS;

@@ -208,6 +208,31 @@ impl Game for SpaceInvaders {
         (reward, self.over)
     }
 
+    fn check(&self) -> Result<(), String> {
+        super::within("pos", self.pos, 0, 9)?;
+        if self.dir.abs() != 1 {
+            return Err(format!("dir = {}, a heading is ±1", self.dir));
+        }
+        for (name, grid) in [
+            ("friendly", &self.friendly),
+            ("enemy", &self.enemy),
+            ("aliens", &self.aliens),
+        ] {
+            if grid.iter().any(|&row| row >> SIZE != 0) {
+                return Err(format!("{name} has cells beyond column 9"));
+            }
+        }
+        for (name, v) in [
+            ("move_interval", self.move_interval),
+            ("move_timer", self.move_timer),
+            ("shot_timer_aliens", self.shot_timer_aliens),
+            ("shot_timer", self.shot_timer),
+        ] {
+            super::counter(name, v)?;
+        }
+        Ok(())
+    }
+
     fn observe(&self, obs: &mut [f32]) {
         // Clear, then visit only the set bits of each row: a frame has a few dozen objects
         // among 600 values, and a per-cell loop was three quarters of the step's time.

@@ -180,6 +180,44 @@ impl ShuffleConfig {
             return Err(format!("sigreg_coef {} must be ≥ 0", self.sigreg_coef));
         }
         self.sigreg.build(0).map_err(|e| e.to_string())?;
+        use crate::train::config::limits;
+        let m = &self.model;
+        if m.conv_channels.is_empty() || m.conv_channels.len() > 64 {
+            return Err(format!(
+                "model.conv_channels: {} convolutions; give 1 to 64",
+                m.conv_channels.len()
+            ));
+        }
+        if let Some(c) = m.conv_channels.iter().find(|&&c| c == 0 || c > limits::CONV_CHANNELS) {
+            return Err(format!(
+                "model.conv_channels: {c} channels; each must be 1 to {}",
+                limits::CONV_CHANNELS
+            ));
+        }
+        for (key, v, max) in [
+            ("model.trunk_layers", m.trunk_layers, limits::LAYERS),
+            ("model.trunk_width", m.trunk_width, limits::WIDTH),
+            ("diagnostic_samples", self.diagnostic_samples, limits::DIAGNOSTIC_SAMPLES),
+            ("batch_size", self.batch_size, limits::ROLLOUT),
+        ] {
+            if v == 0 || v > max {
+                return Err(format!("{key}: {v} must be 1 to {max}"));
+            }
+        }
+        if !(0.0..1.0).contains(&m.dropout) {
+            return Err(format!("model.dropout: {} must be in [0, 1)", m.dropout));
+        }
+        let trunk_bytes = m.trunk_layers as f64 * (m.trunk_width as f64).powi(2) * 16.0;
+        if trunk_bytes > limits::NETWORK_BYTES {
+            return Err(format!(
+                "model.trunk_width {} with model.trunk_layers {} needs {} for the trunk's \
+                 weights, gradients and optimizer moments; the limit is {}",
+                m.trunk_width,
+                m.trunk_layers,
+                crate::train::config::human_bytes(trunk_bytes),
+                crate::train::config::human_bytes(limits::NETWORK_BYTES)
+            ));
+        }
         Ok(())
     }
 }

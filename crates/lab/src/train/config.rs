@@ -373,6 +373,9 @@ impl RunConfig {
         if self.log.points == 0 {
             return Err("log.points: must be at least 1".into());
         }
+        if self.log.eval_max_steps == 0 {
+            return Err("log.eval_max_steps: must be at least 1".into());
+        }
         if self.log.diagnostic_samples < 2 {
             return Err("log.diagnostic_samples: must be at least 2".into());
         }
