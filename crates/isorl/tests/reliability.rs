@@ -46,51 +46,36 @@ fn refused(out: &Output, needle: &str) -> String {
     err
 }
 
-/// A small CartPole PQN run: 8 iterations at 2048 steps, checkpoints at iterations 4 and 8
-/// (longer runs: ten checkpoints per run).
+/// The shared tiny CartPole PQN run (8 iterations, checkpoints at 4 and 8) at `steps`
+/// steps; longer runs write ten checkpoints per run.
 fn tiny_config(dir: &Path, steps: u64) -> PathBuf {
+    let base = common::tiny_config(dir, "CartPole-v1", "auto");
+    let text = std::fs::read_to_string(&base).unwrap();
+    assert!(text.contains("total_steps = 2048") && text.contains("every_iterations = 4"));
     let every = if steps <= 2048 { 4 } else { 0 };
-    let text = format!(
-        r#"agent = "pqn"
-env = "CartPole-v1"
-seed = 3
-total_steps = {steps}
-reg_coef = 1.0
-[pqn]
-num_envs = 8
-num_steps = 32
-num_minibatches = 4
-update_epochs = 2
-lr = 1e-3
-[network]
-encoder = "flat"
-layers = 2
-width = 16
-[log]
-points = 4
-eval_episodes = 2
-final_eval_episodes = 2
-eval_max_steps = 200
-diagnostic_samples = 32
-[checkpoint]
-every_iterations = {every}
-keep = 5
-"#
-    );
     let path = dir.join(format!("tiny-{steps}.toml"));
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(
+        &path,
+        text.replace("total_steps = 2048", &format!("total_steps = {steps}"))
+            .replace("every_iterations = 4", &format!("every_iterations = {every}")),
+    )
+    .unwrap();
     path
 }
 
-fn train(config: &Path, out: &Path) -> Output {
-    isorl(&[
+fn train_args<'a>(config: &'a Path, out: &'a Path) -> [&'a str; 6] {
+    [
         "train",
         "--config",
         config.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
         "-q",
-    ])
+    ]
+}
+
+fn train(config: &Path, out: &Path) -> Output {
+    isorl(&train_args(config, out))
 }
 
 fn resume(dir: &Path) -> Output {
@@ -100,14 +85,7 @@ fn resume(dir: &Path) -> Output {
 /// Starts a long training run in the background and waits until it owns its folder.
 fn start_long_run(config: &Path, out: &Path) -> std::process::Child {
     let child = Command::new(env!("CARGO_BIN_EXE_isorl"))
-        .args([
-            "train",
-            "--config",
-            config.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "-q",
-        ])
+        .args(train_args(config, out))
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

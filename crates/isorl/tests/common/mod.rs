@@ -3,6 +3,47 @@
 
 use std::path::{Path, PathBuf};
 
+/// A small run: 8 iterations of 8 envs × 32 steps, checkpoints every 4 iterations.
+pub fn tiny_config(dir: &Path, env: &str, engine: &str) -> PathBuf {
+    let net = if env.contains("MinAtar") {
+        "encoder = \"minatar\"\nconv_channels = 4\nlayers = 1\nwidth = 16"
+    } else {
+        "encoder = \"flat\"\nlayers = 2\nwidth = 16"
+    };
+    let text = format!(
+        r#"agent = "pqn"
+env = "{env}"
+seed = 3
+total_steps = 2048
+reg_coef = 1.0
+[pqn]
+num_envs = 8
+num_steps = 32
+num_minibatches = 4
+update_epochs = 2
+lr = 1e-3
+eps_decay_fraction = 0.5
+engine = "{engine}"
+[network]
+{net}
+[regularizer]
+kind = "sigreg"
+[log]
+points = 4
+eval_episodes = 2
+final_eval_episodes = 2
+eval_max_steps = 200
+diagnostic_samples = 32
+[checkpoint]
+every_iterations = 4
+keep = 5
+"#
+    );
+    let path = dir.join(format!("{}-{engine}.toml", env.replace('/', "_")));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 /// A run's checkpoint files, oldest first.
 pub fn checkpoints(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
