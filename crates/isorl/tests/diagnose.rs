@@ -1,5 +1,7 @@
 //! `isorl diagnose` end to end: the JSON interface and the one-sentence errors.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -22,16 +24,8 @@ fn write(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 }
 
 fn npy_f64(shape: &str, values: &[f64]) -> Vec<u8> {
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend((header.len() as u16).to_le_bytes());
-    out.extend(header.as_bytes());
-    out.extend(values.iter().flat_map(|x| x.to_le_bytes()));
-    out
+    let payload: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+    common::npy("<f8", shape, &payload)
 }
 
 const KEYS: [&str; 16] = [

@@ -399,16 +399,7 @@ fn envs_bench_refuses_impossible_sizes_and_zero_steps() {
 }
 
 fn npy(shape: &str, payload: &[u8]) -> Vec<u8> {
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend((header.len() as u16).to_le_bytes());
-    out.extend(header.as_bytes());
-    out.extend(payload);
-    out
+    common::npy("<f4", shape, payload)
 }
 
 #[test]

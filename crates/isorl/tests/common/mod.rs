@@ -44,6 +44,21 @@ keep = 5
     path
 }
 
+/// A version-1 `.npy` file: `descr` (`<f4`, `<f8`), a shape tuple as text, the raw data.
+pub fn npy(descr: &str, shape: &str, payload: &[u8]) -> Vec<u8> {
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend((header.len() as u16).to_le_bytes());
+    out.extend(header.as_bytes());
+    out.extend(payload);
+    out
+}
+
 /// A run's checkpoint files, oldest first.
 pub fn checkpoints(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))
