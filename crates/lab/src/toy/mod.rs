@@ -107,6 +107,25 @@ fn check_lr(lr: f64) -> Result<(), String> {
     }
 }
 
+/// Upper bounds both studies share: a d × d covariance per case, a CSV row per step.
+fn check_sizes(dim: usize, steps: usize, batch: Option<usize>) -> Result<(), String> {
+    const MAX_DIM: usize = 4_096;
+    const MAX_STEPS: usize = 1_000_000;
+    const MAX_BATCH: usize = 1_000_000;
+    if dim > MAX_DIM {
+        return Err(format!(
+            "dimension {dim} is above the limit of {MAX_DIM} (each case holds d × d matrices)"
+        ));
+    }
+    if steps > MAX_STEPS {
+        return Err(format!("--steps {steps} is above the limit of {MAX_STEPS}"));
+    }
+    if batch.is_some_and(|b| b > MAX_BATCH) {
+        return Err(format!("--batch is above the limit of {MAX_BATCH}"));
+    }
+    Ok(())
+}
+
 /// Condition numbers both studies share: finite and at least 1.
 fn check_kappas(kappas: &[f64]) -> Result<(), String> {
     if kappas.iter().all(|k| k.is_finite() && *k >= 1.0) {
@@ -169,6 +188,7 @@ impl TrackingConfig {
         if self.dims.contains(&0) {
             return Err("every --dims value must be at least 1".into());
         }
+        check_sizes(self.dims.iter().copied().max().unwrap_or(1), self.steps, self.batch)?;
         if self.steps == 0 {
             return Err("--steps must be at least 1".into());
         }
@@ -455,6 +475,7 @@ impl DivergenceConfig {
         if self.dim == 0 || self.steps == 0 || self.batch == Some(0) {
             return Err("--dim, --steps and --batch must be at least 1".into());
         }
+        check_sizes(self.dim, self.steps, self.batch)?;
         if self.kappas.is_empty() || self.betas.is_empty() || self.seeds.is_empty() {
             return Err("every grid (--kappas, --betas, --seeds) needs at least one value".into());
         }
