@@ -57,10 +57,7 @@ fn main() {
         Command::Plot(args) => train::run_plot(args),
     };
     if let Err(e) = result {
-        eprintln!(
-            "error: {}",
-            isorl_lab::output::printable(&format!("{e:#}"))
-        );
+        eprintln!("error: {}", isorl_lab::output::printable(&format!("{e:#}")));
         std::process::exit(1);
     }
 }

@@ -57,7 +57,10 @@ fn tiny_config(dir: &Path, steps: u64) -> PathBuf {
     std::fs::write(
         &path,
         text.replace("total_steps = 2048", &format!("total_steps = {steps}"))
-            .replace("every_iterations = 4", &format!("every_iterations = {every}")),
+            .replace(
+                "every_iterations = 4",
+                &format!("every_iterations = {every}"),
+            ),
     )
     .unwrap();
     path
@@ -92,7 +95,10 @@ fn start_long_run(config: &Path, out: &Path) -> std::process::Child {
         .unwrap();
     let started = Instant::now();
     while !out.join("config.toml").exists() {
-        assert!(started.elapsed() < Duration::from_secs(60), "the run never started");
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the run never started"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     child
@@ -153,8 +159,16 @@ fn a_second_writer_and_a_resume_of_a_live_run_are_refused_with_the_holders_pid()
     .unwrap();
     let resumed = resume(&out);
     ok(&resumed);
-    assert!(stderr(&resumed).contains("starting it anew"), "{}", stderr(&resumed));
-    assert_eq!(checkpoints(&out).len(), 5, "eight checkpoints made, the newest five kept");
+    assert!(
+        stderr(&resumed).contains("starting it anew"),
+        "{}",
+        stderr(&resumed)
+    );
+    assert_eq!(
+        checkpoints(&out).len(),
+        5,
+        "eight checkpoints made, the newest five kept"
+    );
     let events: Vec<_> = std::fs::read_dir(&out)
         .unwrap()
         .filter(|e| {
@@ -183,7 +197,11 @@ fn a_run_killed_before_its_first_checkpoint_restarts_with_a_fresh_train_too() {
         out.to_str().unwrap(),
     ]);
     ok(&again);
-    assert!(stderr(&again).contains("starting it anew"), "{}", stderr(&again));
+    assert!(
+        stderr(&again).contains("starting it anew"),
+        "{}",
+        stderr(&again)
+    );
     let full = finished_run(tmp.path());
     assert_eq!(metrics_without_timing(&full), metrics_without_timing(&out));
 }
@@ -295,7 +313,10 @@ fn a_checkpoint_naming_a_file_outside_its_folder_or_a_huge_length_touches_nothin
         let err = refused(&resume(&run), "no checkpoint of");
         match what {
             "outside" => assert!(err.contains("not a file of the run folder"), "{err}"),
-            _ => assert!(err.contains("the checkpoint recorded 1000000000000"), "{err}"),
+            _ => assert!(
+                err.contains("the checkpoint recorded 1000000000000"),
+                "{err}"
+            ),
         }
         assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
         assert_eq!(std::fs::read(run.join("metrics.csv")).unwrap(), csv_before);
@@ -324,7 +345,14 @@ fn eval_refuses_a_checkpoint_of_another_env_and_zero_episodes() {
 
 /// `--dry-run` with one `--set`: the config check's verdict alone.
 fn dry_run(set: &str) -> Output {
-    isorl(&["train", "--preset", "pqn-cartpole", "--dry-run", "--set", set])
+    isorl(&[
+        "train",
+        "--preset",
+        "pqn-cartpole",
+        "--dry-run",
+        "--set",
+        set,
+    ])
 }
 
 #[test]
@@ -333,7 +361,10 @@ fn sizes_and_numbers_out_of_range_are_one_error_naming_the_key() {
         ("network.width=0", "network.width"),
         ("network.layers=0", "network.layers"),
         ("network.conv_channels=0", "network.conv_channels"),
-        ("network.width=1000000", "network.width: 1000000 is above the limit"),
+        (
+            "network.width=1000000",
+            "network.width: 1000000 is above the limit",
+        ),
         ("regularizer.slices=1000000000", "regularizer.slices"),
         ("log.eval_episodes=1000000000", "log.eval_episodes"),
         ("pqn.num_envs=100000000", "pqn.num_envs"),
@@ -430,7 +461,10 @@ fn diagnose_refuses_overflowing_shapes_huge_widths_and_values_it_cannot_represen
         refused(&isorl(&["diagnose", p.to_str().unwrap()]), "huge.csv");
     }
     let p = write("ctrl.csv", b"1,2\n3,\x1b[2Jx\n");
-    refused(&isorl(&["diagnose", p.to_str().unwrap()]), "is not a number");
+    refused(
+        &isorl(&["diagnose", p.to_str().unwrap()]),
+        "is not a number",
+    );
 }
 
 #[test]
@@ -478,8 +512,13 @@ fn write_fashion(dir: &Path, n: u32) {
 fn the_shuffle_labels_config_records_the_coefficient_that_ran() {
     let tmp = tempfile::tempdir().unwrap();
     write_fashion(tmp.path(), 32);
-    for (sigreg, expected) in [(Some("0.5"), "sigreg_coef = 0.5"), (None, "sigreg_coef = 0.0")] {
-        let out = tmp.path().join(format!("study-{}", sigreg.unwrap_or("none")));
+    for (sigreg, expected) in [
+        (Some("0.5"), "sigreg_coef = 0.5"),
+        (None, "sigreg_coef = 0.0"),
+    ] {
+        let out = tmp
+            .path()
+            .join(format!("study-{}", sigreg.unwrap_or("none")));
         let mut args = vec![
             "shuffle-labels",
             "--data",

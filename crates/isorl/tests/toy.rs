@@ -75,9 +75,24 @@ fn bad_flags_are_refused_by_name() {
 #[test]
 fn sizes_that_would_exhaust_memory_are_refused_before_any_work() {
     for (study, flag, value, needle) in [
-        ("tracking", "--dims", "100000", "dimension 100000 is above the limit"),
-        ("tracking", "--steps", "100000000", "--steps 100000000 is above the limit"),
-        ("divergence", "--dim", "100000", "dimension 100000 is above the limit"),
+        (
+            "tracking",
+            "--dims",
+            "100000",
+            "dimension 100000 is above the limit",
+        ),
+        (
+            "tracking",
+            "--steps",
+            "100000000",
+            "--steps 100000000 is above the limit",
+        ),
+        (
+            "divergence",
+            "--dim",
+            "100000",
+            "dimension 100000 is above the limit",
+        ),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
             .args(["toy", study, flag, value, "--out", "/tmp/isorl-unused"])

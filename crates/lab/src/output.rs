@@ -47,10 +47,11 @@ pub fn remove_stale_temps(dir: &Path) -> Vec<PathBuf> {
     for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let is_file = entry.file_type().is_ok_and(|t| t.is_file());
         let name = entry.file_name();
-        if is_file && name.to_str().is_some_and(is_temp_name) {
-            if std::fs::remove_file(entry.path()).is_ok() {
-                removed.push(entry.path());
-            }
+        if is_file
+            && name.to_str().is_some_and(is_temp_name)
+            && std::fs::remove_file(entry.path()).is_ok()
+        {
+            removed.push(entry.path());
         }
     }
     removed
@@ -85,7 +86,14 @@ mod tests {
     fn temp_names_are_recognised_and_nothing_else() {
         assert!(is_temp_name(&temp_name("summary.json")));
         assert!(is_temp_name(".ckpt-0000000004.safetensors.tmp-123"));
-        for other in ["summary.json", ".tmp-1", ".x.tmp-", ".x.tmp-12a", "x.tmp-12", ".lock"] {
+        for other in [
+            "summary.json",
+            ".tmp-1",
+            ".x.tmp-",
+            ".x.tmp-12a",
+            "x.tmp-12",
+            ".lock",
+        ] {
             assert!(!is_temp_name(other), "{other}");
         }
     }

@@ -14,6 +14,8 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use isorl_lab::matrix_file::parse_matrix;
@@ -146,10 +148,16 @@ fn mutate(base: &[u8], rng: &mut Xoshiro256PlusPlus, kind: Kind) -> Vec<u8> {
     let edits = 1 + rng.random_range(0..4);
     for _ in 0..edits {
         let len = b.len();
-        let at = if len == 0 { 0 } else { rng.random_range(0..len) };
+        let at = if len == 0 {
+            0
+        } else {
+            rng.random_range(0..len)
+        };
         match rng.random_range(0..9) {
             0 if len > 0 => b[at] ^= 1 << rng.random_range(0..8),
-            1 if len > 0 => b[at] = [0u8, 0xff, 0x7f, 0x80, b'9', b'-', b'.'][rng.random_range(0..7)],
+            1 if len > 0 => {
+                b[at] = [0u8, 0xff, 0x7f, 0x80, b'9', b'-', b'.'][rng.random_range(0..7)]
+            }
             2 => {
                 let v: u64 = [
                     u64::MAX,
@@ -160,7 +168,11 @@ fn mutate(base: &[u8], rng: &mut Xoshiro256PlusPlus, kind: Kind) -> Vec<u8> {
                     1_000_000_000_000,
                     rng.random(),
                 ][rng.random_range(0..7)];
-                let bytes = if rng.random() { v.to_le_bytes() } else { v.to_be_bytes() };
+                let bytes = if rng.random() {
+                    v.to_le_bytes()
+                } else {
+                    v.to_be_bytes()
+                };
                 let n = [2usize, 4, 8][rng.random_range(0..3)];
                 for (k, x) in bytes[..n].iter().enumerate() {
                     if at + k < b.len() {
@@ -222,7 +234,10 @@ fn fuzz(
     // The base itself is accepted: mutants start from a file that gets all the way in.
     read(base).unwrap_or_else(|e| panic!("{name}: the unmutated base is refused: {e}"));
     let mut tally = Tally::default();
-    let seed = base_seed() ^ name.bytes().fold(0u64, |h, c| h.wrapping_mul(31) ^ c as u64);
+    let seed = base_seed()
+        ^ name
+            .bytes()
+            .fold(0u64, |h, c| h.wrapping_mul(31) ^ c as u64);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
     let started = Instant::now();
     let watchdog = Watchdog::start(name);
@@ -267,19 +282,19 @@ fn fuzz(
 /// Ends the process, naming the reader and the case, when one case runs past a minute: a
 /// hang must fail the test run, not stall it.
 struct Watchdog {
-    state: std::sync::Arc<(std::sync::Mutex<Option<(u64, Instant)>>, std::sync::atomic::AtomicBool)>,
+    state: Arc<WatchState>,
 }
+
+/// The case running and since when, and the flag that stops the watching thread.
+type WatchState = (Mutex<Option<(u64, Instant)>>, AtomicBool);
 
 impl Watchdog {
     fn start(name: &str) -> Self {
-        let state = std::sync::Arc::new((
-            std::sync::Mutex::new(None::<(u64, Instant)>),
-            std::sync::atomic::AtomicBool::new(false),
-        ));
+        let state: Arc<WatchState> = Arc::new((Mutex::new(None), AtomicBool::new(false)));
         let watched = state.clone();
         let name = name.to_string();
         std::thread::spawn(move || {
-            while !watched.1.load(std::sync::atomic::Ordering::Relaxed) {
+            while !watched.1.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(200));
                 if let Some((case, since)) = *watched.0.lock().unwrap() {
                     if since.elapsed() > Duration::from_secs(60) {
@@ -299,7 +314,7 @@ impl Watchdog {
 
 impl Drop for Watchdog {
     fn drop(&mut self) {
-        self.state.1.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.state.1.store(true, Ordering::Relaxed);
     }
 }
 
@@ -316,7 +331,7 @@ fn via_file<'a>(
 
 fn npy_base() -> Vec<u8> {
     let mut header = "{'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }".to_string();
-    while (10 + header.len() + 1) % 64 != 0 {
+    while !(10 + header.len() + 1).is_multiple_of(64) {
         header.push(' ');
     }
     header.push('\n');
@@ -333,7 +348,9 @@ fn npy_base() -> Vec<u8> {
 fn the_npy_reader_survives_mutants() {
     let path = Path::new("fuzz.npy");
     let t = fuzz("npy", &npy_base(), Kind::Binary, |b| {
-        parse_matrix(path, b, 2).map(drop).map_err(|e| e.to_string())
+        parse_matrix(path, b, 2)
+            .map(drop)
+            .map_err(|e| e.to_string())
     });
     assert!(t.refused > 0 && t.accepted > 0, "{t:?}");
 }
@@ -343,7 +360,9 @@ fn the_csv_reader_survives_mutants() {
     let base = b"a,b,c\n1.5,-2,3e-3\n0.25,4,5\n6,7.5,-8\n".to_vec();
     let path = Path::new("fuzz.csv");
     let t = fuzz("csv", &base, Kind::Text, |b| {
-        parse_matrix(path, b, 2).map(drop).map_err(|e| e.to_string())
+        parse_matrix(path, b, 2)
+            .map(drop)
+            .map_err(|e| e.to_string())
     });
     assert!(t.refused > 0 && t.accepted > 0, "{t:?}");
 }
@@ -488,8 +507,8 @@ fn the_resume_reopen_survives_mutated_recorded_lengths() {
         ("metrics.jsonl", b"{\"step\":1}\n{\"step\":3}\n"),
         (events, b"0123456789abcdef"),
     ];
-    let base = serde_json::json!({"csv": 11, "jsonl": 11, "events_file": events, "events": 8})
-        .to_string();
+    let base =
+        serde_json::json!({"csv": 11, "jsonl": 11, "events_file": events, "events": 8}).to_string();
     let t = fuzz("reopen", base.as_bytes(), Kind::Json, |bytes| {
         for (name, content) in files {
             std::fs::write(run.join(name), content).unwrap();

@@ -132,8 +132,14 @@ impl<D: Dynamics> Env for Classic<D> {
         }
         // Physical states of these tasks stay far inside this; anything else would not be a
         // state the dynamics can reach (and an infinite angle never wraps).
-        if let Some(x) = saved.state.iter().find(|x| !(x.is_finite() && x.abs() <= 1e6)) {
-            return Err(bad(format!("state variable {x} is not a finite number within ±1e6")));
+        if let Some(x) = saved
+            .state
+            .iter()
+            .find(|x| !(x.is_finite() && x.abs() <= 1e6))
+        {
+            return Err(bad(format!(
+                "state variable {x} is not a finite number within ±1e6"
+            )));
         }
         self.rng = saved.rng;
         self.state = saved.state;

@@ -280,7 +280,13 @@ mod tests {
     /// states the rules cannot reach), and a state with the ball off the grid is refused.
     #[test]
     fn every_reachable_state_loads_and_an_off_grid_one_is_refused() {
-        for game in ["Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders"] {
+        for game in [
+            "Asterix",
+            "Breakout",
+            "Freeway",
+            "Seaquest",
+            "SpaceInvaders",
+        ] {
             for id in [format!("MinAtar/{game}"), format!("{game}-MinAtar")] {
                 let mut env = make(&id).unwrap();
                 let mut copy = make(&id).unwrap();

@@ -411,7 +411,10 @@ impl Game for Seaquest {
         ] {
             super::counter(name, v)?;
         }
-        for (name, bullets) in [("friendly", &self.friendly), ("enemy_bullets", &self.enemy_bullets)] {
+        for (name, bullets) in [
+            ("friendly", &self.friendly),
+            ("enemy_bullets", &self.enemy_bullets),
+        ] {
             if bullets.len() > 100 {
                 return Err(format!("{name} holds {} bullets", bullets.len()));
             }
@@ -420,7 +423,11 @@ impl Game for Seaquest {
                 super::counter(name, b.y)?;
             }
         }
-        for (name, movers) in [("fish", &self.fish), ("subs", &self.subs), ("divers", &self.divers)] {
+        for (name, movers) in [
+            ("fish", &self.fish),
+            ("subs", &self.subs),
+            ("divers", &self.divers),
+        ] {
             if movers.len() > 100 {
                 return Err(format!("{name} holds {} entries", movers.len()));
             }

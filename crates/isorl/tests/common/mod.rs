@@ -46,9 +46,8 @@ keep = 5
 
 /// A version-1 `.npy` file: `descr` (`<f4`, `<f8`), a shape tuple as text, the raw data.
 pub fn npy(descr: &str, shape: &str, payload: &[u8]) -> Vec<u8> {
-    let mut header =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    while !(10 + header.len() + 1).is_multiple_of(64) {
         header.push(' ');
     }
     header.push('\n');

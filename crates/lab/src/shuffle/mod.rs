@@ -188,7 +188,11 @@ impl ShuffleConfig {
                 m.conv_channels.len()
             ));
         }
-        if let Some(c) = m.conv_channels.iter().find(|&&c| c == 0 || c > limits::CONV_CHANNELS) {
+        if let Some(c) = m
+            .conv_channels
+            .iter()
+            .find(|&&c| c == 0 || c > limits::CONV_CHANNELS)
+        {
             return Err(format!(
                 "model.conv_channels: {c} channels; each must be 1 to {}",
                 limits::CONV_CHANNELS
@@ -197,7 +201,11 @@ impl ShuffleConfig {
         for (key, v, max) in [
             ("model.trunk_layers", m.trunk_layers, limits::LAYERS),
             ("model.trunk_width", m.trunk_width, limits::WIDTH),
-            ("diagnostic_samples", self.diagnostic_samples, limits::DIAGNOSTIC_SAMPLES),
+            (
+                "diagnostic_samples",
+                self.diagnostic_samples,
+                limits::DIAGNOSTIC_SAMPLES,
+            ),
             ("batch_size", self.batch_size, limits::ROLLOUT),
         ] {
             if v == 0 || v > max {

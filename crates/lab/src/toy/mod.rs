@@ -188,7 +188,11 @@ impl TrackingConfig {
         if self.dims.contains(&0) {
             return Err("every --dims value must be at least 1".into());
         }
-        check_sizes(self.dims.iter().copied().max().unwrap_or(1), self.steps, self.batch)?;
+        check_sizes(
+            self.dims.iter().copied().max().unwrap_or(1),
+            self.steps,
+            self.batch,
+        )?;
         if self.steps == 0 {
             return Err("--steps must be at least 1".into());
         }

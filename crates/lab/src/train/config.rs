@@ -406,10 +406,26 @@ impl RunConfig {
         for (key, value, max) in [
             ("network.width", n.width, limits::WIDTH),
             ("network.layers", n.layers, limits::LAYERS),
-            ("network.conv_channels", n.conv_channels, limits::CONV_CHANNELS),
-            ("log.eval_episodes", self.log.eval_episodes, limits::EPISODES),
-            ("log.final_eval_episodes", self.log.final_eval_episodes, limits::EPISODES),
-            ("log.diagnostic_samples", self.log.diagnostic_samples, limits::DIAGNOSTIC_SAMPLES),
+            (
+                "network.conv_channels",
+                n.conv_channels,
+                limits::CONV_CHANNELS,
+            ),
+            (
+                "log.eval_episodes",
+                self.log.eval_episodes,
+                limits::EPISODES,
+            ),
+            (
+                "log.final_eval_episodes",
+                self.log.final_eval_episodes,
+                limits::EPISODES,
+            ),
+            (
+                "log.diagnostic_samples",
+                self.log.diagnostic_samples,
+                limits::DIAGNOSTIC_SAMPLES,
+            ),
             ("log.points", self.log.points, limits::LOG_POINTS),
             ("checkpoint.keep", self.checkpoint.keep, limits::KEEP),
         ] {
@@ -476,7 +492,9 @@ impl RunConfig {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(format!("regularizer.{key}: {v} must be a finite number ≥ 0"))
+                Err(format!(
+                    "regularizer.{key}: {v} must be a finite number ≥ 0"
+                ))
             }
         };
         match &self.regularizer {
@@ -503,7 +521,10 @@ impl RunConfig {
                 finite_nonneg("variance_weight", c.variance_weight)?;
                 finite_nonneg("covariance_weight", c.covariance_weight)?;
                 if !(c.eps.is_finite() && c.eps > 0.0) {
-                    return Err(format!("regularizer.eps: {} must be a positive number", c.eps));
+                    return Err(format!(
+                        "regularizer.eps: {} must be a positive number",
+                        c.eps
+                    ));
                 }
             }
             Regularizer::EmbeddingNorm(c) => {

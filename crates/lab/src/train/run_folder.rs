@@ -236,7 +236,8 @@ mod tests {
         assert_eq!(claimed, Claimed::Fresh);
         let err = open_existing(&dir).unwrap_err();
         assert!(
-            err.contains("in use by isorl process") && err.contains(&std::process::id().to_string()),
+            err.contains("in use by isorl process")
+                && err.contains(&std::process::id().to_string()),
             "{err}"
         );
         drop(first);
@@ -248,8 +249,14 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         std::fs::write(tmp.path().join("metrics.csv"), b"mine").unwrap();
         let err = claim_new(tmp.path()).unwrap_err();
-        assert!(err.contains("not an isorl run folder") && err.contains("metrics.csv"), "{err}");
-        assert_eq!(std::fs::read(tmp.path().join("metrics.csv")).unwrap(), b"mine");
+        assert!(
+            err.contains("not an isorl run folder") && err.contains("metrics.csv"),
+            "{err}"
+        );
+        assert_eq!(
+            std::fs::read(tmp.path().join("metrics.csv")).unwrap(),
+            b"mine"
+        );
         assert!(!tmp.path().join(MANIFEST).exists());
         let err = open_existing(tmp.path()).unwrap_err();
         assert!(err.contains("not an isorl run folder"), "{err}");
@@ -261,11 +268,17 @@ mod tests {
         let dir = tmp.path();
         drop(claim_new(dir).unwrap());
         std::fs::create_dir(dir.join("checkpoints")).unwrap();
-        std::fs::write(dir.join("checkpoints/.ckpt-0000000001.safetensors.tmp-77"), b"x").unwrap();
+        std::fs::write(
+            dir.join("checkpoints/.ckpt-0000000001.safetensors.tmp-77"),
+            b"x",
+        )
+        .unwrap();
         std::fs::write(dir.join("events.out.tfevents.1.host"), b"x").unwrap();
         let (_owned, claimed) = claim_new(dir).unwrap();
         assert_eq!(claimed, Claimed::Restarted);
-        assert!(!dir.join("checkpoints/.ckpt-0000000001.safetensors.tmp-77").exists());
+        assert!(!dir
+            .join("checkpoints/.ckpt-0000000001.safetensors.tmp-77")
+            .exists());
         assert!(!dir.join("events.out.tfevents.1.host").exists());
     }
 }
