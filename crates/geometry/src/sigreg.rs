@@ -150,6 +150,12 @@ impl_name_parsing!(
 impl_name_parsing!(Parts, "parts", [Parts::Both, Parts::Real, Parts::Imaginary]);
 impl_name_parsing!(Flavour, "flavour", [Flavour::Paper, Flavour::Lejepa]);
 
+/// The most slices K a config may ask for: far above any real use, low enough that a typo is
+/// refused instead of aborting on memory.
+pub const MAX_SLICES: usize = 65_536;
+/// The most frequencies T a config may ask for.
+pub const MAX_POINTS: usize = 4_096;
+
 /// SIGReg hyper-parameters, as a run config names them. Defaults are SPEC §1's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -192,8 +198,24 @@ impl SigRegConfig {
         if self.slices == 0 {
             return Err(invalid("slices", "must be at least 1"));
         }
+        if self.slices > MAX_SLICES {
+            return Err(invalid(
+                "slices",
+                &format!(
+                    "{} is above the limit of {MAX_SLICES} (each step draws slices × width \
+                     directions)",
+                    self.slices
+                ),
+            ));
+        }
         if self.points < 2 {
             return Err(invalid("points", "must be at least 2"));
+        }
+        if self.points > MAX_POINTS {
+            return Err(invalid(
+                "points",
+                &format!("{} is above the limit of {MAX_POINTS}", self.points),
+            ));
         }
         if !(self.t_max.is_finite() && self.t_max > 0.0) {
             return Err(invalid("t_max", "must be a positive finite number"));

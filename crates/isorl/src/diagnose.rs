@@ -37,16 +37,6 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    use isorl_lab::train::config::limits;
-    if args.slices > limits::SLICES || args.points > limits::POINTS {
-        anyhow::bail!(
-            "--slices {} / --points {}: the limits are {} slices and {} points",
-            args.slices,
-            args.points,
-            limits::SLICES,
-            limits::POINTS
-        );
-    }
     let config = SigRegConfig {
         slices: args.slices,
         points: args.points,

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{checkpoints, metrics_without_timing};
+use common::{checkpoints, metrics_without_timing, train_args};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -64,17 +64,6 @@ fn tiny_config(dir: &Path, steps: u64) -> PathBuf {
     )
     .unwrap();
     path
-}
-
-fn train_args<'a>(config: &'a Path, out: &'a Path) -> [&'a str; 6] {
-    [
-        "train",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]
 }
 
 fn train(config: &Path, out: &Path) -> Output {

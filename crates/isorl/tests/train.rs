@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{checkpoints, metrics_without_timing, safetensors_params, tiny_config};
+use common::{checkpoints, metrics_without_timing, safetensors_params, tiny_config, train_args};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -71,14 +71,7 @@ keep = 5
 }
 
 fn train(config: &Path, out: &Path) {
-    ok(&isorl(&[
-        "train",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]));
+    ok(&isorl(&train_args(config, out)));
 }
 
 #[test]

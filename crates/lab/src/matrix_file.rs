@@ -88,21 +88,13 @@ pub const MAX_COLS: usize = 16_384;
 /// The largest magnitude accepted: beyond it SIGReg's projections and the SVD overflow f64.
 pub const MAX_MAGNITUDE: f64 = 1e100;
 
-/// `text` fit to quote in a message: control characters escaped, at most 40 characters.
+/// `text` fit to quote in a message: at most 40 characters, control characters escaped.
 pub fn quoted(text: &str) -> String {
-    let mut out = String::new();
-    for (i, c) in text.chars().enumerate() {
-        if i == 40 {
-            out.push('…');
-            break;
-        }
-        if c.is_control() {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
-        }
+    let mut short: String = text.chars().take(40).collect();
+    if text.chars().nth(40).is_some() {
+        short.push('…');
     }
-    out
+    crate::output::printable(&short)
 }
 
 /// Reads `path` (by extension) and checks it has at least `min_rows` rows and only finite values.

@@ -58,6 +58,18 @@ pub fn npy(descr: &str, shape: &str, payload: &[u8]) -> Vec<u8> {
     out
 }
 
+/// `isorl train --config CONFIG --out OUT -q`.
+pub fn train_args<'a>(config: &'a Path, out: &'a Path) -> [&'a str; 6] {
+    [
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]
+}
+
 /// A run's checkpoint files, oldest first.
 pub fn checkpoints(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("checkpoints"))

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use isorl_agents::{NetworkConfig, PpoConfig, PqnConfig};
 use isorl_envs::atari::AtariOptions;
-use isorl_geometry::Regularizer;
+use isorl_geometry::{GeometryError, Regularizer};
 use serde::{Deserialize, Serialize};
 
 use crate::device::BackendChoice;
@@ -69,10 +69,6 @@ pub mod limits {
     pub const LOG_POINTS: usize = 1_000_000;
     /// `checkpoint.keep`.
     pub const KEEP: usize = 10_000;
-    /// `regularizer.slices`.
-    pub const SLICES: usize = 65_536;
-    /// `regularizer.points`.
-    pub const POINTS: usize = 4_096;
     /// Bytes of a config file.
     pub const CONFIG_BYTES: u64 = 1 << 20;
 }
@@ -500,22 +496,12 @@ impl RunConfig {
         match &self.regularizer {
             Regularizer::None => {}
             Regularizer::SigReg(c) => {
-                if c.slices > limits::SLICES {
-                    return Err(format!(
-                        "regularizer.slices: {} is above the limit of {} (each step draws \
-                         slices × width directions)",
-                        c.slices,
-                        limits::SLICES
-                    ));
-                }
-                if c.points > limits::POINTS {
-                    return Err(format!(
-                        "regularizer.points: {} is above the limit of {}",
-                        c.points,
-                        limits::POINTS
-                    ));
-                }
-                c.build(0).map_err(|e| format!("regularizer: {e}"))?;
+                c.build(0).map_err(|e| match e {
+                    GeometryError::InvalidParameter { name, reason } => {
+                        format!("regularizer.{name}: {reason}")
+                    }
+                    e => format!("regularizer: {e}"),
+                })?;
             }
             Regularizer::CovarianceWhitening(c) => {
                 finite_nonneg("variance_weight", c.variance_weight)?;
