@@ -30,11 +30,11 @@ pub struct LearningArgs {
     #[arg(long)]
     steps: Option<u64>,
     /// λ_sig values.
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0])]
-    sigreg: Vec<f64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1.0])]
+    pub(crate) sigreg: Vec<f64>,
     /// Seeds.
-    #[arg(long, value_delimiter = ',', default_values_t = [1u64, 2, 3, 4, 5])]
-    seeds: Vec<u64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1u64, 2, 3, 4, 5])]
+    pub(crate) seeds: Vec<u64>,
     /// Folder for the runs and curves.png.
     #[arg(long, default_value = "runs/bench-learning")]
     out: std::path::PathBuf,
@@ -68,7 +68,7 @@ pub struct TrainArgs {
 #[derive(clap::Args)]
 pub struct SigRegArgs {
     /// Batch sizes to time.
-    #[arg(long, value_delimiter = ',', default_values_t = [128usize, 512])]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [128usize, 512])]
     batches: Vec<usize>,
     /// Embedding width D (= trunk width).
     #[arg(long, default_value_t = 512)]

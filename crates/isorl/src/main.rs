@@ -61,3 +61,42 @@ fn main() {
         std::process::exit(1);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    fn parse(args: &str) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("isorl").chain(args.split_whitespace()))
+    }
+
+    /// List flags take the form their help shows as the default ("1 10 100"), commas, or both.
+    #[test]
+    fn list_flags_accept_spaces_and_commas() {
+        for args in [
+            "toy tracking --dims 2 8 --kappas 1,10 100 --seeds 3",
+            "toy tracking --dims 2,8 --kappas 1 10 100 --seeds 3",
+        ] {
+            let Command::Toy(toy::Command::Tracking(a)) = parse(args).unwrap().command else {
+                panic!("{args}: not toy tracking");
+            };
+            assert_eq!(a.dims, [2, 8], "{args}");
+            assert_eq!(a.kappas, [1.0, 10.0, 100.0], "{args}");
+            assert_eq!(a.seeds, [3], "{args}");
+        }
+        let Command::Bench(bench::Command::Learning(a)) =
+            parse("bench learning --sigreg 0 0.2,1 --seeds 1 2").unwrap().command
+        else {
+            panic!("not bench learning");
+        };
+        assert_eq!(a.sigreg, [0.0, 0.2, 1.0]);
+        assert_eq!(a.seeds, [1, 2]);
+        assert!(parse("toy tracking --dims 2 x").is_err());
+    }
+
+    #[test]
+    fn every_command_has_help() {
+        Cli::command().debug_assert();
+    }
+}

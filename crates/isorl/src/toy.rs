@@ -22,17 +22,17 @@ pub struct TrackingArgs {
     #[arg(long, default_value = "runs/toy")]
     out: PathBuf,
     /// Feature distributions.
-    #[arg(long, value_delimiter = ',', default_values_t = [FeatureDistribution::Gaussian, FeatureDistribution::Laplace])]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [FeatureDistribution::Gaussian, FeatureDistribution::Laplace])]
     distributions: Vec<FeatureDistribution>,
     /// Condition numbers κ of the feature covariance (trace fixed at d).
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 10.0, 100.0])]
-    kappas: Vec<f64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1.0, 10.0, 100.0])]
+    pub(crate) kappas: Vec<f64>,
     /// Dimensions d.
-    #[arg(long, value_delimiter = ',', default_values_t = [2usize, 8, 32])]
-    dims: Vec<usize>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [2usize, 8, 32])]
+    pub(crate) dims: Vec<usize>,
     /// Seeds.
-    #[arg(long, value_delimiter = ',', default_values_t = [0u64, 1, 2])]
-    seeds: Vec<u64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [0u64, 1, 2])]
+    pub(crate) seeds: Vec<u64>,
     /// SGD step size on ½ mean (wᵀφ − y)².
     #[arg(long, default_value_t = 0.4)]
     lr: f64,
@@ -43,7 +43,7 @@ pub struct TrackingArgs {
     #[arg(long, default_value_t = 300)]
     steps: usize,
     /// Steps at which the target switches.
-    #[arg(long, value_delimiter = ',', default_values_t = [100usize, 200])]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [100usize, 200])]
     switches: Vec<usize>,
     /// ‖e_t‖ at or below this counts as re-converged.
     #[arg(long, default_value_t = 0.01)]
@@ -62,10 +62,10 @@ pub struct DivergenceArgs {
     #[arg(long, default_value = "runs/toy")]
     out: PathBuf,
     /// Condition numbers κ.
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 5.0, 10.0, 100.0])]
-    kappas: Vec<f64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1.0, 5.0, 10.0, 100.0])]
+    pub(crate) kappas: Vec<f64>,
     /// Error magnitudes β (the error starts at −β v_d).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.5, 1.0, 2.5, 5.0])]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [0.5, 1.0, 2.5, 5.0])]
     betas: Vec<f64>,
     /// Fraction of β the target moves along v_d at every step.
     #[arg(long, default_value_t = 0.05)]
@@ -74,8 +74,8 @@ pub struct DivergenceArgs {
     #[arg(long, default_value_t = 2)]
     dim: usize,
     /// Seeds (curves are averaged over them).
-    #[arg(long, value_delimiter = ',', default_values_t = [0u64, 1, 2])]
-    seeds: Vec<u64>,
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [0u64, 1, 2])]
+    pub(crate) seeds: Vec<u64>,
     /// SGD step size.
     #[arg(long, default_value_t = 0.4)]
     lr: f64,
