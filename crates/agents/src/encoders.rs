@@ -1,8 +1,9 @@
 //! Observation encoders (SPEC §4) and the host-side preparation of their inputs.
 //!
 //! - flat vectors (classic control) go straight to the trunk;
-//! - MinAtar grids (`10 × 10 × C`, HWC) go through one 3×3 convolution with SAME padding and
-//!   LayerNorm over the channels of each cell (as the reference PQN's flax code). The
+//! - MinAtar grids (`10 × 10 × C`, HWC) go through one 3×3 convolution (SAME or VALID padding,
+//!   inputs optionally scaled) and LayerNorm over the channels of each cell (as the reference
+//!   PQN's flax code, `purejaxql/pqn_minatar.py` lines 30–45: VALID, inputs / 255). The
 //!   convolution is written as a Linear over 3×3 patches that the host cuts out of the
 //!   observations: the network's first layer needs no gradient with respect to its input, so
 //!   the unfold costs one pass over memory, and a matmul is ≈ 3.5× faster than burn-flex's
@@ -29,14 +30,35 @@ pub enum EncoderKind {
     Auto,
     /// No encoder: the observation vector is the trunk's input.
     Flat,
-    /// One 3×3 convolution (SAME padding) over a HWC grid.
+    /// One 3×3 convolution over a HWC grid (padding and input scale from the network config).
     Minatar,
     /// The Nature CNN over CHW frames.
     Atari,
 }
 
+/// Padding of the MinAtar grid's 3×3 convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GridPadding {
+    /// Zero padding: every cell is a position (`10 × 10` positions on MinAtar).
+    #[default]
+    Same,
+    /// No padding: `(H − 2) × (W − 2)` positions (`8 × 8` on MinAtar, purejaxql's choice).
+    Valid,
+}
+
+impl GridPadding {
+    /// Cells of padding on each side.
+    fn cells(self) -> usize {
+        match self {
+            GridPadding::Same => 1,
+            GridPadding::Valid => 0,
+        }
+    }
+}
+
 /// How observations become network input, fixed by the encoder and the observation shape.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum InputLayout {
     /// A vector of `size` values.
     Flat {
@@ -51,6 +73,10 @@ pub enum InputLayout {
         width: usize,
         /// Channels.
         channels: usize,
+        /// The convolution's padding.
+        padding: GridPadding,
+        /// Factor on the observation values (in the patches).
+        scale: f32,
     },
     /// A `channels × height × width` image.
     Image {
@@ -100,6 +126,8 @@ impl InputLayout {
                 height,
                 width,
                 channels,
+                padding: GridPadding::Same,
+                scale: 1.0,
             },
             (EncoderKind::Atari, &[channels, height, width]) => {
                 if height < 36 || width < 36 {
@@ -117,6 +145,41 @@ impl InputLayout {
         })
     }
 
+    /// The same layout with a grid's `padding` and `scale` (other layouts are unchanged).
+    pub fn with_grid(self, padding: GridPadding, scale: f32) -> Self {
+        match self {
+            InputLayout::Grid {
+                height,
+                width,
+                channels,
+                ..
+            } => InputLayout::Grid {
+                height,
+                width,
+                channels,
+                padding,
+                scale,
+            },
+            other => other,
+        }
+    }
+
+    /// Output positions of a grid's convolution (`None` for other layouts).
+    pub fn grid_positions(&self) -> Option<usize> {
+        match *self {
+            InputLayout::Grid {
+                height,
+                width,
+                padding,
+                ..
+            } => {
+                let p = 2 * padding.cells();
+                Some((height + p).saturating_sub(2) * (width + p).saturating_sub(2))
+            }
+            _ => None,
+        }
+    }
+
     /// Values per observation.
     pub fn obs_size(&self) -> usize {
         match *self {
@@ -125,6 +188,7 @@ impl InputLayout {
                 height,
                 width,
                 channels,
+                ..
             } => height * width * channels,
             InputLayout::Image {
                 channels,
@@ -146,11 +210,22 @@ impl InputLayout {
                 height,
                 width,
                 channels,
+                padding,
+                scale,
             } => {
-                let patches = unfold_3x3(obs, batch, height, width, channels);
+                let rows = batch * self.grid_positions().unwrap_or(0);
+                let mut patches = vec![0.0f32; rows * 9 * channels];
+                unfold_grid_into(
+                    obs,
+                    batch,
+                    [height, width, channels],
+                    padding,
+                    scale,
+                    &mut patches,
+                );
                 NetInput::Patches {
                     patches: Tensor::from_data(
-                        TensorData::new(patches, [batch * height * width, 9 * channels]),
+                        TensorData::new(patches, [rows, 9 * channels]),
                         device,
                     ),
                     batch,
@@ -178,23 +253,45 @@ pub fn unfold_3x3(obs: &[f32], batch: usize, h: usize, w: usize, c: usize) -> Ve
 
 /// [`unfold_3x3`] into a buffer of exactly `batch·H·W·9·C` values (every one is written).
 pub fn unfold_3x3_into(obs: &[f32], batch: usize, h: usize, w: usize, c: usize, out: &mut [f32]) {
-    assert_eq!(out.len(), batch * h * w * 9 * c, "patch buffer size");
-    // Pad each grid by one cell on every side, so a patch is three contiguous runs of 3·C
-    // values (one per row offset): 3 copies per cell instead of 9 bounds-checked ones.
-    let (ph, pw) = (h + 2, w + 2);
+    unfold_grid_into(obs, batch, [h, w, c], GridPadding::Same, 1.0, out);
+}
+
+/// 3×3 patches of HWC grids of shape `[h, w, c]` with `padding`, each value times `scale`:
+/// `[batch·positions, 9·C]` into a buffer of exactly that size (every value is written),
+/// patches ordered (row offset, column offset, channel) as a flax/TF kernel `[3, 3, C, out]`
+/// flattens; positions row-major.
+pub fn unfold_grid_into(
+    obs: &[f32],
+    batch: usize,
+    [h, w, c]: [usize; 3],
+    padding: GridPadding,
+    scale: f32,
+    out: &mut [f32],
+) {
+    let p = padding.cells();
+    // Pad each grid, so a patch is three contiguous runs of 3·C values (one per row offset):
+    // 3 copies per position instead of 9 bounds-checked ones.
+    let (ph, pw) = (h + 2 * p, w + 2 * p);
+    let (oh, ow) = (ph.saturating_sub(2), pw.saturating_sub(2));
+    assert_eq!(out.len(), batch * oh * ow * 9 * c, "patch buffer size");
     let mut padded = vec![0.0f32; ph * pw * c];
     let row = 9 * c;
     let run = 3 * c;
     for b in 0..batch {
         let grid = &obs[b * h * w * c..(b + 1) * h * w * c];
         for y in 0..h {
-            padded[((y + 1) * pw + 1) * c..((y + 1) * pw + 1 + w) * c]
-                .copy_from_slice(&grid[y * w * c..(y + 1) * w * c]);
+            let dst = &mut padded[((y + p) * pw + p) * c..((y + p) * pw + p + w) * c];
+            let src = &grid[y * w * c..(y + 1) * w * c];
+            if scale == 1.0 {
+                dst.copy_from_slice(src);
+            } else {
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d = s * scale);
+            }
         }
-        let dst = &mut out[b * h * w * row..(b + 1) * h * w * row];
-        for y in 0..h {
-            for x in 0..w {
-                let patch = &mut dst[(y * w + x) * row..(y * w + x + 1) * row];
+        let dst = &mut out[b * oh * ow * row..(b + 1) * oh * ow * row];
+        for y in 0..oh {
+            for x in 0..ow {
+                let patch = &mut dst[(y * ow + x) * row..(y * ow + x + 1) * row];
                 for dy in 0..3 {
                     let src = ((y + dy) * pw + x) * c;
                     patch[dy * run..(dy + 1) * run].copy_from_slice(&padded[src..src + run]);
@@ -373,6 +470,8 @@ mod tests {
             height: h,
             width: w,
             channels: c,
+            padding: GridPadding::Same,
+            scale: 1.0,
         }
         .prepare(&obs, 1, &device);
         let NetInput::Patches { patches, batch } = input else {
@@ -418,6 +517,39 @@ mod tests {
         assert_eq!(f.dims(), [2, 3136]);
     }
 
+    /// VALID padding keeps the positions whose 3×3 window lies inside the grid, and the
+    /// scale multiplies every value: each patch value is read back from the grid by hand.
+    #[test]
+    fn valid_patches_are_the_inside_windows_scaled() {
+        let (b, h, w, c) = (2, 5, 4, 3);
+        let obs: Vec<f32> = (0..b * h * w * c).map(|i| i as f32).collect();
+        let layout = InputLayout::new(EncoderKind::Minatar, &[h, w, c])
+            .unwrap()
+            .with_grid(GridPadding::Valid, 0.5);
+        assert_eq!(layout.grid_positions(), Some(3 * 2));
+        let mut out = vec![f32::NAN; b * 6 * 9 * c];
+        unfold_grid_into(&obs, b, [h, w, c], GridPadding::Valid, 0.5, &mut out);
+        for n in 0..b {
+            for (pos, (y, x)) in (0..3).flat_map(|y| (0..2).map(move |x| (y, x))).enumerate() {
+                for dy in 0..3 {
+                    for dx in 0..3 {
+                        for ch in 0..c {
+                            let got = out[((n * 6 + pos) * 9 + dy * 3 + dx) * c + ch];
+                            let cell = ((n * h + y + dy) * w + x + dx) * c + ch;
+                            assert_eq!(got, 0.5 * obs[cell], "sample {n} position {pos}");
+                        }
+                    }
+                }
+            }
+        }
+        let same = InputLayout::new(EncoderKind::Minatar, &[10, 10, 4]).unwrap();
+        assert_eq!(same.grid_positions(), Some(100));
+        assert_eq!(
+            same.with_grid(GridPadding::Valid, 1.0).grid_positions(),
+            Some(64)
+        );
+    }
+
     #[test]
     fn auto_picks_the_encoder_from_the_shape() {
         assert_eq!(
@@ -429,7 +561,9 @@ mod tests {
             InputLayout::Grid {
                 height: 10,
                 width: 10,
-                channels: 4
+                channels: 4,
+                padding: GridPadding::Same,
+                scale: 1.0,
             }
         );
         assert_eq!(

@@ -15,7 +15,7 @@
 //! Only SIGReg (or no regularizer) is supported here, through its analytic gradient
 //! ([`isorl_geometry::SigReg::evaluate_fast`]); other regularizers use the burn path.
 
-use crate::encoders::{unfold_3x3_into, InputLayout};
+use crate::encoders::{unfold_grid_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_head;
 use crate::host_ops::{
@@ -189,11 +189,8 @@ impl HostQNet {
         let mut blocks = Vec::new();
         let (d_in, merge) = match layout {
             InputLayout::Flat { size } => (size, 0),
-            InputLayout::Grid {
-                height,
-                width,
-                channels,
-            } => {
+            InputLayout::Grid { channels, .. } => {
+                let positions = layout.grid_positions()?;
                 let c = config.conv_channels;
                 let dense = Dense {
                     w: take(&[9 * channels, c])?,
@@ -213,9 +210,9 @@ impl HostQNet {
                     dense,
                     norm,
                     relu: true,
-                    merge: height * width,
+                    merge: positions,
                 });
-                (height * width * c, height * width)
+                (positions * c, positions)
             }
             InputLayout::Image { .. } => (cnn.as_ref()?.output_size(), 1),
         };
@@ -285,13 +282,59 @@ impl HostQNet {
                 height,
                 width,
                 channels,
+                padding,
+                scale,
             } => {
-                sized(out, batch * height * width * 9 * channels);
-                unfold_3x3_into(obs, batch, height, width, channels, out);
-                batch * height * width
+                let rows = batch * self.layout.grid_positions().unwrap_or(0);
+                sized(out, rows * 9 * channels);
+                unfold_grid_into(obs, batch, [height, width, channels], padding, scale, out);
+                rows
             }
             InputLayout::Image { .. } => unreachable!("images go through the CNN"),
         }
+    }
+
+    /// Re-draws every Dense weight (trunk, grid conv, head) from flax's `lecun_normal` — a
+    /// normal of standard deviation √(1/fan_in) / 0.8796 truncated at ±2 of it, so the
+    /// variance is 1/fan_in (`jax.nn.initializers.variance_scaling(1, "fan_in",
+    /// "truncated_normal")`) — and every Dense bias uniformly from [0, `bias_max`)
+    /// (gymnax-blines' `default_mlp_init`, utils/models.py lines 48–49). LayerNorm's γ and β keep
+    /// their init. The Nature CNN is not covered: an error.
+    pub fn lecun_normal_init(
+        &self,
+        params: &mut [f32],
+        bias_max: f64,
+        rng: &mut impl rand::Rng,
+    ) -> Result<(), crate::AgentError> {
+        use rand::RngExt;
+        use rand_distr::{Distribution, StandardNormal};
+        if self.cnn.is_some() {
+            return Err(crate::AgentError::Config(
+                "network.init = \"lecun_normal\" is not implemented for the Nature CNN".into(),
+            ));
+        }
+        // The standard deviation of a standard normal truncated to [−2, 2].
+        const TRUNCATED_STD: f64 = 0.879_625_661_034_239_8;
+        for dense in self.blocks.iter().map(|b| &b.dense).chain([&self.head]) {
+            let std = (1.0 / dense.d_in as f64).sqrt() / TRUNCATED_STD;
+            for w in &mut params[dense.w..dense.w + dense.d_in * dense.d_out] {
+                let z = loop {
+                    let z: f64 = StandardNormal.sample(rng);
+                    if z.abs() <= 2.0 {
+                        break z;
+                    }
+                };
+                *w = (z * std) as f32;
+            }
+            for b in &mut params[dense.b..dense.b + dense.d_out] {
+                *b = if bias_max > 0.0 {
+                    rng.random_range(0.0..bias_max) as f32
+                } else {
+                    0.0
+                };
+            }
+        }
+        Ok(())
     }
 
     /// Width of the embedding (the trunk's output).
@@ -573,6 +616,7 @@ impl HostQNet {
 mod tests {
     use super::*;
     use crate::params;
+    use crate::encoders::GridPadding;
     use crate::torso::QNetwork;
     use burn::tensor::{Device, Tensor, TensorData};
     use isorl_geometry::BuiltRegularizer;
@@ -772,15 +816,19 @@ mod tests {
             layer_norm: true,
             ..Default::default()
         };
-        agree(
-            config,
-            InputLayout::Grid {
-                height: 5,
-                width: 4,
-                channels: 3,
-            },
-            6,
-            3,
-        );
+        for (padding, scale) in [(GridPadding::Same, 1.0), (GridPadding::Valid, 1.0 / 255.0)] {
+            agree(
+                config.clone(),
+                InputLayout::Grid {
+                    height: 5,
+                    width: 4,
+                    channels: 3,
+                    padding,
+                    scale,
+                },
+                6,
+                3,
+            );
+        }
     }
 }

@@ -83,6 +83,14 @@ pub struct PpoConfig {
     pub normalize_obs: bool,
     /// Scale rewards by the running std of the discounted return (clip ±10), as Gymnasium's.
     pub normalize_reward: bool,
+    /// Separate actor and critic networks, each an encoder and trunk of `network` with its
+    /// own head (gymnax-blines' `CategoricalSeparateMLP`); off, one trunk feeds both heads
+    /// (CleanRL's and the paper's PPO). SIGReg acts on every trunk's embedding: with separate
+    /// networks it is the sum of the actor's and the critic's terms.
+    pub separate_critic: bool,
+    /// Bootstrap truncated episodes from V(final observation); off treats truncation as
+    /// termination, as gymnax-blines does.
+    pub bootstrap_truncated: bool,
 }
 
 impl Default for PpoConfig {
@@ -111,6 +119,8 @@ impl Default for PpoConfig {
             log_std_init: 0.0,
             normalize_obs: false,
             normalize_reward: false,
+            separate_critic: false,
+            bootstrap_truncated: true,
         }
     }
 }
@@ -410,6 +420,18 @@ mod purpose {
     pub const SAMPLE: u64 = 0x5050_4f53_414d;
     pub const REGULARIZER: u64 = 0x5050_4f52_4547;
     pub const CRITIC_INIT: u64 = 0x5050_4f43_5249;
+    pub const LECUN_INIT: u64 = 0x5050_4f4c_4543;
+}
+
+/// One forward pass of the agent's networks.
+#[derive(Debug, Default)]
+struct PpoPass {
+    /// The actor's network (with the shared trunk: both heads).
+    actor: HostForward,
+    /// The separate critic's network.
+    critic: HostForward,
+    /// `[batch, policy outputs + 1]`: the policy's outputs, then the value.
+    out: Vec<f32>,
 }
 
 /// The PPO agent: network, optimizer, normalisers and counters.
@@ -417,9 +439,14 @@ pub struct Ppo {
     config: PpoConfig,
     layout: InputLayout,
     policy: Policy,
+    /// The policy network (with a shared trunk it also computes the value, its last output).
     host: HostQNet,
-    /// Network parameters, then the log-std (continuous).
+    /// The separate critic network (one output), whose parameters follow the actor's.
+    critic: Option<HostQNet>,
+    /// Network parameters (actor, then critic), then the log-std (continuous).
     params: Vec<f32>,
+    /// Parameters of the actor's network (all the network's with a shared trunk).
+    actor_len: usize,
     net_len: usize,
     param_layout: params::ParamLayout,
     optimizer: OptimizerState,
@@ -431,11 +458,20 @@ pub struct Ppo {
     counters: Counters,
     normalizers: Normalizers,
     rollout: Rollout,
-    pass: HostForward,
+    pass: PpoPass,
     grads: Vec<f32>,
     /// SIGReg's reused buffers: the directions, the evaluation's buffers, and the worker that
     /// draws the next steps' directions (a cell because the loss is computed through `&self`).
-    sigreg_buffers: RefCell<(Vec<f32>, FastScratch, Option<DirectionPrefetch>)>,
+    sigreg_buffers: RefCell<SigRegBuffers>,
+}
+
+/// See [`Ppo::sigreg_buffers`]; `critic` holds the separate critic's evaluation.
+#[derive(Default)]
+struct SigRegBuffers {
+    directions: Vec<f32>,
+    actor: FastScratch,
+    critic: FastScratch,
+    prefetch: Option<DirectionPrefetch>,
 }
 
 impl Ppo {
@@ -472,36 +508,65 @@ impl Ppo {
             Space::Box { shape, .. } => shape.clone(),
             Space::Discrete(_) => vec![1],
         };
-        let layout = InputLayout::new(network.encoder, &shape)
+        let layout = network
+            .input_layout(&shape)
             .map_err(|e| AgentError::Config(format!("network.encoder: {e}")))?;
-        let outputs = policy.outputs() + 1;
+        let separate = config.separate_critic;
+        let actor_outputs = policy.outputs() + usize::from(!separate);
         device.seed(seed);
-        let net = QNetwork::new(network, layout, outputs, device);
-        let (mut params, param_layout) = params::flatten(&net);
-        let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
-            AgentError::Config(
-                "PPO runs on the CPU path, which does not implement this network (its parameters do not match the MLP, MinAtar or Nature CNN layout)".into(),
-            )
-        })?;
-        // The critic column: orthogonal init of a 1-output layer is a random unit vector (gain 1).
-        let head_w = param_layout
-            .slots
-            .iter()
-            .rev()
-            .find(|s| s.shape.len() == 2)
-            .expect("a head weight")
-            .clone();
-        let (width, cols) = (head_w.shape[0], head_w.shape[1]);
-        let mut rng = stream(seed, 0, purpose::CRITIC_INIT);
-        let g: Vec<f64> = (0..width)
-            .map(|_| StandardNormal.sample(&mut rng))
-            .collect();
-        let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
-        for (r, x) in g.iter().enumerate() {
-            params[head_w.offset + r * cols + cols - 1] = (x / norm) as f32;
-        }
+        let fast_path = |outputs| {
+            let net = QNetwork::new(network, layout, outputs, device);
+            let (params, param_layout) = params::flatten(&net);
+            let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
+                AgentError::Config(
+                    "PPO runs on the CPU path, which does not implement this network (its parameters do not match the MLP, MinAtar or Nature CNN layout)".into(),
+                )
+            })?;
+            Ok::<_, AgentError>((params, param_layout, host))
+        };
+        let (mut params, mut param_layout, host) = fast_path(actor_outputs)?;
+        let actor_len = params.len();
+        let critic = if separate {
+            let (critic_params, critic_layout, critic) = fast_path(1)?;
+            param_layout
+                .slots
+                .extend(critic_layout.slots.into_iter().map(|s| params::ParamSlot {
+                    name: format!("critic.{}", s.name),
+                    offset: s.offset + actor_len,
+                    shape: s.shape,
+                }));
+            params.extend(critic_params);
+            Some(critic)
+        } else {
+            None
+        };
         let net_len = params.len();
-        let mut param_layout = param_layout;
+        if let Some(bias_max) = network.lecun_init_bias_max() {
+            let mut rng = stream(seed, 0, purpose::LECUN_INIT);
+            host.lecun_normal_init(&mut params[..actor_len], bias_max, &mut rng)?;
+            if let Some(c) = &critic {
+                c.lecun_normal_init(&mut params[actor_len..net_len], bias_max, &mut rng)?;
+            }
+        } else {
+            // The critic column: orthogonal init of a 1-output layer is a random unit vector
+            // (gain 1); the heads are the layouts' last weight matrices.
+            let head_w = param_layout
+                .slots
+                .iter()
+                .rev()
+                .find(|s| s.shape.len() == 2)
+                .expect("a head weight")
+                .clone();
+            let (width, cols) = (head_w.shape[0], head_w.shape[1]);
+            let mut rng = stream(seed, 0, purpose::CRITIC_INIT);
+            let g: Vec<f64> = (0..width)
+                .map(|_| StandardNormal.sample(&mut rng))
+                .collect();
+            let norm = g.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
+            for (r, x) in g.iter().enumerate() {
+                params[head_w.offset + r * cols + cols - 1] = (x / norm) as f32;
+            }
+        }
         if let Policy::Gaussian { dim, .. } = policy {
             params.extend(std::iter::repeat_n(config.log_std_init as f32, dim));
             param_layout.slots.push(params::ParamSlot {
@@ -542,7 +607,9 @@ impl Ppo {
             layout,
             policy,
             host,
+            critic,
             params,
+            actor_len,
             net_len,
             param_layout,
             sigreg,
@@ -553,7 +620,7 @@ impl Ppo {
             counters: Counters::default(),
             normalizers,
             rollout: Rollout::default(),
-            pass: HostForward::default(),
+            pass: PpoPass::default(),
             sigreg_buffers: RefCell::default(),
             grads: Vec::new(),
         })
@@ -615,28 +682,46 @@ impl Ppo {
         x
     }
 
-    fn forward(&self, obs: &[f32], batch: usize, pass: &mut HostForward) {
+    /// Both heads' outputs for `batch` observations into `pass.out`.
+    fn forward(&self, obs: &[f32], batch: usize, pass: &mut PpoPass) {
         self.host
-            .forward_into(&self.params[..self.net_len], obs, batch, pass);
+            .forward_into(&self.params[..self.actor_len], obs, batch, &mut pass.actor);
+        pass.out.clear();
+        match &self.critic {
+            None => pass.out.extend_from_slice(&pass.actor.q),
+            Some(critic) => {
+                critic.forward_into(
+                    &self.params[self.actor_len..self.net_len],
+                    obs,
+                    batch,
+                    &mut pass.critic,
+                );
+                let k = self.policy.outputs();
+                for (row, v) in pass.actor.q.chunks_exact(k).zip(&pass.critic.q) {
+                    pass.out.extend_from_slice(row);
+                    pass.out.push(*v);
+                }
+            }
+        }
     }
 
     /// Deterministic actions (argmax logits, or the Gaussian mean clipped to the box) for
     /// `batch` raw observations: the evaluation policy.
     pub fn greedy_actions(&self, raw_obs: &[f32], batch: usize) -> ActionBatch {
         let obs = self.prepare(raw_obs);
-        let mut pass = HostForward::default();
+        let mut pass = PpoPass::default();
         self.forward(&obs, batch, &mut pass);
         let out = self.policy.outputs() + 1;
         match &self.policy {
             Policy::Categorical { actions } => ActionBatch::Discrete(
-                pass.q
+                pass.out
                     .chunks_exact(out)
                     .map(|row| argmax(&row[..*actions]))
                     .collect(),
             ),
             Policy::Gaussian { dim, low, high } => {
                 let mut a = Vec::with_capacity(batch * dim);
-                for row in pass.q.chunks_exact(out) {
+                for row in pass.out.chunks_exact(out) {
                     for d in 0..*dim {
                         a.push(row[d].clamp(low[d], high[d]));
                     }
@@ -680,7 +765,7 @@ impl Ppo {
             let env_actions = match &self.policy {
                 Policy::Categorical { actions } => {
                     let mut chosen = Vec::with_capacity(n);
-                    for row in pass.q.chunks_exact(out) {
+                    for row in pass.out.chunks_exact(out) {
                         log_softmax(&row[..*actions], &mut lp[..*actions]);
                         let u: f32 = rng.random();
                         let mut acc = 0.0f32;
@@ -703,7 +788,7 @@ impl Ppo {
                     let log_std = self.params[self.net_len..].to_vec();
                     let mut clipped = Vec::with_capacity(n * dim);
                     let mut a = vec![0.0f32; *dim];
-                    for row in pass.q.chunks_exact(out) {
+                    for row in pass.out.chunks_exact(out) {
                         for d in 0..*dim {
                             let z: f32 = StandardNormal.sample(&mut rng);
                             a[d] = row[d] + log_std[d].exp() * z;
@@ -738,7 +823,10 @@ impl Ppo {
                 }
             }
             // Truncated episodes: bootstrap from the value of the final observation.
-            let cut: Vec<usize> = (0..n).filter(|&i| truncated[i] && !terminated[i]).collect();
+            let bootstrap = self.config.bootstrap_truncated;
+            let cut: Vec<usize> = (0..n)
+                .filter(|&i| bootstrap && truncated[i] && !terminated[i])
+                .collect();
             if !cut.is_empty() {
                 let mut finals = Vec::with_capacity(cut.len() * obs_size);
                 for &i in &cut {
@@ -748,10 +836,10 @@ impl Ppo {
                     );
                 }
                 let finals = self.prepare(&finals);
-                let mut fpass = HostForward::default();
+                let mut fpass = PpoPass::default();
                 self.forward(&finals, cut.len(), &mut fpass);
                 for (k, &i) in cut.iter().enumerate() {
-                    rewards[i] += gamma * fpass.q[k * out + out - 1];
+                    rewards[i] += gamma * fpass.out[k * out + out - 1];
                 }
             }
             r.rewards.extend_from_slice(&rewards);
@@ -761,7 +849,7 @@ impl Ppo {
         // V of the observations after the rollout.
         let obs = self.prepare(env.observations());
         self.forward(&obs, n, &mut pass);
-        let last_values: Vec<f32> = pass.q.chunks_exact(out).map(|row| row[out - 1]).collect();
+        let last_values: Vec<f32> = pass.out.chunks_exact(out).map(|row| row[out - 1]).collect();
         self.pass = pass;
         self.counters.env_steps += (n * t_len) as u64;
         let (adv, returns) = gae(
@@ -890,7 +978,7 @@ impl Ppo {
     fn loss_and_grad(
         &self,
         m: &Minibatch,
-        pass: &mut HostForward,
+        pass: &mut PpoPass,
         g: &mut Vec<f32>,
     ) -> Result<PpoStats, AgentError> {
         let b = m.old_log_probs.len();
@@ -923,7 +1011,7 @@ impl Ppo {
         let mut lp = vec![0.0f32; out];
         let log_std = self.log_std().to_vec();
         for k in 0..b {
-            let row = &pass.q[k * out..(k + 1) * out];
+            let row = &pass.out[k * out..(k + 1) * out];
             let d = &mut dout[k * out..(k + 1) * out];
             let value = row[out - 1];
             // Policy: new log-prob, its gradient in the outputs, entropy and its gradient.
@@ -1005,42 +1093,79 @@ impl Ppo {
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
         let mut buffers = self.sigreg_buffers.borrow_mut();
-        let (dirs, scratch, prefetch) = &mut *buffers;
+        let buffers = &mut *buffers;
         let mut with_sigreg = false;
         if self.reg_coef > 0.0 {
             if let Some(sig) = &self.sigreg {
-                let width = pass.embedding().len() / b;
-                let prefetch = match prefetch {
+                let width = pass.actor.embedding().len() / b;
+                let prefetch = match &mut buffers.prefetch {
                     Some(p) if p.dim() == width => p,
                     slot => slot.insert(DirectionPrefetch::new(sig, width)),
                 };
-                prefetch.take(step, dirs);
-                let r = sig.evaluate_fast_slopes_into(
-                    pass.embedding(),
-                    b,
-                    dirs,
-                    self.reg_coef as f32,
-                    scratch,
-                );
-                if !r.total.is_finite() {
-                    return Err(nonfinite("regularizer loss", r.total, env_steps));
+                prefetch.take(step, &mut buffers.directions);
+                let mut embeddings = vec![(pass.actor.embedding(), &mut buffers.actor)];
+                if self.critic.is_some() {
+                    embeddings.push((pass.critic.embedding(), &mut buffers.critic));
                 }
-                reg_loss = r.total;
-                reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
+                let (mut real, mut imag) = (0.0, 0.0);
+                for (embedding, scratch) in embeddings {
+                    let r = sig.evaluate_fast_slopes_into(
+                        embedding,
+                        b,
+                        &buffers.directions,
+                        self.reg_coef as f32,
+                        scratch,
+                    );
+                    if !r.total.is_finite() {
+                        return Err(nonfinite("regularizer loss", r.total, env_steps));
+                    }
+                    reg_loss += r.total;
+                    real += r.real;
+                    imag += r.imag;
+                }
+                reg_terms = vec![("sigreg_real", real), ("sigreg_imag", imag)];
                 with_sigreg = true;
             }
         }
         g.resize(self.params.len(), 0.0);
-        self.host.backward(
-            &self.params[..self.net_len],
-            pass,
-            &dout,
+        let sigreg_grad = |scratch| {
             with_sigreg.then_some(EmbeddingGrad::SigReg {
-                scratch: &*scratch,
-                directions: &*dirs,
-            }),
-            &mut g[..self.net_len],
-        );
+                scratch,
+                directions: &buffers.directions,
+            })
+        };
+        match &self.critic {
+            None => self.host.backward(
+                &self.params[..self.actor_len],
+                &mut pass.actor,
+                &dout,
+                sigreg_grad(&buffers.actor),
+                &mut g[..self.actor_len],
+            ),
+            Some(critic) => {
+                let k = self.policy.outputs();
+                let mut d_actor = Vec::with_capacity(b * k);
+                let mut d_critic = Vec::with_capacity(b);
+                for row in dout.chunks_exact(out) {
+                    d_actor.extend_from_slice(&row[..k]);
+                    d_critic.push(row[k]);
+                }
+                self.host.backward(
+                    &self.params[..self.actor_len],
+                    &mut pass.actor,
+                    &d_actor,
+                    sigreg_grad(&buffers.actor),
+                    &mut g[..self.actor_len],
+                );
+                critic.backward(
+                    &self.params[self.actor_len..self.net_len],
+                    &mut pass.critic,
+                    &d_critic,
+                    sigreg_grad(&buffers.critic),
+                    &mut g[self.actor_len..self.net_len],
+                );
+            }
+        }
         g[self.net_len..].copy_from_slice(&d_log_std);
         Ok(PpoStats {
             policy_loss,
@@ -1054,7 +1179,8 @@ impl Ppo {
         })
     }
 
-    /// Diagnostics on `samples` observations of the last rollout (SPEC §3; the reference
+    /// Diagnostics on `samples` observations of the last rollout, of the actor's network with
+    /// separate networks (SPEC §3; the reference
     /// uses the whole rollout for PPO, pass its size for that). `None` before the first.
     pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
         let obs_size = self.layout.obs_size();
@@ -1066,7 +1192,7 @@ impl Ppo {
         let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
         host_report(
             &self.host,
-            &self.params[..self.net_len],
+            &self.params[..self.actor_len],
             &obs,
             take,
             &self.probe,
@@ -1251,18 +1377,26 @@ mod tests {
     }
 
     /// The hand-written loss gradient equals central finite differences of the loss, for a
-    /// categorical and a Gaussian policy, with clipped value loss, entropy and SIGReg on.
-    fn gradient_matches_finite_differences(action: Space) {
+    /// categorical and a Gaussian policy, with clipped value loss, entropy and SIGReg on, with
+    /// a shared trunk or separate actor and critic networks (lecun-normal init).
+    fn gradient_matches_finite_differences(action: Space, separate_critic: bool) {
         let observation = Space::uniform_box(&[3], -1.0, 1.0);
         let network = NetworkConfig {
             layers: 2,
             width: 8,
             layer_norm: false,
+            init: if separate_critic {
+                crate::torso::InitKind::LecunNormal
+            } else {
+                crate::torso::InitKind::Orthogonal
+            },
+            bias_init_max: 0.05,
             ..Default::default()
         };
         let config = PpoConfig {
             ent_coef: 0.5,
             vf_coef: 0.7,
+            separate_critic,
             ..Default::default()
         };
         let reg = Regularizer::SigReg(SigRegConfig::default());
@@ -1284,11 +1418,12 @@ mod tests {
             *v *= 1.5;
         }
         // A head bias far from uniform logits (where the entropy gradient vanishes).
+        let head_outputs = agent.policy.outputs() + usize::from(!separate_critic);
         let bias = agent
             .param_layout
             .slots
             .iter()
-            .rfind(|s| s.shape == [agent.policy.outputs() + 1])
+            .rfind(|s| s.shape == [head_outputs])
             .unwrap()
             .clone();
         for j in 0..bias.len() {
@@ -1298,12 +1433,12 @@ mod tests {
         let out = agent.policy.outputs() + 1;
         let mut rng = stream(9, 0, 0);
         let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let mut pass = HostForward::default();
+        let mut pass = PpoPass::default();
         agent.forward(&obs, b, &mut pass);
         let mut m = Minibatch::with_capacity(b, 3, agent.act_width());
         m.obs = obs.clone();
         for k in 0..b {
-            let row = &pass.q[k * out..(k + 1) * out];
+            let row = &pass.out[k * out..(k + 1) * out];
             let lp = match &agent.policy {
                 Policy::Categorical { actions } => {
                     let a = k % actions;
@@ -1335,7 +1470,8 @@ mod tests {
         let mut checked = 0;
         // Every 7th parameter, and the head bias and log-std at the end.
         for i in (0..n).step_by(7).chain(n - out - agent.log_std().len()..n) {
-            let h = 1e-2f32;
+            // Small enough that no ReLU kink of these parameters falls inside ±h.
+            let h = 2e-3f32;
             let keep = agent.params[i];
             let mut scratch = Vec::new();
             agent.params[i] = keep + h;
@@ -1356,12 +1492,15 @@ mod tests {
 
     #[test]
     fn the_categorical_loss_gradient_matches_finite_differences() {
-        gradient_matches_finite_differences(Space::Discrete(3));
+        gradient_matches_finite_differences(Space::Discrete(3), false);
+        gradient_matches_finite_differences(Space::Discrete(3), true);
     }
 
     #[test]
     fn the_gaussian_loss_gradient_matches_finite_differences() {
-        gradient_matches_finite_differences(Space::bounded_box(vec![-2.0, -1.0], vec![2.0, 1.0]));
+        let action = Space::bounded_box(vec![-2.0, -1.0], vec![2.0, 1.0]);
+        gradient_matches_finite_differences(action.clone(), false);
+        gradient_matches_finite_differences(action, true);
     }
 
     #[test]

@@ -56,8 +56,15 @@ pub struct PqnConfig {
     pub eps_start: f64,
     /// ε after the decay.
     pub eps_end: f64,
-    /// Fraction of the run's environment steps over which ε decays linearly.
+    /// Fraction of the schedule horizon's environment steps over which ε decays linearly.
     pub eps_decay_fraction: f64,
+    /// Environment steps the lr and ε schedules are laid out over (purejaxql's
+    /// `TOTAL_TIMESTEPS_DECAY`): a shorter run stops part-way along them. 0 = the run's
+    /// `total_steps`.
+    pub schedule_steps: u64,
+    /// Factor on the rewards the learner sees (purejaxql's `REW_SCALE`); episode returns are
+    /// reported unscaled.
+    pub reward_scale: f64,
     /// Bootstrap truncated episodes from `max_a Q(final observation)` (Gymnasium's
     /// terminated/truncated split). Off treats truncation as termination, as the reference
     /// PQN code does.
@@ -96,6 +103,8 @@ impl Default for PqnConfig {
             eps_start: 1.0,
             eps_end: 0.005,
             eps_decay_fraction: 0.1,
+            schedule_steps: 0,
+            reward_scale: 1.0,
             bootstrap_truncated: true,
             optimizer: OptimizerConfig::default(),
             engine: Engine::Auto,
@@ -154,6 +163,12 @@ impl PqnConfig {
                 format!("{} must be ≥ 0", self.max_grad_norm),
             );
         }
+        if !(self.reward_scale.is_finite() && self.reward_scale != 0.0) {
+            return bad(
+                "reward_scale",
+                format!("{} must be a finite, non-zero number", self.reward_scale),
+            );
+        }
         self.optimizer
             .check("pqn.optimizer")
             .map_err(AgentError::Config)
@@ -209,10 +224,10 @@ pub fn q_lambda_targets(
     out
 }
 
-/// ε after `env_steps` of a run of `total_steps`: linear from `eps_start` to `eps_end` over
-/// the first `eps_decay_fraction` of the run, then constant.
-pub fn epsilon(config: &PqnConfig, env_steps: u64, total_steps: u64) -> f64 {
-    let span = config.eps_decay_fraction * total_steps as f64;
+/// ε after `env_steps` of schedules laid out over `horizon` steps: linear from `eps_start` to
+/// `eps_end` over the first `eps_decay_fraction` of the horizon, then constant.
+pub fn epsilon(config: &PqnConfig, env_steps: u64, horizon: u64) -> f64 {
+    let span = config.eps_decay_fraction * horizon as f64;
     let frac = if span <= 0.0 {
         1.0
     } else {
@@ -352,7 +367,13 @@ impl Pqn {
             Space::Box { shape, .. } => shape.clone(),
             Space::Discrete(_) => vec![1],
         };
-        let layout = InputLayout::new(network.encoder, &shape)
+        if network.lecun_init_bias_max().is_some() {
+            return Err(AgentError::Config(
+                "network.init = \"lecun_normal\" is implemented for PPO only; PQN uses \"orthogonal\"".into(),
+            ));
+        }
+        let layout = network
+            .input_layout(&shape)
             .map_err(|e| AgentError::Config(format!("network.encoder: {e}")))?;
         if !(reg_coef >= 0.0 && reg_coef.is_finite()) {
             return Err(AgentError::Config(format!(
@@ -444,13 +465,23 @@ impl Pqn {
         (self.total_steps / self.config.batch_size() as u64).max(1)
     }
 
-    fn total_grad_steps(&self) -> u64 {
-        self.total_iterations() * (self.config.update_epochs * self.config.num_minibatches) as u64
+    /// Environment steps the schedules run over: `pqn.schedule_steps`, or the run's length.
+    fn schedule_horizon(&self) -> u64 {
+        match self.config.schedule_steps {
+            0 => self.total_steps,
+            n => n,
+        }
+    }
+
+    /// Gradient steps the lr decays over (those of the schedule horizon's iterations).
+    fn schedule_grad_steps(&self) -> u64 {
+        let iterations = (self.schedule_horizon() / self.config.batch_size() as u64).max(1);
+        iterations * (self.config.update_epochs * self.config.num_minibatches) as u64
     }
 
     fn lr(&self) -> f64 {
         if self.config.lr_linear_decay {
-            let frac = self.counters.grad_steps as f64 / self.total_grad_steps() as f64;
+            let frac = self.counters.grad_steps as f64 / self.schedule_grad_steps() as f64;
             self.config.lr * (1.0 - frac).max(0.0)
         } else {
             self.config.lr
@@ -502,7 +533,7 @@ impl Pqn {
             )));
         }
         let obs_size = self.layout.obs_size();
-        let eps = epsilon(&self.config, self.counters.env_steps, self.total_steps);
+        let eps = epsilon(&self.config, self.counters.env_steps, self.schedule_horizon());
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
         let net = self.acting_net();
         let r = &mut self.rollout;
@@ -529,7 +560,14 @@ impl Pqn {
             }
             env.step(Actions::Discrete(&actions))?;
             self.rollout.actions.extend_from_slice(&actions);
-            self.rollout.rewards.extend_from_slice(env.rewards());
+            let scale = self.config.reward_scale as f32;
+            if scale == 1.0 {
+                self.rollout.rewards.extend_from_slice(env.rewards());
+            } else {
+                self.rollout
+                    .rewards
+                    .extend(env.rewards().iter().map(|r| r * scale));
+            }
             self.rollout.terminated.extend_from_slice(env.terminated());
             let trunc = env.truncated();
             if self.config.bootstrap_truncated {
@@ -1101,6 +1139,71 @@ mod tests {
         assert!((epsilon(&c, 250, 1000) - 0.55).abs() < 1e-12);
         assert!((epsilon(&c, 500, 1000) - 0.1).abs() < 1e-12);
         assert!((epsilon(&c, 900, 1000) - 0.1).abs() < 1e-12);
+    }
+
+    /// `schedule_steps` lays the lr and ε schedules over its horizon, not the run's length
+    /// (purejaxql's `TOTAL_TIMESTEPS_DECAY`); `reward_scale` scales what the learner sees and
+    /// leaves the environment's returns alone.
+    #[test]
+    fn schedules_follow_the_horizon_and_rewards_are_scaled() {
+        let run = |schedule_steps: u64, reward_scale: f64| {
+            let config = PqnConfig {
+                num_envs: 4,
+                num_steps: 8,
+                num_minibatches: 2,
+                update_epochs: 1,
+                lr: 1e-3,
+                lr_linear_decay: true,
+                eps_decay_fraction: 1.0,
+                schedule_steps,
+                reward_scale,
+                ..Default::default()
+            };
+            let network = NetworkConfig {
+                encoder: crate::encoders::EncoderKind::Flat,
+                layers: 1,
+                width: 8,
+                ..Default::default()
+            };
+            let mut env = isorl_envs::registry::make_vec(
+                "CartPole-v1",
+                4,
+                &isorl_envs::atari::AtariOptions::default(),
+            )
+            .unwrap();
+            env.reset(7);
+            let device = Device::flex().autodiff();
+            let (obs, act) = (env.observation_space(), env.action_space());
+            let mut agent = Pqn::new(
+                config,
+                &network,
+                &Regularizer::None,
+                0.0,
+                &obs,
+                &act,
+                64,
+                1,
+                &device,
+            )
+            .unwrap();
+            let stats: Vec<IterationStats> =
+                (0..2).map(|_| agent.iterate(env.as_mut()).unwrap()).collect();
+            (stats, agent.rollout.rewards.clone())
+        };
+        // 64-step run, schedules over 128 steps: after one 32-step rollout ε is 1 − 0.25 · (1 − ε_end),
+        // and the lr of the last of 4 gradient steps is lr · (1 − 3/8).
+        let (stats, rewards) = run(128, 0.1);
+        let c = PqnConfig::default();
+        assert_eq!(stats[0].epsilon, 1.0);
+        assert!((stats[1].epsilon - (1.0 - 0.25 * (1.0 - c.eps_end))).abs() < 1e-12);
+        assert!((stats[1].lr - 1e-3 * (1.0 - 3.0 / 8.0)).abs() < 1e-12, "{}", stats[1].lr);
+        // Without a horizon the schedules span the run: ε halfway, lr of step 4 of 4.
+        let (own, unscaled) = run(0, 1.0);
+        assert!((own[1].epsilon - (1.0 - 0.5 * (1.0 - c.eps_end))).abs() < 1e-12);
+        assert!((own[1].lr - 1e-3 * (1.0 - 3.0 / 4.0)).abs() < 1e-12, "{}", own[1].lr);
+        // CartPole pays 1 a step: the learner sees 0.1.
+        assert!(rewards.iter().all(|&r| (r - 0.1).abs() < 1e-7), "{rewards:?}");
+        assert!(unscaled.iter().all(|&r| r == 1.0));
     }
 
     #[test]

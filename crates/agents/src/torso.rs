@@ -8,7 +8,9 @@ use burn::tensor::{Device, Tensor};
 use isorl_geometry::BuiltRegularizer;
 use serde::{Deserialize, Serialize};
 
-use crate::encoders::{AtariConv, EncoderKind, GridConv, InputLayout, NetInput};
+use crate::encoders::{
+    AtariConv, EncoderKind, EncoderMismatch, GridConv, GridPadding, InputLayout, NetInput,
+};
 use crate::nets::{orthogonal_linear, MlpTrunk, MlpTrunkConfig};
 
 /// The network's shape. Defaults are the paper's Atari network.
@@ -27,6 +29,30 @@ pub struct NetworkConfig {
     pub layer_norm: bool,
     /// Factor on raw Atari frames before the CNN.
     pub input_scale: f64,
+    /// Padding of the MinAtar grid's 3×3 convolution: `same` (10 × 10 positions) or `valid`
+    /// (8 × 8, as purejaxql's `pqn_minatar.py`).
+    pub padding: GridPadding,
+    /// Factor on MinAtar grid observations before the convolution (purejaxql divides its
+    /// 0/1 grids by 255; 1 leaves them as they are).
+    pub grid_scale: f64,
+    /// Weight init: `orthogonal` (gain √2, Q and actor heads 0.01, critic head 1, zero
+    /// biases: the paper's code) or `lecun_normal` (flax's default Dense init, a normal of
+    /// variance 1/fan_in truncated at ±2σ, with biases uniform in [0, `bias_init_max`):
+    /// gymnax-blines' MLPs). `lecun_normal` is implemented for PPO's MLP and MinAtar networks.
+    pub init: InitKind,
+    /// Upper end of the uniform bias init with `init = "lecun_normal"` (gymnax-blines: 0.05).
+    pub bias_init_max: f64,
+}
+
+/// See [`NetworkConfig::init`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitKind {
+    /// Orthogonal, the paper's code.
+    #[default]
+    Orthogonal,
+    /// flax's `lecun_normal` weights, uniform biases.
+    LecunNormal,
 }
 
 impl Default for NetworkConfig {
@@ -38,6 +64,10 @@ impl Default for NetworkConfig {
             width: 512,
             layer_norm: true,
             input_scale: 1.0 / 255.0,
+            padding: GridPadding::Same,
+            grid_scale: 1.0,
+            init: InitKind::Orthogonal,
+            bias_init_max: 0.0,
         }
     }
 }
@@ -64,15 +94,22 @@ pub struct TorsoOutput {
 }
 
 impl NetworkConfig {
+    /// How this network reads observations of `shape` (its encoder, and for grids its padding
+    /// and input scale).
+    pub fn input_layout(&self, shape: &[usize]) -> Result<InputLayout, EncoderMismatch> {
+        Ok(InputLayout::new(self.encoder, shape)?.with_grid(self.padding, self.grid_scale as f32))
+    }
+
+    /// With `init = "lecun_normal"`: the bias range's upper end; `None` for orthogonal init.
+    pub fn lecun_init_bias_max(&self) -> Option<f64> {
+        (self.init == InitKind::LecunNormal).then_some(self.bias_init_max)
+    }
+
     /// The torso for inputs of `layout`.
     pub fn init_torso(&self, layout: InputLayout, device: &Device) -> Torso {
         let (grid, image, d_in) = match layout {
             InputLayout::Flat { size } => (None, None, size),
-            InputLayout::Grid {
-                height,
-                width,
-                channels,
-            } => (
+            InputLayout::Grid { channels, .. } => (
                 Some(GridConv::new(
                     channels,
                     self.conv_channels,
@@ -80,7 +117,7 @@ impl NetworkConfig {
                     device,
                 )),
                 None,
-                height * width * self.conv_channels,
+                layout.grid_positions().unwrap_or(0) * self.conv_channels,
             ),
             InputLayout::Image {
                 channels,

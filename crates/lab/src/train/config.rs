@@ -34,6 +34,10 @@ pub const PRESETS: &[(&str, &str)] = &[
         "ppo-minatar",
         include_str!("../../presets/ppo-minatar.toml"),
     ),
+    (
+        "ppo-minatar-gymnax-blines",
+        include_str!("../../presets/ppo-minatar-gymnax-blines.toml"),
+    ),
     ("ppo-atari", include_str!("../../presets/ppo-atari.toml")),
     (
         "ppo-pendulum",
@@ -438,10 +442,18 @@ impl RunConfig {
                 return Err(format!("{key}: must be at least 1"));
             }
         }
-        if !(n.input_scale.is_finite() && n.input_scale > 0.0) {
+        for (key, value) in [
+            ("network.input_scale", n.input_scale),
+            ("network.grid_scale", n.grid_scale),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("{key}: {value} must be a positive number"));
+            }
+        }
+        if !(n.bias_init_max.is_finite() && n.bias_init_max >= 0.0) {
             return Err(format!(
-                "network.input_scale: {} must be a positive number",
-                n.input_scale
+                "network.bias_init_max: {} must be a number ≥ 0",
+                n.bias_init_max
             ));
         }
         // The trunk's weights with their gradient and two optimizer moments.
@@ -591,6 +603,16 @@ mod tests {
             (1e-4, 0.95, 0.2, 0.2)
         );
         assert_eq!((c.network.layers, c.network.width), (2, 256));
+        // purejaxql pqn_cartpole.yaml: LR_LINEAR_DECAY, REW_SCALE 0.1, TOTAL_TIMESTEPS_DECAY 5e5.
+        assert_eq!(
+            (
+                c.pqn.lr_linear_decay,
+                c.pqn.reward_scale,
+                c.pqn.schedule_steps,
+                c.pqn.bootstrap_truncated
+            ),
+            (true, 0.1, 500_000, false)
+        );
         let m = resolve(ConfigSource::Preset("pqn-minatar"), &Overrides::default()).unwrap();
         assert_eq!(
             (
@@ -604,6 +626,56 @@ mod tests {
         assert_eq!(
             (m.network.conv_channels, m.network.layers, m.network.width),
             (16, 1, 128)
+        );
+        // purejaxql pqn_minatar.py: VALID padding, inputs / 255, schedules over 1e7 steps.
+        assert_eq!(
+            (
+                m.network.padding,
+                m.network.grid_scale,
+                m.pqn.schedule_steps,
+                m.pqn.bootstrap_truncated
+            ),
+            (
+                isorl_agents::encoders::GridPadding::Valid,
+                1.0 / 255.0,
+                10_000_000,
+                false
+            )
+        );
+        // gymnax-blines: separate lecun-normal MLPs on the flat grid, no SIGReg, no bootstrap.
+        let g = resolve(
+            ConfigSource::Preset("ppo-minatar-gymnax-blines"),
+            &Overrides::default(),
+        )
+        .unwrap();
+        assert_eq!(
+            (
+                g.ppo.separate_critic,
+                g.ppo.bootstrap_truncated,
+                g.ppo.gamma,
+                g.ppo.anneal_lr,
+                g.reg_coef
+            ),
+            (true, false, 0.999, false, 0.0)
+        );
+        assert_eq!(
+            (
+                g.network.encoder,
+                g.network.init,
+                g.network.bias_init_max,
+                g.network.width
+            ),
+            (
+                isorl_agents::encoders::EncoderKind::Flat,
+                isorl_agents::torso::InitKind::LecunNormal,
+                0.05,
+                256
+            )
+        );
+        let p = resolve(ConfigSource::Preset("ppo-minatar"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (p.ppo.separate_critic, p.network.encoder, p.reg_coef),
+            (false, isorl_agents::encoders::EncoderKind::Minatar, 0.2)
         );
         let a = resolve(ConfigSource::Preset("pqn-atari"), &Overrides::default()).unwrap();
         assert_eq!(
