@@ -417,8 +417,9 @@ impl AtariConv {
         c * h * w
     }
 
-    /// `[batch, C, H, W]` → (features `[batch, 3136]`, last activations `[batch, 3136]`).
-    pub fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
+    /// `[batch, C, H, W]` → (features `[batch, 3136]`, each layer's post-ReLU output).
+    pub fn forward(&self, x: Tensor<4>) -> (Tensor<2>, Vec<Tensor<4>>) {
+        let mut outputs = Vec::with_capacity(self.convs.len());
         let mut h = x.mul_scalar(self.scale);
         for (i, conv) in self.convs.iter().enumerate() {
             h = conv.forward(h);
@@ -429,10 +430,10 @@ impl AtariConv {
                     .reshape([b, c, hh, ww]);
             }
             h = relu(h);
+            outputs.push(h.clone());
         }
         let [b, c, hh, ww] = h.dims();
-        let flat = h.reshape([b, c * hh * ww]);
-        (flat.clone(), flat)
+        (h.reshape([b, c * hh * ww]), outputs)
     }
 }
 

@@ -145,6 +145,16 @@ impl HostNatureCnn {
     }
 
     /// Forward pass of `batch` CHW frames into `pass` (`pass.features` is the output).
+    /// Each layer's post-ReLU output of the last `forward` into `pass`, as
+    /// (`[batch·positions, channels]` values, channels).
+    pub fn layer_outputs<'a>(&self, pass: &'a CnnPass) -> Vec<(&'a [f32], usize)> {
+        self.layers
+            .iter()
+            .zip(&pass.outs)
+            .map(|(layer, out)| (&out[..pass.batch * layer.positions() * layer.c_out], layer.c_out))
+            .collect()
+    }
+
     pub fn forward(&self, params: &[f32], obs: &[f32], batch: usize, pass: &mut CnnPass) {
         pass.batch = batch;
         for (li, l) in self.layers.iter().enumerate() {

@@ -93,6 +93,18 @@ pub enum EmbeddingGrad<'a> {
     },
 }
 
+/// Post-ReLU output of one convolution: `batch × positions` rows, sample-major, of
+/// `channels` values (channels last, whichever layout the network computes in).
+#[derive(Debug, Clone, Copy)]
+pub struct ConvActivations<'a> {
+    /// `[batch·positions, channels]`.
+    pub data: &'a [f32],
+    /// Samples.
+    pub batch: usize,
+    /// Channels.
+    pub channels: usize,
+}
+
 /// A forward pass: Q values, the embedding, and the caches for backward. Keep one and pass
 /// it to [`HostQNet::forward_into`] again: its buffers are reused, so a training step
 /// allocates nothing.
@@ -122,18 +134,26 @@ impl HostForward {
         &self.caches.last().expect("a forward pass").out
     }
 
-    /// Post-ReLU activations of the encoder block (`[batch·H·W, channels]`) if there is one.
-    pub fn encoder_activations(&self, net: &HostQNet) -> Option<(&[f32], usize, usize)> {
+    /// Post-ReLU outputs of every encoder convolution (none for flat inputs).
+    pub fn encoder_activations(&self, net: &HostQNet) -> Vec<ConvActivations<'_>> {
         if let Some(cnn) = &net.cnn {
-            // The last conv's post-ReLU output, one column per unit (as the burn path).
-            return Some((&self.input, self.batch, cnn.output_size()));
+            return cnn
+                .layer_outputs(&self.cnn)
+                .into_iter()
+                .map(|(data, channels)| ConvActivations {
+                    data,
+                    batch: self.batch,
+                    channels,
+                })
+                .collect();
         }
         match net.layout {
-            InputLayout::Grid { .. } => {
-                let c = &self.caches[0];
-                Some((&c.out, c.rows, net.blocks[0].dense.d_out))
-            }
-            _ => None,
+            InputLayout::Grid { .. } => vec![ConvActivations {
+                data: &self.caches[0].out,
+                batch: self.batch,
+                channels: net.blocks[0].dense.d_out,
+            }],
+            _ => Vec::new(),
         }
     }
 

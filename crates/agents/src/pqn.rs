@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
+use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
@@ -279,8 +279,13 @@ pub struct IterationStats {
 pub struct RepresentationReport {
     /// Ranks, spectrum and SIGReg of the embedding.
     pub embedding: Diagnostics,
-    /// % of dormant encoder units (τ = 0); `None` without an encoder.
+    /// % of dormant encoder units (τ = 0), a unit being every (channel, row, column) element
+    /// of every convolution's output, as the paper's code counts them (SPEC §3); `None`
+    /// without an encoder.
     pub dormant_encoder_pct: Option<f64>,
+    /// % of dormant encoder channels (τ = 0): a channel is dormant when it is 0 at every
+    /// position of every sample; `None` without an encoder.
+    pub dormant_encoder_channel_pct: Option<f64>,
     /// % of dormant trunk units (τ = 0), over all trunk layers.
     pub dormant_trunk_pct: f64,
 }
@@ -955,12 +960,7 @@ pub(crate) fn host_report(
     let width = fwd.embedding().len() / take;
     let embedding =
         Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
-    let encoder = match fwd.encoder_activations(host) {
-        Some((data, rows, cols)) => {
-            Some(Embeddings::from_f32(rows, cols, data).map_err(AgentError::Geometry)?)
-        }
-        None => None,
-    };
+    let encoder = fwd.encoder_activations(host);
     let trunk = fwd
         .trunk_activations(host)
         .into_iter()
@@ -968,7 +968,7 @@ pub(crate) fn host_report(
             Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
         })
         .collect::<Result<Vec<_>, _>>()?;
-    summarize(&embedding, encoder.as_ref(), &trunk, probe, step)
+    summarize(&embedding, &encoder, &trunk, probe, step)
 }
 
 /// Embedding diagnostics and dormancy of one forward pass.
@@ -982,35 +982,55 @@ fn report(
         let v: Vec<f32> = t.clone().into_data().try_to_vec().expect("f32 activations");
         Embeddings::from_f32(r, c, &v).map_err(AgentError::Geometry)
     };
-    let encoder = match &torso.encoder_activations {
-        Some(a) => Some(host(a)?),
-        None => None,
-    };
+    let batch = torso.embedding.dims()[0];
+    let encoder: Vec<(Vec<f32>, usize)> = torso
+        .encoder_activations
+        .iter()
+        .map(|a| a.channels_last())
+        .collect();
+    let encoder: Vec<ConvActivations> = encoder
+        .iter()
+        .map(|(data, channels)| ConvActivations {
+            data,
+            batch,
+            channels: *channels,
+        })
+        .collect();
     let trunk = torso
         .trunk_activations
         .iter()
         .map(host)
         .collect::<Result<Vec<_>, _>>()?;
-    summarize(
-        &host(&torso.embedding)?,
-        encoder.as_ref(),
-        &trunk,
-        probe,
-        step,
-    )
+    summarize(&host(&torso.embedding)?, &encoder, &trunk, probe, step)
 }
 
 /// The report from host matrices: embedding, encoder and trunk activations.
 pub(crate) fn summarize(
     embedding: &Embeddings,
-    encoder: Option<&Embeddings>,
+    encoder: &[ConvActivations],
     trunk: &[Embeddings],
     probe: &SigReg,
     step: u64,
 ) -> Result<RepresentationReport, AgentError> {
     let embedding = Diagnostics::compute(embedding, probe, step).map_err(AgentError::Geometry)?;
-    let dormant_encoder_pct =
-        encoder.map(|a| 100.0 * isorl_geometry::diagnostics::dormancy(a).dormant_fraction);
+    // Dormant fractions pooled over layers, weighted by their units: elements and channels.
+    let (mut elements, mut dead_elements, mut channels, mut dead_channels) = (0.0, 0.0, 0.0, 0.0);
+    for a in encoder {
+        let positions = a.data.len() / (a.batch * a.channels).max(1);
+        let per_element = Embeddings::from_f32(a.batch, positions * a.channels, a.data)
+            .map_err(AgentError::Geometry)?;
+        let per_channel = Embeddings::from_f32(a.batch * positions, a.channels, a.data)
+            .map_err(AgentError::Geometry)?;
+        let units = (positions * a.channels) as f64;
+        elements += units;
+        dead_elements += units * isorl_geometry::diagnostics::dormancy(&per_element).dormant_fraction;
+        channels += a.channels as f64;
+        dead_channels +=
+            a.channels as f64 * isorl_geometry::diagnostics::dormancy(&per_channel).dormant_fraction;
+    }
+    let pct = |dead: f64, all: f64| (!encoder.is_empty()).then(|| 100.0 * dead / all.max(1.0));
+    let dormant_encoder_pct = pct(dead_elements, elements);
+    let dormant_encoder_channel_pct = pct(dead_channels, channels);
     let mut dormant = 0.0;
     let mut units = 0.0;
     for a in trunk {
@@ -1022,6 +1042,7 @@ pub(crate) fn summarize(
     Ok(RepresentationReport {
         embedding,
         dormant_encoder_pct,
+        dormant_encoder_channel_pct,
         dormant_trunk_pct: 100.0 * dormant / units.max(1.0),
     })
 }
@@ -1125,6 +1146,100 @@ mod tests {
             (r[0] - 4.0).abs() < 1e-6 && (r[1] - 3.0).abs() < 1e-6,
             "{r:?}"
         );
+    }
+
+    /// Encoder dormancy counts every (position, channel) element as a unit (the paper's
+    /// definition) and, on its own, every channel; both pooled over layers by their units.
+    #[test]
+    fn encoder_dormancy_counts_elements_and_channels() {
+        // Layer 1: [sample][position][channel], 2 × 2 × 2: channel 0 fires only at position 1,
+        // channel 1 never. Layer 2: one position, 4 channels, all firing.
+        let first = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 2.0, 0.0];
+        let second = [1.0f32; 8];
+        let encoder = [
+            ConvActivations {
+                data: &first,
+                batch: 2,
+                channels: 2,
+            },
+            ConvActivations {
+                data: &second,
+                batch: 2,
+                channels: 4,
+            },
+        ];
+        let emb: Vec<f32> = (0..2 * 4).map(|i| (i as f32 * 0.7).sin()).collect();
+        let embedding = Embeddings::from_f32(2, 4, &emb).unwrap();
+        let probe = SigRegConfig::default().build(1).unwrap();
+        let r = summarize(&embedding, &encoder, &[], &probe, 0).unwrap();
+        // Elements: 3 of layer 1's 4 are dead, none of layer 2's 4.
+        assert!((r.dormant_encoder_pct.unwrap() - 100.0 * 3.0 / 8.0).abs() < 1e-9);
+        // Channels: 1 of 2, then 0 of 4.
+        assert!((r.dormant_encoder_channel_pct.unwrap() - 100.0 / 6.0).abs() < 1e-9);
+        let none = summarize(&embedding, &[], &[], &probe, 0).unwrap();
+        assert_eq!(
+            (none.dormant_encoder_pct, none.dormant_encoder_channel_pct),
+            (None, None)
+        );
+    }
+
+    /// burn's network and the fast path report the same dormancy for the same parameters,
+    /// on the MinAtar grid and the Nature CNN (every conv layer, per element and channel).
+    #[test]
+    fn both_engines_count_the_same_dormant_units() {
+        use crate::encoders::{EncoderKind, GridPadding};
+        use crate::params;
+        let grid = InputLayout::new(EncoderKind::Minatar, &[6, 5, 3])
+            .unwrap()
+            .with_grid(GridPadding::Valid, 1.0);
+        let image = InputLayout::new(EncoderKind::Atari, &[2, 36, 36]).unwrap();
+        for layout in [grid, image] {
+            let config = NetworkConfig {
+                conv_channels: 8,
+                layers: 1,
+                width: 16,
+                layer_norm: false,
+                ..Default::default()
+            };
+            let device = Device::flex();
+            device.seed(5);
+            let net = QNetwork::new(&config, layout, 3, &device);
+            let (mut flat, playout) = params::flatten(&net);
+            // Biases of the first conv very negative for half its channels, mildly for the
+            // rest: some channels dead everywhere, some elements dead at some positions.
+            let bias = playout
+                .slots
+                .iter()
+                .find(|s| s.shape.len() == 1)
+                .unwrap()
+                .clone();
+            for j in 0..bias.len() {
+                flat[bias.offset + j] = if j % 2 == 0 { -100.0 } else { -0.3 };
+            }
+            let net = params::load(net, &flat, &playout);
+            let host = HostQNet::new(&config, layout, 3, &playout).unwrap();
+            let batch = 6;
+            let obs: Vec<f32> = (0..batch * layout.obs_size())
+                .map(|i| ((i * 37 % 11) as f32 / 11.0) * 255.0 * (i % 3) as f32 / 2.0)
+                .collect();
+            let probe = SigRegConfig::default().build(1).unwrap();
+            let fast = host_report(&host, &flat, &obs, batch, &probe, 0).unwrap();
+            let out = net.forward(
+                layout.prepare(&obs, batch, &device),
+                &isorl_geometry::BuiltRegularizer::None,
+            );
+            let slow = report(&out.torso, &probe, 0).unwrap();
+            let (e, c) = (
+                fast.dormant_encoder_pct.unwrap(),
+                fast.dormant_encoder_channel_pct.unwrap(),
+            );
+            assert!((e - slow.dormant_encoder_pct.unwrap()).abs() < 1e-9, "{layout:?}");
+            assert!(
+                (c - slow.dormant_encoder_channel_pct.unwrap()).abs() < 1e-9,
+                "{layout:?}"
+            );
+            assert!(c > 5.0 && e > c, "{layout:?}: elements {e} %, channels {c} %");
+        }
     }
 
     #[test]

@@ -80,15 +80,38 @@ pub struct Torso {
     trunk: MlpTrunk,
 }
 
+/// One convolution's post-ReLU output, in the layout its encoder computes.
+#[derive(Debug, Clone)]
+pub enum ConvOutput {
+    /// `[batch·positions, channels]` (the MinAtar grid's patches).
+    Cells(Tensor<2>),
+    /// `[batch, channels, height, width]` (the Nature CNN).
+    Nchw(Tensor<4>),
+}
+
+impl ConvOutput {
+    /// The values on the host, `batch × positions` rows of channels (channels last), and the
+    /// channel count.
+    pub fn channels_last(&self) -> (Vec<f32>, usize) {
+        let (t, channels) = match self {
+            ConvOutput::Cells(t) => (t.clone(), t.dims()[1]),
+            ConvOutput::Nchw(t) => {
+                let [b, c, h, w] = t.dims();
+                (t.clone().swap_dims(1, 3).reshape([b * w * h, c]), c)
+            }
+        };
+        (t.into_data().try_to_vec().expect("f32 activations"), channels)
+    }
+}
+
 /// What a forward pass through the torso gives.
 #[derive(Debug, Clone)]
 pub struct TorsoOutput {
     /// The trunk output before the heads' ReLU (after a regularizer's transform, if any):
     /// `[batch, width]`.
     pub embedding: Tensor<2>,
-    /// Post-ReLU encoder activations, one column per unit (per channel for convolutions):
-    /// `None` for flat inputs.
-    pub encoder_activations: Option<Tensor<2>>,
+    /// Post-ReLU output of every encoder convolution (empty for flat inputs).
+    pub encoder_activations: Vec<ConvOutput>,
     /// Post-ReLU trunk activations, one tensor per layer; the last is `relu(embedding)`.
     pub trunk_activations: Vec<Tensor<2>>,
 }
@@ -156,14 +179,14 @@ impl Torso {
     /// trunk output.
     pub fn forward(&self, input: NetInput, regularizer: &BuiltRegularizer) -> TorsoOutput {
         let (features, encoder_activations) = match input {
-            NetInput::Flat(x) => (x, None),
+            NetInput::Flat(x) => (x, Vec::new()),
             NetInput::Patches { patches, batch } => {
                 let grid = self
                     .grid
                     .as_ref()
                     .expect("a grid input needs the grid encoder");
                 let (f, a) = grid.forward(patches, batch);
-                (f, Some(a))
+                (f, vec![ConvOutput::Cells(a)])
             }
             NetInput::Image(x) => {
                 let cnn = self
@@ -171,7 +194,7 @@ impl Torso {
                     .as_ref()
                     .expect("an image input needs the Atari encoder");
                 let (f, a) = cnn.forward(x);
-                (f, Some(a))
+                (f, a.into_iter().map(ConvOutput::Nchw).collect())
             }
         };
         let (embedding, mut trunk_activations) = self.trunk.forward_with_activations(features);

@@ -1,11 +1,14 @@
-//! MinAtar against the `minatar` package: for each game and setting, random-policy mean
-//! return and mean episode length over 2000 episodes agree with the reference.
+//! MinAtar against its references: random-policy mean return and mean episode length over
+//! 2000 episodes agree with
+//! - the `minatar` package for the `MinAtar/<Game>` ids (its own defaults);
+//! - gymnax 0.0.6 itself for the `<Game>-MinAtar` ids, through statistics recorded by
+//!   `scripts/record_gymnax_minatar.py` in `tests/fixtures/` (JAX is too heavy for CI);
+//! - the `minatar` package run with gymnax's choices (no sticky actions, minimal action set,
+//!   1000-step cap) for `Seaquest-MinAtar`, which gymnax 0.0.6 does not register.
 //!
 //! The test: Welch's two-sample z statistic `(m₁ − m₂) / sqrt(s₁²/n₁ + s₂²/n₂)` must be
 //! below 4 in absolute value for both the return and the length (a false alarm has
-//! probability about 6e-5 per comparison). For gymnax's setting the reference is the
-//! `minatar` package run with gymnax's choices (no sticky actions, minimal action set,
-//! capped episodes): gymnax ports minatar's rules, and installing JAX for CI is not worth it.
+//! probability about 6e-5 per comparison).
 
 mod oracle;
 
@@ -17,17 +20,36 @@ use serde_json::json;
 /// Episodes per side: at least the 2000 the issue asks for.
 const EPISODES: usize = 2000;
 
-fn stats(v: &[f64]) -> (f64, f64, usize) {
+/// Mean, sample variance and count.
+type Summary = (f64, f64, usize);
+
+fn stats(v: &[f64]) -> Summary {
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
     let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
     (m, var, v.len())
 }
 
-fn welch_z(a: &[f64], b: &[f64]) -> f64 {
-    let (ma, va, na) = stats(a);
-    let (mb, vb, nb) = stats(b);
+fn welch_z((ma, va, na): Summary, (mb, vb, nb): Summary) -> f64 {
     (ma - mb) / (va / na as f64 + vb / nb as f64).sqrt().max(1e-12)
+}
+
+/// Asserts that `id`'s random-policy returns and lengths agree with the reference summaries.
+fn compare(id: &str, reference: &str, ref_returns: Summary, ref_lengths: Summary) {
+    let (returns, lengths) = isorl_episodes(id);
+    let (returns, lengths) = (stats(&returns), stats(&lengths));
+    let (zr, zl) = (
+        welch_z(returns, ref_returns),
+        welch_z(lengths, ref_lengths),
+    );
+    eprintln!(
+        "{id}: return {:.3} vs {reference} {:.3} (z = {zr:.2}), length {:.2} vs {:.2} (z = {zl:.2})",
+        returns.0, ref_returns.0, lengths.0, ref_lengths.0
+    );
+    assert!(
+        zr.abs() < 4.0 && zl.abs() < 4.0,
+        "{id} differs from {reference}: return z = {zr:.2}, length z = {zl:.2}"
+    );
 }
 
 /// Random-policy returns and lengths of `EPISODES` episodes of `id`.
@@ -53,77 +75,86 @@ fn isorl_episodes(id: &str) -> (Vec<f64>, Vec<f64>) {
     )
 }
 
-fn check(game: &str, id_original: &str, id_gymnax: &str, gymnax_cap: usize) {
+/// `id` against the `minatar` package's `game` with `cfg`'s settings.
+fn check_minatar(game: &str, id: &str, cfg: serde_json::Value) {
     let py = oracle::python_with("minatar");
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/oracle/minatar_random.py"
     );
-    for (id, cfg) in [
-        (
-            id_original,
-            json!({"game": game, "episodes": EPISODES, "seed": 5, "sticky": 0.1, "minimal": false, "max_steps": null}),
-        ),
-        (
-            id_gymnax,
-            json!({"game": game, "episodes": EPISODES, "seed": 6, "sticky": 0.0, "minimal": true, "max_steps": gymnax_cap}),
-        ),
-    ] {
-        let reference = oracle::run_json(&py, script, &cfg);
-        let f = |k: &str| {
-            reference[k]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect::<Vec<f64>>()
-        };
-        let (ref_returns, ref_lengths) = (f("returns"), f("lengths"));
-        let (returns, lengths) = isorl_episodes(id);
-        let (zr, zl) = (
-            welch_z(&returns, &ref_returns),
-            welch_z(&lengths, &ref_lengths),
-        );
-        eprintln!(
-            "{id}: return {:.3} vs {:.3} (z = {zr:.2}), length {:.2} vs {:.2} (z = {zl:.2})",
-            stats(&returns).0,
-            stats(&ref_returns).0,
-            stats(&lengths).0,
-            stats(&ref_lengths).0
-        );
-        assert!(
-            zr.abs() < 4.0 && zl.abs() < 4.0,
-            "{id} differs from minatar: return z = {zr:.2}, length z = {zl:.2}"
-        );
-    }
+    let mut cfg = cfg;
+    cfg["game"] = json!(game);
+    cfg["episodes"] = json!(EPISODES);
+    let reference = oracle::run_json(&py, script, &cfg);
+    let f = |k: &str| {
+        let v: Vec<f64> = reference[k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        stats(&v)
+    };
+    compare(id, "minatar", f("returns"), f("lengths"));
 }
 
-#[test]
-fn breakout_matches_minatar_in_both_settings() {
-    check("breakout", "MinAtar/Breakout", "Breakout-MinAtar", 1000);
+/// The `minatar` package's defaults (sticky actions 0.1, all six actions, no cap).
+fn check_original(game: &str, id: &str) {
+    check_minatar(
+        game,
+        id,
+        json!({"seed": 5, "sticky": 0.1, "minimal": false, "max_steps": null}),
+    );
 }
 
-#[test]
-fn asterix_matches_minatar_in_both_settings() {
-    check("asterix", "MinAtar/Asterix", "Asterix-MinAtar", 1000);
-}
-
-#[test]
-fn freeway_matches_minatar_in_both_settings() {
-    check("freeway", "MinAtar/Freeway", "Freeway-MinAtar", 2500);
-}
-
-#[test]
-fn space_invaders_matches_minatar_in_both_settings() {
-    check(
-        "space_invaders",
-        "MinAtar/SpaceInvaders",
-        "SpaceInvaders-MinAtar",
-        1000,
+/// `id` against gymnax 0.0.6's recorded statistics.
+fn check_gymnax(id: &str) {
+    let fixture: serde_json::Value = serde_json::from_str(include_str!(
+        "fixtures/gymnax-0.0.6-minatar-random.json"
+    ))
+    .unwrap();
+    let g = &fixture["games"][id];
+    let n = g["episodes"].as_u64().unwrap() as usize;
+    let f = |k: &str| g[k].as_f64().unwrap();
+    compare(
+        id,
+        "gymnax 0.0.6",
+        (f("return_mean"), f("return_var"), n),
+        (f("length_mean"), f("length_var"), n),
     );
 }
 
 #[test]
+fn breakout_matches_minatar_and_gymnax() {
+    check_original("breakout", "MinAtar/Breakout");
+    check_gymnax("Breakout-MinAtar");
+}
+
+#[test]
+fn asterix_matches_minatar_and_gymnax() {
+    check_original("asterix", "MinAtar/Asterix");
+    check_gymnax("Asterix-MinAtar");
+}
+
+#[test]
+fn freeway_matches_minatar_and_gymnax() {
+    check_original("freeway", "MinAtar/Freeway");
+    check_gymnax("Freeway-MinAtar");
+}
+
+#[test]
+fn space_invaders_matches_minatar_and_gymnax() {
+    check_original("space_invaders", "MinAtar/SpaceInvaders");
+    check_gymnax("SpaceInvaders-MinAtar");
+}
+
+/// gymnax 0.0.6 has no Seaquest: `Seaquest-MinAtar` is minatar's rules in gymnax's setting.
+#[test]
 fn seaquest_matches_minatar_in_both_settings() {
-    check("seaquest", "MinAtar/Seaquest", "Seaquest-MinAtar", 1000);
+    check_original("seaquest", "MinAtar/Seaquest");
+    check_minatar(
+        "seaquest",
+        "Seaquest-MinAtar",
+        json!({"seed": 6, "sticky": 0.0, "minimal": true, "max_steps": 1000}),
+    );
 }

@@ -9,11 +9,16 @@
 //! every 100 frames the spawn interval shrinks by one and, every second time, the move
 //! interval too (both floored at 1). Channels: player, enemy, trail (the cell behind each
 //! object), gold.
+//!
+//! gymnax 0.0.6 (the `-MinAtar` id) picks the spawn lane differently (`while_sample_slots`,
+//! asterix.py lines 183–205): it walks a random order of the eight lanes from its second entry
+//! and takes the first free one; when none of those seven is free, the object it writes is
+//! marked empty, which clears the last lane of the order.
 
 use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::RngExt;
 
-use super::{cell, Game, Move};
+use super::{cell, Game, Move, Setting};
 
 const PLAYER: usize = 0;
 const ENEMY: usize = 1;
@@ -63,6 +68,26 @@ pub struct Asterix {
 }
 
 impl Asterix {
+    /// gymnax's spawn: see the module doc.
+    fn spawn_gymnax(&mut self, rng: &mut SmallRng) {
+        let rightward = rng.random::<f64>() < 0.5;
+        let gold = rng.random::<f64>() < 1.0 / 3.0;
+        let mut order: [usize; LANES] = std::array::from_fn(|i| i);
+        for i in (1..LANES).rev() {
+            order.swap(i, rng.random_range(0..=i));
+        }
+        match order[1..].iter().find(|&&lane| self.lanes[lane].is_none()) {
+            Some(&lane) => {
+                self.lanes[lane] = Some(Object {
+                    x: if rightward { 0 } else { 9 },
+                    rightward,
+                    gold,
+                })
+            }
+            None => self.lanes[order[LANES - 1]] = None,
+        }
+    }
+
     fn spawn(&mut self, rng: &mut SmallRng) {
         let rightward = rng.random::<f64>() < 0.5;
         let gold = rng.random::<f64>() < 1.0 / 3.0;
@@ -118,12 +143,19 @@ impl Game for Asterix {
     }
 
     fn act(&mut self, m: Move, rng: &mut SmallRng) -> (f64, bool) {
+        self.act_in(m, rng, Setting::Original)
+    }
+
+    fn act_in(&mut self, m: Move, rng: &mut SmallRng, setting: Setting) -> (f64, bool) {
         if self.over {
             return (0.0, true);
         }
         let mut reward = 0.0;
         if self.spawn_timer == 0 {
-            self.spawn(rng);
+            match setting {
+                Setting::Original => self.spawn(rng),
+                Setting::Gymnax => self.spawn_gymnax(rng),
+            }
             self.spawn_timer = self.spawn_speed;
         }
         match m {

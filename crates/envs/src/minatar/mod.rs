@@ -6,9 +6,17 @@
 //!   (`noop, left, up, right, down, fire`), sticky actions with probability 0.1 (the previous
 //!   executed action repeats, across episode boundaries too), difficulty ramping, no time
 //!   limit.
-//! - `<Game>-MinAtar`: gymnax's variant, which PQN's reference code trains on — the game's
-//!   minimal action set, no sticky actions, truncation after 1000 steps (2500 for Freeway);
-//!   difficulty ramps as in the original.
+//! - `<Game>-MinAtar`: gymnax 0.0.6's MinAtar (the version purejaxql pins, which PQN's
+//!   reference code trains on) — the game's minimal action set, no sticky actions, truncation
+//!   after 1000 steps (2500 for Freeway), difficulty ramping as in the original, and gymnax's
+//!   rules where they differ from minatar's: in SpaceInvaders the first wave is 4 × 7 aliens
+//!   (columns 2–8; later waves 4 × 6) and an alien bullet reaching the bottom row ends the game
+//!   at the cannon's column *before* its move; in Asterix an object spawns in the first free
+//!   lane of a random order of the lanes that skips its first entry, and when none of the seven
+//!   it looks at is free it clears the last one's object instead (gymnax 0.0.6,
+//!   `environments/minatar/space_invaders.py` lines 130 and 216–229, `asterix.py` lines
+//!   156–205). Breakout and Freeway follow the same rules in both packages. gymnax 0.0.6 does
+//!   not register Seaquest: `Seaquest-MinAtar` is minatar's Seaquest in gymnax's setting.
 //!
 //! Observations are `f32` 0/1 in height × width × channel order (`[y][x][c]`), as both
 //! packages lay them out.
@@ -84,10 +92,19 @@ pub trait Game: Send + Clone + Serialize + DeserializeOwned {
     const MINIMAL: &'static [Move];
     /// gymnax's episode cap.
     const GYMNAX_MAX_STEPS: usize = 1000;
-    /// A fresh game.
+    /// A fresh game (minatar's rules).
     fn new(rng: &mut SmallRng, ramping: bool) -> Self;
-    /// One frame under `m`: (reward, terminal).
+    /// One frame under `m` (minatar's rules): (reward, terminal).
     fn act(&mut self, m: Move, rng: &mut SmallRng) -> (f64, bool);
+    /// A fresh game under `setting`'s rules; games whose rules gymnax did not change keep
+    /// minatar's. Both settings ramp difficulty.
+    fn new_in(rng: &mut SmallRng, _setting: Setting) -> Self {
+        Self::new(rng, true)
+    }
+    /// One frame under `setting`'s rules.
+    fn act_in(&mut self, m: Move, rng: &mut SmallRng, _setting: Setting) -> (f64, bool) {
+        self.act(m, rng)
+    }
     /// Writes the 10 × 10 × C observation (every value, 0 or 1).
     fn observe(&self, obs: &mut [f32]);
     /// Whether a loaded state is one the rules can continue from: positions on the grid,
@@ -115,7 +132,7 @@ pub(crate) fn counter(name: &str, value: i32) -> Result<(), String> {
 pub enum Setting {
     /// The `minatar` package: 6 actions, sticky 0.1, ramping, no cap.
     Original,
-    /// gymnax: minimal actions, no sticky actions, capped episodes.
+    /// gymnax 0.0.6: minimal actions, no sticky actions, capped episodes, its rules.
     Gymnax,
 }
 
@@ -182,8 +199,7 @@ impl<G: Game> Env for MinAtar<G> {
         if let Some(seed) = seed {
             self.rng = SmallRng::seed_from_u64(seed);
         }
-        // Both settings ramp difficulty (gymnax ports minatar's ramping with the same defaults).
-        let game = G::new(&mut self.rng, true);
+        let game = G::new_in(&mut self.rng, self.setting);
         game.observe(obs);
         self.game = Some(game);
         self.elapsed = 0;
@@ -203,7 +219,7 @@ impl<G: Game> Env for MinAtar<G> {
             }
             self.last_move = m;
         }
-        let (reward, terminated) = game.act(m, &mut self.rng);
+        let (reward, terminated) = game.act_in(m, &mut self.rng, self.setting);
         self.elapsed += 1;
         let truncated =
             !terminated && self.setting == Setting::Gymnax && self.elapsed >= G::GYMNAX_MAX_STEPS;

@@ -10,10 +10,15 @@
 //! game. A cleared wave respawns; with ramping each new wave moves one frame faster (down to
 //! 6). Channels: cannon, alien, alien moving left, alien moving right, friendly bullet, enemy
 //! bullet.
+//!
+//! gymnax 0.0.6's rules (the `-MinAtar` id) differ in two places: its first wave is 4 × 7
+//! (columns 2–8; `reset_env`, space_invaders.py line 130) and an alien bullet on the bottom
+//! row hits the cannon's column before the cannon's move (`step_agent` reads `state.pos`,
+//! lines 216–229).
 
 use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 
-use super::{cell, Game, Move, SIZE};
+use super::{cell, Game, Move, Setting, SIZE};
 
 const CANNON: usize = 0;
 const ALIEN: usize = 1;
@@ -74,6 +79,15 @@ pub struct SpaceInvaders {
     pub over: bool,
 }
 
+/// gymnax's first wave: rows 0–3, columns 2–8.
+pub fn gymnax_first_wave() -> Grid {
+    let mut g = [0; SIZE];
+    for row in g.iter_mut().take(4) {
+        *row = 0b01_1111_1100;
+    }
+    g
+}
+
 /// A fresh 4 × 6 block: rows 0–3, columns 2–7.
 pub fn wave() -> Grid {
     let mut g = [0; SIZE];
@@ -106,41 +120,13 @@ impl SpaceInvaders {
         }
         None
     }
-}
 
-impl Game for SpaceInvaders {
-    const NAME: &'static str = "SpaceInvaders";
-    const CHANNELS: usize = 6;
-    const CHANNEL_NAMES: &'static [&'static str] = &[
-        "cannon",
-        "alien",
-        "alien_left",
-        "alien_right",
-        "friendly_bullet",
-        "enemy_bullet",
-    ];
-    const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Right, Move::Fire];
-
-    fn new(_rng: &mut SmallRng, ramping: bool) -> Self {
-        SpaceInvaders {
-            pos: 5,
-            friendly: [0; SIZE],
-            enemy: [0; SIZE],
-            aliens: wave(),
-            dir: -1,
-            move_interval: ENEMY_MOVE_INTERVAL,
-            move_timer: ENEMY_MOVE_INTERVAL,
-            shot_timer_aliens: ENEMY_SHOT_INTERVAL,
-            shot_timer: 0,
-            ramping,
-            over: false,
-        }
-    }
-
-    fn act(&mut self, m: Move, _rng: &mut SmallRng) -> (f64, bool) {
+    /// One frame under `setting`'s rules.
+    fn frame(&mut self, m: Move, setting: Setting) -> (f64, bool) {
         if self.over {
             return (0.0, true);
         }
+        let before = self.pos as usize;
         match m {
             Move::Fire if self.shot_timer == 0 => {
                 put(&mut self.friendly, 9, self.pos as usize, true);
@@ -151,12 +137,14 @@ impl Game for SpaceInvaders {
             _ => {}
         }
         let p = self.pos as usize;
+        // gymnax checks the enemy bullets against the column the cannon left.
+        let hit_column = if setting == Setting::Gymnax { before } else { p };
         // Friendly bullets rise a row (leaving from the top), enemy bullets fall (leaving from the bottom).
         self.friendly.rotate_left(1);
         self.friendly[9] = 0;
         self.enemy.rotate_right(1);
         self.enemy[0] = 0;
-        if get(&self.enemy, 9, p) || get(&self.aliens, 9, p) {
+        if get(&self.enemy, 9, hit_column) || get(&self.aliens, 9, p) {
             self.over = true;
         }
         if self.move_timer == 0 {
@@ -206,6 +194,52 @@ impl Game for SpaceInvaders {
             self.aliens = wave();
         }
         (reward, self.over)
+    }
+}
+
+impl Game for SpaceInvaders {
+    const NAME: &'static str = "SpaceInvaders";
+    const CHANNELS: usize = 6;
+    const CHANNEL_NAMES: &'static [&'static str] = &[
+        "cannon",
+        "alien",
+        "alien_left",
+        "alien_right",
+        "friendly_bullet",
+        "enemy_bullet",
+    ];
+    const MINIMAL: &'static [Move] = &[Move::Noop, Move::Left, Move::Right, Move::Fire];
+
+    fn new(_rng: &mut SmallRng, ramping: bool) -> Self {
+        SpaceInvaders {
+            pos: 5,
+            friendly: [0; SIZE],
+            enemy: [0; SIZE],
+            aliens: wave(),
+            dir: -1,
+            move_interval: ENEMY_MOVE_INTERVAL,
+            move_timer: ENEMY_MOVE_INTERVAL,
+            shot_timer_aliens: ENEMY_SHOT_INTERVAL,
+            shot_timer: 0,
+            ramping,
+            over: false,
+        }
+    }
+
+    fn act(&mut self, m: Move, _rng: &mut SmallRng) -> (f64, bool) {
+        self.frame(m, Setting::Original)
+    }
+
+    fn new_in(rng: &mut SmallRng, setting: Setting) -> Self {
+        let mut game = Self::new(rng, true);
+        if setting == Setting::Gymnax {
+            game.aliens = gymnax_first_wave();
+        }
+        game
+    }
+
+    fn act_in(&mut self, m: Move, _rng: &mut SmallRng, setting: Setting) -> (f64, bool) {
+        self.frame(m, setting)
     }
 
     fn check(&self) -> Result<(), String> {

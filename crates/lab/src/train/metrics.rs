@@ -41,6 +41,8 @@ pub const COLUMNS: &[&str] = &[
     "dormant_trunk_pct",
     "sps",
     "wall_seconds",
+    // Columns added later go last, so older files' column indices stay valid.
+    "dormant_encoder_channel_pct",
 ];
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
@@ -88,6 +90,9 @@ fn csv_cell(v: f64) -> String {
 
 /// The three files of a run folder's metrics.
 pub struct MetricsSink {
+    /// The [`COLUMNS`] metrics.csv holds, in its order: all of them in a new file; in a
+    /// reopened one those of its header (a run begun by an older isorl keeps its columns).
+    csv_columns: Vec<usize>,
     csv: File,
     jsonl: File,
     events: EventWriter,
@@ -119,6 +124,7 @@ impl MetricsSink {
         let jsonl = File::create(&jsonl_path)?;
         let events = EventWriter::create(dir)?;
         Ok(Self {
+            csv_columns: (0..COLUMNS.len()).collect(),
             csv,
             jsonl,
             events,
@@ -158,6 +164,17 @@ impl MetricsSink {
                 ));
             }
         }
+        let csv_columns = {
+            use std::io::BufRead;
+            let f = File::open(&csv_path)
+                .map_err(|e| format!("cannot read {}: {e}", csv_path.display()))?;
+            let mut header = String::new();
+            std::io::BufReader::new(f)
+                .read_line(&mut header)
+                .map_err(|e| format!("cannot read {}: {e}", csv_path.display()))?;
+            header_columns(header.trim_end_matches(['\n', '\r']))
+                .map_err(|e| format!("{}: {e}", csv_path.display()))?
+        };
         if lengths.csv > 0 {
             use std::io::{Read, Seek, SeekFrom};
             let mut f = File::open(&csv_path)
@@ -184,6 +201,7 @@ impl MetricsSink {
                 .map_err(|e| io(path, e))?;
         }
         Ok(Self {
+            csv_columns,
             csv: OpenOptions::new()
                 .append(true)
                 .open(&csv_path)
@@ -215,7 +233,7 @@ impl MetricsSink {
 
     /// Writes one row to all three files.
     pub fn write(&mut self, row: &Row) -> std::io::Result<()> {
-        let cells: Vec<String> = row.0.iter().map(|&v| csv_cell(v)).collect();
+        let cells: Vec<String> = self.csv_columns.iter().map(|&i| csv_cell(row.0[i])).collect();
         writeln!(self.csv, "{}", cells.join(","))?;
         self.csv.flush()?;
         let mut obj = serde_json::Map::new();
@@ -257,7 +275,23 @@ fn checked_events_name(name: &str) -> Result<&str, String> {
     }
 }
 
-/// Reads `metrics.csv` back as rows (NaN for empty cells).
+/// The [`COLUMNS`] indices of a metrics.csv header's names, or which name is unknown.
+fn header_columns(header: &str) -> Result<Vec<usize>, String> {
+    header
+        .split(',')
+        .map(|name| {
+            COLUMNS.iter().position(|c| *c == name).ok_or_else(|| {
+                format!(
+                    "the header names a column `{}` this isorl does not write",
+                    crate::output::printable(name)
+                )
+            })
+        })
+        .collect()
+}
+
+/// Reads `metrics.csv` back as rows (NaN for empty cells and for the columns of this isorl
+/// that a file written by an older one lacks).
 pub fn read_csv(path: &Path) -> Result<Vec<Row>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
@@ -265,12 +299,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<Row>, String> {
     let header = lines
         .next()
         .ok_or_else(|| format!("{} is empty", path.display()))?;
-    if header != COLUMNS.join(",") {
-        return Err(format!(
-            "{} has other columns than this isorl writes",
-            path.display()
-        ));
-    }
+    let columns = header_columns(header).map_err(|e| format!("{}: {e}", path.display()))?;
     lines
         .map(|l| {
             let cells: Vec<f64> = l
@@ -284,14 +313,19 @@ pub fn read_csv(path: &Path) -> Result<Vec<Row>, String> {
                 })
                 .collect::<Result<_, _>>()
                 .map_err(|e| format!("{}: {e} in row `{l}`", path.display()))?;
-            if cells.len() != COLUMNS.len() {
+            if cells.len() != columns.len() {
                 return Err(format!(
-                    "{}: a row has {} cells",
+                    "{}: a row has {} cells, the header {}",
                     path.display(),
-                    cells.len()
+                    cells.len(),
+                    columns.len()
                 ));
             }
-            Ok(Row(cells))
+            let mut row = Row::empty();
+            for (&i, v) in columns.iter().zip(cells) {
+                row.0[i] = v;
+            }
+            Ok(row)
         })
         .collect()
 }

@@ -640,6 +640,10 @@ impl Session {
                 "dormant_encoder_pct",
                 rep.dormant_encoder_pct.unwrap_or(f64::NAN),
             );
+            row.set(
+                "dormant_encoder_channel_pct",
+                rep.dormant_encoder_channel_pct.unwrap_or(f64::NAN),
+            );
             row.set("dormant_trunk_pct", rep.dormant_trunk_pct);
         }
         self.state.curve.push((episodic, eval_mean));
