@@ -503,12 +503,12 @@ fn the_resume_reopen_survives_mutated_recorded_lengths() {
     let victim = tmp.path().join("victim.txt");
     let events = "events.out.tfevents.1.isorl";
     let files: [(&str, &[u8]); 3] = [
-        ("metrics.csv", b"step,x\n1,2\n3,4\n"),
+        ("metrics.csv", b"step,iteration\n1,2\n3,4\n"),
         ("metrics.jsonl", b"{\"step\":1}\n{\"step\":3}\n"),
         (events, b"0123456789abcdef"),
     ];
     let base =
-        serde_json::json!({"csv": 11, "jsonl": 11, "events_file": events, "events": 8}).to_string();
+        serde_json::json!({"csv": 19, "jsonl": 11, "events_file": events, "events": 8}).to_string();
     let t = fuzz("reopen", base.as_bytes(), Kind::Json, |bytes| {
         for (name, content) in files {
             std::fs::write(run.join(name), content).unwrap();

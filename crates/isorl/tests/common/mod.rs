@@ -80,14 +80,22 @@ pub fn checkpoints(dir: &Path) -> Vec<PathBuf> {
     v
 }
 
-/// metrics.csv without the timing columns (sps, wall_seconds: the last two).
+/// metrics.csv without the timing columns (sps, wall_seconds), found by name.
 pub fn metrics_without_timing(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("metrics.csv"))
-        .unwrap()
-        .lines()
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let keep: Vec<bool> = header
+        .iter()
+        .map(|c| !isorl_lab::train::metrics::TIMING_COLUMNS.contains(c))
+        .collect();
+    text.lines()
         .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            cells[..cells.len() - 2].join(",")
+            let cells: Vec<&str> = l
+                .split(',')
+                .zip(&keep)
+                .filter_map(|(c, &k)| k.then_some(c))
+                .collect();
+            cells.join(",")
         })
         .collect()
 }

@@ -387,4 +387,39 @@ mod tests {
             .collect();
         assert_eq!(steps, vec![100, 300]);
     }
+
+    /// A metrics.csv written by an older isorl (fewer columns) is read by name and resumed
+    /// with its own columns; a header naming a column this isorl does not know is refused.
+    #[test]
+    fn older_files_keep_their_columns_and_unknown_ones_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sink = MetricsSink::create(dir.path()).unwrap();
+        let lengths = sink.lengths().unwrap();
+        drop(sink);
+        let csv = dir.path().join("metrics.csv");
+        let old_header = "step,td_loss,sps";
+        std::fs::write(&csv, format!("{old_header}\n100,0.5,9\n")).unwrap();
+        let lengths = FileLengths {
+            csv: std::fs::metadata(&csv).unwrap().len(),
+            ..lengths
+        };
+        sink = MetricsSink::reopen(dir.path(), &lengths).unwrap();
+        let mut row = Row::empty();
+        row.set("step", 200.0);
+        row.set("td_loss", 0.25);
+        row.set("dormant_encoder_channel_pct", 3.0);
+        sink.write(&row).unwrap();
+        let text = std::fs::read_to_string(&csv).unwrap();
+        assert_eq!(text, format!("{old_header}\n100,0.5,9\n200,0.25,\n"));
+        let rows = read_csv(&csv).unwrap();
+        assert_eq!((rows[1].get("step"), rows[1].get("td_loss")), (200.0, 0.25));
+        assert!(rows[1].get("dormant_encoder_channel_pct").is_nan());
+
+        std::fs::write(&csv, "step,mystery\n1,2\n").unwrap();
+        let err = read_csv(&csv).unwrap_err();
+        assert!(err.contains("`mystery`"), "{err}");
+        let lengths = FileLengths { csv: 17, ..lengths };
+        let err = MetricsSink::reopen(dir.path(), &lengths).err().unwrap();
+        assert!(err.contains("`mystery`"), "{err}");
+    }
 }
