@@ -151,7 +151,12 @@ impl HostNatureCnn {
         self.layers
             .iter()
             .zip(&pass.outs)
-            .map(|(layer, out)| (&out[..pass.batch * layer.positions() * layer.c_out], layer.c_out))
+            .map(|(layer, out)| {
+                (
+                    &out[..pass.batch * layer.positions() * layer.c_out],
+                    layer.c_out,
+                )
+            })
             .collect()
     }
 

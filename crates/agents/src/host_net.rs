@@ -635,8 +635,8 @@ impl HostQNet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params;
     use crate::encoders::GridPadding;
+    use crate::params;
     use crate::torso::QNetwork;
     use burn::tensor::{Device, Tensor, TensorData};
     use isorl_geometry::BuiltRegularizer;

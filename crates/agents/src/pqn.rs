@@ -538,7 +538,11 @@ impl Pqn {
             )));
         }
         let obs_size = self.layout.obs_size();
-        let eps = epsilon(&self.config, self.counters.env_steps, self.schedule_horizon());
+        let eps = epsilon(
+            &self.config,
+            self.counters.env_steps,
+            self.schedule_horizon(),
+        );
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
         let net = self.acting_net();
         let r = &mut self.rollout;
@@ -1023,10 +1027,11 @@ pub(crate) fn summarize(
             .map_err(AgentError::Geometry)?;
         let units = (positions * a.channels) as f64;
         elements += units;
-        dead_elements += units * isorl_geometry::diagnostics::dormancy(&per_element).dormant_fraction;
+        dead_elements +=
+            units * isorl_geometry::diagnostics::dormancy(&per_element).dormant_fraction;
         channels += a.channels as f64;
-        dead_channels +=
-            a.channels as f64 * isorl_geometry::diagnostics::dormancy(&per_channel).dormant_fraction;
+        dead_channels += a.channels as f64
+            * isorl_geometry::diagnostics::dormancy(&per_channel).dormant_fraction;
     }
     let pct = |dead: f64, all: f64| (!encoder.is_empty()).then(|| 100.0 * dead / all.max(1.0));
     let dormant_encoder_pct = pct(dead_elements, elements);
@@ -1233,12 +1238,18 @@ mod tests {
                 fast.dormant_encoder_pct.unwrap(),
                 fast.dormant_encoder_channel_pct.unwrap(),
             );
-            assert!((e - slow.dormant_encoder_pct.unwrap()).abs() < 1e-9, "{layout:?}");
+            assert!(
+                (e - slow.dormant_encoder_pct.unwrap()).abs() < 1e-9,
+                "{layout:?}"
+            );
             assert!(
                 (c - slow.dormant_encoder_channel_pct.unwrap()).abs() < 1e-9,
                 "{layout:?}"
             );
-            assert!(c > 5.0 && e > c, "{layout:?}: elements {e} %, channels {c} %");
+            assert!(
+                c > 5.0 && e > c,
+                "{layout:?}: elements {e} %, channels {c} %"
+            );
         }
     }
 
@@ -1301,8 +1312,9 @@ mod tests {
                 &device,
             )
             .unwrap();
-            let stats: Vec<IterationStats> =
-                (0..2).map(|_| agent.iterate(env.as_mut()).unwrap()).collect();
+            let stats: Vec<IterationStats> = (0..2)
+                .map(|_| agent.iterate(env.as_mut()).unwrap())
+                .collect();
             (stats, agent.rollout.rewards.clone())
         };
         // 64-step run, schedules over 128 steps: after one 32-step rollout ε is 1 − 0.25 · (1 − ε_end),
@@ -1311,13 +1323,24 @@ mod tests {
         let c = PqnConfig::default();
         assert_eq!(stats[0].epsilon, 1.0);
         assert!((stats[1].epsilon - (1.0 - 0.25 * (1.0 - c.eps_end))).abs() < 1e-12);
-        assert!((stats[1].lr - 1e-3 * (1.0 - 3.0 / 8.0)).abs() < 1e-12, "{}", stats[1].lr);
+        assert!(
+            (stats[1].lr - 1e-3 * (1.0 - 3.0 / 8.0)).abs() < 1e-12,
+            "{}",
+            stats[1].lr
+        );
         // Without a horizon the schedules span the run: ε halfway, lr of step 4 of 4.
         let (own, unscaled) = run(0, 1.0);
         assert!((own[1].epsilon - (1.0 - 0.5 * (1.0 - c.eps_end))).abs() < 1e-12);
-        assert!((own[1].lr - 1e-3 * (1.0 - 3.0 / 4.0)).abs() < 1e-12, "{}", own[1].lr);
+        assert!(
+            (own[1].lr - 1e-3 * (1.0 - 3.0 / 4.0)).abs() < 1e-12,
+            "{}",
+            own[1].lr
+        );
         // CartPole pays 1 a step: the learner sees 0.1.
-        assert!(rewards.iter().all(|&r| (r - 0.1).abs() < 1e-7), "{rewards:?}");
+        assert!(
+            rewards.iter().all(|&r| (r - 0.1).abs() < 1e-7),
+            "{rewards:?}"
+        );
         assert!(unscaled.iter().all(|&r| r == 1.0));
     }
 

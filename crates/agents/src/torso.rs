@@ -100,7 +100,10 @@ impl ConvOutput {
                 (t.clone().swap_dims(1, 3).reshape([b * w * h, c]), c)
             }
         };
-        (t.into_data().try_to_vec().expect("f32 activations"), channels)
+        (
+            t.into_data().try_to_vec().expect("f32 activations"),
+            channels,
+        )
     }
 }
 

@@ -38,10 +38,7 @@ fn welch_z((ma, va, na): Summary, (mb, vb, nb): Summary) -> f64 {
 fn compare(id: &str, reference: &str, ref_returns: Summary, ref_lengths: Summary) {
     let (returns, lengths) = isorl_episodes(id);
     let (returns, lengths) = (stats(&returns), stats(&lengths));
-    let (zr, zl) = (
-        welch_z(returns, ref_returns),
-        welch_z(lengths, ref_lengths),
-    );
+    let (zr, zl) = (welch_z(returns, ref_returns), welch_z(lengths, ref_lengths));
     eprintln!(
         "{id}: return {:.3} vs {reference} {:.3} (z = {zr:.2}), length {:.2} vs {:.2} (z = {zl:.2})",
         returns.0, ref_returns.0, lengths.0, ref_lengths.0
@@ -109,10 +106,8 @@ fn check_original(game: &str, id: &str) {
 
 /// `id` against gymnax 0.0.6's recorded statistics.
 fn check_gymnax(id: &str) {
-    let fixture: serde_json::Value = serde_json::from_str(include_str!(
-        "fixtures/gymnax-0.0.6-minatar-random.json"
-    ))
-    .unwrap();
+    let fixture: serde_json::Value =
+        serde_json::from_str(include_str!("fixtures/gymnax-0.0.6-minatar-random.json")).unwrap();
     let g = &fixture["games"][id];
     let n = g["episodes"].as_u64().unwrap() as usize;
     let f = |k: &str| g[k].as_f64().unwrap();

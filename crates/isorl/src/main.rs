@@ -86,7 +86,9 @@ mod tests {
             assert_eq!(a.seeds, [3], "{args}");
         }
         let Command::Bench(bench::Command::Learning(a)) =
-            parse("bench learning --sigreg 0 0.2,1 --seeds 1 2").unwrap().command
+            parse("bench learning --sigreg 0 0.2,1 --seeds 1 2")
+                .unwrap()
+                .command
         else {
             panic!("not bench learning");
         };

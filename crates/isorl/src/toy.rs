@@ -33,17 +33,21 @@ pub struct TrackingArgs {
     /// Seeds.
     #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [0u64, 1, 2])]
     pub(crate) seeds: Vec<u64>,
-    /// SGD step size on ½ mean (wᵀφ − y)².
-    #[arg(long, default_value_t = 0.4)]
-    lr: f64,
-    /// Samples per SGD step [default: d].
+    /// SGD step size on ½ mean (wᵀφ − y)² [default: calibrated per d, see --increase-rate].
     #[arg(long)]
-    batch: Option<usize>,
+    lr: Option<f64>,
+    /// With the calibrated step: the fraction of steps on which the isotropic Gaussian's
+    /// update can grow the error (η λ_max(Ĉ) > 2).
+    #[arg(long, default_value_t = 0.02)]
+    increase_rate: f64,
+    /// Samples per SGD step: a number, or `d` for one per dimension.
+    #[arg(long, default_value = "1", value_parser = parse_batch)]
+    batch: BatchArg,
     /// Total steps.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 1500)]
     steps: usize,
     /// Steps at which the target switches.
-    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [100usize, 200])]
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [500usize, 1000])]
     switches: Vec<usize>,
     /// ‖e_t‖ at or below this counts as re-converged.
     #[arg(long, default_value_t = 0.01)]
@@ -93,6 +97,19 @@ pub struct DivergenceArgs {
     json: bool,
 }
 
+/// `--batch`: a sample count, or `None` for `d`.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchArg(Option<usize>);
+
+fn parse_batch(s: &str) -> Result<BatchArg, String> {
+    if s == "d" {
+        return Ok(BatchArg(None));
+    }
+    s.parse::<usize>()
+        .map(|n| BatchArg(Some(n)))
+        .map_err(|_| format!("'{s}' is neither a sample count nor `d`"))
+}
+
 pub fn run(cmd: Command) -> Result<()> {
     let start = Instant::now();
     match cmd {
@@ -103,7 +120,8 @@ pub fn run(cmd: Command) -> Result<()> {
                 dims: a.dims,
                 seeds: a.seeds,
                 lr: a.lr,
-                batch: a.batch,
+                increase_rate: a.increase_rate,
+                batch: a.batch.0,
                 steps: a.steps,
                 switches: a.switches,
                 tolerance: a.tolerance,

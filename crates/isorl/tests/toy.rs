@@ -37,10 +37,15 @@ fn tracking_json_has_one_object_per_case_with_the_documented_keys() {
                 "final_error",
                 "increase_steps",
                 "kappa",
+                "lr",
                 "reconverge_steps",
                 "seed"
             ]
         );
+        // The calibrated step shrinks with d (η ≈ 0.27 at d = 2, 0.11 at d = 8).
+        let lr = c["lr"].as_f64().unwrap();
+        let expected = if c["dim"] == 2 { 0.27 } else { 0.11 };
+        assert!((lr - expected).abs() < 0.01, "{c}");
         assert!(["gaussian", "laplace"].contains(&c["distribution"].as_str().unwrap()));
         let rc = c["reconverge_steps"].as_array().unwrap();
         assert_eq!(rc.len(), 3);
@@ -62,7 +67,7 @@ fn bad_flags_are_refused_by_name() {
             "toy",
             "tracking",
             "--switches",
-            "50,400",
+            "50,1600",
             "--out",
             "/tmp/isorl-unused",
         ])
@@ -70,6 +75,13 @@ fn bad_flags_are_refused_by_name() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--switches"));
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(["toy", "tracking", "--batch", "all", "--out", "/tmp/isorl-unused"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--batch") && err.contains("`d`"), "{err}");
 }
 
 #[test]

@@ -97,6 +97,7 @@ fn the_same_seed_gives_the_same_run_and_labels_change_exactly_at_phase_boundarie
         );
         assert!((0.0..=100.0).contains(&e.dormant_pct));
         assert!(e.sigreg.is_finite() && e.sigreg >= 0.0);
+        assert!(e.sigreg_train.is_finite() && e.sigreg_train >= 0.0);
     }
 }
 
@@ -115,6 +116,14 @@ fn a_study_writes_its_tables_summary_and_figure() {
     };
     let summary = run_study(&plan, &data, out.path()).unwrap();
     assert_eq!(summary.seeds, 2);
+    // Training with SIGReg lowers it on the training minibatches, as the paper's code logs it.
+    let train_sigreg = |m: &str| summary.methods[m].sigreg_train_auc.mean;
+    assert!(
+        train_sigreg("sigreg") < train_sigreg("baseline"),
+        "{} vs {}",
+        train_sigreg("sigreg"),
+        train_sigreg("baseline")
+    );
     for f in [
         "config.toml",
         "epochs.csv",
@@ -136,6 +145,7 @@ fn a_study_writes_its_tables_summary_and_figure() {
             "train_accuracy_auc",
             "test_accuracy_auc",
             "sigreg_auc",
+            "sigreg_train_auc",
             "feature_rank_auc",
             "srank_auc",
             "dormant_pct_auc",

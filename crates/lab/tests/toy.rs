@@ -5,6 +5,7 @@ use isorl_lab::toy::{self, CaseSummary, DivergenceConfig, FeatureDistribution, T
 fn summaries() -> (TrackingConfig, Vec<CaseSummary>) {
     let cfg = TrackingConfig::default();
     let s = toy::tracking(&cfg)
+        .unwrap()
         .iter()
         .map(|c| c.summary(&cfg))
         .collect();
@@ -17,58 +18,72 @@ fn group(s: &[CaseSummary], dist: FeatureDistribution, kappa: f64) -> Vec<&CaseS
         .collect()
 }
 
+/// The cases of one dimension.
+fn at_dim(s: &[CaseSummary], dim: usize) -> Vec<CaseSummary> {
+    s.iter().filter(|c| c.dim == dim).cloned().collect()
+}
+
 fn increases(g: &[&CaseSummary]) -> usize {
     g.iter().map(|c| c.increase_steps).sum()
 }
 
 /// Mean steps to re-converge over every phase of the group; a phase that never got back
-/// counts as its full length (100 steps).
+/// counts as its full length (500 steps).
 fn reconvergence(g: &[&CaseSummary]) -> f64 {
     let all: Vec<f64> = g
         .iter()
         .flat_map(|c| {
             c.reconverge_steps
                 .iter()
-                .map(|r| r.map_or(100.0, |x| x as f64))
+                .map(|r| r.map_or(500.0, |x| x as f64))
         })
         .collect();
     all.iter().sum::<f64>() / all.len() as f64
 }
 
+/// At every d of the default study (the paper: the trends persist in higher dimensions).
 #[test]
-fn isotropic_gaussian_has_the_fewest_increase_steps_and_reconverges_fastest() {
-    let (cfg, s) = summaries();
-    let iso = group(&s, FeatureDistribution::Gaussian, 1.0);
-    for dist in FeatureDistribution::ALL {
-        for &kappa in &cfg.kappas {
-            if dist == FeatureDistribution::Gaussian && kappa == 1.0 {
-                continue;
+fn isotropic_gaussian_has_the_fewest_increase_steps_and_reconverges_fastest_at_every_d() {
+    let (cfg, all) = summaries();
+    for &dim in &cfg.dims {
+        let s = at_dim(&all, dim);
+        let iso = group(&s, FeatureDistribution::Gaussian, 1.0);
+        for dist in FeatureDistribution::ALL {
+            for &kappa in &cfg.kappas {
+                if dist == FeatureDistribution::Gaussian && kappa == 1.0 {
+                    continue;
+                }
+                let other = group(&s, dist, kappa);
+                assert!(
+                    increases(&iso) < increases(&other),
+                    "d={dim} {dist} κ={kappa}: {} vs {}",
+                    increases(&iso),
+                    increases(&other)
+                );
+                assert!(
+                    reconvergence(&iso) < reconvergence(&other),
+                    "d={dim} {dist} κ={kappa}"
+                );
             }
-            let other = group(&s, dist, kappa);
-            assert!(
-                increases(&iso) < increases(&other),
-                "{dist} κ={kappa}: {} vs {}",
-                increases(&iso),
-                increases(&other)
-            );
-            assert!(
-                reconvergence(&iso) < reconvergence(&other),
-                "{dist} κ={kappa}"
-            );
         }
+        // And it always gets back within tolerance, in every phase of every seed.
+        assert!(
+            iso.iter()
+                .all(|c| c.reconverge_steps.iter().all(|r| r.is_some())),
+            "d={dim}"
+        );
     }
-    // And it always gets back within tolerance, in every phase of every d and seed.
-    assert!(iso
-        .iter()
-        .all(|c| c.reconverge_steps.iter().all(|r| r.is_some())));
 }
 
 #[test]
-fn isotropic_laplace_has_more_increase_steps_than_isotropic_gaussian() {
-    let (_, s) = summaries();
-    let g = increases(&group(&s, FeatureDistribution::Gaussian, 1.0));
-    let l = increases(&group(&s, FeatureDistribution::Laplace, 1.0));
-    assert!(l > 2 * g, "laplace {l} vs gaussian {g}");
+fn isotropic_laplace_has_more_increase_steps_than_isotropic_gaussian_at_every_d() {
+    let (cfg, all) = summaries();
+    for &dim in &cfg.dims {
+        let s = at_dim(&all, dim);
+        let g = increases(&group(&s, FeatureDistribution::Gaussian, 1.0));
+        let l = increases(&group(&s, FeatureDistribution::Laplace, 1.0));
+        assert!(l > 2 * g, "d={dim}: laplace {l} vs gaussian {g}");
+    }
 }
 
 #[test]
@@ -153,8 +168,8 @@ fn the_study_writes_its_files_and_they_are_images_and_tables() {
         }
     }
     let csv = std::fs::read_to_string(dir.path().join("tracking.csv")).unwrap();
-    // header + 2 distributions × 2 κ × 1 d × 3 seeds × 300 steps
-    assert_eq!(csv.lines().count(), 1 + 2 * 2 * 3 * 300);
+    // header + 2 distributions × 2 κ × 1 d × 3 seeds × 1500 steps
+    assert_eq!(csv.lines().count(), 1 + 2 * 2 * 3 * 1500);
     assert!(csv.starts_with("distribution,kappa,dim,seed,t,phase,error_norm,increase\n"));
     let bad = TrackingConfig {
         switches: vec![200, 100],

@@ -138,7 +138,11 @@ impl SpaceInvaders {
         }
         let p = self.pos as usize;
         // gymnax checks the enemy bullets against the column the cannon left.
-        let hit_column = if setting == Setting::Gymnax { before } else { p };
+        let hit_column = if setting == Setting::Gymnax {
+            before
+        } else {
+            p
+        };
         // Friendly bullets rise a row (leaving from the top), enemy bullets fall (leaving from the bottom).
         self.friendly.rotate_left(1);
         self.friendly[9] = 0;

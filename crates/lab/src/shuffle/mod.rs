@@ -262,6 +262,10 @@ pub struct EpochRow {
     pub loss: f64,
     /// SIGReg of the diagnostic sample's embeddings (evaluation mode).
     pub sigreg: f64,
+    /// SIGReg as the paper's code measures it (cifar.py, `total train sigreg loss`): the mean
+    /// over the epoch's training minibatches of SIGReg of their embeddings (training mode,
+    /// dropout on), whatever λ_sig is.
+    pub sigreg_train: f64,
     pub sigreg_real: f64,
     pub sigreg_imag: f64,
     /// Feature rank exp(H) of the diagnostic sample's embeddings.
@@ -487,6 +491,7 @@ pub fn run(
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut stream(seed, epoch as u64, purpose::ORDER));
         let (mut loss_sum, mut correct, mut batches) = (0.0f64, 0usize, 0usize);
+        let mut sigreg_sum = 0.0f64;
         for (bi, idx) in order.chunks(config.batch_size).enumerate() {
             batch_x.clear();
             batch_y.clear();
@@ -499,15 +504,18 @@ pub fn run(
             net.forward_into(&params, &batch_x, b, &mask, &mut fwd);
             let (loss, right) = cross_entropy(&fwd.logits, &batch_y, net.classes(), &mut dlogits);
             let mut total = loss;
+            // Evaluated on every minibatch (the baseline's too, for `sigreg_train`); its
+            // gradient is used only with λ_sig > 0.
+            sigreg.directions_into(dim, step, &mut sigreg_dirs);
+            let s = sigreg.evaluate_fast_into(
+                fwd.embedding(),
+                b,
+                &sigreg_dirs,
+                sigreg_coef as f32,
+                &mut sigreg_scratch,
+            );
+            sigreg_sum += s.total;
             let dz = if sigreg_coef > 0.0 {
-                sigreg.directions_into(dim, step, &mut sigreg_dirs);
-                let s = sigreg.evaluate_fast_into(
-                    fwd.embedding(),
-                    b,
-                    &sigreg_dirs,
-                    sigreg_coef as f32,
-                    &mut sigreg_scratch,
-                );
                 total += sigreg_coef * s.total;
                 Some(sigreg_scratch.grad.as_slice())
             } else {
@@ -543,6 +551,7 @@ pub fn run(
             train_accuracy: 100.0 * correct as f64 / n as f64,
             loss: loss_sum / batches as f64,
             sigreg: d.sigreg,
+            sigreg_train: sigreg_sum / batches as f64,
             sigreg_real: d.sigreg_real,
             sigreg_imag: d.sigreg_imag,
             feature_rank: d.feature_rank,

@@ -12,7 +12,7 @@ use serde::Serialize;
 use super::{EpochRow, RunResult};
 
 /// The columns of `epochs.csv`, in order.
-pub const COLUMNS: [&str; 17] = [
+pub const COLUMNS: [&str; 18] = [
     "method",
     "seed",
     "epoch",
@@ -30,6 +30,7 @@ pub const COLUMNS: [&str; 17] = [
     "test_accuracy",
     "seconds",
     "labels_fingerprint",
+    "sigreg_train",
 ];
 
 /// Every epoch of `runs`, one row each.
@@ -40,7 +41,7 @@ pub fn epochs_csv(runs: &[RunResult]) -> String {
         for e in &r.rows {
             let _ = writeln!(
                 out,
-                "{},{},{},{},{:.4},{:.6},{:.6e},{:.6e},{:.6e},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:016x}",
+                "{},{},{},{},{:.4},{:.6},{:.6e},{:.6e},{:.6e},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:016x},{:.6e}",
                 r.method,
                 r.seed,
                 e.epoch,
@@ -57,7 +58,8 @@ pub fn epochs_csv(runs: &[RunResult]) -> String {
                 e.dormant_trunk_pct,
                 e.test_accuracy,
                 e.seconds,
-                e.labels_fingerprint
+                e.labels_fingerprint,
+                e.sigreg_train
             );
         }
     }
@@ -91,6 +93,8 @@ pub struct MethodSummary {
     pub train_accuracy_auc: Stat,
     pub test_accuracy_auc: Stat,
     pub sigreg_auc: Stat,
+    /// AUC of `sigreg_train`, the paper's code's measure.
+    pub sigreg_train_auc: Stat,
     pub feature_rank_auc: Stat,
     pub srank_auc: Stat,
     pub dormant_pct_auc: Stat,
@@ -140,6 +144,7 @@ pub fn method_summaries(runs: &[RunResult]) -> Vec<(String, MethodSummary)> {
                 train_accuracy_auc: of(&|e| e.train_accuracy),
                 test_accuracy_auc: of(&|e| e.test_accuracy),
                 sigreg_auc: of(&|e| e.sigreg),
+                sigreg_train_auc: of(&|e| e.sigreg_train),
                 feature_rank_auc: of(&|e| e.feature_rank),
                 srank_auc: of(&|e| e.srank as f64),
                 dormant_pct_auc: of(&|e| e.dormant_pct),
@@ -153,17 +158,18 @@ pub fn method_summaries(runs: &[RunResult]) -> Vec<(String, MethodSummary)> {
 pub fn table_md(summaries: &[(String, MethodSummary)], seeds: usize, title: &str) -> String {
     let mut out = format!(
         "# {title}\n\nArea under each per-epoch curve (its mean over epochs), mean ± std over {seeds} seed(s).\n\n\
-| Method | Train accuracy % (↑) | Test accuracy % | SIGReg loss (↓) | Feature rank (↑) | srank (↑) | Dormant % (↓) |\n\
-|---|---|---|---|---|---|---|\n"
+| Method | Train accuracy % (↑) | Test accuracy % | SIGReg loss (↓) | SIGReg, training minibatches (↓) | Feature rank (↑) | srank (↑) | Dormant % (↓) |\n\
+|---|---|---|---|---|---|---|---|\n"
     );
     let cell = |s: Stat, digits: usize| format!("{:.*} ± {:.*}", digits, s.mean, digits, s.std);
     for (name, m) in summaries {
         let _ = writeln!(
             out,
-            "| {name} | {} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} | {} | {} |",
             cell(m.train_accuracy_auc, 1),
             cell(m.test_accuracy_auc, 1),
             cell(m.sigreg_auc, 4),
+            cell(m.sigreg_train_auc, 4),
             cell(m.feature_rank_auc, 1),
             cell(m.srank_auc, 1),
             cell(m.dormant_pct_auc, 1)
@@ -183,6 +189,7 @@ mod tests {
             train_accuracy: acc,
             loss: 1.0,
             sigreg: 0.1,
+            sigreg_train: 0.2,
             sigreg_real: 0.05,
             sigreg_imag: 0.05,
             feature_rank: 10.0,

@@ -1,7 +1,7 @@
 //! The toy linear-tracking study of the paper's appendix (SPEC §7).
 //!
 //! A linear model `w` is trained by SGD on noise-free targets `y = w*ᵀφ` while `w*` jumps
-//! `w*_1 → w*_2 → w*_3` (at t = 100 and 200 by default). Features are i.i.d. Gaussian or
+//! `w*_1 → w*_2 → w*_3` (at t = 500 and 1000 by default). Features are i.i.d. Gaussian or
 //! Laplace with a diagonal covariance of condition number κ and trace d. The error
 //! `e_t = w_t − w*` obeys `e_{t+1} = (I − η Ĉ_t) e_t` with `Ĉ_t` the batch second moment, so
 //! the norm can only grow on a step where `η λ_max(Ĉ_t) > 2`: heavy tails (Laplace) and a
@@ -146,8 +146,12 @@ pub struct TrackingConfig {
     pub dims: Vec<usize>,
     /// Seeds: each gives its own targets (shared by all distributions and κ of one d).
     pub seeds: Vec<u64>,
-    /// SGD step size η on the loss `½ mean (wᵀφ − y)²` (the mean eigenvalue is 1).
-    pub lr: f64,
+    /// SGD step size η on the loss `½ mean (wᵀφ − y)²` (the mean eigenvalue is 1); `None`
+    /// calibrates it per d (see [`calibrated_lr`]).
+    pub lr: Option<f64>,
+    /// With a calibrated step: the fraction of steps on which the isotropic Gaussian's update
+    /// may grow the error (`η λ_max(Ĉ) > 2`).
+    pub increase_rate: f64,
     /// Samples per step; `None` means d (one per dimension).
     pub batch: Option<usize>,
     /// Total SGD steps.
@@ -159,28 +163,95 @@ pub struct TrackingConfig {
 }
 
 impl Default for TrackingConfig {
-    /// η = 0.4 with one sample per dimension: the isotropic Gaussian re-converges to 1e-2 in
-    /// about 15 steps of each 100-step phase at every d, while η λ_max(Ĉ) sits close enough
-    /// to 2 that tails and anisotropy show as norm increases.
+    /// One sample per step and η calibrated per d so that the isotropic Gaussian's update can
+    /// grow the error on 2 % of the steps: a step is then as close to the edge of stability
+    /// at every d, and how much more often heavy tails (Laplace) and a stretched spectrum
+    /// (κ) cross it is the same question at d = 2 and d = 32. With one sample the edge is
+    /// crossed exactly when `η ‖φ‖² > 2`, whose tail the central limit theorem keeps apart
+    /// for the two distributions at every d; with d samples per step (the earlier default)
+    /// `λ_max(Ĉ)` concentrates and the tails average away as d grows. One-sample SGD needs
+    /// about (d + 2) ln(1/tol²) / 2 steps to re-converge (≈ 350 for the isotropic Gaussian at
+    /// d = 32, tolerance 1e-2), hence 500-step phases.
     fn default() -> Self {
         Self {
             distributions: FeatureDistribution::ALL.to_vec(),
             kappas: vec![1.0, 10.0, 100.0],
             dims: vec![2, 8, 32],
             seeds: vec![0, 1, 2],
-            lr: 0.4,
-            batch: None,
-            steps: 300,
-            switches: vec![100, 200],
+            lr: None,
+            increase_rate: 0.02,
+            batch: Some(1),
+            steps: 1500,
+            switches: vec![500, 1000],
             tolerance: 0.01,
         }
     }
 }
 
+/// Draws of `λ_max(Ĉ)` the calibration takes its quantile from.
+const CALIBRATION_DRAWS: usize = 4_000;
+/// Upper bound on one calibration's work (multiply-adds), so a huge d × batch asks for `--lr`.
+const CALIBRATION_WORK: f64 = 2e10;
+
+/// The step size at which the isotropic Gaussian's SGD update on `batch` samples of dimension
+/// `dim` can grow the error on a fraction `rate` of the steps: `2 / q`, with `q` the
+/// `(1 − rate)` quantile of `λ_max(Ĉ)` (Ĉ the batch's second moment of unit-variance normal
+/// features) over [`CALIBRATION_DRAWS`] seeded draws. With one sample `λ_max(Ĉ) = ‖φ‖²` and
+/// the rate is exact; with more, `η λ_max(Ĉ) > 2` is necessary for growth, not sufficient.
+pub fn calibrated_lr(dim: usize, batch: usize, rate: f64) -> Result<f64, String> {
+    let work =
+        CALIBRATION_DRAWS as f64 * (dim * batch) as f64 * if batch == 1 { 1.0 } else { 60.0 };
+    if work > CALIBRATION_WORK {
+        return Err(format!(
+            "calibrating the step for d = {dim} and batch {batch} is too costly; give --lr"
+        ));
+    }
+    let mut rng = stream(dim as u64, batch as u64, CALIBRATION);
+    let mut lambdas: Vec<f64> = (0..CALIBRATION_DRAWS)
+        .map(|_| {
+            let phi: Vec<f64> = (0..batch * dim)
+                .map(|_| StandardNormal.sample(&mut rng))
+                .collect();
+            if batch == 1 {
+                return phi.iter().map(|x| x * x).sum();
+            }
+            // Power iteration on Ĉ = ΦᵀΦ / b, applied as Φᵀ(Φv) / b.
+            let mut v = unit_vector(dim, &mut rng);
+            let mut lambda = 0.0;
+            for _ in 0..60 {
+                let pv: Vec<f64> = phi
+                    .chunks_exact(dim)
+                    .map(|row| row.iter().zip(&v).map(|(a, b)| a * b).sum())
+                    .collect();
+                let mut next = vec![0.0; dim];
+                for (row, p) in phi.chunks_exact(dim).zip(&pv) {
+                    for (n, a) in next.iter_mut().zip(row) {
+                        *n += a * p / batch as f64;
+                    }
+                }
+                lambda = norm(&next);
+                if lambda <= 0.0 {
+                    break;
+                }
+                v = next.iter().map(|x| x / lambda).collect();
+            }
+            lambda
+        })
+        .collect();
+    lambdas.sort_by(f64::total_cmp);
+    let index = (((1.0 - rate) * CALIBRATION_DRAWS as f64) as usize).min(CALIBRATION_DRAWS - 1);
+    Ok(2.0 / lambdas[index])
+}
+
 impl TrackingConfig {
     /// Checks the settings; the message names the offending flag.
     pub fn check(&self) -> Result<(), String> {
-        check_lr(self.lr)?;
+        if let Some(lr) = self.lr {
+            check_lr(lr)?;
+        }
+        if !(self.increase_rate > 0.0 && self.increase_rate < 1.0) {
+            return Err("--increase-rate must lie strictly between 0 and 1".into());
+        }
         if self.batch == Some(0) {
             return Err("--batch must be at least 1".into());
         }
@@ -217,6 +288,14 @@ impl TrackingConfig {
             );
         }
         Ok(())
+    }
+
+    /// The step size used at dimension `dim`: `lr`, or calibrated.
+    pub fn lr_at(&self, dim: usize) -> Result<f64, String> {
+        match self.lr {
+            Some(lr) => Ok(lr),
+            None => calibrated_lr(dim, self.batch.unwrap_or(dim), self.increase_rate),
+        }
     }
 
     /// Start of each phase (0, then each switch).
@@ -263,6 +342,8 @@ pub struct TrackingCase {
     pub dim: usize,
     /// Seed.
     pub seed: u64,
+    /// The SGD step size η.
+    pub lr: f64,
     /// The targets, one per phase.
     pub targets: Vec<Vec<f64>>,
     /// Every step.
@@ -280,6 +361,8 @@ pub struct CaseSummary {
     pub dim: usize,
     /// Seed.
     pub seed: u64,
+    /// The SGD step size η of the case.
+    pub lr: f64,
     /// SGD updates that made `‖e‖` grow.
     pub increase_steps: usize,
     /// Per phase, steps from its start until `‖e_t‖ ≤ tolerance`; `None` (null) if never.
@@ -295,6 +378,7 @@ fn norm(v: &[f64]) -> f64 {
 /// Purpose tags for the toy study's streams.
 const TARGETS: u64 = 0x7461_7267;
 const FEATURES: u64 = 0x6665_6174;
+const CALIBRATION: u64 = 0x6361_6c69;
 
 fn unit_vector(dim: usize, rng: &mut ChaCha12Rng) -> Vec<f64> {
     loop {
@@ -338,6 +422,7 @@ pub fn track(
     kappa: f64,
     dim: usize,
     seed: u64,
+    lr: f64,
 ) -> TrackingCase {
     // Targets depend on (seed, d) only, so distributions and κ are compared on the same task.
     let mut target_rng = stream(seed, dim as u64, TARGETS);
@@ -357,7 +442,7 @@ pub fn track(
         let phase = cfg.switches.iter().filter(|&&s| s <= t).count();
         let target = &targets[phase];
         let error: Vec<f64> = w.iter().zip(target).map(|(w, s)| w - s).collect();
-        w = sgd_step(&w, &error, &scales, distribution, batch, cfg.lr, &mut rng);
+        w = sgd_step(&w, &error, &scales, distribution, batch, lr, &mut rng);
         let error_after = w.iter().zip(target).map(|(w, s)| w - s).collect();
         steps.push(TrackingStep {
             t,
@@ -371,6 +456,7 @@ pub fn track(
         kappa,
         dim,
         seed,
+        lr,
         targets,
         steps,
     }
@@ -403,6 +489,7 @@ impl TrackingCase {
             kappa: self.kappa,
             dim: self.dim,
             seed: self.seed,
+            lr: self.lr,
             increase_steps: self.steps.iter().filter(|s| s.increased()).count(),
             reconverge_steps,
             final_error: self
@@ -415,18 +502,23 @@ impl TrackingCase {
 }
 
 /// Every case of the grid, in (distribution, κ, d, seed) order.
-pub fn tracking(cfg: &TrackingConfig) -> Vec<TrackingCase> {
+pub fn tracking(cfg: &TrackingConfig) -> Result<Vec<TrackingCase>, String> {
+    let lrs = cfg
+        .dims
+        .iter()
+        .map(|&d| cfg.lr_at(d))
+        .collect::<Result<Vec<f64>, String>>()?;
     let mut cases = Vec::new();
     for &dist in &cfg.distributions {
         for &kappa in &cfg.kappas {
-            for &dim in &cfg.dims {
+            for (&dim, &lr) in cfg.dims.iter().zip(&lrs) {
                 for &seed in &cfg.seeds {
-                    cases.push(track(cfg, dist, kappa, dim, seed));
+                    cases.push(track(cfg, dist, kappa, dim, seed, lr));
                 }
             }
         }
     }
-    cases
+    Ok(cases)
 }
 
 /// Settings of the divergent-direction study.
@@ -570,7 +662,7 @@ pub fn run_tracking_study(
 ) -> Result<StudyOutput<Vec<CaseSummary>>, String> {
     cfg.check()?;
     crate::output::ensure_dir(out)?;
-    let cases = tracking(cfg);
+    let cases = tracking(cfg)?;
     let summaries: Vec<CaseSummary> = cases.iter().map(|c| c.summary(cfg)).collect();
     let mut files = Vec::new();
     let tables = [
@@ -697,21 +789,25 @@ mod tests {
     fn an_update_never_increases_the_error_when_the_step_is_small() {
         // With η λ_max(Ĉ) < 2 every update contracts: e' = (I − η Ĉ) e, Ĉ ⪰ 0.
         let cfg = TrackingConfig {
-            lr: 0.05,
+            batch: None,
             ..Default::default()
         };
-        let case = track(&cfg, FeatureDistribution::Gaussian, 1.0, 8, 0);
+        let case = track(&cfg, FeatureDistribution::Gaussian, 1.0, 8, 0, 0.05);
         assert_eq!(case.summary(&cfg).increase_steps, 0);
         // Targets are unit vectors, the same for every distribution and κ of one (seed, d).
-        let other = track(&cfg, FeatureDistribution::Laplace, 100.0, 8, 0);
+        let other = track(&cfg, FeatureDistribution::Laplace, 100.0, 8, 0, 0.05);
         assert_eq!(case.targets, other.targets);
         assert!(case.targets.iter().all(|t| (norm(t) - 1.0).abs() < 1e-12));
     }
 
     #[test]
     fn switches_are_where_the_config_puts_them() {
-        let cfg = TrackingConfig::default();
-        let case = track(&cfg, FeatureDistribution::Gaussian, 1.0, 2, 1);
+        let cfg = TrackingConfig {
+            steps: 300,
+            switches: vec![100, 200],
+            ..Default::default()
+        };
+        let case = track(&cfg, FeatureDistribution::Gaussian, 1.0, 2, 1, 0.4);
         assert_eq!(case.steps[99].phase, 0);
         assert_eq!(case.steps[100].phase, 1);
         assert_eq!(case.steps[200].phase, 2);
@@ -726,5 +822,34 @@ mod tests {
                 .collect::<Vec<_>>(),
         );
         assert!((jump - d).abs() < 1e-3, "{jump} vs {d}");
+    }
+
+    /// With one sample the calibrated step makes the isotropic Gaussian's update cross the
+    /// edge (`η ‖φ‖² > 2`) on the asked fraction of fresh draws; with more samples the
+    /// calibrated step is larger (λ_max of an average of more rank-1 terms is smaller).
+    #[test]
+    fn the_calibrated_step_puts_the_gaussian_at_the_asked_rate() {
+        for dim in [2, 8, 32] {
+            let lr = calibrated_lr(dim, 1, 0.02).unwrap();
+            let mut rng = stream(99, dim as u64, 5);
+            let n = 40_000;
+            let crossed = (0..n)
+                .filter(|_| {
+                    let sq: f64 = (0..dim)
+                        .map(|_| {
+                            let z: f64 = StandardNormal.sample(&mut rng);
+                            z * z
+                        })
+                        .sum();
+                    lr * sq > 2.0
+                })
+                .count() as f64
+                / n as f64;
+            assert!((crossed - 0.02).abs() < 0.005, "d = {dim}: {crossed}");
+            assert!(calibrated_lr(dim, dim, 0.02).unwrap() > lr);
+        }
+        assert!(calibrated_lr(4096, 4096, 0.02)
+            .unwrap_err()
+            .contains("--lr"));
     }
 }

@@ -38,7 +38,7 @@ fn phases(summaries: &[CaseSummary]) -> usize {
 /// One row per case; an empty re-convergence cell means it never got back within tolerance.
 pub fn summary_csv(summaries: &[CaseSummary]) -> String {
     let n = phases(summaries);
-    let mut out = String::from("distribution,kappa,dim,seed,increase_steps");
+    let mut out = String::from("distribution,kappa,dim,seed,lr,increase_steps");
     for p in 1..=n {
         let _ = write!(out, ",reconverge_phase_{p}");
     }
@@ -46,8 +46,8 @@ pub fn summary_csv(summaries: &[CaseSummary]) -> String {
     for s in summaries {
         let _ = write!(
             out,
-            "{},{},{},{},{}",
-            s.distribution, s.kappa, s.dim, s.seed, s.increase_steps
+            "{},{},{},{},{},{}",
+            s.distribution, s.kappa, s.dim, s.seed, s.lr, s.increase_steps
         );
         for r in &s.reconverge_steps {
             out.push(',');
@@ -76,11 +76,11 @@ pub fn summary_md(summaries: &[CaseSummary], tolerance: f64) -> String {
         "Increase steps: SGD updates that made ‖e‖ grow. Re-convergence: steps after a phase starts until ‖e_t‖ ≤ {tolerance} \
          (mean over the seeds that got there; `never k/n` when k of n seeds did not).\n"
     );
-    out.push_str("| distribution | κ | d | increase steps (mean) |");
+    out.push_str("| distribution | κ | d | η | increase steps (mean) |");
     for p in 1..=n {
         let _ = write!(out, " re-converge phase {p} |");
     }
-    out.push_str(" final ‖e‖ (mean) |\n|---|---|---|---|");
+    out.push_str(" final ‖e‖ (mean) |\n|---|---|---|---|---|");
     out.push_str(&"---|".repeat(n));
     out.push_str("---|\n");
     for group in groups.values() {
@@ -89,8 +89,8 @@ pub fn summary_md(summaries: &[CaseSummary], tolerance: f64) -> String {
         let inc = group.iter().map(|s| s.increase_steps as f64).sum::<f64>() / count;
         let _ = write!(
             out,
-            "| {} | {} | {} | {:.1} |",
-            first.distribution, first.kappa, first.dim, inc
+            "| {} | {} | {} | {:.4} | {:.1} |",
+            first.distribution, first.kappa, first.dim, first.lr, inc
         );
         for p in 0..n {
             let got: Vec<f64> = group

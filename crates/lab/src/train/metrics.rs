@@ -233,7 +233,11 @@ impl MetricsSink {
 
     /// Writes one row to all three files.
     pub fn write(&mut self, row: &Row) -> std::io::Result<()> {
-        let cells: Vec<String> = self.csv_columns.iter().map(|&i| csv_cell(row.0[i])).collect();
+        let cells: Vec<String> = self
+            .csv_columns
+            .iter()
+            .map(|&i| csv_cell(row.0[i]))
+            .collect();
         writeln!(self.csv, "{}", cells.join(","))?;
         self.csv.flush()?;
         let mut obj = serde_json::Map::new();
