@@ -1253,6 +1253,30 @@ mod tests {
         }
     }
 
+    /// `network.init = "lecun_normal"` is PPO's (gymnax-blines'); PQN refuses it by name.
+    #[test]
+    fn pqn_refuses_the_lecun_init_by_name() {
+        let network = NetworkConfig {
+            init: crate::torso::InitKind::LecunNormal,
+            ..Default::default()
+        };
+        let err = Pqn::new(
+            PqnConfig::default(),
+            &network,
+            &Regularizer::None,
+            0.0,
+            &Space::uniform_box(&[4], -1.0, 1.0),
+            &Space::Discrete(2),
+            1000,
+            1,
+            &Device::flex().autodiff(),
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(err.contains("network.init") && err.contains("PPO"), "{err}");
+    }
+
     #[test]
     fn epsilon_decays_linearly_then_stays() {
         let c = PqnConfig {

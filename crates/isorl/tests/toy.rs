@@ -76,7 +76,14 @@ fn bad_flags_are_refused_by_name() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--switches"));
     let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
-        .args(["toy", "tracking", "--batch", "all", "--out", "/tmp/isorl-unused"])
+        .args([
+            "toy",
+            "tracking",
+            "--batch",
+            "all",
+            "--out",
+            "/tmp/isorl-unused",
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success());

@@ -217,12 +217,29 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
         ("CartPole-v1", "ppo"),
         ("Breakout-MinAtar", "ppo"),
         ("Pendulum-v1", "ppo"),
+        // gymnax-blines' shape: separate lecun-normal actor and critic, SIGReg on both.
+        ("Breakout-MinAtar", "ppo-separate"),
     ] {
         let tmp = tempfile::tempdir().unwrap();
-        let cfg = if engine == "ppo" {
-            tiny_ppo_config(tmp.path(), env)
-        } else {
-            tiny_config(tmp.path(), env, engine)
+        let cfg = match engine {
+            "ppo" => tiny_ppo_config(tmp.path(), env),
+            "ppo-separate" => {
+                let cfg = tiny_ppo_config(tmp.path(), env);
+                let text = std::fs::read_to_string(&cfg)
+                    .unwrap()
+                    .replace(
+                        "[ppo]\n",
+                        "[ppo]\nseparate_critic = true\nbootstrap_truncated = false\n",
+                    )
+                    .replace(
+                        "encoder = \"minatar\"\nconv_channels = 4\nlayers = 1\nwidth = 16",
+                        "encoder = \"flat\"\nlayers = 2\nwidth = 16\ninit = \"lecun_normal\"\nbias_init_max = 0.05",
+                    );
+                assert!(text.contains("separate_critic") && text.contains("lecun_normal"));
+                std::fs::write(&cfg, text).unwrap();
+                cfg
+            }
+            _ => tiny_config(tmp.path(), env, engine),
         };
         let full = tmp.path().join("full");
         train(&cfg, &full);
