@@ -101,4 +101,18 @@ mod tests {
     fn every_command_has_help() {
         Cli::command().debug_assert();
     }
+
+    /// `isorl train --help` names every shipped preset (the list is written by hand).
+    #[test]
+    fn train_help_names_every_preset() {
+        let mut cmd = Cli::command();
+        let help = cmd
+            .find_subcommand_mut("train")
+            .unwrap()
+            .render_long_help()
+            .to_string();
+        for name in isorl_lab::train::config::preset_names() {
+            assert!(help.contains(name), "train --help does not name {name}");
+        }
+    }
 }
