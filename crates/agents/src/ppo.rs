@@ -144,7 +144,7 @@ impl PpoConfig {
                 return bad(format!("{name} must be at least 1"));
             }
         }
-        if self.batch_size() % self.num_minibatches != 0 {
+        if !self.batch_size().is_multiple_of(self.num_minibatches) {
             return bad(format!(
                 "ppo.num_minibatches = {} does not divide the rollout of {} transitions",
                 self.num_minibatches,
@@ -200,7 +200,7 @@ pub fn gae(
     lambda: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     let len = rewards.len();
-    assert!(n > 0 && len % n == 0, "a [step][env] rollout");
+    assert!(n > 0 && len.is_multiple_of(n), "a [step][env] rollout");
     assert_eq!(values.len(), len);
     assert_eq!(done.len(), len);
     assert_eq!(last_values.len(), n);

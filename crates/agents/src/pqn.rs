@@ -131,7 +131,7 @@ impl PqnConfig {
                 return bad(key, "must be at least 1".into());
             }
         }
-        if self.batch_size() % self.num_minibatches != 0 {
+        if !self.batch_size().is_multiple_of(self.num_minibatches) {
             return bad(
                 "num_minibatches",
                 format!(
@@ -201,7 +201,7 @@ pub fn q_lambda_targets(
         ]
         .iter()
         .all(|&l| l == n)
-            && n % num_envs == 0,
+            && n.is_multiple_of(num_envs),
         "rollout arrays of one size, a multiple of num_envs"
     );
     let steps = n / num_envs;

@@ -166,7 +166,7 @@ impl SyncVecEnv {
                 let faster_on_pool = self.batch_ns[1] < self.batch_ns[0];
                 if self.batches < PROBE_STEPS {
                     self.batches % 2 == 1
-                } else if self.batches % REPROBE_EVERY == 0 {
+                } else if self.batches.is_multiple_of(REPROBE_EVERY) {
                     !faster_on_pool
                 } else {
                     faster_on_pool

@@ -11,8 +11,8 @@ fn cartpoles(n: usize, parallel_from: usize) -> SyncVecEnv {
 fn finished_episodes_reset_in_the_same_step_and_keep_their_final_observation() {
     let mut v = cartpoles(3, usize::MAX);
     v.reset(11);
-    let mut steps = vec![0usize; 3];
-    let mut returns = vec![0f64; 3];
+    let mut steps = [0usize; 3];
+    let mut returns = [0f64; 3];
     let mut finished = Vec::new();
     // Always push right: every pole falls within a few dozen steps.
     for _ in 0..200 {

@@ -87,10 +87,7 @@ pub fn run(cmd: Command) -> Result<()> {
     match cmd {
         Command::List { set: Some(set) } => list_game_set(&set)?,
         Command::List { set: None } => {
-            println!(
-                "{:<18} {:<18} {:<28} {}",
-                "id", "observation", "action space", ""
-            );
+            println!("{:<18} {:<18} {:<28} ", "id", "observation", "action space");
             for spec in REGISTRY {
                 let env = (spec.make)();
                 let shape: Vec<String> = env

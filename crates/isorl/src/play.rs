@@ -161,29 +161,6 @@ pub fn run(id: &str, seed: u64) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn breakout_renders_its_start_position() {
-        let mut env = make("MinAtar/Breakout").unwrap();
-        let mut obs = vec![0f32; 400];
-        env.reset(Some(0), &mut obs);
-        let lines = render(&obs, &env.channel_names());
-        assert_eq!(lines.len(), 10, "{lines:?}");
-        eprintln!("{lines:#?}");
-        assert_eq!(lines[1].trim(), "# # # # # # # # # #");
-        assert_eq!(
-            lines[9].chars().nth(8),
-            Some('@'),
-            "paddle at column 4: {:?}",
-            lines[9]
-        );
-        assert!(lines[3].contains('O'), "ball on row 3: {:?}", lines[3]);
-    }
-}
-
 /// `isorl envs play <Game>-v5`: `steps` agent steps of uniform random play with the training
 /// preprocessing, the newest 84 × 84 frame of each observation drawn into a PNG strip (eight a
 /// row, at twice the size), and the last frame printed in the terminal as shades.
@@ -241,4 +218,27 @@ pub fn atari_strip(
         path.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn breakout_renders_its_start_position() {
+        let mut env = make("MinAtar/Breakout").unwrap();
+        let mut obs = vec![0f32; 400];
+        env.reset(Some(0), &mut obs);
+        let lines = render(&obs, &env.channel_names());
+        assert_eq!(lines.len(), 10, "{lines:?}");
+        eprintln!("{lines:#?}");
+        assert_eq!(lines[1].trim(), "# # # # # # # # # #");
+        assert_eq!(
+            lines[9].chars().nth(8),
+            Some('@'),
+            "paddle at column 4: {:?}",
+            lines[9]
+        );
+        assert!(lines[3].contains('O'), "ball on row 3: {:?}", lines[3]);
+    }
 }

@@ -267,10 +267,7 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
         );
         let last_full = std::fs::read(checkpoints(&full).pop().unwrap()).unwrap();
         let last_half = std::fs::read(checkpoints(&half).pop().unwrap()).unwrap();
-        let params = |bytes: &[u8]| {
-            let st = safetensors_params(bytes);
-            st
-        };
+        let params = |bytes: &[u8]| safetensors_params(bytes);
         assert_eq!(
             params(&last_full),
             params(&last_half),

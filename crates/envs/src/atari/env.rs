@@ -338,7 +338,7 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 fn unhex(s: &str) -> Result<Vec<u8>, String> {
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return Err("odd-length hex string".into());
     }
     let digit = |c: u8| match c {
@@ -473,10 +473,10 @@ pub(crate) mod tests {
             self.frame += 1;
             self.last = action;
             self.log.push(action);
-            if self.life_every > 0 && self.frame % self.life_every == 0 {
+            if self.life_every > 0 && self.frame.is_multiple_of(self.life_every) {
                 self.lives -= 1;
             }
-            if self.frame % 7 == 0 {
+            if self.frame.is_multiple_of(7) {
                 self.frame as i32
             } else {
                 0

@@ -56,11 +56,7 @@ fn kappa_tag(kappa: f64) -> String {
     format!("{kappa}").replace('.', "p")
 }
 
-fn cases_of<'a>(
-    cases: &'a [TrackingCase],
-    dist: FeatureDistribution,
-    kappa: f64,
-) -> Vec<&'a TrackingCase> {
+fn cases_of(cases: &[TrackingCase], dist: FeatureDistribution, kappa: f64) -> Vec<&TrackingCase> {
     cases
         .iter()
         .filter(|c| c.distribution == dist && c.kappa == kappa)

@@ -523,7 +523,7 @@ impl Session {
                 }
                 interval_train = 0.0;
             }
-            if done % self.checkpoint_every() == 0 || done == total {
+            if done.is_multiple_of(self.checkpoint_every()) || done == total {
                 self.save_checkpoint(started)?;
             }
             bar.set_position(done * batch);
