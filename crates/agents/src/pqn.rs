@@ -1017,39 +1017,42 @@ pub(crate) fn summarize(
     step: u64,
 ) -> Result<RepresentationReport, AgentError> {
     let embedding = Diagnostics::compute(embedding, probe, step).map_err(AgentError::Geometry)?;
-    // Dormant fractions pooled over layers, weighted by their units: elements and channels.
-    let (mut elements, mut dead_elements, mut channels, mut dead_channels) = (0.0, 0.0, 0.0, 0.0);
+    // An encoder layer's units are its elements, or on their own its channels.
+    let mut per_element = Vec::with_capacity(encoder.len());
+    let mut per_channel = Vec::with_capacity(encoder.len());
     for a in encoder {
         let positions = a.data.len() / (a.batch * a.channels).max(1);
-        let per_element = Embeddings::from_f32(a.batch, positions * a.channels, a.data)
-            .map_err(AgentError::Geometry)?;
-        let per_channel = Embeddings::from_f32(a.batch * positions, a.channels, a.data)
-            .map_err(AgentError::Geometry)?;
-        let units = (positions * a.channels) as f64;
-        elements += units;
-        dead_elements +=
-            units * isorl_geometry::diagnostics::dormancy(&per_element).dormant_fraction;
-        channels += a.channels as f64;
-        dead_channels += a.channels as f64
-            * isorl_geometry::diagnostics::dormancy(&per_channel).dormant_fraction;
+        per_element.push(
+            Embeddings::from_f32(a.batch, positions * a.channels, a.data)
+                .map_err(AgentError::Geometry)?,
+        );
+        per_channel.push(
+            Embeddings::from_f32(a.batch * positions, a.channels, a.data)
+                .map_err(AgentError::Geometry)?,
+        );
     }
-    let pct = |dead: f64, all: f64| (!encoder.is_empty()).then(|| 100.0 * dead / all.max(1.0));
-    let dormant_encoder_pct = pct(dead_elements, elements);
-    let dormant_encoder_channel_pct = pct(dead_channels, channels);
-    let mut dormant = 0.0;
-    let mut units = 0.0;
-    for a in trunk {
-        let d = isorl_geometry::diagnostics::dormancy(a);
-        let width = a.cols() as f64;
-        dormant += d.dormant_fraction * width;
-        units += width;
-    }
+    let encoder_pct = |layers: &[Embeddings]| (!layers.is_empty()).then(|| dormant_pct(layers));
+    let dormant_encoder_pct = encoder_pct(&per_element);
+    let dormant_encoder_channel_pct = encoder_pct(&per_channel);
     Ok(RepresentationReport {
         embedding,
         dormant_encoder_pct,
         dormant_encoder_channel_pct,
-        dormant_trunk_pct: 100.0 * dormant / units.max(1.0),
+        dormant_trunk_pct: dormant_pct(trunk),
     })
+}
+
+/// % of dormant units (τ = 0) over `layers`, each a `[samples, units]` matrix, pooled by
+/// their unit counts.
+fn dormant_pct(layers: &[Embeddings]) -> f64 {
+    let mut dormant = 0.0;
+    let mut units = 0.0;
+    for a in layers {
+        let width = a.cols() as f64;
+        dormant += isorl_geometry::diagnostics::dormancy(a).dormant_fraction * width;
+        units += width;
+    }
+    100.0 * dormant / units.max(1.0)
 }
 
 /// Index of the largest value (the first on ties).

@@ -215,20 +215,11 @@ pub fn calibrated_lr(dim: usize, batch: usize, rate: f64) -> Result<f64, String>
             if batch == 1 {
                 return phi.iter().map(|x| x * x).sum();
             }
-            // Power iteration on Ĉ = ΦᵀΦ / b, applied as Φᵀ(Φv) / b.
+            // Power iteration on Ĉ.
             let mut v = unit_vector(dim, &mut rng);
             let mut lambda = 0.0;
             for _ in 0..60 {
-                let pv: Vec<f64> = phi
-                    .chunks_exact(dim)
-                    .map(|row| row.iter().zip(&v).map(|(a, b)| a * b).sum())
-                    .collect();
-                let mut next = vec![0.0; dim];
-                for (row, p) in phi.chunks_exact(dim).zip(&pv) {
-                    for (n, a) in next.iter_mut().zip(row) {
-                        *n += a * p / batch as f64;
-                    }
-                }
+                let next = second_moment_times(&phi, &v);
                 lambda = norm(&next);
                 if lambda <= 0.0 {
                     break;
@@ -400,19 +391,27 @@ fn sgd_step(
     lr: f64,
     rng: &mut ChaCha12Rng,
 ) -> Vec<f64> {
-    let dim = w.len();
-    let mut grad = vec![0.0; dim];
-    let mut phi = vec![0.0; dim];
-    for _ in 0..batch {
-        for (p, s) in phi.iter_mut().zip(scales) {
-            *p = s * dist.sample(rng);
-        }
-        let residual: f64 = phi.iter().zip(e).map(|(p, e)| p * e).sum();
-        for (g, p) in grad.iter_mut().zip(&phi) {
-            *g += p * residual / batch as f64;
+    let dim = scales.len();
+    let phi: Vec<f64> = (0..batch * dim)
+        .map(|i| scales[i % dim] * dist.sample(rng))
+        .collect();
+    let grad = second_moment_times(&phi, e);
+    w.iter().zip(&grad).map(|(w, g)| w - lr * g).collect()
+}
+
+/// `Ĉ v = Φᵀ(Φ v) / b` for the batch `phi` (`b` rows of `v.len()` features): the gradient of
+/// `½ mean (φᵀe)²` at `v = e`, and the power iteration's step.
+fn second_moment_times(phi: &[f64], v: &[f64]) -> Vec<f64> {
+    let dim = v.len();
+    let batch = phi.len() / dim;
+    let mut out = vec![0.0; dim];
+    for row in phi.chunks_exact(dim) {
+        let projection: f64 = row.iter().zip(v).map(|(a, b)| a * b).sum();
+        for (o, a) in out.iter_mut().zip(row) {
+            *o += a * projection / batch as f64;
         }
     }
-    w.iter().zip(&grad).map(|(w, g)| w - lr * g).collect()
+    out
 }
 
 /// Runs one case of the tracking study.
