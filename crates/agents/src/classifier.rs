@@ -1,10 +1,19 @@
 //! The image classifier of the shuffled-label study (SPEC §6), forward and backward by hand.
 //!
-//! Structure: 3×3 SAME convolutions with ReLU, a 2×2 max-pool after every second one,
-//! Dropout2d on the last feature map (training only), then the MLP trunk whose every layer is
-//! Linear → LayerNorm → ReLU, and a Linear head to the class logits. The embedding the
-//! regularizer sees is the trunk output after its last LayerNorm and ReLU (SPEC §1), which the
-//! head reads directly.
+//! Structure: 3×3 SAME convolutions with ReLU, a 2×2 max-pool after every second one, each
+//! pool optionally followed by GroupNorm, Dropout2d (training only) on the last feature map or
+//! after every pool, then the MLP trunk whose every layer is Linear → LayerNorm → ReLU, and a
+//! Linear head to the class logits. The embedding the regularizer sees is the trunk output
+//! after its last LayerNorm and ReLU (SPEC §1), which the head reads directly.
+//!
+//! The paper's network (asahebpa/IsoGaussian-DRL `cifar.py` lines 89–116, run as
+//! `run_cifar.sh` line 12: `--mlp_depth=medium --mlp_width=medium --use_ln`) is
+//! [`ClassifierConfig::paper`]: `MaxPool → GroupNorm → Dropout2d(0.2)` after each of the three
+//! pools (`layers.insert(5 | 12 | 19, GroupNorm(..))` puts each norm between the pool and the
+//! dropout), and `models/mlp.py`'s `MLP` with 8 layers (`utils/utils.py` `parse_mlp_depth`:
+//! 3·2 + 2), 1 536 wide (`parse_mlp_width`: 512·3) down to 512 (`get_mlp`'s `output_size`),
+//! LayerNorm and ReLU on every layer (`last_act=True`), orthogonal √2 weights and zero biases
+//! (`layer_init`, mlp.py line 7).
 //!
 //! Why by hand: the same reason as [`crate::host_net`] — on a CPU, burn-flex spends most of a
 //! step of a network this small outside the arithmetic. Here a convolution is a matmul of
@@ -15,7 +24,8 @@
 //! Images are HWC (`[batch, height, width, channels]`). Parameters live in one flat `f32`
 //! vector (see [`ClassifierNet::slots`] for the layout) so [`crate::optim`] updates them.
 //! Initialisation is PyTorch's default for `Conv2d`/`Linear` (weights and biases uniform in
-//! ±1/√fan_in) and LayerNorm's (γ = 1, β = 0), as the reference PyTorch study uses.
+//! ±1/√fan_in), LayerNorm's and GroupNorm's (γ = 1, β = 0), and for the trunk either the same
+//! default or the reference MLP's orthogonal init ([`TrunkInit`]).
 
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
@@ -24,6 +34,10 @@ use crate::encoders::unfold_3x3_into;
 use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
 
 /// The classifier's sizes.
+///
+/// Keys added after the first release default to the first layout (no GroupNorm, dropout on
+/// the last map, PyTorch-default trunk init, every trunk layer `trunk_width` wide), so a study
+/// folder's `config.toml` written before them still builds the network it trained.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ClassifierConfig {
@@ -31,21 +45,91 @@ pub struct ClassifierConfig {
     pub conv_channels: Vec<usize>,
     /// Linear → LayerNorm → ReLU layers of the trunk.
     pub trunk_layers: usize,
-    /// Width of each trunk layer, i.e. the embedding dimension D.
+    /// Width of every trunk layer but the last.
     pub trunk_width: usize,
-    /// Dropout2d probability on the last conv feature map while training (0 = off).
+    /// Width of the last trunk layer, i.e. the embedding dimension D; `trunk_width` when
+    /// absent.
+    pub embedding_width: Option<usize>,
+    /// Groups of the GroupNorm after each max-pool, one entry per pool in order; empty for
+    /// none. Each must divide its pool's channels.
+    pub group_norm: Vec<usize>,
+    /// Dropout2d probability while training (0 = off).
     pub dropout: f64,
+    /// Where Dropout2d acts.
+    pub dropout_at: DropoutAt,
+    /// The trunk's Linear initialisation.
+    pub trunk_init: TrunkInit,
+}
+
+/// Where Dropout2d acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropoutAt {
+    /// On the last conv feature map only.
+    #[default]
+    LastMap,
+    /// After every max-pool (after its GroupNorm), as the paper's network.
+    EveryPool,
+}
+
+/// The trunk's Linear initialisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrunkInit {
+    /// PyTorch's `nn.Linear` default: weights and biases uniform in ±1/√fan_in.
+    #[default]
+    Torch,
+    /// Orthogonal weights of gain √2 and zero biases (the reference `layer_init`).
+    Orthogonal,
 }
 
 impl Default for ClassifierConfig {
-    /// SPEC §6's sizes: convs 32, 64, 64, 128, 128, 128, Dropout2d 0.2, a 2 × 512 trunk.
+    /// The first layout: convs 32, 64, 64, 128, 128, 128, Dropout2d 0.2 on the last map, a
+    /// 2 × 512 trunk with PyTorch's default init.
     fn default() -> Self {
         Self {
             conv_channels: vec![32, 64, 64, 128, 128, 128],
             trunk_layers: 2,
             trunk_width: 512,
+            embedding_width: None,
+            group_norm: Vec::new(),
             dropout: 0.2,
+            dropout_at: DropoutAt::LastMap,
+            trunk_init: TrunkInit::Torch,
         }
+    }
+}
+
+impl ClassifierConfig {
+    /// The paper's network (module docs): convs 32, 64, 64, 128, 128, 128; after each pool
+    /// GroupNorm with 8, 16, 16 groups and Dropout2d 0.2; an 8-layer trunk 1 536 wide down to
+    /// a 512-wide embedding, orthogonal √2 init.
+    pub fn paper() -> Self {
+        Self {
+            conv_channels: vec![32, 64, 64, 128, 128, 128],
+            trunk_layers: 8,
+            trunk_width: 1536,
+            embedding_width: Some(512),
+            group_norm: vec![8, 16, 16],
+            dropout: 0.2,
+            dropout_at: DropoutAt::EveryPool,
+            trunk_init: TrunkInit::Orthogonal,
+        }
+    }
+
+    /// Width of each trunk layer, first to last.
+    pub fn trunk_widths(&self) -> Vec<usize> {
+        (0..self.trunk_layers)
+            .map(|i| match self.embedding_width {
+                Some(d) if i + 1 == self.trunk_layers => d,
+                _ => self.trunk_width,
+            })
+            .collect()
+    }
+
+    /// Number of 2×2 max-pools (one after every second conv).
+    pub fn pools(&self) -> usize {
+        self.conv_channels.len() / 2
     }
 }
 
@@ -78,7 +162,7 @@ pub struct Slot {
     pub offset: usize,
     /// Number of values.
     pub len: usize,
-    /// Inputs of the layer it belongs to (for the initialisation bound); 0 for LayerNorm.
+    /// Inputs of the layer it belongs to (for the initialisation bound); 0 for the norms.
     fan_in: usize,
     /// What it starts at.
     init: Init,
@@ -89,6 +173,8 @@ enum Init {
     Uniform,
     One,
     Zero,
+    /// An orthogonal `[fan_in, len / fan_in]` matrix of gain √2.
+    Orthogonal,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -102,6 +188,17 @@ struct Conv {
     h: usize,
     wd: usize,
     pool: bool,
+    /// GroupNorm after the pool.
+    norm: Option<GroupNorm>,
+    /// Dropout2d on this stage's output, and where its mask starts in the whole mask.
+    dropout: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct GroupNorm {
+    gamma: usize,
+    beta: usize,
+    groups: usize,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -130,8 +227,8 @@ pub struct ClassifierNet {
     head: Dense,
     classes: usize,
     dropout: f32,
-    /// The last conv feature map: `(height, width, channels)`.
-    feature_map: (usize, usize, usize),
+    /// Values of a whole dropout mask per image (Σ channels of the dropout sites).
+    mask_per_image: usize,
     slots: Vec<Slot>,
 }
 
@@ -150,6 +247,24 @@ struct ConvCache {
     pooled: Vec<f32>,
     /// Index into `act` of each pooled value.
     argmax: Vec<u32>,
+    /// GroupNorm (empty without one): x̂ of the pooled map, 1/σ per (image, group), and the
+    /// output γ x̂ + β.
+    xhat: Vec<f32>,
+    inv_std: Vec<f32>,
+    normed: Vec<f32>,
+    /// Dropout2d (empty when off): multipliers per (image, channel) and the dropped map.
+    mask: Vec<f32>,
+    dropped: Vec<f32>,
+}
+
+impl ConvCache {
+    /// The stage's output: the last of act → pooled → normed → dropped that was computed.
+    fn output(&self) -> &[f32] {
+        [&self.dropped, &self.normed, &self.pooled]
+            .into_iter()
+            .find(|v| !v.is_empty())
+            .unwrap_or(&self.act)
+    }
 }
 
 #[derive(Debug, Clone, Default)]
@@ -168,9 +283,7 @@ pub struct ClassifierForward {
     pub logits: Vec<f32>,
     batch: usize,
     convs: Vec<ConvCache>,
-    /// Dropout2d multipliers per (image, channel) of the last feature map, empty when off.
-    mask: Vec<f32>,
-    /// The trunk's input: the flattened (and dropped-out) last feature map.
+    /// The trunk's input: the flattened last stage output.
     flat: Vec<f32>,
     trunk: Vec<TrunkCache>,
     grad_a: Vec<f32>,
@@ -217,6 +330,18 @@ impl ClassifierNet {
         if !(0.0..1.0).contains(&config.dropout) {
             return bad(format!("dropout {} is not in [0, 1)", config.dropout));
         }
+        if config.embedding_width == Some(0) {
+            return bad("embedding_width must be at least 1".into());
+        }
+        if !config.group_norm.is_empty() && config.group_norm.len() != config.pools() {
+            return bad(format!(
+                "group_norm lists {} group counts but the {} convs have {} max-pools; give one \
+                 per pool or none",
+                config.group_norm.len(),
+                config.conv_channels.len(),
+                config.pools()
+            ));
+        }
         let mut slots = Vec::new();
         let mut next = 0usize;
         let mut add = |name: String, len: usize, fan_in: usize, init: Init| {
@@ -232,6 +357,9 @@ impl ClassifierNet {
         };
         let (mut h, mut wd, mut c) = (shape.height, shape.width, shape.channels);
         let mut convs = Vec::new();
+        let n_convs = config.conv_channels.len();
+        let use_dropout = config.dropout > 0.0;
+        let mut mask_per_image = 0;
         for (i, &c_out) in config.conv_channels.iter().enumerate() {
             let fan_in = 9 * c;
             let pool = i % 2 == 1;
@@ -247,6 +375,30 @@ impl ClassifierNet {
                 Init::Uniform,
             );
             let b = add(format!("conv.{i}.bias"), c_out, fan_in, Init::Uniform);
+            let norm = match config.group_norm.get(i / 2) {
+                Some(&groups) if pool => {
+                    if groups == 0 || c_out % groups != 0 {
+                        return bad(format!(
+                            "group_norm: {groups} groups after conv {i} do not divide its \
+                             {c_out} channels"
+                        ));
+                    }
+                    Some(GroupNorm {
+                        gamma: add(format!("conv.{i}.norm.gamma"), c_out, 0, Init::One),
+                        beta: add(format!("conv.{i}.norm.beta"), c_out, 0, Init::Zero),
+                        groups,
+                    })
+                }
+                _ => None,
+            };
+            let site = match config.dropout_at {
+                DropoutAt::LastMap => i + 1 == n_convs,
+                DropoutAt::EveryPool => pool,
+            };
+            let dropout = (use_dropout && site).then(|| {
+                mask_per_image += c_out;
+                mask_per_image - c_out
+            });
             convs.push(Conv {
                 w,
                 b,
@@ -255,6 +407,8 @@ impl ClassifierNet {
                 h,
                 wd,
                 pool,
+                norm,
+                dropout,
             });
             c = c_out;
             if pool {
@@ -264,15 +418,16 @@ impl ClassifierNet {
         }
         let mut d_in = h * wd * c;
         let mut trunk = Vec::new();
-        for i in 0..config.trunk_layers {
-            let d_out = config.trunk_width;
-            let w = add(
-                format!("trunk.{i}.weight"),
-                d_in * d_out,
-                d_in,
-                Init::Uniform,
-            );
-            let b = add(format!("trunk.{i}.bias"), d_out, d_in, Init::Uniform);
+        let (weight_init, bias_init) = match config.trunk_init {
+            TrunkInit::Torch => (Init::Uniform, Init::Uniform),
+            TrunkInit::Orthogonal => (Init::Orthogonal, Init::Zero),
+        };
+        for (i, d_out) in config.trunk_widths().into_iter().enumerate() {
+            if d_out == 0 {
+                return bad(format!("trunk layer {i} has width 0"));
+            }
+            let w = add(format!("trunk.{i}.weight"), d_in * d_out, d_in, weight_init);
+            let b = add(format!("trunk.{i}.bias"), d_out, d_in, bias_init);
             let gamma = add(format!("trunk.{i}.gamma"), d_out, 0, Init::One);
             let beta = add(format!("trunk.{i}.beta"), d_out, 0, Init::Zero);
             trunk.push(TrunkLayer {
@@ -297,7 +452,7 @@ impl ClassifierNet {
             head,
             classes,
             dropout: config.dropout as f32,
-            feature_map: (h, wd, c),
+            mask_per_image,
             slots,
         })
     }
@@ -327,6 +482,11 @@ impl ClassifierNet {
         self.convs.iter().map(|c| c.c_out).collect()
     }
 
+    /// Height, width and channels of each conv layer's (post-ReLU, pre-pool) output.
+    pub fn conv_maps(&self) -> Vec<(usize, usize, usize)> {
+        self.convs.iter().map(|c| (c.h, c.wd, c.c_out)).collect()
+    }
+
     /// Width of each trunk layer.
     pub fn trunk_widths(&self) -> Vec<usize> {
         self.trunk.iter().map(|t| t.dense.d_out).collect()
@@ -337,7 +497,7 @@ impl ClassifierNet {
         self.shape
     }
 
-    /// Fresh parameters (PyTorch's default initialisation) from `rng`.
+    /// Fresh parameters from `rng`, tensor by tensor in slot order.
     pub fn init(&self, rng: &mut impl Rng) -> Vec<f32> {
         let mut p = vec![0.0f32; self.param_count()];
         for s in &self.slots {
@@ -350,20 +510,31 @@ impl ClassifierNet {
                 }
                 Init::One => dst.fill(1.0),
                 Init::Zero => dst.fill(0.0),
+                Init::Orthogonal => {
+                    use rand_distr::{Distribution, StandardNormal};
+                    let normal: Vec<f32> = (0..s.len).map(|_| StandardNormal.sample(rng)).collect();
+                    let (rows, cols) = (s.fan_in, s.len / s.fan_in);
+                    dst.copy_from_slice(&crate::nets::orthogonal_values(
+                        rows,
+                        cols,
+                        &normal,
+                        std::f64::consts::SQRT_2,
+                    ));
+                }
             }
         }
         p
     }
 
-    /// Dropout2d multipliers for a training batch: per (image, channel) of the last feature
-    /// map, 0 with the dropout probability and 1/(1 − p) otherwise. Empty when dropout is off
-    /// or there are no convs.
+    /// Dropout2d multipliers for a training batch: per image, per channel of each dropout
+    /// site in conv order, 0 with the dropout probability and 1/(1 − p) otherwise. Empty when
+    /// dropout is off or there are no sites.
     pub fn dropout_mask(&self, batch: usize, rng: &mut impl Rng) -> Vec<f32> {
-        if self.dropout == 0.0 || self.convs.is_empty() {
+        if self.mask_per_image == 0 {
             return Vec::new();
         }
         let keep = 1.0 / (1.0 - self.dropout);
-        (0..batch * self.feature_map.2)
+        (0..batch * self.mask_per_image)
             .map(|_| {
                 if rng.random::<f32>() < self.dropout {
                     0.0
@@ -386,6 +557,10 @@ impl ClassifierNet {
     ) {
         assert_eq!(images.len(), batch * self.shape.len(), "image batch size");
         assert_eq!(params.len(), self.param_count(), "parameter count");
+        assert!(
+            mask.is_empty() || mask.len() == batch * self.mask_per_image,
+            "dropout mask size"
+        );
         f.batch = batch;
         f.convs
             .resize_with(self.convs.len(), ClassifierForward::default_conv);
@@ -393,11 +568,7 @@ impl ClassifierNet {
         for (i, conv) in self.convs.iter().enumerate() {
             let (before, rest) = f.convs.split_at_mut(i);
             let cache = &mut rest[0];
-            let input: &[f32] = match before.last() {
-                None => images,
-                Some(prev) if !prev.pooled.is_empty() => &prev.pooled,
-                Some(prev) => &prev.act,
-            };
+            let input: &[f32] = before.last().map(ConvCache::output).unwrap_or(images);
             let rows = batch * conv.h * conv.wd;
             sized(&mut cache.patches, rows * 9 * conv.c_in);
             unfold_3x3_into(input, batch, conv.h, conv.wd, conv.c_in, &mut cache.patches);
@@ -430,27 +601,37 @@ impl ClassifierNet {
                 cache.pooled.clear();
                 cache.argmax.clear();
             }
-        }
-        // The trunk's input: the last feature map (or the images), dropped out per channel.
-        let source: &[f32] = match f.convs.last() {
-            None => images,
-            Some(last) if !last.pooled.is_empty() => &last.pooled,
-            Some(last) => &last.act,
-        };
-        f.flat.clear();
-        f.flat.extend_from_slice(source);
-        f.mask.clear();
-        if !mask.is_empty() {
-            let c = self.feature_map.2;
-            assert_eq!(mask.len(), batch * c, "dropout mask size");
-            f.mask.extend_from_slice(mask);
-            let per_image = f.flat.len() / batch;
-            for (img, m) in f.flat.chunks_exact_mut(per_image).zip(mask.chunks_exact(c)) {
-                for px in img.chunks_exact_mut(c) {
-                    px.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
+            cache.normed.clear();
+            if let Some(gn) = conv.norm {
+                group_norm_forward(
+                    &cache.pooled,
+                    batch,
+                    conv.c_out,
+                    gn.groups,
+                    &params[gn.gamma..gn.gamma + conv.c_out],
+                    &params[gn.beta..gn.beta + conv.c_out],
+                    &mut cache.xhat,
+                    &mut cache.inv_std,
+                    &mut cache.normed,
+                );
+            }
+            cache.dropped.clear();
+            cache.mask.clear();
+            if let (Some(at), false) = (conv.dropout, mask.is_empty()) {
+                let c = conv.c_out;
+                for m in mask.chunks_exact(self.mask_per_image) {
+                    cache.mask.extend_from_slice(&m[at..at + c]);
                 }
+                let mut dropped = std::mem::take(&mut cache.dropped);
+                dropped.extend_from_slice(cache.output());
+                scale_channels(&mut dropped, &cache.mask, batch, c);
+                cache.dropped = dropped;
             }
         }
+        // The trunk's input: the last stage output (or the images).
+        let source: &[f32] = f.convs.last().map(ConvCache::output).unwrap_or(images);
+        f.flat.clear();
+        f.flat.extend_from_slice(source);
         for (i, layer) in self.trunk.iter().enumerate() {
             let (before, rest) = f.trunk.split_at_mut(i);
             let cache = &mut rest[0];
@@ -536,20 +717,27 @@ impl ClassifierNet {
             f.grad_b = spare;
             return;
         }
-        // dx is now ∂L/∂flat; undo the dropout.
-        if !f.mask.is_empty() {
-            let c = self.feature_map.2;
-            let per_image = dx.len() / batch;
-            for (img, m) in dx.chunks_exact_mut(per_image).zip(f.mask.chunks_exact(c)) {
-                for px in img.chunks_exact_mut(c) {
-                    px.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
-                }
-            }
-        }
+        // dx is now ∂L/∂flat = ∂L/∂(the last stage's output).
         for (i, conv) in self.convs.iter().enumerate().rev() {
             let cache = &f.convs[i];
             let rows = batch * conv.h * conv.wd;
-            // dx is ∂L/∂(this layer's output): pooled or not. Bring it to `act`'s shape.
+            // dx is ∂L/∂(this stage's output). Undo the dropout, the norm and the pool.
+            if !cache.mask.is_empty() {
+                scale_channels(&mut dx, &cache.mask, batch, conv.c_out);
+            }
+            if let Some(gn) = conv.norm {
+                group_norm_backward(
+                    &cache.xhat,
+                    &cache.inv_std,
+                    batch,
+                    conv.c_out,
+                    gn.groups,
+                    &params[gn.gamma..gn.gamma + conv.c_out],
+                    &mut dx,
+                    grads,
+                    (gn.gamma, gn.beta),
+                );
+            }
             if conv.pool {
                 sized(&mut spare, rows * conv.c_out);
                 spare.iter_mut().for_each(|v| *v = 0.0);
@@ -597,6 +785,121 @@ impl ClassifierNet {
 impl ClassifierForward {
     fn default_conv() -> ConvCache {
         ConvCache::default()
+    }
+}
+
+/// Multiplies each channel of each image of HWC maps `x` by `mask[image, channel]`.
+fn scale_channels(x: &mut [f32], mask: &[f32], batch: usize, c: usize) {
+    let per_image = x.len() / batch;
+    for (img, m) in x.chunks_exact_mut(per_image).zip(mask.chunks_exact(c)) {
+        for px in img.chunks_exact_mut(c) {
+            px.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
+        }
+    }
+}
+
+/// GroupNorm of HWC maps, PyTorch's `nn.GroupNorm(groups, c)`: per image and group of
+/// `c / groups` consecutive channels, the values over all positions are normalised by their
+/// mean and biased variance (ε = 1e-5), then scaled by γ and shifted by β per channel.
+/// Writes x̂, 1/σ per (image, group) and the output.
+#[allow(clippy::too_many_arguments)]
+fn group_norm_forward(
+    x: &[f32],
+    batch: usize,
+    c: usize,
+    groups: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    xhat: &mut Vec<f32>,
+    inv_std: &mut Vec<f32>,
+    out: &mut Vec<f32>,
+) {
+    let cg = c / groups;
+    let per_image = x.len() / batch;
+    let n = (per_image / c * cg) as f64;
+    sized(xhat, x.len());
+    sized(out, x.len());
+    sized(inv_std, batch * groups);
+    for b in 0..batch {
+        let img = &x[b * per_image..(b + 1) * per_image];
+        let (mut sum, mut sq) = (vec![0.0f64; groups], vec![0.0f64; groups]);
+        for px in img.chunks_exact(c) {
+            for (ch, &v) in px.iter().enumerate() {
+                sum[ch / cg] += v as f64;
+            }
+        }
+        let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+        for px in img.chunks_exact(c) {
+            for (ch, &v) in px.iter().enumerate() {
+                let d = v as f64 - mean[ch / cg];
+                sq[ch / cg] += d * d;
+            }
+        }
+        let is: Vec<f32> = sq
+            .iter()
+            .map(|s| (1.0 / (s / n + GN_EPS).sqrt()) as f32)
+            .collect();
+        inv_std[b * groups..(b + 1) * groups].copy_from_slice(&is);
+        let xh = &mut xhat[b * per_image..(b + 1) * per_image];
+        let o = &mut out[b * per_image..(b + 1) * per_image];
+        for ((px, xr), or) in img
+            .chunks_exact(c)
+            .zip(xh.chunks_exact_mut(c))
+            .zip(o.chunks_exact_mut(c))
+        {
+            for ch in 0..c {
+                let g = ch / cg;
+                let v = ((px[ch] as f64 - mean[g]) as f32) * is[g];
+                xr[ch] = v;
+                or[ch] = gamma[ch] * v + beta[ch];
+            }
+        }
+    }
+}
+
+/// PyTorch's GroupNorm ε.
+const GN_EPS: f64 = 1e-5;
+
+/// Backward of [`group_norm_forward`]: `dy` is ∂L/∂out on entry and ∂L/∂x on exit; γ's and
+/// β's gradients are added to `grads` at `slots = (γ offset, β offset)`. Per (image, group)
+/// of n values: ∂x = (1/σ)(g − mean(g) − x̂ · mean(g x̂)) with g = γ ∂out.
+#[allow(clippy::too_many_arguments)]
+fn group_norm_backward(
+    xhat: &[f32],
+    inv_std: &[f32],
+    batch: usize,
+    c: usize,
+    groups: usize,
+    gamma: &[f32],
+    dy: &mut [f32],
+    grads: &mut [f32],
+    slots: (usize, usize),
+) {
+    let cg = c / groups;
+    let per_image = xhat.len() / batch;
+    let n = (per_image / c * cg) as f64;
+    for b in 0..batch {
+        let xh = &xhat[b * per_image..(b + 1) * per_image];
+        let d = &mut dy[b * per_image..(b + 1) * per_image];
+        let (mut sum_g, mut sum_gx) = (vec![0.0f64; groups], vec![0.0f64; groups]);
+        for (dr, xr) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)) {
+            for ch in 0..c {
+                grads[slots.0 + ch] += dr[ch] * xr[ch];
+                grads[slots.1 + ch] += dr[ch];
+                let g = dr[ch] * gamma[ch];
+                dr[ch] = g;
+                sum_g[ch / cg] += g as f64;
+                sum_gx[ch / cg] += (g * xr[ch]) as f64;
+            }
+        }
+        let is = &inv_std[b * groups..(b + 1) * groups];
+        for (dr, xr) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)) {
+            for ch in 0..c {
+                let k = ch / cg;
+                let v = dr[ch] as f64 - sum_g[k] / n - xr[ch] as f64 * sum_gx[k] / n;
+                dr[ch] = (v * is[k] as f64) as f32;
+            }
+        }
     }
 }
 
@@ -801,19 +1104,100 @@ mod tests {
     /// `conv2d`, `max_pool2d` and tensor ops, on the same parameters, input and dropout mask.
     #[test]
     fn forward_and_backward_match_burn_autodiff() {
-        let config = ClassifierConfig {
+        check_against_burn(&ClassifierConfig {
             conv_channels: vec![3, 4, 5],
             trunk_layers: 2,
             trunk_width: 6,
             dropout: 0.3,
+            ..Default::default()
+        });
+    }
+
+    /// The same with the paper's structure: GroupNorm and Dropout2d after every pool, a trunk
+    /// narrowing to its embedding, orthogonal init.
+    #[test]
+    fn group_norm_and_dropout_after_every_pool_match_burn_autodiff() {
+        check_against_burn(&ClassifierConfig {
+            conv_channels: vec![3, 4, 4, 6, 5],
+            trunk_layers: 3,
+            trunk_width: 7,
+            embedding_width: Some(5),
+            group_norm: vec![2, 3],
+            dropout: 0.3,
+            dropout_at: DropoutAt::EveryPool,
+            trunk_init: TrunkInit::Orthogonal,
+        });
+    }
+
+    #[test]
+    fn orthogonal_trunk_init_has_orthonormal_columns_of_gain_root_two_and_zero_bias() {
+        let config = ClassifierConfig {
+            conv_channels: vec![2],
+            trunk_layers: 2,
+            trunk_width: 6,
+            embedding_width: Some(4),
+            trunk_init: TrunkInit::Orthogonal,
+            ..Default::default()
         };
+        let shape = ImageShape {
+            height: 2,
+            width: 2,
+            channels: 1,
+        };
+        let net = ClassifierNet::new(&config, shape, 3).unwrap();
+        let p = net.init(&mut ChaCha12Rng::seed_from_u64(1));
+        let get = |name: &str| {
+            let s = net.slots().iter().find(|s| s.name == name).unwrap();
+            p[s.offset..s.offset + s.len].to_vec()
+        };
+        // trunk.0 is [8, 6] (tall: orthonormal columns), trunk.1 [6, 4] (tall too).
+        for (name, rows, cols) in [("trunk.0.weight", 8, 6), ("trunk.1.weight", 6, 4)] {
+            let w = get(name);
+            for a in 0..cols {
+                for b in 0..cols {
+                    let dot: f32 = (0..rows).map(|r| w[r * cols + a] * w[r * cols + b]).sum();
+                    let want = if a == b { 2.0 } else { 0.0 };
+                    assert!((dot - want).abs() < 1e-4, "{name} columns {a}, {b}: {dot}");
+                }
+            }
+        }
+        assert!(get("trunk.0.bias").iter().all(|&b| b == 0.0));
+        assert!(
+            get("head.bias").iter().any(|&b| b != 0.0),
+            "the head keeps torch's init"
+        );
+        assert_eq!(net.embedding_dim(), 4);
+        assert_eq!(net.trunk_widths(), vec![6, 4]);
+    }
+
+    #[test]
+    fn group_norm_counts_and_divisibility_are_checked() {
+        let shape = ImageShape {
+            height: 4,
+            width: 4,
+            channels: 1,
+        };
+        let with = |groups: Vec<usize>| ClassifierConfig {
+            conv_channels: vec![2, 6],
+            group_norm: groups,
+            ..Default::default()
+        };
+        let err = ClassifierNet::new(&with(vec![2, 2]), shape, 3).unwrap_err();
+        assert!(err.0.contains("1 max-pools"), "{err}");
+        let err = ClassifierNet::new(&with(vec![4]), shape, 3).unwrap_err();
+        assert!(err.0.contains("do not divide its 6 channels"), "{err}");
+        assert!(ClassifierNet::new(&with(vec![3]), shape, 3).is_ok());
+    }
+
+    fn check_against_burn(config: &ClassifierConfig) {
         let shape = ImageShape {
             height: 5,
             width: 4,
             channels: 2,
         };
         let (batch, classes) = (3, 4);
-        let net = ClassifierNet::new(&config, shape, classes).unwrap();
+        let net = ClassifierNet::new(config, shape, classes).unwrap();
+        let d = net.embedding_dim();
         let mut rng = ChaCha12Rng::seed_from_u64(5);
         let mut params = net.init(&mut rng);
         // γ, β off their trivial values.
@@ -828,7 +1212,7 @@ mod tests {
         let cl: Vec<f32> = (0..batch * classes)
             .map(|i| (i % 5) as f32 * 0.1 - 0.2)
             .collect();
-        let ce: Vec<f32> = (0..batch * 6)
+        let ce: Vec<f32> = (0..batch * d)
             .map(|i| (i % 3) as f32 * 0.05 - 0.05)
             .collect();
 
@@ -873,24 +1257,50 @@ mod tests {
                 ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
             )
             .clamp_min(0.0);
-            if i % 2 == 1 {
+            let pool = i % 2 == 1;
+            if pool {
                 x = max_pool2d(x, MaxPoolOptions::new([2, 2]));
+            }
+            if let (true, Some(&groups)) = (pool, config.group_norm.get(i / 2)) {
+                let [_, _, h, w] = x.dims();
+                let gs = slot(&format!("conv.{i}.norm.gamma"));
+                let bs = slot(&format!("conv.{i}.norm.beta"));
+                let g = tensor(values(&gs), [c_out], &device);
+                let be = tensor(values(&bs), [c_out], &device);
+                let grouped = x.reshape([batch, groups, c_out / groups * h * w]);
+                let mean = grouped.clone().mean_dim(2);
+                let centred = grouped - mean;
+                let var = centred.clone().square().mean_dim(2);
+                let xhat = (centred / (var + GN_EPS as f32).sqrt()).reshape([batch, c_out, h, w]);
+                x = xhat * g.clone().reshape([1, c_out, 1, 1])
+                    + be.clone().reshape([1, c_out, 1, 1]);
+                vecs.push((gs, g));
+                vecs.push((bs, be));
+            }
+            if let Some(at) = net.convs[i].dropout {
+                let per_image = mask.len() / batch;
+                let site: Vec<f32> = mask
+                    .chunks_exact(per_image)
+                    .flat_map(|m| m[at..at + c_out].to_vec())
+                    .collect();
+                x = x * Tensor::<4>::from_data(
+                    TensorData::new(site, [batch, c_out, 1, 1]),
+                    &device,
+                );
             }
             conv_ws.push((ws, w, c_in, c_out));
             vecs.push((bs, b));
             c_in = c_out;
         }
         let [_, c, h, w] = x.dims();
-        let m = Tensor::<4>::from_data(TensorData::new(mask.clone(), [batch, 1, 1, c]), &device)
-            .permute([0, 3, 1, 2]);
-        let mut z = (x * m).permute([0, 2, 3, 1]).reshape([batch, h * w * c]);
+        let mut z = x.permute([0, 2, 3, 1]).reshape([batch, h * w * c]);
         let mut d_in = h * w * c;
-        for i in 0..2 {
+        for (i, d_out) in config.trunk_widths().into_iter().enumerate() {
             let ws = slot(&format!("trunk.{i}.weight"));
-            let wt = tensor(values(&ws), [d_in, 6], &device);
+            let wt = tensor(values(&ws), [d_in, d_out], &device);
             let mut leaf = |name: String| {
                 let s = slot(&name);
-                let t = tensor(values(&s), [6], &device);
+                let t = tensor(values(&s), [d_out], &device);
                 vecs.push((s, t.clone()));
                 t
             };
@@ -904,10 +1314,10 @@ mod tests {
             let xhat = centred / (var + crate::host_ops::LN_EPS).sqrt();
             z = (xhat * g.unsqueeze() + be.unsqueeze()).clamp_min(0.0);
             mats.push((ws, wt));
-            d_in = 6;
+            d_in = d_out;
         }
         let hw = slot("head.weight");
-        let hwt = tensor(values(&hw), [6, classes], &device);
+        let hwt = tensor(values(&hw), [d, classes], &device);
         let hb = slot("head.bias");
         let hbt = tensor(values(&hb), [classes], &device);
         let logits = z.clone().matmul(hwt.clone()) + hbt.clone().unsqueeze();
@@ -927,7 +1337,7 @@ mod tests {
         }
         let loss =
             (logits * Tensor::<2>::from_data(TensorData::new(cl, [batch, classes]), &device)).sum()
-                + (z * Tensor::<2>::from_data(TensorData::new(ce, [batch, 6]), &device)).sum();
+                + (z * Tensor::<2>::from_data(TensorData::new(ce, [batch, d]), &device)).sum();
         let grads = loss.backward();
         let scale = g_host.iter().fold(0.0f32, |m, g| m.max(g.abs()));
         let read =

@@ -60,6 +60,15 @@ pub fn orthogonal<const D: usize>(shape: [usize; D], gain: f64, device: &Device)
             .into_data()
             .try_to_vec()
             .expect("f32 draws");
+    let out = orthogonal_values(rows, cols, &normal, gain);
+    Tensor::from_data(TensorData::new(out, shape), device)
+}
+
+/// The values of a `rows × cols` row-major matrix with orthonormal columns (rows ≥ cols) or
+/// rows (rows < cols), times `gain`, from `rows · cols` standard normal draws: the Q of their
+/// QR, each column signed by R's diagonal so Q is Haar-distributed (PyTorch's `orthogonal_`).
+pub fn orthogonal_values(rows: usize, cols: usize, normal: &[f32], gain: f64) -> Vec<f32> {
+    assert_eq!(normal.len(), rows * cols, "one draw per entry");
     // Q of a tall matrix: transpose a wide one and back.
     let tall = rows >= cols;
     let (m, n) = if tall { (rows, cols) } else { (cols, rows) };
@@ -79,7 +88,7 @@ pub fn orthogonal<const D: usize>(shape: [usize; D], gain: f64, device: &Device)
             out[row * cols + col] = v;
         }
     }
-    Tensor::from_data(TensorData::new(out, shape), device)
+    out
 }
 
 impl MlpTrunkConfig {

@@ -1,7 +1,7 @@
 //! The shuffled-label study end to end on a small synthetic dataset: reproducibility, label
 //! re-permutation exactly at phase boundaries, the output folder, divergence.
 
-use isorl_agents::classifier::{ClassifierConfig, ImageShape};
+use isorl_agents::classifier::{ClassifierConfig, DropoutAt, ImageShape, TrunkInit};
 use isorl_lab::data::{Dataset, ImageSet};
 use isorl_lab::shuffle::study::{run_study, Method, StudyPlan};
 use isorl_lab::shuffle::{run, ShuffleConfig, StudyError};
@@ -51,6 +51,7 @@ fn config() -> ShuffleConfig {
             trunk_layers: 1,
             trunk_width: 8,
             dropout: 0.2,
+            ..ClassifierConfig::default()
         },
         diagnostic_samples: 64,
         ..ShuffleConfig::small()
@@ -61,9 +62,9 @@ fn config() -> ShuffleConfig {
 fn the_same_seed_gives_the_same_run_and_labels_change_exactly_at_phase_boundaries() {
     let data = dataset(120);
     let cfg = config();
-    let a = run(&cfg, &data, "sigreg", 1.0, 7, |_| {}).unwrap();
-    let b = run(&cfg, &data, "sigreg", 1.0, 7, |_| {}).unwrap();
-    let c = run(&cfg, &data, "sigreg", 1.0, 8, |_| {}).unwrap();
+    let a = run(&cfg, &data, "sigreg", 1.0, 7, None, |_| {}).unwrap();
+    let b = run(&cfg, &data, "sigreg", 1.0, 7, None, |_| {}).unwrap();
+    let c = run(&cfg, &data, "sigreg", 1.0, 8, None, |_| {}).unwrap();
     let strip = |r: &isorl_lab::shuffle::RunResult| {
         r.rows
             .iter()
@@ -170,6 +171,156 @@ fn a_study_writes_its_tables_summary_and_figure() {
     assert_eq!(back, plan.config);
 }
 
+/// A run resumed from the checkpoint it wrote at the end of its first phase ends exactly as
+/// the uninterrupted run; a checkpoint of another seed or config is refused by name.
+#[test]
+fn a_run_resumed_from_its_checkpoint_equals_the_uninterrupted_run() {
+    let data = dataset(120);
+    let cfg = paper_shaped(config());
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("run.ckpt.safetensors");
+    let mid = dir.path().join("mid.ckpt.safetensors");
+    let whole = run(&cfg, &data, "sigreg", 1.0, 3, Some(&ckpt), |row| {
+        // Epoch 3's row comes before its own save: the file holds the end of phase 1.
+        if row.epoch == 3 {
+            std::fs::copy(&ckpt, &mid).unwrap();
+        }
+    })
+    .unwrap();
+    let mut seen = Vec::new();
+    let resumed = run(&cfg, &data, "sigreg", 1.0, 3, Some(&mid), |row| {
+        seen.push(row.epoch)
+    })
+    .unwrap();
+    assert_eq!(
+        seen,
+        vec![1, 2, 3, 4, 5, 6],
+        "resumed rows are reported too"
+    );
+    let strip = |r: &isorl_lab::shuffle::RunResult| {
+        r.rows
+            .iter()
+            .map(|e| (e.epoch, e.loss, e.train_accuracy, e.sigreg, e.feature_rank))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&whole), strip(&resumed));
+    let uninterrupted = run(&cfg, &data, "sigreg", 1.0, 3, None, |_| {}).unwrap();
+    assert_eq!(strip(&whole), strip(&uninterrupted));
+
+    let e = run(&cfg, &data, "sigreg", 1.0, 4, Some(&mid), |_| {}).unwrap_err();
+    assert!(
+        e.to_string().contains("seed 3") && e.to_string().contains("delete it"),
+        "{e}"
+    );
+    let other = ShuffleConfig {
+        lr: 1e-3,
+        ..cfg.clone()
+    };
+    let e = run(&other, &data, "sigreg", 1.0, 3, Some(&mid), |_| {}).unwrap_err();
+    assert!(e.to_string().contains("another study config"), "{e}");
+    std::fs::write(&mid, b"not a checkpoint").unwrap();
+    let e = run(&cfg, &data, "sigreg", 1.0, 3, Some(&mid), |_| {}).unwrap_err();
+    assert!(e.to_string().contains("unusable"), "{e}");
+}
+
+/// `config()` with the paper network's structure: GroupNorm and dropout after every pool, a
+/// trunk narrowing to its embedding, orthogonal init.
+fn paper_shaped(cfg: ShuffleConfig) -> ShuffleConfig {
+    ShuffleConfig {
+        model: ClassifierConfig {
+            conv_channels: vec![2, 4, 4, 4],
+            trunk_layers: 2,
+            trunk_width: 12,
+            embedding_width: Some(8),
+            group_norm: vec![2, 2],
+            dropout: 0.2,
+            dropout_at: DropoutAt::EveryPool,
+            trunk_init: TrunkInit::Orthogonal,
+        },
+        ..cfg
+    }
+}
+
+#[test]
+fn a_rerun_study_reads_its_finished_runs_back_and_a_new_config_clears_them() {
+    let data = dataset(120);
+    let out = tempfile::tempdir().unwrap();
+    let plan = StudyPlan {
+        config: config(),
+        preset: "test".into(),
+        methods: vec![Method::for_coef(0.0), Method::for_coef(1.0)],
+        seeds: 1,
+        threads: 1,
+        plots: false,
+        quiet: true,
+    };
+    let first = run_study(&plan, &data, out.path()).unwrap();
+    let result = out.path().join("runs/sigreg-seed1.json");
+    assert!(result.is_file());
+    assert!(
+        !out.path()
+            .join("runs/sigreg-seed1.ckpt.safetensors")
+            .exists(),
+        "removed when done"
+    );
+    // A marker in the stored result shows that the rerun read it instead of training again.
+    let mut stored: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&result).unwrap()).unwrap();
+    stored["rows"][0]["train_accuracy"] = serde_json::json!(1234.0);
+    std::fs::write(&result, serde_json::to_vec(&stored).unwrap()).unwrap();
+    let again = run_study(&plan, &data, out.path()).unwrap();
+    assert_eq!(again.methods["baseline"], first.methods["baseline"]);
+    assert!(again.methods["sigreg"].train_accuracy_auc.mean > 100.0);
+    // Another config: the stale runs go, everything is trained again.
+    let changed = StudyPlan {
+        config: ShuffleConfig {
+            lr: 1e-3,
+            ..config()
+        },
+        ..plan.clone()
+    };
+    let fresh = run_study(&changed, &data, out.path()).unwrap();
+    assert!(fresh.methods["sigreg"].train_accuracy_auc.mean <= 100.0);
+}
+
+#[test]
+fn the_paper_preset_is_the_reference_network() {
+    let p = ShuffleConfig::paper();
+    assert_eq!(p.model.conv_channels, vec![32, 64, 64, 128, 128, 128]);
+    assert_eq!(p.model.group_norm, vec![8, 16, 16]);
+    assert_eq!(p.model.dropout_at, DropoutAt::EveryPool);
+    assert_eq!(p.model.trunk_init, TrunkInit::Orthogonal);
+    assert_eq!(
+        p.model.trunk_widths(),
+        vec![1536, 1536, 1536, 1536, 1536, 1536, 1536, 512]
+    );
+    assert_eq!(
+        (p.images, p.batch_size, p.phases, p.epochs_per_phase),
+        (10_000, 256, 5, 20)
+    );
+    assert_eq!(p.lr, 2.5e-4);
+    p.validate().unwrap();
+    // On CIFAR-10's 32×32 images the trunk reads 128 · 4 · 4 = 2 048 values (cifar.py's
+    // `mlp_input_size`).
+    let net = isorl_agents::classifier::ClassifierNet::new(
+        &p.model,
+        ImageShape {
+            height: 32,
+            width: 32,
+            channels: 3,
+        },
+        10,
+    )
+    .unwrap();
+    let first = net
+        .slots()
+        .iter()
+        .find(|s| s.name == "trunk.0.weight")
+        .unwrap();
+    assert_eq!(first.len, 2048 * 1536);
+    assert_eq!(net.embedding_dim(), 512);
+}
+
 #[test]
 fn config_files_with_unknown_keys_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
@@ -188,7 +339,7 @@ fn a_diverging_run_stops_naming_where() {
         lr: 1e38,
         ..config()
     };
-    match run(&cfg, &data, "baseline", 0.0, 1, |_| {}) {
+    match run(&cfg, &data, "baseline", 0.0, 1, None, |_| {}) {
         Err(StudyError::Diverged { epoch, batch, .. }) => assert!(epoch >= 1 && batch >= 1),
         other => panic!("expected divergence, got {other:?}"),
     }

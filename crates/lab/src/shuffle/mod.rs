@@ -11,12 +11,16 @@
 //! minibatches, in training mode, against the labels of the current phase), and, in
 //! evaluation mode on a fixed sample of the training images, SIGReg (total, real,
 //! imaginary), feature rank, srank and the dormant-unit percentage (units of every ReLU
-//! layer, conv channels and trunk units, whose mean activation is 0), and the test accuracy
+//! layer whose mean activation is 0: each (row, column, channel) element of a conv output,
+//! as the paper's code counts them, and each trunk unit), and the test accuracy
 //! against the true test labels (it measures what the first phase generalised; in later
 //! phases the training labels are random, so it falls towards chance).
 //!
 //! Every random draw comes from `(seed, counter, purpose)` streams: the same seed gives the
-//! same run, bit for bit, whatever else runs beside it.
+//! same run, bit for bit, whatever else runs beside it. A run with a checkpoint path saves its
+//! parameters, Adam moments and finished epochs there at most once a minute and at the end of
+//! every phase, and a run started on an existing checkpoint continues from it, with the same
+//! results as an uninterrupted run.
 
 pub mod plots;
 pub mod report;
@@ -87,8 +91,13 @@ impl Default for ShuffleConfig {
 pub const PRESETS: [&str; 2] = ["small", "paper"];
 
 impl ShuffleConfig {
-    /// SPEC §6: 10 000 images, batch 256, lr 2.5e-4, 5 phases of 20 epochs, convs 32–128,
-    /// a 2 × 512 trunk, Adam.
+    /// SPEC §6 and the paper's CIFAR script (asahebpa/IsoGaussian-DRL `cifar.py`: 10 000
+    /// images, lines 141–144; lr 2.5e-4, line 169; labels re-drawn at epochs 20, 40, 60, 80,
+    /// line 172; batch 256 and 100 epochs, lines 241–242; SIGReg 16 slices, 8 points to 5,
+    /// line 166): 5 phases of 20 epochs, Adam, the network of
+    /// [`ClassifierConfig::paper`] (GroupNorm and Dropout2d after every pool, an 8-layer
+    /// 1 536 → 512 trunk). The paper's data is CIFAR-10; `--dataset fashion-mnist` runs the
+    /// same network on the Fashion-MNIST that Debian ships.
     pub fn paper() -> Self {
         Self {
             dataset: DatasetKind::Cifar10,
@@ -105,7 +114,7 @@ impl ShuffleConfig {
             },
             sigreg_coef: 1.0,
             sigreg: SigRegConfig::default(),
-            model: ClassifierConfig::default(),
+            model: ClassifierConfig::paper(),
             diagnostic_samples: 1024,
         }
     }
@@ -128,6 +137,7 @@ impl ShuffleConfig {
                 trunk_layers: 2,
                 trunk_width: 128,
                 dropout: 0.2,
+                ..ClassifierConfig::default()
             },
             diagnostic_samples: 512,
             ..Self::paper()
@@ -202,6 +212,11 @@ impl ShuffleConfig {
             ("model.trunk_layers", m.trunk_layers, limits::LAYERS),
             ("model.trunk_width", m.trunk_width, limits::WIDTH),
             (
+                "model.embedding_width",
+                m.embedding_width.unwrap_or(m.trunk_width),
+                limits::WIDTH,
+            ),
+            (
                 "diagnostic_samples",
                 self.diagnostic_samples,
                 limits::DIAGNOSTIC_SAMPLES,
@@ -215,7 +230,22 @@ impl ShuffleConfig {
         if !(0.0..1.0).contains(&m.dropout) {
             return Err(format!("model.dropout: {} must be in [0, 1)", m.dropout));
         }
-        let trunk_bytes = m.trunk_layers as f64 * (m.trunk_width as f64).powi(2) * 16.0;
+        if !m.group_norm.is_empty() && m.group_norm.len() != m.pools() {
+            return Err(format!(
+                "model.group_norm lists {} group counts, but the {} convs have {} max-pools \
+                 (one after every second conv); give one per pool, or [] for none",
+                m.group_norm.len(),
+                m.conv_channels.len(),
+                m.pools()
+            ));
+        }
+        let widths = m.trunk_widths();
+        let trunk_bytes = widths
+            .windows(2)
+            .map(|w| (w[0] * w[1]) as f64)
+            .sum::<f64>()
+            .max((m.trunk_width as f64).powi(2))
+            * 16.0;
         if trunk_bytes > limits::NETWORK_BYTES {
             return Err(format!(
                 "model.trunk_width {} with model.trunk_layers {} needs {} for the trunk's \
@@ -272,12 +302,15 @@ pub struct EpochRow {
     pub feature_rank: f64,
     /// srank of the same.
     pub srank: usize,
-    /// % of ReLU units (conv channels and trunk units) with zero mean activation.
+    /// % of ReLU units (conv output elements and trunk units) with zero mean activation.
     pub dormant_pct: f64,
-    /// The same over conv channels only.
+    /// The same over conv output elements only (the paper's encoder units).
     pub dormant_encoder_pct: f64,
     /// The same over trunk units only.
     pub dormant_trunk_pct: f64,
+    /// Conv channels whose mean activation over all positions and images is 0.
+    #[serde(default)]
+    pub dormant_encoder_channel_pct: f64,
     /// % of test images classified as their true label.
     pub test_accuracy: f64,
     /// Wall seconds since the run started.
@@ -287,7 +320,7 @@ pub struct EpochRow {
 }
 
 /// One finished run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunResult {
     /// `baseline` or `sigreg`.
     pub method: String,
@@ -377,12 +410,14 @@ impl Evaluator<'_> {
         100.0 * correct as f64 / labels.len().max(1) as f64
     }
 
-    /// Embeddings of `images` and the dormant percentages (all, conv, trunk).
-    fn probe(&mut self, params: &[f32], images: &[f32], count: usize) -> (Vec<f32>, [f64; 3]) {
+    /// Embeddings of `images` and the dormant percentages (all, conv elements, trunk, conv
+    /// channels).
+    fn probe(&mut self, params: &[f32], images: &[f32], count: usize) -> (Vec<f32>, [f64; 4]) {
         let per = self.net.shape().len();
-        let convs = self.net.conv_channels();
+        let maps = self.net.conv_maps();
         let trunk = self.net.trunk_widths();
-        let mut conv_sums: Vec<Vec<f64>> = convs.iter().map(|&c| vec![0.0; c]).collect();
+        let mut conv_sums: Vec<Vec<f64>> =
+            maps.iter().map(|&(h, w, c)| vec![0.0; h * w * c]).collect();
         let mut trunk_sums: Vec<Vec<f64>> = trunk.iter().map(|&w| vec![0.0; w]).collect();
         let mut embeddings = Vec::with_capacity(count * self.net.embedding_dim());
         for imgs in images[..count * per].chunks(self.chunk * per) {
@@ -403,6 +438,19 @@ impl Evaluator<'_> {
         };
         let (cz, cn) = dead(&conv_sums);
         let (tz, tn) = dead(&trunk_sums);
+        // A channel is dormant when its elements' sums add to 0 (they are all ≥ 0).
+        let channel_sums: Vec<Vec<f64>> = conv_sums
+            .iter()
+            .zip(&maps)
+            .map(|(sums, &(_, _, c))| {
+                let mut per_channel = vec![0.0f64; c];
+                for cell in sums.chunks_exact(c) {
+                    per_channel.iter_mut().zip(cell).for_each(|(s, v)| *s += v);
+                }
+                per_channel
+            })
+            .collect();
+        let (chz, chn) = dead(&channel_sums);
         let pct = |z: usize, n: usize| {
             if n == 0 {
                 0.0
@@ -412,7 +460,12 @@ impl Evaluator<'_> {
         };
         (
             embeddings,
-            [pct(cz + tz, cn + tn), pct(cz, cn), pct(tz, tn)],
+            [
+                pct(cz + tz, cn + tn),
+                pct(cz, cn),
+                pct(tz, tn),
+                pct(chz, chn),
+            ],
         )
     }
 }
@@ -440,14 +493,134 @@ pub enum StudyError {
     },
 }
 
+/// What a run's checkpoint holds besides the parameters and the optimizer moments.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RunProgress {
+    method: String,
+    seed: u64,
+    sigreg_coef: f64,
+    /// The study config the run trains, as JSON (a checkpoint of another config is refused).
+    config: serde_json::Value,
+    /// Gradient steps taken.
+    step: u64,
+    /// Wall seconds spent before this process.
+    seconds: f64,
+    /// The finished epochs.
+    rows: Vec<EpochRow>,
+}
+
+/// Agent name in a shuffled-label run's checkpoint header.
+const CHECKPOINT_AGENT: &str = "shuffle-labels";
+
+/// The progress in the checkpoint at `path`, checked against this run, with its parameters
+/// and optimizer state; `None` when there is no file.
+fn load_progress(
+    path: &std::path::Path,
+    expected: &RunProgress,
+    param_count: usize,
+) -> Result<Option<(RunProgress, Vec<f32>, OptimizerState)>, StudyError> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let ck = crate::train::checkpoint::load(path).map_err(StudyError::Config)?;
+    let stale = |why: &str| {
+        Err(StudyError::Config(format!(
+            "checkpoint {} is {why}; delete it to start this run afresh",
+            path.display()
+        )))
+    };
+    if ck.state.agent != CHECKPOINT_AGENT {
+        return stale(&format!(
+            "of a `{}` run, not a shuffled-label one",
+            ck.state.agent
+        ));
+    }
+    let progress: RunProgress = match serde_json::from_value(ck.state.agent_state.clone()) {
+        Ok(p) => p,
+        Err(e) => return stale(&format!("unreadable ({e})")),
+    };
+    if progress.method != expected.method
+        || progress.seed != expected.seed
+        || progress.sigreg_coef != expected.sigreg_coef
+    {
+        return stale(&format!(
+            "of {} seed {} (λ_sig {}), not {} seed {} (λ_sig {})",
+            progress.method,
+            progress.seed,
+            progress.sigreg_coef,
+            expected.method,
+            expected.seed,
+            expected.sigreg_coef
+        ));
+    }
+    if progress.config != expected.config {
+        return stale("of another study config");
+    }
+    if ck.params.len() != param_count || ck.m.len() != param_count || ck.v.len() != param_count {
+        return stale(&format!(
+            "of a network of {} parameters, this one has {param_count}",
+            ck.params.len()
+        ));
+    }
+    let opt = OptimizerState {
+        step: ck.state.optimizer_step,
+        m: ck.m,
+        v: ck.v,
+    };
+    Ok(Some((progress, ck.params, opt)))
+}
+
+fn save_progress(
+    path: &std::path::Path,
+    net: &ClassifierNet,
+    progress: &RunProgress,
+    params: &[f32],
+    opt: &OptimizerState,
+) -> Result<(), StudyError> {
+    let state = crate::train::checkpoint::CheckpointState {
+        agent: CHECKPOINT_AGENT.into(),
+        env_id: String::new(),
+        counters: isorl_agents::pqn::Counters {
+            iterations: progress.rows.len() as u64,
+            env_steps: 0,
+            grad_steps: progress.step,
+        },
+        optimizer_step: opt.step,
+        layout: net
+            .slots()
+            .iter()
+            .map(|s| (s.name.clone(), vec![s.len]))
+            .collect(),
+        env: serde_json::Value::Null,
+        runner: serde_json::Value::Null,
+        agent_state: serde_json::to_value(progress)
+            .map_err(|e| StudyError::Config(e.to_string()))?,
+    };
+    crate::train::checkpoint::save(
+        path,
+        &crate::train::checkpoint::Checkpoint {
+            params: params.to_vec(),
+            m: opt.m.clone(),
+            v: opt.v.clone(),
+            state,
+        },
+    )
+    .map_err(StudyError::Config)
+}
+
+/// Seconds between a run's checkpoints (besides the one at the end of every phase).
+const CHECKPOINT_SECONDS: f64 = 60.0;
+
 /// Trains one run of the study: `sigreg_coef` = 0 is the baseline. `on_epoch` sees each row
-/// as it is made (progress).
+/// as it is made (progress), the rows of a resumed checkpoint included. With `checkpoint`,
+/// the run resumes from that file when it exists and keeps it up to date.
 pub fn run(
     config: &ShuffleConfig,
     data: &Dataset,
     method: &str,
     sigreg_coef: f64,
     seed: u64,
+    checkpoint: Option<&std::path::Path>,
     mut on_epoch: impl FnMut(&EpochRow),
 ) -> Result<RunResult, StudyError> {
     config.validate().map_err(StudyError::Config)?;
@@ -467,6 +640,25 @@ pub fn run(
         .map_err(|e| StudyError::Config(e.to_string()))?;
     let mut params = net.init(&mut stream(seed, 0, purpose::INIT));
     let mut opt = OptimizerState::new(params.len());
+    let mut progress = RunProgress {
+        method: method.to_string(),
+        seed,
+        sigreg_coef,
+        config: serde_json::to_value(config).map_err(|e| StudyError::Config(e.to_string()))?,
+        step: 0,
+        seconds: 0.0,
+        rows: Vec::new(),
+    };
+    if let Some(path) = checkpoint {
+        if let Some((p, saved, o)) = load_progress(path, &progress, params.len())? {
+            progress = p;
+            params = saved;
+            opt = o;
+        }
+    }
+    let before = progress.seconds;
+    let elapsed = move || before + started.elapsed().as_secs_f64();
+    let mut last_save = Instant::now();
     let mut grads = vec![0.0f32; params.len()];
     let mut fwd = ClassifierForward::default();
     let mut eval = Evaluator {
@@ -477,13 +669,15 @@ pub fn run(
     let mut batch_x = Vec::with_capacity(config.batch_size * per);
     let mut batch_y = Vec::with_capacity(config.batch_size);
     let mut dlogits = Vec::new();
-    let mut labels = train.labels.clone();
-    let mut step = 0u64;
-    let mut rows = Vec::with_capacity(config.epochs());
+    let mut step = progress.step;
+    let mut rows = std::mem::take(&mut progress.rows);
+    rows.iter().for_each(&mut on_epoch);
+    let first = rows.len();
+    let mut labels = labels_for_phase(&train.labels, first / config.epochs_per_phase, seed);
     let dim = net.embedding_dim();
     let mut sigreg_dirs = Vec::new();
     let mut sigreg_scratch = isorl_geometry::FastScratch::default();
-    for epoch in 0..config.epochs() {
+    for epoch in first..config.epochs() {
         let phase = epoch / config.epochs_per_phase;
         if epoch % config.epochs_per_phase == 0 {
             labels = labels_for_phase(&train.labels, phase, seed);
@@ -559,19 +753,31 @@ pub fn run(
             dormant_pct: dormant[0],
             dormant_encoder_pct: dormant[1],
             dormant_trunk_pct: dormant[2],
+            dormant_encoder_channel_pct: dormant[3],
             test_accuracy: eval.accuracy(&params, &x_test, &test.labels),
-            seconds: started.elapsed().as_secs_f64(),
+            seconds: elapsed(),
             labels_fingerprint: fnv1a(&labels),
         };
         on_epoch(&row);
         rows.push(row);
+        let phase_end = (epoch + 1) % config.epochs_per_phase == 0;
+        if let Some(path) = checkpoint {
+            if phase_end || last_save.elapsed().as_secs_f64() >= CHECKPOINT_SECONDS {
+                progress.step = step;
+                progress.seconds = elapsed();
+                progress.rows = std::mem::take(&mut rows);
+                save_progress(path, &net, &progress, &params, &opt)?;
+                rows = std::mem::take(&mut progress.rows);
+                last_save = Instant::now();
+            }
+        }
     }
     Ok(RunResult {
         method: method.to_string(),
         seed,
         sigreg_coef,
         rows,
-        wall_seconds: started.elapsed().as_secs_f64(),
+        wall_seconds: elapsed(),
     })
 }
 

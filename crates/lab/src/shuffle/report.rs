@@ -12,7 +12,7 @@ use serde::Serialize;
 use super::{EpochRow, RunResult};
 
 /// The columns of `epochs.csv`, in order.
-pub const COLUMNS: [&str; 18] = [
+pub const COLUMNS: [&str; 19] = [
     "method",
     "seed",
     "epoch",
@@ -31,6 +31,7 @@ pub const COLUMNS: [&str; 18] = [
     "seconds",
     "labels_fingerprint",
     "sigreg_train",
+    "dormant_encoder_channel_pct",
 ];
 
 /// Every epoch of `runs`, one row each.
@@ -41,7 +42,7 @@ pub fn epochs_csv(runs: &[RunResult]) -> String {
         for e in &r.rows {
             let _ = writeln!(
                 out,
-                "{},{},{},{},{:.4},{:.6},{:.6e},{:.6e},{:.6e},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:016x},{:.6e}",
+                "{},{},{},{},{:.4},{:.6},{:.6e},{:.6e},{:.6e},{:.4},{},{:.4},{:.4},{:.4},{:.4},{:.3},{:016x},{:.6e},{:.4}",
                 r.method,
                 r.seed,
                 e.epoch,
@@ -59,7 +60,8 @@ pub fn epochs_csv(runs: &[RunResult]) -> String {
                 e.test_accuracy,
                 e.seconds,
                 e.labels_fingerprint,
-                e.sigreg_train
+                e.sigreg_train,
+                e.dormant_encoder_channel_pct
             );
         }
     }
@@ -197,6 +199,7 @@ mod tests {
             dormant_pct: 2.0,
             dormant_encoder_pct: 1.0,
             dormant_trunk_pct: 3.0,
+            dormant_encoder_channel_pct: 0.5,
             test_accuracy: 50.0,
             seconds: 1.0,
             labels_fingerprint: 7,

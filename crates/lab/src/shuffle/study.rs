@@ -5,12 +5,17 @@
 //! OUT/
 //!   config.toml        the resolved study config (rerun with --config)
 //!   runs/METHOD-seedN.csv   each run's epochs, written as soon as the run finishes
+//!   runs/METHOD-seedN.json  the same, as the run's result (what a rerun reads back)
+//!   runs/METHOD-seedN.ckpt.safetensors   an unfinished run's checkpoint
 //!   epochs.csv         every epoch of every run
 //!   table.md           AUC per method, mean ± std over seeds (the paper's table)
 //!   summary.json       {"seeds", "wall_seconds", "methods": {M: {X_auc: {"mean", "std"}}}, ...}
 //!   shuffle_labels.png accuracy, SIGReg, feature rank, dormant % against epochs
 //! ```
-//! Each file is written atomically, so a crash keeps every run that had finished.
+//! Each file is written atomically, so a crash keeps every run that had finished and the last
+//! checkpoint of every other. Rerunning the same study into the same folder reads the finished
+//! runs back and resumes the others from their checkpoints; a folder of another config is
+//! cleared of its runs first (with a message).
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -64,6 +69,38 @@ pub struct StudyPlan {
     pub quiet: bool,
 }
 
+/// Removes `out/runs/*` when `out/config.toml` holds another config than `config` (the
+/// finished runs and checkpoints there are of another study).
+fn clear_runs_of_another_config(
+    out: &Path,
+    config: &ShuffleConfig,
+    quiet: bool,
+) -> Result<(), String> {
+    let Ok(text) = std::fs::read_to_string(out.join("config.toml")) else {
+        return Ok(());
+    };
+    if toml::from_str::<ShuffleConfig>(&text).ok().as_ref() == Some(config) {
+        return Ok(());
+    }
+    let runs = out.join("runs");
+    let mut removed = 0;
+    for entry in std::fs::read_dir(&runs).into_iter().flatten().flatten() {
+        let path = entry.path();
+        if path.is_file() {
+            std::fs::remove_file(&path)
+                .map_err(|e| format!("cannot remove stale run '{}': {e}", path.display()))?;
+            removed += 1;
+        }
+    }
+    if removed > 0 && !quiet {
+        eprintln!(
+            "{} held a study of another config: removed its {removed} run file(s)",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
 /// Runs the plan into `out`; returns the summary it wrote.
 pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySummary, String> {
     plan.config.validate()?;
@@ -75,6 +112,7 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
         let p = out.join(name);
         write_atomic(&p, bytes).map_err(|e| format!("cannot write '{}': {e}", p.display()))
     };
+    clear_runs_of_another_config(out, &plan.config, plan.quiet)?;
     let toml = toml::to_string_pretty(&plan.config).map_err(|e| e.to_string())?;
     write(
         "config.toml",
@@ -100,35 +138,58 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
     };
     let started = Instant::now();
     let done = Mutex::new(0usize);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(plan.threads.clamp(1, jobs.len().max(1)))
-        .build()
-        .map_err(|e| e.to_string())?;
-    let results: Vec<Result<RunResult, String>> = pool.install(|| {
-        jobs.par_iter()
-            .map(|(method, seed)| {
+    let one_job = |(method, seed): &(Method, u64)| -> Result<RunResult, String> {
+        let stem = format!("runs/{}-seed{seed}", method.name);
+        let finished = out.join(format!("{stem}.json"));
+        let checkpoint = out.join(format!("{stem}.ckpt.safetensors"));
+        let earlier: Option<RunResult> = std::fs::read(&finished)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        let r = match earlier {
+            Some(r) => {
+                bar.inc(r.rows.len() as u64);
+                r
+            }
+            None => {
+                let mut last_seconds = 0.0;
                 let r = run(
                     &plan.config,
                     data,
                     &method.name,
                     method.sigreg_coef,
                     *seed,
+                    Some(&checkpoint),
                     |row| {
                         bar.inc(1);
                         bar.set_message(format!(
                             "{} seed {seed} epoch {} acc {:.1}%",
                             method.name, row.epoch, row.train_accuracy
                         ));
+                        // Without a bar, slow epochs (the paper preset's) get a line each.
+                        if !plan.quiet && bar.is_hidden() && row.seconds - last_seconds >= 5.0 {
+                            eprintln!(
+                                "{} seed {seed}: epoch {}/{epochs} at {:.0} s, train accuracy {:.1}%, SIGReg {:.4}, feature rank {:.1}",
+                                method.name, row.epoch, row.seconds, row.train_accuracy, row.sigreg, row.feature_rank
+                            );
+                        }
+                        last_seconds = row.seconds;
                     },
                 )
                 .map_err(|e| e.to_string())?;
                 let csv = epochs_csv(std::slice::from_ref(&r));
-                write(&format!("runs/{}-seed{seed}.csv", method.name), csv.as_bytes())?;
-                let mut n = done.lock().expect("no poisoned counter");
-                *n += 1;
-                if !plan.quiet && bar.is_hidden() {
-                    let last = r.rows.last().expect("at least one epoch");
-                    eprintln!(
+                write(&format!("{stem}.csv"), csv.as_bytes())?;
+                let json = serde_json::to_vec(&r).map_err(|e| e.to_string())?;
+                write(&format!("{stem}.json"), &json)?;
+                // The result holds everything the checkpoint did that a rerun needs.
+                let _ = std::fs::remove_file(&checkpoint);
+                r
+            }
+        };
+        let mut n = done.lock().expect("no poisoned counter");
+        *n += 1;
+        if !plan.quiet && bar.is_hidden() {
+            let last = r.rows.last().expect("at least one epoch");
+            eprintln!(
                         "[{}/{}] {} seed {seed}: {} epochs in {:.0} s, final train accuracy {:.1}%, feature rank {:.1}, dormant {:.1}%",
                         *n,
                         jobs.len(),
@@ -139,11 +200,21 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
                         last.feature_rank,
                         last.dormant_pct
                     );
-                }
-                Ok(r)
-            })
-            .collect()
-    });
+        }
+        Ok(r)
+    };
+    let threads = plan.threads.clamp(1, jobs.len().max(1));
+    // One job at a time runs on the caller's thread, so faer's matmuls inside it can use
+    // every core of the global pool; a pool of `threads` would confine them to its size.
+    let results: Vec<Result<RunResult, String>> = if threads == 1 {
+        jobs.iter().map(one_job).collect()
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|e| e.to_string())?;
+        pool.install(|| jobs.par_iter().map(one_job).collect())
+    };
     bar.finish_and_clear();
     let runs: Vec<RunResult> = results.into_iter().collect::<Result<_, _>>()?;
     write("epochs.csv", epochs_csv(&runs).as_bytes())?;
