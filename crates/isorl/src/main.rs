@@ -5,6 +5,7 @@ mod diagnose;
 mod envs;
 mod play;
 mod shuffle;
+mod study;
 mod toy;
 mod train;
 
@@ -42,6 +43,10 @@ enum Command {
     /// The paper's toy linear-tracking study (SGD under Gaussian / Laplace features).
     #[command(subcommand)]
     Toy(toy::Command),
+    /// Studies: grids of runs (games × seeds × methods) from one study file, run here or on
+    /// a Slurm cluster, summarised into the paper's tables and aggregate statistics.
+    #[command(subcommand)]
+    Study(study::Command),
 }
 
 fn main() {
@@ -55,6 +60,7 @@ fn main() {
         Command::Train(args) => train::run_train(args),
         Command::Eval(args) => train::run_eval(args),
         Command::Plot(args) => train::run_plot(args),
+        Command::Study(cmd) => study::run(cmd),
     };
     if let Err(e) = result {
         eprintln!("error: {}", isorl_lab::output::printable(&format!("{e:#}")));

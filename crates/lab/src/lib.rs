@@ -17,5 +17,6 @@ pub mod matrix_file;
 pub mod output;
 pub mod plot;
 pub mod shuffle;
+pub mod study;
 pub mod toy;
 pub mod train;

@@ -78,6 +78,30 @@ fn lock(dir: &Path) -> Result<File, String> {
     Ok(file)
 }
 
+/// Whether a live process holds the lock of `dir` (is training or resuming it).
+pub fn is_in_use(dir: &Path) -> bool {
+    let Ok(file) = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(dir.join(LOCK))
+    else {
+        return false;
+    };
+    match file.try_lock() {
+        Ok(()) => {
+            let _ = file.unlock();
+            false
+        }
+        Err(TryLockError::WouldBlock) => true,
+        Err(TryLockError::Error(_)) => false,
+    }
+}
+
+/// Whether the run in `dir` wrote any checkpoint.
+pub fn has_any_checkpoint(dir: &Path) -> bool {
+    has_checkpoints(dir)
+}
+
 /// Whether `dir` holds a manifest of isorl's.
 pub fn is_run_folder(dir: &Path) -> bool {
     std::fs::read(dir.join(MANIFEST))

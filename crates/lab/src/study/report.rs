@@ -1,0 +1,481 @@
+//! `isorl study report`: the paper's tables and aggregate statistics from a study folder's
+//! run folders alone (each run's `summary.json` and `metrics.csv`), so committed summaries
+//! regenerate the tables anywhere.
+//!
+//! Per run: the AUC (mean over log points, SPEC §8) of the training return (`auc_return` of
+//! its summary) and of each diagnostic column. Per game and method: the seed mean and sample
+//! std of the return AUC, and the improvement over the baseline, (method − baseline) /
+//! |baseline| of the seed means, in per cent. Per method: % of games improved, mean and
+//! median improvement, and the aggregates of [`super::stats`] over runs' scores (a run's
+//! score: its return AUC normalised by [`StudySpec::normalize`]) with stratified-bootstrap
+//! 95 % intervals, and P(method > baseline).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::folder::StudyFolder;
+use super::spec::StudySpec;
+use super::stats::{self, Aggregate, Bootstrap, Estimate};
+use crate::train::metrics::{read_csv, Row};
+use crate::train::runner::Summary;
+
+/// The diagnostic columns whose AUC is reported, with their table headings.
+pub const DIAGNOSTICS: [(&str, &str); 5] = [
+    ("sigreg", "SIGReg"),
+    ("feature_rank", "feature rank"),
+    ("srank", "srank"),
+    ("dormant_trunk_pct", "dormant trunk %"),
+    ("dormant_encoder_pct", "dormant encoder %"),
+];
+
+/// One finished run as the report reads it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunRecord {
+    pub method: String,
+    pub env: String,
+    pub seed: u64,
+    pub auc_return: f64,
+    pub final_eval_return: f64,
+    /// The normalised `auc_return`.
+    pub score: f64,
+    /// AUC of each [`DIAGNOSTICS`] column the run logged.
+    pub diagnostics: BTreeMap<String, f64>,
+    #[serde(skip)]
+    pub rows: Vec<Row>,
+}
+
+/// Mean, sample std and count of seeds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SeedStat {
+    pub mean: f64,
+    pub std: f64,
+    pub seeds: usize,
+}
+
+impl SeedStat {
+    fn of(v: &[f64]) -> Self {
+        let n = v.len();
+        let mean = v.iter().sum::<f64>() / n.max(1) as f64;
+        let std = if n > 1 {
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        Self {
+            mean,
+            std,
+            seeds: n,
+        }
+    }
+}
+
+/// One method on one game.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GameCell {
+    pub auc_return: SeedStat,
+    /// Against the baseline's seed mean, in per cent (0 for the baseline).
+    pub improvement_pct: f64,
+    /// Seed means of the diagnostics' AUCs.
+    pub diagnostics: BTreeMap<String, f64>,
+}
+
+/// One method over the study.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MethodReport {
+    pub runs: usize,
+    pub games_improved_pct: f64,
+    pub mean_improvement_pct: f64,
+    pub median_improvement_pct: f64,
+    pub iqm: Estimate,
+    pub mean: Estimate,
+    pub median: Estimate,
+    pub optimality_gap: Estimate,
+    pub probability_of_improvement: Estimate,
+}
+
+/// The whole report (`report.json`, `--json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StudyReport {
+    pub study: String,
+    pub baseline: String,
+    /// Finished runs read.
+    pub runs: usize,
+    /// Cells without a finished run (not yet run, failed or diverged).
+    pub missing: usize,
+    /// Whether scores are normalised on every game (raw AUCs otherwise).
+    pub normalized: bool,
+    pub methods: BTreeMap<String, MethodReport>,
+    pub games: BTreeMap<String, BTreeMap<String, GameCell>>,
+}
+
+/// Reads every finished run of `folder`.
+pub fn read_runs(folder: &StudyFolder) -> Result<(Vec<RunRecord>, usize), String> {
+    let spec = &folder.study.spec;
+    let mut runs = Vec::new();
+    let mut missing = 0;
+    for cell in &folder.cells {
+        let dir = folder.run_dir(cell);
+        let Ok(bytes) = std::fs::read(dir.join("summary.json")) else {
+            missing += 1;
+            continue;
+        };
+        let value: serde_json::Value = serde_json::from_slice(&bytes)
+            .map_err(|e| format!("{}: {e}", dir.join("summary.json").display()))?;
+        if value["status"] != "finished" {
+            // A diverged run has no return curve to score.
+            missing += 1;
+            continue;
+        }
+        let summary: Summary = serde_json::from_value(value)
+            .map_err(|e| format!("{}: {e}", dir.join("summary.json").display()))?;
+        let rows = read_csv(&dir.join("metrics.csv"))?;
+        let mut diagnostics = BTreeMap::new();
+        for (col, _) in DIAGNOSTICS {
+            let v: Vec<f64> = rows
+                .iter()
+                .map(|r| r.get(col))
+                .filter(|v| v.is_finite())
+                .collect();
+            if !v.is_empty() {
+                diagnostics.insert(col.to_string(), v.iter().sum::<f64>() / v.len() as f64);
+            }
+        }
+        runs.push(RunRecord {
+            method: cell.method.clone(),
+            env: cell.env.clone(),
+            seed: cell.seed,
+            auc_return: summary.auc_return,
+            final_eval_return: summary.final_eval_return,
+            score: spec.normalize(&cell.env, summary.auc_return),
+            diagnostics,
+            rows,
+        });
+    }
+    Ok((runs, missing))
+}
+
+/// The report of `runs` of the study `spec` named `name`.
+pub fn build(
+    name: &str,
+    spec: &StudySpec,
+    runs: &[RunRecord],
+    missing: usize,
+    bootstrap: Bootstrap,
+) -> StudyReport {
+    let methods: Vec<String> = spec.methods().into_iter().map(|m| m.name).collect();
+    let envs = spec.env_ids();
+    let of = |m: &str, e: &str| -> Vec<&RunRecord> {
+        runs.iter()
+            .filter(|r| r.method == m && r.env == e)
+            .collect()
+    };
+    let mut games: BTreeMap<String, BTreeMap<String, GameCell>> = BTreeMap::new();
+    for env in &envs {
+        let base = SeedStat::of(
+            &of(&spec.baseline, env)
+                .iter()
+                .map(|r| r.auc_return)
+                .collect::<Vec<_>>(),
+        );
+        for m in &methods {
+            let rs = of(m, env);
+            if rs.is_empty() {
+                continue;
+            }
+            let auc = SeedStat::of(&rs.iter().map(|r| r.auc_return).collect::<Vec<_>>());
+            let improvement_pct = if base.seeds == 0 {
+                f64::NAN
+            } else {
+                100.0 * (auc.mean - base.mean) / base.mean.abs()
+            };
+            let mut diagnostics = BTreeMap::new();
+            for (col, _) in DIAGNOSTICS {
+                let v: Vec<f64> = rs
+                    .iter()
+                    .filter_map(|r| r.diagnostics.get(col).copied())
+                    .collect();
+                if !v.is_empty() {
+                    diagnostics.insert(col.to_string(), v.iter().sum::<f64>() / v.len() as f64);
+                }
+            }
+            games.entry(env.clone()).or_default().insert(
+                m.clone(),
+                GameCell {
+                    auc_return: auc,
+                    improvement_pct,
+                    diagnostics,
+                },
+            );
+        }
+    }
+    // Scores per game, on the games every method and the baseline have runs of.
+    let scores = |m: &str| -> Vec<Vec<f64>> {
+        envs.iter()
+            .map(|e| of(m, e).iter().map(|r| r.score).collect::<Vec<_>>())
+            .collect()
+    };
+    let base_scores = scores(&spec.baseline);
+    let mut out = BTreeMap::new();
+    for (k, m) in methods.iter().enumerate() {
+        let s = scores(m);
+        let shared: Vec<usize> = (0..envs.len())
+            .filter(|&g| !s[g].is_empty() && !base_scores[g].is_empty())
+            .collect();
+        let runs_of: usize = s.iter().map(Vec::len).sum();
+        if runs_of == 0 {
+            continue;
+        }
+        let improvements: Vec<f64> = envs
+            .iter()
+            .filter_map(|e| games.get(e).and_then(|g| g.get(m)))
+            .map(|c| c.improvement_pct)
+            .filter(|v| v.is_finite())
+            .collect();
+        let improved = improvements.iter().filter(|&&v| v > 0.0).count();
+        let present: Vec<Vec<f64>> = s.iter().filter(|g| !g.is_empty()).cloned().collect();
+        let bs = Bootstrap {
+            seed: bootstrap.seed.wrapping_add(k as u64),
+            ..bootstrap
+        };
+        let aggregates: BTreeMap<&str, Estimate> = stats::aggregates(&present, bs)
+            .into_iter()
+            .map(|(a, e)| (a.key(), e))
+            .collect();
+        let poi = if shared.is_empty() {
+            Estimate {
+                value: f64::NAN,
+                ci_low: f64::NAN,
+                ci_high: f64::NAN,
+            }
+        } else {
+            let x: Vec<Vec<f64>> = shared.iter().map(|&g| s[g].clone()).collect();
+            let y: Vec<Vec<f64>> = shared.iter().map(|&g| base_scores[g].clone()).collect();
+            stats::probability_of_improvement_estimate(&x, &y, bs)
+        };
+        let pct = |n: usize, d: usize| {
+            if d == 0 {
+                f64::NAN
+            } else {
+                100.0 * n as f64 / d as f64
+            }
+        };
+        out.insert(
+            m.clone(),
+            MethodReport {
+                runs: runs_of,
+                games_improved_pct: pct(improved, improvements.len()),
+                mean_improvement_pct: if improvements.is_empty() {
+                    f64::NAN
+                } else {
+                    improvements.iter().sum::<f64>() / improvements.len() as f64
+                },
+                median_improvement_pct: stats::median(&improvements),
+                iqm: aggregates[Aggregate::Iqm.key()],
+                mean: aggregates[Aggregate::Mean.key()],
+                median: aggregates[Aggregate::Median.key()],
+                optimality_gap: aggregates[Aggregate::OptimalityGap.key()],
+                probability_of_improvement: poi,
+            },
+        );
+    }
+    StudyReport {
+        study: name.to_string(),
+        baseline: spec.baseline.clone(),
+        runs: runs.len(),
+        missing,
+        normalized: spec.normalized_everywhere(),
+        methods: out,
+        games,
+    }
+}
+
+fn num(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "–".into()
+    }
+}
+
+fn est(e: Estimate, digits: usize) -> String {
+    if e.value.is_finite() {
+        format!(
+            "{} [{}, {}]",
+            num(e.value, digits),
+            num(e.ci_low, digits),
+            num(e.ci_high, digits)
+        )
+    } else {
+        "–".into()
+    }
+}
+
+/// The methods in the spec's order that the report has.
+fn ordered<'a>(spec: &StudySpec, r: &'a StudyReport) -> Vec<(String, &'a MethodReport)> {
+    spec.methods()
+        .into_iter()
+        .filter_map(|m| r.methods.get(&m.name).map(|x| (m.name, x)))
+        .collect()
+}
+
+/// The Markdown report: methods against the baseline, aggregates, per-game AUCs, diagnostics.
+pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Study `{}`\n", r.study);
+    if !spec.description.is_empty() {
+        let _ = writeln!(s, "{}\n", spec.description);
+    }
+    if !spec.source.is_empty() {
+        let _ = writeln!(s, "Mirrors: {}\n", spec.source);
+    }
+    let _ = writeln!(
+        s,
+        "{} finished runs ({} cells missing). Baseline: `{}`. Scores: {} return AUC (mean over \
+         log points) per run; intervals are stratified-bootstrap 95 % CIs over runs.\n",
+        r.runs,
+        r.missing,
+        r.baseline,
+        if r.normalized { "normalised" } else { "raw" }
+    );
+    let _ = writeln!(s, "## Against the baseline\n");
+    let _ = writeln!(
+        s,
+        "| Method | Runs | Games improved % | Mean improvement % | Median improvement % | P(method > baseline) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for (name, m) in ordered(spec, r) {
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} | {} |",
+            m.runs,
+            num(m.games_improved_pct, 0),
+            num(m.mean_improvement_pct, 1),
+            num(m.median_improvement_pct, 1),
+            est(m.probability_of_improvement, 2)
+        );
+    }
+    let _ = writeln!(s, "\n## Aggregate scores\n");
+    let _ = writeln!(s, "| Method | IQM | Mean | Median | Optimality gap |");
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for (name, m) in ordered(spec, r) {
+        let _ = writeln!(
+            s,
+            "| {name} | {} | {} | {} | {} |",
+            est(m.iqm, 3),
+            est(m.mean, 3),
+            est(m.median, 3),
+            est(m.optimality_gap, 3)
+        );
+    }
+    let methods: Vec<String> = ordered(spec, r).into_iter().map(|(n, _)| n).collect();
+    let _ = writeln!(
+        s,
+        "\n## Return AUC per game (seed mean ± std, improvement %)\n"
+    );
+    let _ = writeln!(s, "| Game | {} |", methods.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
+    for (env, cells) in &r.games {
+        let row: Vec<String> = methods
+            .iter()
+            .map(|m| match cells.get(m) {
+                Some(c) => format!(
+                    "{} ± {} ({:+.0} %)",
+                    num(c.auc_return.mean, 1),
+                    num(c.auc_return.std, 1),
+                    c.improvement_pct
+                ),
+                None => "–".into(),
+            })
+            .collect();
+        let _ = writeln!(s, "| {env} | {} |", row.join(" | "));
+    }
+    let _ = writeln!(s, "\n## Diagnostics (AUC, mean over games and seeds)\n");
+    let _ = writeln!(
+        s,
+        "| Method | {} |",
+        DIAGNOSTICS
+            .iter()
+            .map(|(_, h)| *h)
+            .collect::<Vec<_>>()
+            .join(" | ")
+    );
+    let _ = writeln!(s, "|---|{}", "---|".repeat(DIAGNOSTICS.len()));
+    for m in &methods {
+        let row: Vec<String> = DIAGNOSTICS
+            .iter()
+            .map(|(col, _)| {
+                let v: Vec<f64> = r
+                    .games
+                    .values()
+                    .filter_map(|g| g.get(m).and_then(|c| c.diagnostics.get(*col).copied()))
+                    .collect();
+                if v.is_empty() {
+                    "–".into()
+                } else {
+                    num(v.iter().sum::<f64>() / v.len() as f64, 3)
+                }
+            })
+            .collect();
+        let _ = writeln!(s, "| {m} | {} |", row.join(" | "));
+    }
+    s
+}
+
+/// The methods table in LaTeX (booktabs), as the paper lays it out.
+pub fn latex(spec: &StudySpec, r: &StudyReport) -> String {
+    let esc = |t: &str| {
+        t.replace('_', "\\_")
+            .replace('%', "\\%")
+            .replace('&', "\\&")
+    };
+    let mut s = String::new();
+    let _ = writeln!(s, "% isorl study report {}", esc(&r.study));
+    let _ = writeln!(s, "\\begin{{tabular}}{{lrrrrr}}\n\\toprule");
+    let _ = writeln!(
+        s,
+        "Method & Games improved (\\%) & Mean impr. (\\%) & Median impr. (\\%) & IQM & P(improvement) \\\\\n\\midrule"
+    );
+    for (name, m) in ordered(spec, r) {
+        let _ = writeln!(
+            s,
+            "{} & {} & {} & {} & {} & {} \\\\",
+            esc(&name),
+            num(m.games_improved_pct, 0),
+            num(m.mean_improvement_pct, 1),
+            num(m.median_improvement_pct, 1),
+            est(m.iqm, 3),
+            est(m.probability_of_improvement, 2)
+        );
+    }
+    let _ = writeln!(s, "\\bottomrule\n\\end{{tabular}}");
+    s
+}
+
+/// Writes `report.md`, `report.tex`, `report.json` and the figures into `out`.
+pub fn write_all(
+    folder: &StudyFolder,
+    report: &StudyReport,
+    runs: &[RunRecord],
+    out: &Path,
+    figures: bool,
+) -> Result<(), String> {
+    crate::output::ensure_dir(out)?;
+    let spec = &folder.study.spec;
+    let write = |name: &str, bytes: &[u8]| {
+        let p = out.join(name);
+        crate::output::write_atomic(&p, bytes)
+            .map_err(|e| format!("cannot write {}: {e}", p.display()))
+    };
+    write("report.md", markdown(spec, report).as_bytes())?;
+    write("report.tex", latex(spec, report).as_bytes())?;
+    let json = serde_json::to_string_pretty(report).map_err(|e| e.to_string())?;
+    write("report.json", json.as_bytes())?;
+    if figures && !runs.is_empty() {
+        super::figures::game_curves(&out.join("curves.png"), spec, runs)?;
+        super::figures::diagnostic_curves(&out.join("diagnostics.png"), spec, runs)?;
+    }
+    Ok(())
+}
