@@ -19,7 +19,7 @@ import numpy as np
 from rliable import library as rly
 from rliable import metrics
 
-REPS = 20000
+REPS = 5000
 
 
 def aggregates(x):

@@ -16,6 +16,22 @@ pub enum Command {
     /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
     /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
     Learning(LearningArgs),
+    /// The speed of `isorl study report` on a study of many finished runs (copies of one
+    /// short run): seconds to read the run folders, compute the statistics, write the files.
+    Report(ReportArgs),
+}
+
+#[derive(clap::Args)]
+pub struct ReportArgs {
+    /// Finished runs in the synthetic study (2 methods × games × 5 seeds).
+    #[arg(long, default_value_t = 1000)]
+    runs: usize,
+    /// Bootstrap resamples.
+    #[arg(long, default_value_t = 2000)]
+    reps: usize,
+    /// Also draw the figures.
+    #[arg(long)]
+    figures: bool,
 }
 
 #[derive(clap::Args)]
@@ -95,6 +111,24 @@ pub struct SigRegArgs {
 
 pub fn run(cmd: Command) -> Result<()> {
     match cmd {
+        Command::Report(a) => {
+            let dir = tempfile_dir()?;
+            let t = isorl_lab::study::bench::bench_report(&dir, a.runs, a.reps, a.figures)
+                .map_err(|e| anyhow::anyhow!(e));
+            let _ = std::fs::remove_dir_all(&dir);
+            let t = t?;
+            println!(
+                "study report over {} runs ({} bootstrap resamples{}): read {:.2} s, statistics {:.2} s, write {:.2} s, total {:.2} s",
+                t.runs,
+                a.reps,
+                if a.figures { ", figures" } else { "" },
+                t.read,
+                t.statistics,
+                t.write,
+                t.read + t.statistics + t.write
+            );
+            Ok(())
+        }
         Command::Learning(a) => {
             let rows = isorl_lab::bench::learning(
                 &a.preset,
@@ -241,4 +275,12 @@ pub fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A fresh folder under the system's temporary directory.
+fn tempfile_dir() -> Result<std::path::PathBuf> {
+    let dir = std::env::temp_dir().join(format!("isorl-bench-report-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
 }

@@ -10,9 +10,12 @@ use super::report::RunRecord;
 use super::spec::StudySpec;
 use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
+/// (step, mean, std) per log point.
+type Band = Vec<(f64, f64, f64)>;
+
 /// Per log point of `runs` (aligned by index): step, mean and std of `column` over the runs
 /// that logged it there.
-fn band(runs: &[&RunRecord], column: &str) -> Vec<(f64, f64, f64)> {
+fn band(runs: &[&RunRecord], column: &str) -> Band {
     let points = runs.iter().map(|r| r.rows.len()).max().unwrap_or(0);
     (0..points)
         .filter_map(|i| {
@@ -39,7 +42,7 @@ fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     path: &Path,
     title: &str,
-    series: &[(String, Vec<(f64, f64, f64)>)],
+    series: &[(String, Band)],
     legend: bool,
 ) -> Result<(), String> {
     let max_step = series
@@ -119,7 +122,7 @@ pub fn game_curves(path: &Path, spec: &StudySpec, runs: &[RunRecord]) -> Result<
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let areas = root.split_evenly((rows, cols));
     for (k, (area, env)) in areas.iter().zip(&envs).enumerate() {
-        let series: Vec<(String, Vec<(f64, f64, f64)>)> = methods(spec)
+        let series: Vec<(String, Band)> = methods(spec)
             .into_iter()
             .map(|m| {
                 let rs: Vec<&RunRecord> = runs
@@ -152,7 +155,7 @@ pub fn diagnostic_curves(path: &Path, spec: &StudySpec, runs: &[RunRecord]) -> R
         ])
         .enumerate()
     {
-        let series: Vec<(String, Vec<(f64, f64, f64)>)> = methods(spec)
+        let series: Vec<(String, Band)> = methods(spec)
             .into_iter()
             .map(|m| {
                 let rs: Vec<&RunRecord> = runs.iter().filter(|r| r.method == m).collect();

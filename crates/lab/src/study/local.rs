@@ -114,7 +114,14 @@ pub fn run(folder: &StudyFolder, plan: &LocalPlan) -> Result<LocalOutcome, Strin
     loop {
         while running.len() < plan.jobs.max(1) {
             let Some(i) = queue.next() else { break };
-            running.push((i, spawn(folder, plan, i)?));
+            match spawn(folder, plan, i) {
+                Ok(child) => running.push((i, child)),
+                // Recorded like any failure; the other cells go on.
+                Err(why) => {
+                    outcome.failed.push((i, why));
+                    bar.inc(1);
+                }
+            }
         }
         if running.is_empty() {
             break;

@@ -8,6 +8,7 @@
 //! - [`report`], [`stats`] and [`figures`]: tables, IQM and friends with bootstrap
 //!   intervals, and figures, from the run folders alone.
 
+pub mod bench;
 pub mod figures;
 pub mod folder;
 pub mod local;
