@@ -50,6 +50,13 @@ enum Command {
 }
 
 fn main() {
+    // A reader that closes the pipe early (`isorl study status DIR --json | head`) ends the
+    // process as it does for any Unix tool, instead of a panic on the next print.
+    #[cfg(unix)]
+    // SAFETY: setting a signal's disposition to its default before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Diagnose(args) => diagnose::run(args),
