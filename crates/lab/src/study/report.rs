@@ -479,3 +479,68 @@ pub fn write_all(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(method: &str, env: &str, seed: u64, auc: f64) -> RunRecord {
+        RunRecord {
+            method: method.into(),
+            env: env.into(),
+            seed,
+            auc_return: auc,
+            final_eval_return: auc,
+            score: auc,
+            diagnostics: BTreeMap::new(),
+            rows: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn improvements_and_games_improved_match_hand_computed_values() {
+        let spec = StudySpec::parse(
+            r#"
+            preset = "pqn-cartpole"
+            envs = ["A", "B", "C"]
+            seeds = [1, 2]
+            baseline = "reg_coef=0"
+            [axes]
+            reg_coef = [0.0, 1.0]
+            "#,
+            "test",
+        )
+        .unwrap();
+        let runs = vec![
+            // Baseline seed means: A 10, B −4, C 2.
+            record("reg_coef=0", "A", 1, 8.0),
+            record("reg_coef=0", "A", 2, 12.0),
+            record("reg_coef=0", "B", 1, -4.0),
+            record("reg_coef=0", "B", 2, -4.0),
+            record("reg_coef=0", "C", 1, 2.0),
+            record("reg_coef=0", "C", 2, 2.0),
+            // Method: A 15 (+50 %), B −2 (+50 % of |−4|), C 1 (−50 %).
+            record("reg_coef=1", "A", 1, 14.0),
+            record("reg_coef=1", "A", 2, 16.0),
+            record("reg_coef=1", "B", 1, -1.0),
+            record("reg_coef=1", "B", 2, -3.0),
+            record("reg_coef=1", "C", 1, 1.0),
+            record("reg_coef=1", "C", 2, 1.0),
+        ];
+        let r = build("t", &spec, &runs, 0, Bootstrap::default());
+        let m = &r.methods["reg_coef=1"];
+        assert!((m.games_improved_pct - 200.0 / 3.0).abs() < 1e-9);
+        assert!((m.mean_improvement_pct - 50.0 / 3.0).abs() < 1e-9);
+        assert!((m.median_improvement_pct - 50.0).abs() < 1e-9);
+        assert_eq!(r.games["B"]["reg_coef=1"].improvement_pct, 50.0);
+        let a = r.games["A"]["reg_coef=1"].auc_return;
+        assert_eq!((a.mean, a.seeds), (15.0, 2));
+        assert!((a.std - 2f64.sqrt()).abs() < 1e-12);
+        let base = &r.methods["reg_coef=0"];
+        assert_eq!(base.games_improved_pct, 0.0);
+        assert_eq!(base.probability_of_improvement.value, 0.5);
+        // P(method > baseline) per game: A 1 (14, 16 beat 8, 12), B 1 (−1, −3 beat −4),
+        // C 0 (1 loses to 2); the mean over games is 2/3.
+        assert!((m.probability_of_improvement.value - 2.0 / 3.0).abs() < 1e-12);
+    }
+}
