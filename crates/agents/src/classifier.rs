@@ -1,10 +1,10 @@
-//! The image classifier of the shuffled-label study (SPEC §6), forward and backward by hand.
+//! The image classifier of the shuffled-label study (docs/algorithms.md §6), forward and backward by hand.
 //!
 //! Structure: 3×3 SAME convolutions with ReLU, a 2×2 max-pool after every second one, each
 //! pool optionally followed by GroupNorm, Dropout2d (training only) on the last feature map or
 //! after every pool, then the MLP trunk whose every layer is Linear → LayerNorm → ReLU, and a
 //! Linear head to the class logits. The embedding the regularizer sees is the trunk output
-//! after its last LayerNorm and ReLU (SPEC §1), which the head reads directly.
+//! after its last LayerNorm and ReLU (docs/algorithms.md §1), which the head reads directly.
 //!
 //! The paper's network (asahebpa/IsoGaussian-DRL `cifar.py` lines 89–116, run as
 //! `run_cifar.sh` line 12: `--mlp_depth=medium --mlp_width=medium --use_ln`) is

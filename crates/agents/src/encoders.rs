@@ -1,4 +1,4 @@
-//! Observation encoders (SPEC §4) and the host-side preparation of their inputs.
+//! Observation encoders (docs/algorithms.md §4) and the host-side preparation of their inputs.
 //!
 //! - flat vectors (classic control) go straight to the trunk;
 //! - MinAtar grids (`10 × 10 × C`, HWC) go through one 3×3 convolution (SAME or VALID padding,

@@ -1,4 +1,4 @@
-//! The Nature CNN (SPEC §4) on the CPU fast path: Conv(32, 8, s4) → Conv(64, 4, s2) →
+//! The Nature CNN (docs/algorithms.md §4) on the CPU fast path: Conv(32, 8, s4) → Conv(64, 4, s2) →
 //! Conv(64, 3, s1), valid padding, each followed by LayerNorm over (C, H, W) when the network
 //! has it (PQN; PPO's has not) and ReLU, on raw frames times `input_scale`; the output
 //! flattened channel-major as burn's `[B, C, H, W] → [B, C·H·W]` reshape, so the trunk's first

@@ -11,8 +11,8 @@
 //!   MLP trunk, linear head), forward and backward by hand on a flat parameter vector.
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
-//! - [`pqn`]: the PQN agent (SPEC §4).
-//! - [`ppo`]: the PPO agent (SPEC §4), discrete and continuous actions, on the CPU path.
+//! - [`pqn`]: the PQN agent (docs/algorithms.md §4).
+//! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions, on the CPU path.
 
 pub mod classifier;
 pub mod encoders;

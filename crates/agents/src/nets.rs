@@ -1,4 +1,4 @@
-//! Network building blocks (SPEC §4, the paper's code).
+//! Network building blocks (docs/algorithms.md §4, the paper's code).
 //!
 //! The trunk's output is the *embedding*: the representation SIGReg and the other
 //! regularizers act on, and the diagnostics measure.
@@ -32,7 +32,7 @@ impl Default for MlpTrunkConfig {
     }
 }
 
-/// A Linear layer with orthogonal weights of the given gain and zero bias (SPEC §4).
+/// A Linear layer with orthogonal weights of the given gain and zero bias (docs/algorithms.md §4).
 pub fn orthogonal_linear(d_input: usize, d_output: usize, gain: f64, device: &Device) -> Linear {
     let mut linear = LinearConfig::new(d_input, d_output)
         .with_initializer(Initializer::Zeros)

@@ -1,4 +1,4 @@
-//! PPO (Schulman et al. 2017) with CleanRL's semantics (SPEC §4), plus SIGReg on the trunk.
+//! PPO (Schulman et al. 2017) with CleanRL's semantics (docs/algorithms.md §4), plus SIGReg on the trunk.
 //!
 //! One iteration:
 //! 1. roll out `num_envs × num_steps` on the current policy, storing observations, actions,
@@ -8,7 +8,7 @@
 //! 3. `update_epochs` passes over the shuffled batch in `num_minibatches`: advantages
 //!    normalised per minibatch, the clipped surrogate ([`clipped_surrogate`]), the value loss
 //!    (clipped as CleanRL's `clip_vloss` when on), the entropy bonus, and λ_sig · SIGReg on the
-//!    trunk output (the trunk's last Linear, no activation; SPEC §1), all summed, the global
+//!    trunk output (the trunk's last Linear, no activation; docs/algorithms.md §1), all summed, the global
 //!    gradient norm clipped, one Adam/RAdam step with the (optionally annealed) learning rate.
 //!
 //! The network is the shared encoder + trunk of [`crate::torso`] with one Linear head on
@@ -1180,7 +1180,7 @@ impl Ppo {
     }
 
     /// Diagnostics on `samples` observations of the last rollout, of the actor's network with
-    /// separate networks (SPEC §3; the reference
+    /// separate networks (docs/algorithms.md §3; the reference
     /// uses the whole rollout for PPO, pass its size for that). `None` before the first.
     pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
         let obs_size = self.layout.obs_size();

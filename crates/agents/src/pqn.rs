@@ -1,4 +1,4 @@
-//! PQN (Gallici et al. 2025), SPEC §4: no replay buffer, no target network.
+//! PQN (Gallici et al. 2025), docs/algorithms.md §4: no replay buffer, no target network.
 //!
 //! One [`Pqn::iterate`] is one line of the paper's pseudo-code loop:
 //! 1. roll out `num_envs × num_steps` with ε-greedy on the current network, keeping
@@ -30,7 +30,7 @@ use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
 use std::cell::RefCell;
 
-/// PQN's hyper-parameters. Defaults are the paper's Atari values (SPEC §4).
+/// PQN's hyper-parameters. Defaults are the paper's Atari values (docs/algorithms.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PqnConfig {
@@ -175,7 +175,7 @@ impl PqnConfig {
     }
 }
 
-/// Q(λ) returns of one rollout, SPEC §4, stored `[step][env]`:
+/// Q(λ) returns of one rollout, docs/algorithms.md §4, stored `[step][env]`:
 /// `R_{T−1} = r_{T−1} + γ (1 − d) q_T` and
 /// `R_t = r_t + γ (1 − d_t) [λ R_{t+1} + (1 − λ) q_{t+1}]`, where `q_{t+1} = next_q[t]` is
 /// `max_a Q(s_{t+1}, a)` and `d_t = terminated[t]`. A truncated transition bootstraps from
@@ -274,13 +274,13 @@ pub struct IterationStats {
     pub epsilon: f64,
 }
 
-/// Representation diagnostics at a log point (SPEC §3).
+/// Representation diagnostics at a log point (docs/algorithms.md §3).
 #[derive(Debug, Clone)]
 pub struct RepresentationReport {
     /// Ranks, spectrum and SIGReg of the embedding.
     pub embedding: Diagnostics,
     /// % of dormant encoder units (τ = 0), a unit being every (channel, row, column) element
-    /// of every convolution's output, as the paper's code counts them (SPEC §3); `None`
+    /// of every convolution's output, as the paper's code counts them (docs/algorithms.md §3); `None`
     /// without an encoder.
     pub dormant_encoder_pct: Option<f64>,
     /// % of dormant encoder channels (τ = 0): a channel is dormant when it is 0 at every
@@ -868,7 +868,7 @@ impl Pqn {
         })
     }
 
-    /// Diagnostics on `samples` transitions drawn from the last rollout (SPEC §3); `None`
+    /// Diagnostics on `samples` transitions drawn from the last rollout (docs/algorithms.md §3); `None`
     /// before the first rollout.
     pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
         let obs_size = self.layout.obs_size();

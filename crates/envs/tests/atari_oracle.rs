@@ -274,7 +274,7 @@ fn preprocessing_matches(name: &str, steps: usize) {
             // The observation of a game over: envpool pushes the screen of the frame the game
             // ended on, ale-py's vector env does not read that screen (it keeps the buffers
             // of earlier frames). No learner reads it (a terminal state is not bootstrapped
-            // from); isorl follows envpool, SPEC §5.
+            // from); isorl follows envpool, docs/algorithms.md §5.
             terminal_skipped += 1;
             continue;
         }

@@ -1,4 +1,4 @@
-//! Representation diagnostics (SPEC §3): ranks, spectrum, conditioning and dormancy of a
+//! Representation diagnostics (docs/algorithms.md §3): ranks, spectrum, conditioning and dormancy of a
 //! batch of embeddings Φ (N × D). Everything is uncentred unless its doc says otherwise.
 //!
 //! These run at log points on a small sample (128 rows in RL), so they work on a host
@@ -168,7 +168,7 @@ pub fn effective_rank(singular_values: &[f64]) -> f64 {
 
 /// Eigenvalue entropy `H = −Σ p log(p + 1e-6)`, `p = λ / Σ λ`, λ the eigenvalues of `ΦᵀΦ/N`.
 ///
-/// SPEC §3 writes "p = λ/Σλ (+1e-6)": the 1e-6 guards the logarithm, as in the plasticity
+/// docs/algorithms.md §3 writes "p = λ/Σλ (+1e-6)": the 1e-6 guards the logarithm, as in the plasticity
 /// literature's reference code, so zero eigenvalues contribute nothing.
 pub fn eigenvalue_entropy(eigenvalues: &[f64]) -> f64 {
     spectral_entropy(eigenvalues, ENTROPY_EPS)
@@ -248,7 +248,7 @@ pub fn dormancy(activations: &Embeddings) -> DormancyReport {
     }
 }
 
-/// Every SPEC §3 diagnostic of one batch. Field names are the JSON keys `isorl diagnose`
+/// Every docs/algorithms.md §3 diagnostic of one batch. Field names are the JSON keys `isorl diagnose`
 /// prints and the metric columns the agents log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Diagnostics {

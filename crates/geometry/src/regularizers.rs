@@ -1,4 +1,4 @@
-//! The representation regularizers of the paper's comparison table (SPEC §2), and the
+//! The representation regularizers of the paper's comparison table (docs/algorithms.md §2), and the
 //! [`Regularizer`] choice type a run config names.
 //!
 //! Each regularizer acts on the batch embedding `z` (B × D, the trunk output) and, for the
@@ -203,7 +203,7 @@ pub enum Regularizer {
 }
 
 impl Default for Regularizer {
-    /// SIGReg with SPEC §1's defaults.
+    /// SIGReg with docs/algorithms.md §1's defaults.
     fn default() -> Self {
         Regularizer::SigReg(SigRegConfig::default())
     }

@@ -1,4 +1,4 @@
-//! SIGReg: Sketched Isotropic Gaussian Regularization (SPEC §1).
+//! SIGReg: Sketched Isotropic Gaussian Regularization (docs/algorithms.md §1).
 //!
 //! A batch of embeddings `Z` (B × D) is projected on K random unit directions; on each slice
 //! the empirical characteristic function is compared with the target's at T frequencies:
@@ -14,7 +14,7 @@
 //!
 //! [`SigReg::forward`] runs on burn tensors and is differentiable through autodiff;
 //! [`SigReg::evaluate_host`] is a plain `f64` implementation with the analytic gradient of
-//! SPEC §1.8, used by the diagnostics and as the oracle in tests.
+//! docs/algorithms.md §1.8, used by the diagnostics and as the oracle in tests.
 
 use std::fmt;
 use std::str::FromStr;
@@ -156,7 +156,7 @@ pub const MAX_SLICES: usize = 65_536;
 /// The most frequencies T a config may ask for.
 pub const MAX_POINTS: usize = 4_096;
 
-/// SIGReg hyper-parameters, as a run config names them. Defaults are SPEC §1's.
+/// SIGReg hyper-parameters, as a run config names them. Defaults are docs/algorithms.md §1's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SigRegConfig {
@@ -532,7 +532,7 @@ impl SigReg {
         (k, dim, self.t.len(), scale)
     }
 
-    /// Plain `f64` SIGReg of `z` (B × D, row-major) and its analytic gradient (SPEC §1.8),
+    /// Plain `f64` SIGReg of `z` (B × D, row-major) and its analytic gradient (docs/algorithms.md §1.8),
     /// with given directions (D × K row-major).
     pub fn evaluate_host(&self, z: &[f64], batch: usize, directions: &[f32]) -> HostSigReg {
         let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());

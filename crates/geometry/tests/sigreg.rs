@@ -44,7 +44,7 @@ fn zero_embedding_matches_the_closed_form_for_every_target() {
         assert!((scalar(out.total) - expected).abs() < 1e-6, "{target}");
         assert!(scalar(out.imag).abs() < 1e-12, "{target}");
     }
-    // SPEC §1.7's sanity value for the Gaussian target.
+    // docs/algorithms.md §1.7's sanity value for the Gaussian target.
     let sig = SigRegConfig::default().build(0).unwrap();
     let out = sig.forward(Tensor::zeros([8, 4], &device()), 0);
     assert!((scalar(out.total) - 0.714).abs() < 1e-3);

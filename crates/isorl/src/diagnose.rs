@@ -1,4 +1,4 @@
-//! `isorl diagnose FILE`: every SPEC §3 diagnostic of a 2-D `.npy` / `.csv` matrix.
+//! `isorl diagnose FILE`: every docs/algorithms.md §3 diagnostic of a 2-D `.npy` / `.csv` matrix.
 
 use std::path::PathBuf;
 

@@ -17,7 +17,7 @@ pub struct Args {
     /// where Debian's dataset-fashion-mnist puts them; cifar10 needs it].
     #[arg(long, value_name = "DIR")]
     data: Option<PathBuf>,
-    /// `small` (a few minutes a run on 2 cores) or `paper` (SPEC §6's sizes).
+    /// `small` (a few minutes a run on 2 cores) or `paper` (docs/algorithms.md §6's sizes).
     #[arg(long, default_value = "small", conflicts_with = "config")]
     preset: String,
     /// A TOML study config instead of a preset (a study folder's config.toml works).

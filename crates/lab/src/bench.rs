@@ -345,7 +345,7 @@ pub struct LearningRow {
     pub seed: u64,
     /// Mean greedy return after training.
     pub final_eval_return: f64,
-    /// Mean of the training-return curve (SPEC §8).
+    /// Mean of the training-return curve (docs/algorithms.md §8).
     pub auc_return: f64,
     /// Mean of the greedy-return curve.
     pub auc_eval_return: f64,

@@ -353,7 +353,7 @@ fn unhex(s: &str) -> Result<Vec<u8>, String> {
 }
 
 /// The [`Env`] view: observations as `f32` copies of the raw 0–255 values (the network
-/// divides by 255, SPEC §4). The vector env uses the `u8` methods directly.
+/// divides by 255, docs/algorithms.md §4). The vector env uses the `u8` methods directly.
 impl<E: Emulator> Env for AtariEnv<E> {
     fn id(&self) -> &str {
         &self.id

@@ -1,5 +1,5 @@
 //! Atari 2600 games through the Arcade Learning Environment, preprocessed as envpool does by
-//! default and as the paper trained (SPEC §5).
+//! default and as the paper trained (docs/algorithms.md §5).
 //!
 //! - [`games`]: the 57 games, the `atari10` / `atari57` sets, human and random scores.
 //! - [`preprocess`]: max-pool of the last two frames, area resize to 84 × 84, frame stack.

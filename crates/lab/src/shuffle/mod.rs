@@ -1,4 +1,4 @@
-//! The shuffled-label classification study (SPEC §6): non-stationarity without RL.
+//! The shuffled-label classification study (docs/algorithms.md §6): non-stationarity without RL.
 //!
 //! The first N training images are learned for `phases × epochs_per_phase` epochs; at the
 //! start of every phase after the first the labels are re-drawn by a fresh permutation over
@@ -91,7 +91,7 @@ impl Default for ShuffleConfig {
 pub const PRESETS: [&str; 2] = ["small", "paper"];
 
 impl ShuffleConfig {
-    /// SPEC §6 and the paper's CIFAR script (asahebpa/IsoGaussian-DRL `cifar.py`: 10 000
+    /// docs/algorithms.md §6 and the paper's CIFAR script (asahebpa/IsoGaussian-DRL `cifar.py`: 10 000
     /// images, lines 141–144; lr 2.5e-4, line 169; labels re-drawn at epochs 20, 40, 60, 80,
     /// line 172; batch 256 and 100 epochs, lines 241–242; SIGReg 16 slices, 8 points to 5,
     /// line 166): 5 phases of 20 epochs, Adam, the network of

@@ -1,7 +1,7 @@
 //! The study's tables: `epochs.csv` (every epoch of every run), `table.md` (AUC of each curve,
 //! mean ± std over seeds, as the paper's table) and `summary.json` (the same numbers).
 //!
-//! AUC is the mean of a curve over its epochs (SPEC §8); std is the sample standard
+//! AUC is the mean of a curve over its epochs (docs/algorithms.md §8); std is the sample standard
 //! deviation over seeds (0 for one seed).
 
 use std::collections::BTreeMap;

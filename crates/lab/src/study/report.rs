@@ -2,7 +2,7 @@
 //! run folders alone (each run's `summary.json` and `metrics.csv`), so committed summaries
 //! regenerate the tables anywhere.
 //!
-//! Per run: the AUC (mean over log points, SPEC §8) of the training return (`auc_return` of
+//! Per run: the AUC (mean over log points, docs/algorithms.md §8) of the training return (`auc_return` of
 //! its summary) and of each diagnostic column. Per game and method: the seed mean and sample
 //! std of the return AUC, and the improvement over the baseline, (method − baseline) /
 //! |baseline| of the seed means, in per cent. Per method: % of games improved, mean and

@@ -1,4 +1,4 @@
-//! The toy linear-tracking study of the paper's appendix (SPEC §7).
+//! The toy linear-tracking study of the paper's appendix (docs/algorithms.md §7).
 //!
 //! A linear model `w` is trained by SGD on noise-free targets `y = w*ᵀφ` while `w*` jumps
 //! `w*_1 → w*_2 → w*_3` (at t = 500 and 1000 by default). Features are i.i.d. Gaussian or
@@ -83,7 +83,7 @@ impl FromStr for FeatureDistribution {
 }
 
 /// Eigenvalues of the feature covariance: geometric from λ to κλ, scaled to trace d.
-/// For d = 2 these are SPEC §7's `2/(1+κ), 2κ/(1+κ)`. Ascending, so index 0 is `v_d`'s.
+/// For d = 2 these are docs/algorithms.md §7's `2/(1+κ), 2κ/(1+κ)`. Ascending, so index 0 is `v_d`'s.
 pub fn covariance_eigenvalues(dim: usize, kappa: f64) -> Vec<f64> {
     let raw: Vec<f64> = (0..dim)
         .map(|i| {

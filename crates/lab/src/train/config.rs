@@ -124,7 +124,7 @@ pub enum AgentKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LogConfig {
-    /// Log points over the run, evenly spaced in iterations (SPEC §3: ~50).
+    /// Log points over the run, evenly spaced in iterations (docs/algorithms.md §3: ~50).
     pub points: usize,
     /// Greedy evaluation episodes at each log point (0 turns evaluation off), on separate
     /// environments, one episode each.
@@ -133,7 +133,7 @@ pub struct LogConfig {
     pub final_eval_episodes: usize,
     /// Evaluation episodes longer than this are cut (a greedy policy can stall forever).
     pub eval_max_steps: usize,
-    /// Transitions of the current rollout the diagnostics are computed on (SPEC §3: 128).
+    /// Transitions of the current rollout the diagnostics are computed on (docs/algorithms.md §3: 128).
     pub diagnostic_samples: usize,
 }
 

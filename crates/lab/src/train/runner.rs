@@ -55,7 +55,7 @@ pub struct Summary {
     pub final_eval_return: f64,
     /// Their standard deviation.
     pub final_eval_std: f64,
-    /// Mean of the `episodic_return` curve over its log points (SPEC §8).
+    /// Mean of the `episodic_return` curve over its log points (docs/algorithms.md §8).
     pub auc_return: f64,
     /// Mean of the `eval_return` curve over its log points.
     pub auc_eval_return: f64,
