@@ -25,40 +25,17 @@ fn text(o: &Output) -> String {
     )
 }
 
-/// A study of a tiny PQN CartPole config: λ 0 and 1, seeds 1 and 2, `extra` appended.
+/// A study of a tiny PQN CartPole config of `iterations` iterations: λ 0 and 1, seeds 1 and
+/// 2, `extra` appended.
 fn study_file(dir: &Path, iterations: u64, extra: &str) -> PathBuf {
-    std::fs::write(
-        dir.join("tiny.toml"),
-        format!(
-            r#"agent = "pqn"
-env = "CartPole-v1"
-seed = 1
-total_steps = {}
-reg_coef = 1.0
-[pqn]
-num_envs = 8
-num_steps = 32
-num_minibatches = 4
-update_epochs = 2
-lr = 1e-3
-[network]
-encoder = "flat"
-layers = 2
-width = 16
-[log]
-points = 4
-eval_episodes = 2
-final_eval_episodes = 2
-eval_max_steps = 200
-diagnostic_samples = 32
-[checkpoint]
-every_iterations = 4
-keep = 3
-"#,
-            iterations * 256
-        ),
-    )
-    .unwrap();
+    // The shared tiny run (8 envs × 32 steps an iteration, a checkpoint every 4), longer.
+    let tiny = common::tiny_config(dir, "CartPole-v1", "auto");
+    let text = std::fs::read_to_string(&tiny).unwrap();
+    let text = text.replace(
+        "total_steps = 2048",
+        &format!("total_steps = {}", iterations * 256),
+    );
+    std::fs::write(dir.join("tiny.toml"), text).unwrap();
     let path = dir.join("study.toml");
     std::fs::write(
         &path,

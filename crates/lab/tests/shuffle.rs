@@ -58,6 +58,19 @@ fn config() -> ShuffleConfig {
     }
 }
 
+/// A study of `config()`: baseline and SIGReg λ 1, seeds 1..=`seeds`, quiet.
+fn baseline_and_sigreg(seeds: u64, threads: usize, plots: bool) -> StudyPlan {
+    StudyPlan {
+        config: config(),
+        preset: "test".into(),
+        methods: vec![Method::for_coef(0.0), Method::for_coef(1.0)],
+        seeds,
+        threads,
+        plots,
+        quiet: true,
+    }
+}
+
 #[test]
 fn the_same_seed_gives_the_same_run_and_labels_change_exactly_at_phase_boundaries() {
     let data = dataset(120);
@@ -106,15 +119,7 @@ fn the_same_seed_gives_the_same_run_and_labels_change_exactly_at_phase_boundarie
 fn a_study_writes_its_tables_summary_and_figure() {
     let data = dataset(120);
     let out = tempfile::tempdir().unwrap();
-    let plan = StudyPlan {
-        config: config(),
-        preset: "test".into(),
-        methods: vec![Method::for_coef(0.0), Method::for_coef(1.0)],
-        seeds: 2,
-        threads: 2,
-        plots: true,
-        quiet: true,
-    };
+    let plan = baseline_and_sigreg(2, 2, true);
     let summary = run_study(&plan, &data, out.path()).unwrap();
     assert_eq!(summary.seeds, 2);
     // Training with SIGReg lowers it on the training minibatches, as the paper's code logs it.
@@ -245,15 +250,7 @@ fn paper_shaped(cfg: ShuffleConfig) -> ShuffleConfig {
 fn a_rerun_study_reads_its_finished_runs_back_and_a_new_config_clears_them() {
     let data = dataset(120);
     let out = tempfile::tempdir().unwrap();
-    let plan = StudyPlan {
-        config: config(),
-        preset: "test".into(),
-        methods: vec![Method::for_coef(0.0), Method::for_coef(1.0)],
-        seeds: 1,
-        threads: 1,
-        plots: false,
-        quiet: true,
-    };
+    let plan = baseline_and_sigreg(1, 1, false);
     let first = run_study(&plan, &data, out.path()).unwrap();
     let result = out.path().join("runs/sigreg-seed1.json");
     assert!(result.is_file());
