@@ -76,6 +76,8 @@ impl SeedStat {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GameCell {
     pub auc_return: SeedStat,
+    /// The greedy return after training (`final_eval_return` of the summaries).
+    pub final_eval_return: SeedStat,
     /// Against the baseline's seed mean, in per cent (0 for the baseline).
     pub improvement_pct: f64,
     /// Seed means of the diagnostics' AUCs.
@@ -201,10 +203,13 @@ pub fn build(
                     diagnostics.insert(col.to_string(), v.iter().sum::<f64>() / v.len() as f64);
                 }
             }
+            let final_eval_return =
+                SeedStat::of(&rs.iter().map(|r| r.final_eval_return).collect::<Vec<_>>());
             games.entry(env.clone()).or_default().insert(
                 m.clone(),
                 GameCell {
                     auc_return: auc,
+                    final_eval_return,
                     improvement_pct,
                     diagnostics,
                 },
@@ -358,6 +363,13 @@ pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
         );
     }
     let _ = writeln!(s, "\n## Aggregate scores\n");
+    if !r.normalized {
+        let _ = writeln!(
+            s,
+            "Scores are raw return AUCs (no normalisation for these games): the optimality gap \
+             (against a score of 1) is shown as rliable computes it but means little here.\n"
+        );
+    }
     let _ = writeln!(s, "| Method | IQM | Mean | Median | Optimality gap |");
     let _ = writeln!(s, "|---|---|---|---|---|");
     for (name, m) in ordered(spec, r) {
@@ -386,6 +398,23 @@ pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
                     num(c.auc_return.mean, 1),
                     num(c.auc_return.std, 1),
                     c.improvement_pct
+                ),
+                None => "–".into(),
+            })
+            .collect();
+        let _ = writeln!(s, "| {env} | {} |", row.join(" | "));
+    }
+    let _ = writeln!(s, "\n## Final greedy return per game (seed mean ± std)\n");
+    let _ = writeln!(s, "| Game | {} |", methods.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
+    for (env, cells) in &r.games {
+        let row: Vec<String> = methods
+            .iter()
+            .map(|m| match cells.get(m) {
+                Some(c) => format!(
+                    "{} ± {}",
+                    num(c.final_eval_return.mean, 1),
+                    num(c.final_eval_return.std, 1)
                 ),
                 None => "–".into(),
             })
