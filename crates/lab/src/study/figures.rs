@@ -37,6 +37,24 @@ fn band(runs: &[&RunRecord], column: &str) -> Band {
         .collect()
 }
 
+/// Distinct colours that read on white, in method order; plotters' palette after the eighth.
+fn method_color(i: usize) -> RGBAColor {
+    const COLORS: [(u8, u8, u8); 8] = [
+        (55, 98, 160),
+        (214, 96, 24),
+        (34, 139, 34),
+        (178, 34, 34),
+        (128, 64, 160),
+        (0, 150, 160),
+        (140, 100, 40),
+        (200, 60, 140),
+    ];
+    match COLORS.get(i) {
+        Some(&(r, g, b)) => RGBColor(r, g, b).to_rgba(),
+        None => Palette99::pick(i).to_rgba(),
+    }
+}
+
 /// One panel: each method's mean line and ±1 std band.
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
@@ -70,7 +88,7 @@ fn panel<DB: DrawingBackend>(
         .draw()
         .map_err(|e| plot_error(path, e))?;
     for (i, (label, b)) in series.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
+        let color = method_color(i);
         let mut outline: Vec<(f64, f64)> = b.iter().map(|p| (p.0, p.1 + p.2)).collect();
         outline.extend(b.iter().rev().map(|p| (p.0, p.1 - p.2)));
         chart
