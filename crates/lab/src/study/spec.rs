@@ -431,8 +431,9 @@ pub fn load(which: &str) -> Result<LoadedStudy, String> {
             name,
         )
     };
+    // A study folder's saved spec holds absolute config paths (see [`LoadedStudy::to_saved`]).
     let base_dir = if path.is_dir() {
-        path.join(BASE_DIR_HINT)
+        path.clone()
     } else {
         file.parent().map(Path::to_path_buf).unwrap_or_default()
     };
@@ -445,10 +446,6 @@ pub fn load(which: &str) -> Result<LoadedStudy, String> {
 
 /// The study file a study folder keeps (the spec that ran, its name, its base folder).
 pub const STUDY_FILE: &str = "study.toml";
-
-/// A study folder resolves a relative `config` against the folder itself: the saved spec
-/// holds absolute paths (see [`SavedStudy`]).
-const BASE_DIR_HINT: &str = ".";
 
 /// What `study.toml` in a study folder holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
