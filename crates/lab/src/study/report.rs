@@ -383,44 +383,33 @@ pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
         );
     }
     let methods: Vec<String> = ordered(spec, r).into_iter().map(|(n, _)| n).collect();
-    let _ = writeln!(
-        s,
-        "\n## Return AUC per game (seed mean ± std, improvement %)\n"
+    per_game_table(
+        &mut s,
+        "Return AUC per game (seed mean ± std, improvement %)",
+        r,
+        &methods,
+        |c| {
+            format!(
+                "{} ± {} ({:+.0} %)",
+                num(c.auc_return.mean, 1),
+                num(c.auc_return.std, 1),
+                c.improvement_pct
+            )
+        },
     );
-    let _ = writeln!(s, "| Game | {} |", methods.join(" | "));
-    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
-    for (env, cells) in &r.games {
-        let row: Vec<String> = methods
-            .iter()
-            .map(|m| match cells.get(m) {
-                Some(c) => format!(
-                    "{} ± {} ({:+.0} %)",
-                    num(c.auc_return.mean, 1),
-                    num(c.auc_return.std, 1),
-                    c.improvement_pct
-                ),
-                None => "–".into(),
-            })
-            .collect();
-        let _ = writeln!(s, "| {env} | {} |", row.join(" | "));
-    }
-    let _ = writeln!(s, "\n## Final greedy return per game (seed mean ± std)\n");
-    let _ = writeln!(s, "| Game | {} |", methods.join(" | "));
-    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
-    for (env, cells) in &r.games {
-        let row: Vec<String> = methods
-            .iter()
-            .map(|m| match cells.get(m) {
-                Some(c) => format!(
-                    "{} ± {}",
-                    num(c.final_eval_return.mean, 1),
-                    num(c.final_eval_return.std, 1)
-                ),
-                None => "–".into(),
-            })
-            .collect();
-        let _ = writeln!(s, "| {env} | {} |", row.join(" | "));
-    }
+    per_game_table(
+        &mut s,
+        "Final greedy return per game (seed mean ± std)",
+        r,
+        &methods,
+        |c| {
+            format!(
+                "{} ± {}",
+                num(c.final_eval_return.mean, 1),
+                num(c.final_eval_return.std, 1)
+            )
+        },
+    );
     let _ = writeln!(s, "\n## Diagnostics (AUC, mean over games and seeds)\n");
     let _ = writeln!(
         s,
@@ -451,6 +440,26 @@ pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
         let _ = writeln!(s, "| {m} | {} |", row.join(" | "));
     }
     s
+}
+
+/// A Markdown table, a row per game and a column per method, each cell `cell(game, method)`.
+fn per_game_table(
+    s: &mut String,
+    title: &str,
+    r: &StudyReport,
+    methods: &[String],
+    cell: impl Fn(&GameCell) -> String,
+) {
+    let _ = writeln!(s, "\n## {title}\n");
+    let _ = writeln!(s, "| Game | {} |", methods.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(methods.len()));
+    for (env, cells) in &r.games {
+        let row: Vec<String> = methods
+            .iter()
+            .map(|m| cells.get(m).map(&cell).unwrap_or_else(|| "–".into()))
+            .collect();
+        let _ = writeln!(s, "| {env} | {} |", row.join(" | "));
+    }
 }
 
 /// The methods table in LaTeX (booktabs), as the paper lays it out.
