@@ -224,11 +224,13 @@ fn run_study(a: RunArgs) -> Result<()> {
             plan.threads_per_job
         );
     }
+    let started = std::time::Instant::now();
     let outcome = local::run(&folder, &plan).map_err(|e| anyhow!(e))?;
     if !a.quiet {
         eprintln!(
-            "{} finished now, {} before, {} failed; `isorl study report {}` makes the tables",
+            "{} finished now ({:.0} s), {} before, {} failed; `isorl study report {}` makes the tables",
             outcome.finished,
+            started.elapsed().as_secs_f64(),
             outcome.already_finished,
             outcome.failed.len(),
             out.display()
