@@ -12,7 +12,8 @@
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`pqn`]: the PQN agent (docs/algorithms.md §4).
-//! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions, on the CPU path.
+//! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions, on the CPU
+//!   path.
 
 pub mod classifier;
 pub mod encoders;

@@ -1,4 +1,5 @@
-//! PPO (Schulman et al. 2017) with CleanRL's semantics (docs/algorithms.md §4), plus SIGReg on the trunk.
+//! PPO (Schulman et al. 2017) with CleanRL's semantics (docs/algorithms.md §4), plus SIGReg on the
+//! trunk.
 //!
 //! One iteration:
 //! 1. roll out `num_envs × num_steps` on the current policy, storing observations, actions,
@@ -8,8 +9,8 @@
 //! 3. `update_epochs` passes over the shuffled batch in `num_minibatches`: advantages
 //!    normalised per minibatch, the clipped surrogate ([`clipped_surrogate`]), the value loss
 //!    (clipped as CleanRL's `clip_vloss` when on), the entropy bonus, and λ_sig · SIGReg on the
-//!    trunk output (the trunk's last Linear, no activation; docs/algorithms.md §1), all summed, the global
-//!    gradient norm clipped, one Adam/RAdam step with the (optionally annealed) learning rate.
+//!    trunk output (the trunk's last Linear, no activation; docs/algorithms.md §1), all summed, the
+//!    global gradient norm clipped, one Adam/RAdam step with the (optionally annealed) learning rate.
 //!
 //! The network is the shared encoder + trunk of [`crate::torso`] with one Linear head on
 //! relu(embedding) whose outputs are the actor's (logits, or the Gaussian's means) followed

@@ -280,8 +280,8 @@ pub struct RepresentationReport {
     /// Ranks, spectrum and SIGReg of the embedding.
     pub embedding: Diagnostics,
     /// % of dormant encoder units (τ = 0), a unit being every (channel, row, column) element
-    /// of every convolution's output, as the paper's code counts them (docs/algorithms.md §3); `None`
-    /// without an encoder.
+    /// of every convolution's output, as the paper's code counts them (docs/algorithms.md §3);
+    /// `None` without an encoder.
     pub dormant_encoder_pct: Option<f64>,
     /// % of dormant encoder channels (τ = 0): a channel is dormant when it is 0 at every
     /// position of every sample; `None` without an encoder.
@@ -868,8 +868,8 @@ impl Pqn {
         })
     }
 
-    /// Diagnostics on `samples` transitions drawn from the last rollout (docs/algorithms.md §3); `None`
-    /// before the first rollout.
+    /// Diagnostics on `samples` transitions drawn from the last rollout (docs/algorithms.md §3);
+    /// `None` before the first rollout.
     pub fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
         let obs_size = self.layout.obs_size();
         let available = self.rollout.obs.len() / obs_size.max(1);

@@ -1,5 +1,6 @@
 //! The shared body of every agent's network: encoder → trunk, whose output is the embedding
-//! the regularizers act on (docs/algorithms.md §4). Heads (Q values, actor, critic) sit on `relu(embedding)`.
+//! the regularizers act on (docs/algorithms.md §4). Heads (Q values, actor, critic) sit on
+//! `relu(embedding)`.
 
 use burn::module::Module;
 use burn::nn::Linear;

@@ -1,5 +1,5 @@
-//! Representation diagnostics (docs/algorithms.md §3): ranks, spectrum, conditioning and dormancy of a
-//! batch of embeddings Φ (N × D). Everything is uncentred unless its doc says otherwise.
+//! Representation diagnostics (docs/algorithms.md §3): ranks, spectrum, conditioning and dormancy
+//! of a batch of embeddings Φ (N × D). Everything is uncentred unless its doc says otherwise.
 //!
 //! These run at log points on a small sample (128 rows in RL), so they work on a host
 //! matrix in `f64` and use `faer` for the SVD and the symmetric eigen-decomposition.
@@ -168,8 +168,8 @@ pub fn effective_rank(singular_values: &[f64]) -> f64 {
 
 /// Eigenvalue entropy `H = −Σ p log(p + 1e-6)`, `p = λ / Σ λ`, λ the eigenvalues of `ΦᵀΦ/N`.
 ///
-/// docs/algorithms.md §3 writes "p = λ/Σλ (+1e-6)": the 1e-6 guards the logarithm, as in the plasticity
-/// literature's reference code, so zero eigenvalues contribute nothing.
+/// docs/algorithms.md §3 writes "p = λ/Σλ (+1e-6)": the 1e-6 guards the logarithm, as in the
+/// plasticity literature's reference code, so zero eigenvalues contribute nothing.
 pub fn eigenvalue_entropy(eigenvalues: &[f64]) -> f64 {
     spectral_entropy(eigenvalues, ENTROPY_EPS)
 }
@@ -248,8 +248,8 @@ pub fn dormancy(activations: &Embeddings) -> DormancyReport {
     }
 }
 
-/// Every docs/algorithms.md §3 diagnostic of one batch. Field names are the JSON keys `isorl diagnose`
-/// prints and the metric columns the agents log.
+/// Every docs/algorithms.md §3 diagnostic of one batch. Field names are the JSON keys `isorl
+/// diagnose` prints and the metric columns the agents log.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Diagnostics {
     /// N.

@@ -532,8 +532,8 @@ impl SigReg {
         (k, dim, self.t.len(), scale)
     }
 
-    /// Plain `f64` SIGReg of `z` (B × D, row-major) and its analytic gradient (docs/algorithms.md §1.8),
-    /// with given directions (D × K row-major).
+    /// Plain `f64` SIGReg of `z` (B × D, row-major) and its analytic gradient (docs/algorithms.md
+    /// §1.8), with given directions (D × K row-major).
     pub fn evaluate_host(&self, z: &[f64], batch: usize, directions: &[f32]) -> HostSigReg {
         let (k, dim, t_count, scale) = self.host_shape(z.len(), batch, directions.len());
 

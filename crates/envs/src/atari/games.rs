@@ -100,8 +100,8 @@ games![
     ("Zaxxon", "zaxxon", 32.5, 9173.3),
 ];
 
-/// Atari-10 (Aitchison et al. 2023, docs/algorithms.md §5): ten games whose scores predict the 57-game
-/// median well.
+/// Atari-10 (Aitchison et al. 2023, docs/algorithms.md §5): ten games whose scores predict the
+/// 57-game median well.
 pub const ATARI10: &[&str] = &[
     "BattleZone",
     "DoubleDunk",

@@ -91,8 +91,8 @@ impl Default for ShuffleConfig {
 pub const PRESETS: [&str; 2] = ["small", "paper"];
 
 impl ShuffleConfig {
-    /// docs/algorithms.md §6 and the paper's CIFAR script (asahebpa/IsoGaussian-DRL `cifar.py`: 10 000
-    /// images, lines 141–144; lr 2.5e-4, line 169; labels re-drawn at epochs 20, 40, 60, 80,
+    /// docs/algorithms.md §6 and the paper's CIFAR script (asahebpa/IsoGaussian-DRL `cifar.py`:
+    /// 10 000 images, lines 141–144; lr 2.5e-4, line 169; labels re-drawn at epochs 20, 40, 60, 80,
     /// line 172; batch 256 and 100 epochs, lines 241–242; SIGReg 16 slices, 8 points to 5,
     /// line 166): 5 phases of 20 epochs, Adam, the network of
     /// [`ClassifierConfig::paper`] (GroupNorm and Dropout2d after every pool, an 8-layer

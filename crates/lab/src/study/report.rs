@@ -2,13 +2,13 @@
 //! run folders alone (each run's `summary.json` and `metrics.csv`), so committed summaries
 //! regenerate the tables anywhere.
 //!
-//! Per run: the AUC (mean over log points, docs/algorithms.md §8) of the training return (`auc_return` of
-//! its summary) and of each diagnostic column. Per game and method: the seed mean and sample
-//! std of the return AUC, and the improvement over the baseline, (method − baseline) /
-//! |baseline| of the seed means, in per cent. Per method: % of games improved, mean and
-//! median improvement, and the aggregates of [`super::stats`] over runs' scores (a run's
-//! score: its return AUC normalised by [`StudySpec::normalize`]) with stratified-bootstrap
-//! 95 % intervals, and P(method > baseline).
+//! Per run: the AUC (mean over log points, docs/algorithms.md §8) of the training return
+//! (`auc_return` of its summary) and of each diagnostic column. Per game and method: the seed
+//! mean and sample std of the return AUC, and the improvement over the baseline,
+//! (method − baseline) / |baseline| of the seed means, in per cent. Per method: % of games
+//! improved, mean and median improvement, and the aggregates of [`super::stats`] over runs'
+//! scores (a run's score: its return AUC normalised by [`StudySpec::normalize`]) with
+//! stratified-bootstrap 95 % intervals, and P(method > baseline).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

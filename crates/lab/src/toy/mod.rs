@@ -83,7 +83,8 @@ impl FromStr for FeatureDistribution {
 }
 
 /// Eigenvalues of the feature covariance: geometric from λ to κλ, scaled to trace d.
-/// For d = 2 these are docs/algorithms.md §7's `2/(1+κ), 2κ/(1+κ)`. Ascending, so index 0 is `v_d`'s.
+/// For d = 2 these are docs/algorithms.md §7's `2/(1+κ), 2κ/(1+κ)`. Ascending, so index 0 is
+/// `v_d`'s.
 pub fn covariance_eigenvalues(dim: usize, kappa: f64) -> Vec<f64> {
     let raw: Vec<f64> = (0..dim)
         .map(|i| {

@@ -133,7 +133,8 @@ pub struct LogConfig {
     pub final_eval_episodes: usize,
     /// Evaluation episodes longer than this are cut (a greedy policy can stall forever).
     pub eval_max_steps: usize,
-    /// Transitions of the current rollout the diagnostics are computed on (docs/algorithms.md §3: 128).
+    /// Transitions of the current rollout the diagnostics are computed on (docs/algorithms.md §3:
+    /// 128).
     pub diagnostic_samples: usize,
 }
 
