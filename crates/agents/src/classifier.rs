@@ -478,11 +478,6 @@ impl ClassifierNet {
         self.head.d_in
     }
 
-    /// Channels of each conv layer (for per-channel dormancy).
-    pub fn conv_channels(&self) -> Vec<usize> {
-        self.convs.iter().map(|c| c.c_out).collect()
-    }
-
     /// Height, width and channels of each conv layer's (post-ReLU, pre-pool) output.
     pub fn conv_maps(&self) -> Vec<(usize, usize, usize)> {
         self.convs.iter().map(|c| (c.h, c.wd, c.c_out)).collect()

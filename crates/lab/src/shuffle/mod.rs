@@ -670,9 +670,9 @@ pub fn run(
     let mut batch_y = Vec::with_capacity(config.batch_size);
     let mut dlogits = Vec::new();
     let mut step = progress.step;
-    let mut rows = std::mem::take(&mut progress.rows);
-    rows.iter().for_each(&mut on_epoch);
-    let first = rows.len();
+    // The finished rows live in `progress` (what a checkpoint saves).
+    progress.rows.iter().for_each(&mut on_epoch);
+    let first = progress.rows.len();
     let mut labels = labels_for_phase(&train.labels, first / config.epochs_per_phase, seed);
     let dim = net.embedding_dim();
     let mut sigreg_dirs = Vec::new();
@@ -759,15 +759,13 @@ pub fn run(
             labels_fingerprint: fnv1a(&labels),
         };
         on_epoch(&row);
-        rows.push(row);
+        progress.rows.push(row);
         let phase_end = (epoch + 1) % config.epochs_per_phase == 0;
         if let Some(path) = checkpoint {
             if phase_end || last_save.elapsed().as_secs_f64() >= CHECKPOINT_SECONDS {
                 progress.step = step;
                 progress.seconds = elapsed();
-                progress.rows = std::mem::take(&mut rows);
                 save_progress(path, &net, &progress, &params, &opt)?;
-                rows = std::mem::take(&mut progress.rows);
                 last_save = Instant::now();
             }
         }
@@ -776,7 +774,7 @@ pub fn run(
         method: method.to_string(),
         seed,
         sigreg_coef,
-        rows,
+        rows: progress.rows,
         wall_seconds: elapsed(),
     })
 }

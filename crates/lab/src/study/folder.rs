@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::spec::{load, Cell, LoadedStudy, SavedStudy, STUDY_FILE};
+use super::spec::{load, Cell, LoadedStudy, STUDY_FILE};
 use crate::output::{ensure_dir, write_atomic};
 use crate::train::run_folder;
 use crate::train::runner::{self, Verbosity};
@@ -82,19 +82,13 @@ impl StudyFolder {
                 dir.display()
             ));
         }
-        let mut study = load(&dir.to_string_lossy())?;
-        study.base_dir = dir.to_path_buf();
+        let study = load(&dir.to_string_lossy())?;
         let cells = study.spec.cells();
         Ok(Self {
             dir: dir.to_path_buf(),
             study,
             cells,
         })
-    }
-
-    /// The saved spec.
-    pub fn saved(&self) -> SavedStudy {
-        self.study.to_saved()
     }
 
     /// The cell's run folder.
@@ -122,7 +116,7 @@ impl StudyFolder {
         if let Ok(why) = std::fs::read_to_string(self.dir.join(cell.failure_path())) {
             return CellState::Failed(why.trim().to_string());
         }
-        if run_folder::has_any_checkpoint(&run) {
+        if run_folder::has_checkpoints(&run) {
             CellState::Started
         } else {
             CellState::Pending
@@ -173,7 +167,7 @@ impl StudyFolder {
                 ));
             }
         }
-        if run_folder::has_any_checkpoint(&run) {
+        if run_folder::has_checkpoints(&run) {
             runner::resume(&run, verbosity)?;
         } else {
             if let Some(parent) = run.parent() {

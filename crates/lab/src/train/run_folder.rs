@@ -97,11 +97,6 @@ pub fn is_in_use(dir: &Path) -> bool {
     }
 }
 
-/// Whether the run in `dir` wrote any checkpoint.
-pub fn has_any_checkpoint(dir: &Path) -> bool {
-    has_checkpoints(dir)
-}
-
 /// Whether `dir` holds a manifest of isorl's.
 pub fn is_run_folder(dir: &Path) -> bool {
     std::fs::read(dir.join(MANIFEST))
@@ -143,7 +138,7 @@ fn refuse_foreign(dir: &Path) -> Result<(), String> {
 }
 
 /// Whether the run in `dir` wrote any checkpoint.
-fn has_checkpoints(dir: &Path) -> bool {
+pub fn has_checkpoints(dir: &Path) -> bool {
     !super::checkpoint::list(&dir.join("checkpoints")).is_empty()
 }
 
