@@ -5,7 +5,9 @@
 //! Parseval penalty, on the network's weight matrices. The simplicial embedding is a layer,
 //! not a loss: it transforms the embedding ([`Regularizer::transform`]) and adds nothing to the
 //! loss. Agents call `transform` in their forward pass and `loss` in their update, whatever
-//! the choice, so switching regularizer is a config change.
+//! the choice, so switching regularizer is a config change. Each also has a host version with
+//! its analytic gradient (`host_loss_grad`, `host_forward`/`host_backward`), for the CPU fast
+//! paths.
 
 use burn::tensor::activation::{relu, softmax};
 use burn::tensor::Tensor;
@@ -13,6 +15,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::GeometryError;
 use crate::sigreg::{SigReg, SigRegConfig};
+
+mod host;
+pub use host::HostScratch;
 
 /// VICReg-style covariance whitening: a hinge pulling each dimension's standard deviation up
 /// to 1, plus the squared off-diagonal covariance (both on the batch embedding).

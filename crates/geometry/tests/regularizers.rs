@@ -125,3 +125,130 @@ fn built_regularizers_give_a_loss_and_logged_terms() {
     let y: Vec<f32> = simplex.transform(z).into_data().try_to_vec().unwrap();
     assert!((y[0] + y[1] - 1.0).abs() < 1e-6);
 }
+
+/// A deterministic, non-degenerate `[rows, cols]` matrix.
+fn wavy(rows: usize, cols: usize, phase: f32) -> Vec<f32> {
+    (0..rows * cols)
+        .map(|i| (i as f32 * 0.71 + phase).sin() * (1.0 + 0.3 * (i % 5) as f32))
+        .collect()
+}
+
+/// Autodiff gradient of `loss(z)` at `z` (`[rows, cols]`), with the loss value.
+fn autodiff(
+    z: &[f32],
+    rows: usize,
+    cols: usize,
+    loss: impl Fn(Tensor<2>) -> Tensor<1>,
+) -> (f64, Vec<f32>) {
+    let zt = t2(z.to_vec(), rows, cols).require_grad();
+    let l = loss(zt.clone());
+    let value = scalar(l.clone());
+    let grads = l.backward();
+    (value, zt.grad(&grads).unwrap().into_data().try_to_vec().unwrap())
+}
+
+fn assert_close(what: &str, host: &[f32], burn: &[f32], rel: f32) {
+    let scale = burn.iter().fold(0f32, |m, g| m.max(g.abs()));
+    assert!(scale > 0.0, "{what}: a zero gradient tests nothing");
+    for (i, (a, b)) in host.iter().zip(burn).enumerate() {
+        assert!((a - b).abs() <= rel * scale, "{what}[{i}]: host {a} vs autodiff {b}");
+    }
+}
+
+/// Central finite difference of `f` at `z[idx]`, in f32 with a step that suits it.
+fn finite_difference(z: &[f32], idx: usize, f: impl Fn(&[f32]) -> f64) -> f64 {
+    let h = 1e-2f32;
+    let (mut zp, mut zm) = (z.to_vec(), z.to_vec());
+    zp[idx] += h;
+    zm[idx] -= h;
+    (f(&zp) - f(&zm)) / (2.0 * h as f64)
+}
+
+#[test]
+fn host_whitening_equals_autodiff_and_finite_differences() {
+    use isorl_geometry::regularizers::HostScratch;
+    let (batch, dim) = (12, 6);
+    // Some dimensions above std 1 (hinge off), some below (hinge on).
+    let mut z = wavy(batch, dim, 0.3);
+    for row in z.chunks_exact_mut(dim) {
+        row[1] *= 0.2;
+        row[4] *= 0.1;
+    }
+    let cw = CovarianceWhitening {
+        variance_weight: 1.5,
+        covariance_weight: 0.7,
+        eps: 1e-4,
+    };
+    let mut grad = vec![f32::NAN; batch * dim];
+    let mut scratch = HostScratch::default();
+    let (v, c) = cw.host_loss_grad(&z, batch, dim, 2.0, &mut grad, &mut scratch);
+    let (value, burn) = autodiff(&z, batch, dim, |t| cw.loss(t).mul_scalar(2.0));
+    assert!(v > 0.0 && c > 0.0, "both terms act: {v} {c}");
+    assert!((2.0 * (1.5 * v + 0.7 * c) - value).abs() < 1e-4 * value.abs());
+    assert_close("whitening", &grad, &burn, 1e-4);
+    let loss = |z: &[f32]| {
+        let mut g = vec![0.0; z.len()];
+        let (v, c) = cw.host_loss_grad(z, batch, dim, 1.0, &mut g, &mut HostScratch::default());
+        2.0 * (1.5 * v + 0.7 * c)
+    };
+    for idx in [0, 7, 25, batch * dim - 1] {
+        let fd = finite_difference(&z, idx, loss);
+        assert!((fd - grad[idx] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "{idx}: fd {fd} vs {}", grad[idx]);
+    }
+}
+
+#[test]
+fn host_embedding_norm_equals_autodiff_with_and_without_target() {
+    let (batch, dim) = (5, 7);
+    let z = wavy(batch, dim, 1.1);
+    for target in [None, Some(1.5)] {
+        let en = EmbeddingNorm { target };
+        let mut grad = vec![f32::NAN; batch * dim];
+        let value = en.host_loss_grad(&z, batch, dim, 0.5, &mut grad);
+        let (burn_value, burn) = autodiff(&z, batch, dim, |t| en.loss(t).mul_scalar(0.5));
+        assert!((0.5 * value - burn_value).abs() < 1e-5 * burn_value.abs(), "{target:?}");
+        assert_close("embedding norm", &grad, &burn, 1e-5);
+    }
+}
+
+#[test]
+fn host_parseval_equals_autodiff_and_accumulates() {
+    use isorl_geometry::regularizers::HostScratch;
+    let (d_in, d_out) = (9, 4);
+    let w = wavy(d_in, d_out, 0.2);
+    let p = Parseval { scale: 1.3 };
+    let mut grad = vec![1.0f32; d_in * d_out];
+    let value = p.host_loss_grad(&w, d_in, d_out, 3.0, &mut grad, &mut HostScratch::default());
+    let (burn_value, burn) = autodiff(&w, d_in, d_out, |t| {
+        let device = t.device();
+        p.loss(&[t], &device).mul_scalar(3.0)
+    });
+    assert!((3.0 * value - burn_value).abs() < 1e-4 * burn_value.abs());
+    let added: Vec<f32> = grad.iter().map(|g| g - 1.0).collect();
+    assert_close("parseval", &added, &burn, 1e-4);
+}
+
+#[test]
+fn host_simplicial_equals_autodiff() {
+    let (batch, dim) = (3, 8);
+    let z = wavy(batch, dim, 0.9);
+    let layer = SimplicialEmbedding {
+        group_size: 4,
+        temperature: 0.7,
+    };
+    let mut out = Vec::new();
+    layer.host_forward(&z, &mut out);
+    let burn_out: Vec<f32> = layer
+        .forward(t2(z.clone(), batch, dim))
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    assert_close("simplicial forward", &out, &burn_out, 1e-6);
+    // Loss Σ c ⊙ softmax(z) with fixed, uneven coefficients.
+    let coef = wavy(batch, dim, 2.0);
+    let ct = t2(coef.clone(), batch, dim);
+    let (_, burn) = autodiff(&z, batch, dim, |t| (layer.forward(t) * ct.clone()).sum());
+    let mut d = coef.clone();
+    layer.host_backward(&out, &mut d);
+    assert_close("simplicial backward", &d, &burn, 1e-5);
+}
