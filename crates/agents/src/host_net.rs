@@ -12,8 +12,9 @@
 //! and flattened), so checkpoints and optimizers do not care which path ran. A test checks
 //! its outputs and gradients against burn's autodiff on the same parameters.
 //!
-//! Only SIGReg (or no regularizer) is supported here, through its analytic gradient
-//! ([`isorl_geometry::SigReg::evaluate_fast`]); other regularizers use the burn path.
+//! Regularizers act through [`crate::host_regularizer`] (their analytic gradients enter
+//! [`HostQNet::backward`] as an [`EmbeddingGrad`]); the simplicial embedding, a layer, is
+//! part of the network here ([`HostQNet::with_simplicial`]).
 
 use crate::encoders::{unfold_grid_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
@@ -23,6 +24,8 @@ use crate::host_ops::{
 };
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
+use crate::host_regularizer::WeightSlot;
+use isorl_geometry::regularizers::SimplicialEmbedding;
 use isorl_geometry::{lanes, FastScratch};
 
 #[derive(Debug, Clone, Copy)]
@@ -63,6 +66,8 @@ pub struct HostQNet {
     /// written by one matmul), sorted; everything else is accumulated into, so zeroed first.
     /// Why: zeroing the whole gradient (≈ 270 KiB on `pqn-cartpole`) cost ≈ 11 µs a step.
     overwritten: Vec<(usize, usize)>,
+    /// The simplicial embedding between the trunk and the head, when the run uses it.
+    simplicial: Option<SimplicialEmbedding>,
 }
 
 /// What the backward pass needs of one block. Buffers are reused from call to call.
@@ -126,11 +131,18 @@ pub struct HostForward {
     head_w_grad_t: Vec<f32>,
     /// The CNN's pass (Atari frames).
     cnn: CnnPass,
+    /// The simplicial layer's output (the embedding, when the network has the layer).
+    simplex: Vec<f32>,
+    with_simplex: bool,
 }
 
 impl HostForward {
-    /// `[batch, width]`, the trunk output before the head's ReLU.
+    /// `[batch, width]`, the embedding the head's ReLU takes: the trunk output, or the
+    /// simplicial layer's output when the network has one.
     pub fn embedding(&self) -> &[f32] {
+        if self.with_simplex {
+            return &self.simplex;
+        }
         &self.caches.last().expect("a forward pass").out
     }
 
@@ -159,14 +171,15 @@ impl HostForward {
 
     /// Post-ReLU trunk activations per layer (the last is relu(embedding)), `(data, rows, cols)`.
     pub fn trunk_activations(&self, net: &HostQNet) -> Vec<(Vec<f32>, usize, usize)> {
-        let first = usize::from(matches!(net.layout, InputLayout::Grid { .. }));
+        let first = net.trunk_start();
         let mut out: Vec<(Vec<f32>, usize, usize)> = self.caches[first..]
             .iter()
             .zip(&net.blocks[first..])
             .map(|(c, b)| (c.out.clone(), c.rows, b.dense.d_out))
             .collect();
         if let Some(last) = out.last_mut() {
-            last.0.iter_mut().for_each(|x| *x = x.max(0.0));
+            last.0.clear();
+            last.0.extend(self.embedding().iter().map(|x| x.max(0.0)));
         }
         out
     }
@@ -286,7 +299,33 @@ impl HostQNet {
             head,
             actions,
             overwritten,
+            simplicial: None,
         })
+    }
+
+    /// This network with the simplicial embedding `layer` between trunk and head (the burn
+    /// torso applies it the same way, see [`crate::torso::Torso::forward`]).
+    pub fn with_simplicial(mut self, layer: Option<SimplicialEmbedding>) -> Self {
+        self.simplicial = layer;
+        self
+    }
+
+    /// The first trunk block (after the MinAtar grid convolution, which is a block too).
+    fn trunk_start(&self) -> usize {
+        usize::from(matches!(self.layout, InputLayout::Grid { .. }))
+    }
+
+    /// The trunk's weight matrices (what Parseval acts on, as
+    /// [`crate::torso::Torso::trunk_weights`] gives them on the burn path).
+    pub fn trunk_weights(&self) -> Vec<WeightSlot> {
+        self.blocks[self.trunk_start()..]
+            .iter()
+            .map(|b| WeightSlot {
+                offset: b.dense.w,
+                d_in: b.dense.d_in,
+                d_out: b.dense.d_out,
+            })
+            .collect()
     }
 
     /// Writes the first block's input rows for `batch` observations into `out`; returns
@@ -451,9 +490,18 @@ impl HostQNet {
             }
             rows /= block.merge;
         }
+        f.with_simplex = self.simplicial.is_some();
+        if let Some(layer) = &self.simplicial {
+            let trunk_out = &f.caches.last().expect("at least one block").out;
+            layer.host_forward(trunk_out, &mut f.simplex);
+        }
         // The head sees relu(embedding).
-        let embedding = &f.caches.last().expect("at least one block").out;
         f.head_input.clear();
+        let embedding = if f.with_simplex {
+            &f.simplex
+        } else {
+            &f.caches.last().expect("at least one block").out
+        };
         f.head_input.extend(embedding.iter().map(|v| v.max(0.0)));
         let hd = self.head;
         sized(&mut f.q, batch * self.actions);
@@ -553,6 +601,9 @@ impl HostQNet {
                 directions,
             }) => scratch.add_gradient_to(&mut dx, directions),
             None => {}
+        }
+        if let Some(layer) = &self.simplicial {
+            layer.host_backward(&fwd.simplex, &mut dx);
         }
         for (bi, block) in self.blocks.iter().enumerate().rev() {
             let c = &fwd.caches[bi];

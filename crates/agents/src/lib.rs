@@ -7,6 +7,7 @@
 //!   the Q-network on top of it.
 //! - [`host_net`]: a hand-written CPU forward/backward for the Linear/LayerNorm/ReLU
 //!   networks (classic control, MinAtar), several times faster than autodiff on them.
+//! - [`host_regularizer`]: every regularizer on that path, with its analytic gradient.
 //! - [`classifier`]: the image classifier of the shuffled-label study (conv stack, LayerNorm
 //!   MLP trunk, linear head), forward and backward by hand on a flat parameter vector.
 //! - [`params`]: a module's parameters as one flat host vector, and back.
@@ -22,6 +23,7 @@ pub mod host_conv;
 mod host_head;
 pub mod host_net;
 mod host_ops;
+pub mod host_regularizer;
 pub mod nets;
 pub mod optim;
 pub mod params;

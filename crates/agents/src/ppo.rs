@@ -31,12 +31,13 @@ use serde::{Deserialize, Serialize};
 use burn::tensor::Device;
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
-use isorl_geometry::{DirectionPrefetch, FastScratch, Regularizer, SigReg, SigRegConfig};
+use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
+use crate::host_net::{HostForward, HostQNet};
+use crate::host_regularizer::HostRegularizer;
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::pqn::{argmax, host_report, sample_rows, Counters, RepresentationReport};
@@ -451,7 +452,6 @@ pub struct Ppo {
     net_len: usize,
     param_layout: params::ParamLayout,
     optimizer: OptimizerState,
-    sigreg: Option<SigReg>,
     reg_coef: f64,
     probe: SigReg,
     seed: u64,
@@ -461,24 +461,15 @@ pub struct Ppo {
     rollout: Rollout,
     pass: PpoPass,
     grads: Vec<f32>,
-    /// SIGReg's reused buffers: the directions, the evaluation's buffers, and the worker that
-    /// draws the next steps' directions (a cell because the loss is computed through `&self`).
-    sigreg_buffers: RefCell<SigRegBuffers>,
-}
-
-/// See [`Ppo::sigreg_buffers`]; `critic` holds the separate critic's evaluation.
-#[derive(Default)]
-struct SigRegBuffers {
-    directions: Vec<f32>,
-    actor: FastScratch,
-    critic: FastScratch,
-    prefetch: Option<DirectionPrefetch>,
+    /// The regularizer with its reused buffers (network 0 the actor, 1 the separate critic;
+    /// a cell because the loss is computed through `&self`).
+    regularizer: RefCell<HostRegularizer>,
 }
 
 impl Ppo {
-    /// A fresh agent for environments with `observation` and `action` spaces. Only SIGReg (or
-    /// no regularizer) is supported. `device` builds the initial network (burn's orthogonal
-    /// init) and is not used after.
+    /// A fresh agent for environments with `observation` and `action` spaces, with any
+    /// regularizer. `device` builds the initial network (burn's orthogonal init) and is not
+    /// used after.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         config: PpoConfig,
@@ -577,21 +568,16 @@ impl Ppo {
             });
         }
         let reg_seed = mix64(seed ^ purpose::REGULARIZER);
-        let (sigreg, probe_cfg) = match regularizer {
-            Regularizer::None => (None, SigRegConfig::default()),
-            Regularizer::SigReg(c) => (
-                Some(
-                    c.build(reg_seed)
-                        .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?,
-                ),
-                c.clone(),
-            ),
-            other => {
-                return Err(AgentError::Config(format!(
-                    "PPO supports the sigreg regularizer (or none), not {}",
-                    other.name()
-                )))
-            }
+        let built = regularizer
+            .build(network.width, reg_seed)
+            .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        let host_reg = HostRegularizer::new(built);
+        let host = host.with_simplicial(host_reg.simplicial());
+        let critic = critic.map(|c| c.with_simplicial(host_reg.simplicial()));
+        // Diagnostics always measure SIGReg, with the run's settings when it is SIGReg.
+        let probe_cfg = match regularizer {
+            Regularizer::SigReg(c) => c.clone(),
+            _ => SigRegConfig::default(),
         };
         let probe = probe_cfg
             .build(reg_seed)
@@ -613,7 +599,6 @@ impl Ppo {
             actor_len,
             net_len,
             param_layout,
-            sigreg,
             reg_coef,
             probe,
             seed,
@@ -622,7 +607,7 @@ impl Ppo {
             normalizers,
             rollout: Rollout::default(),
             pass: PpoPass::default(),
-            sigreg_buffers: RefCell::default(),
+            regularizer: RefCell::new(host_reg),
             grads: Vec::new(),
         })
     }
@@ -1093,54 +1078,52 @@ impl Ppo {
         }
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
-        let mut buffers = self.sigreg_buffers.borrow_mut();
-        let buffers = &mut *buffers;
-        let mut with_sigreg = false;
-        if self.reg_coef > 0.0 {
-            if let Some(sig) = &self.sigreg {
-                let width = pass.actor.embedding().len() / b;
-                let prefetch = match &mut buffers.prefetch {
-                    Some(p) if p.dim() == width => p,
-                    slot => slot.insert(DirectionPrefetch::new(sig, width)),
-                };
-                prefetch.take(step, &mut buffers.directions);
-                let mut embeddings = vec![(pass.actor.embedding(), &mut buffers.actor)];
-                if self.critic.is_some() {
-                    embeddings.push((pass.critic.embedding(), &mut buffers.critic));
+        let mut regularizer = self.regularizer.borrow_mut();
+        let regularised = self.reg_coef > 0.0;
+        if regularised {
+            // Sums over the actor and the separate critic, whose terms share the directions.
+            let mut nets = vec![(
+                pass.actor.embedding(),
+                &self.params[..self.actor_len],
+                self.host.trunk_weights(),
+            )];
+            if let Some(critic) = &self.critic {
+                nets.push((
+                    pass.critic.embedding(),
+                    &self.params[self.actor_len..self.net_len],
+                    critic.trunk_weights(),
+                ));
+            }
+            for (net, (embedding, params, weights)) in nets.into_iter().enumerate() {
+                let r = regularizer.evaluate(
+                    net,
+                    embedding,
+                    b,
+                    params,
+                    &weights,
+                    self.reg_coef as f32,
+                    step,
+                );
+                if !r.total.is_finite() {
+                    return Err(nonfinite("regularizer loss", r.total, env_steps));
                 }
-                let (mut real, mut imag) = (0.0, 0.0);
-                for (embedding, scratch) in embeddings {
-                    let r = sig.evaluate_fast_slopes_into(
-                        embedding,
-                        b,
-                        &buffers.directions,
-                        self.reg_coef as f32,
-                        scratch,
-                    );
-                    if !r.total.is_finite() {
-                        return Err(nonfinite("regularizer loss", r.total, env_steps));
+                reg_loss += r.total;
+                for (name, value) in r.terms {
+                    match reg_terms.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, total)) => *total += value,
+                        None => reg_terms.push((name, value)),
                     }
-                    reg_loss += r.total;
-                    real += r.real;
-                    imag += r.imag;
                 }
-                reg_terms = vec![("sigreg_real", real), ("sigreg_imag", imag)];
-                with_sigreg = true;
             }
         }
         g.resize(self.params.len(), 0.0);
-        let sigreg_grad = |scratch| {
-            with_sigreg.then_some(EmbeddingGrad::SigReg {
-                scratch,
-                directions: &buffers.directions,
-            })
-        };
+        let embedding_grad = |net| regularised.then(|| regularizer.embedding_grad(net)).flatten();
         match &self.critic {
             None => self.host.backward(
                 &self.params[..self.actor_len],
                 &mut pass.actor,
                 &dout,
-                sigreg_grad(&buffers.actor),
+                embedding_grad(0),
                 &mut g[..self.actor_len],
             ),
             Some(critic) => {
@@ -1155,17 +1138,21 @@ impl Ppo {
                     &self.params[..self.actor_len],
                     &mut pass.actor,
                     &d_actor,
-                    sigreg_grad(&buffers.actor),
+                    embedding_grad(0),
                     &mut g[..self.actor_len],
                 );
                 critic.backward(
                     &self.params[self.actor_len..self.net_len],
                     &mut pass.critic,
                     &d_critic,
-                    sigreg_grad(&buffers.critic),
+                    embedding_grad(1),
                     &mut g[self.actor_len..self.net_len],
                 );
             }
+        }
+        if regularised {
+            regularizer.add_weight_grads(0, &mut g[..self.actor_len]);
+            regularizer.add_weight_grads(1, &mut g[self.actor_len..self.net_len]);
         }
         g[self.net_len..].copy_from_slice(&d_log_std);
         Ok(PpoStats {
@@ -1378,9 +1365,10 @@ mod tests {
     }
 
     /// The hand-written loss gradient equals central finite differences of the loss, for a
-    /// categorical and a Gaussian policy, with clipped value loss, entropy and SIGReg on, with
-    /// a shared trunk or separate actor and critic networks (lecun-normal init).
-    fn gradient_matches_finite_differences(action: Space, separate_critic: bool) {
+    /// categorical and a Gaussian policy, with clipped value loss, entropy and a regularizer
+    /// (`reg`) on, with a shared trunk or separate actor and critic networks (lecun-normal
+    /// init).
+    fn gradient_matches_finite_differences(action: Space, separate_critic: bool, reg: Regularizer) {
         let observation = Space::uniform_box(&[3], -1.0, 1.0);
         let network = NetworkConfig {
             layers: 2,
@@ -1400,7 +1388,6 @@ mod tests {
             separate_critic,
             ..Default::default()
         };
-        let reg = Regularizer::SigReg(SigRegConfig::default());
         let (ent, vf, lam) = (0.5, 0.7, 0.5);
         let mut agent = Ppo::new(
             config,
@@ -1483,7 +1470,8 @@ mod tests {
             let fd = (up - down) / (2.0 * h as f64);
             assert!(
                 (fd - g[i] as f64).abs() <= 0.03 * scale + 2e-3,
-                "parameter {i}: finite difference {fd}, analytic {}",
+                "{}: parameter {i}: finite difference {fd}, analytic {}",
+                reg.name(),
                 g[i]
             );
             checked += 1;
@@ -1491,17 +1479,40 @@ mod tests {
         assert!(checked > 20);
     }
 
+    fn sigreg() -> Regularizer {
+        Regularizer::SigReg(SigRegConfig::default())
+    }
+
     #[test]
     fn the_categorical_loss_gradient_matches_finite_differences() {
-        gradient_matches_finite_differences(Space::Discrete(3), false);
-        gradient_matches_finite_differences(Space::Discrete(3), true);
+        gradient_matches_finite_differences(Space::Discrete(3), false, sigreg());
+        gradient_matches_finite_differences(Space::Discrete(3), true, sigreg());
     }
 
     #[test]
     fn the_gaussian_loss_gradient_matches_finite_differences() {
         let action = Space::bounded_box(vec![-2.0, -1.0], vec![2.0, 1.0]);
-        gradient_matches_finite_differences(action.clone(), false);
-        gradient_matches_finite_differences(action, true);
+        gradient_matches_finite_differences(action.clone(), false, sigreg());
+        gradient_matches_finite_differences(action, true, sigreg());
+    }
+
+    /// Every comparison regularizer trains PPO, its gradient right on both network layouts.
+    #[test]
+    fn every_regularizer_gives_ppo_the_gradient_of_its_loss() {
+        use isorl_geometry::regularizers::{
+            CovarianceWhitening, EmbeddingNorm, Parseval, SimplicialEmbedding,
+        };
+        let regularizers = [
+            Regularizer::CovarianceWhitening(CovarianceWhitening::default()),
+            Regularizer::EmbeddingNorm(EmbeddingNorm { target: Some(1.0) }),
+            Regularizer::Parseval(Parseval::default()),
+            Regularizer::SimplicialEmbedding(SimplicialEmbedding::default()),
+        ];
+        for reg in regularizers {
+            for separate in [false, true] {
+                gradient_matches_finite_differences(Space::Discrete(3), separate, reg.clone());
+            }
+        }
     }
 
     #[test]

@@ -16,15 +16,15 @@ use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::stream;
 use isorl_geometry::{
-    BuiltRegularizer, Diagnostics, DirectionPrefetch, Embeddings, FastScratch, Regularizer, SigReg,
-    SigRegConfig,
+    BuiltRegularizer, Diagnostics, Embeddings, Regularizer, SigReg, SigRegConfig,
 };
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
+use crate::host_net::{ConvActivations, HostForward, HostQNet};
+use crate::host_regularizer::HostRegularizer;
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
@@ -71,7 +71,7 @@ pub struct PqnConfig {
     pub bootstrap_truncated: bool,
     /// The optimizer (RAdam by default).
     pub optimizer: OptimizerConfig,
-    /// `auto` (the CPU fast path where the network and regularizer allow it), `burn`
+    /// `auto` (the CPU fast path where the network allows it), `burn`
     /// (always burn's autodiff) or `host` (the fast path, an error where it cannot run).
     pub engine: Engine,
 }
@@ -84,7 +84,8 @@ pub enum Engine {
     Auto,
     /// burn's modules and autodiff (any backend, any network, any regularizer).
     Burn,
-    /// [`crate::host_net`]: Linear / LayerNorm / ReLU networks with SIGReg or no regularizer.
+    /// [`crate::host_net`]: Linear / LayerNorm / ReLU networks (and the Nature CNN), with
+    /// any regularizer ([`crate::host_regularizer`]).
     Host,
 }
 
@@ -325,12 +326,8 @@ pub struct Pqn {
     train_pass: HostForward,
     act_pass: RefCell<HostForward>,
     grad_buf: Vec<f32>,
-    /// SIGReg's reused buffers on the fast path (directions, and its evaluation's).
-    sigreg_dirs: Vec<f32>,
-    sigreg_scratch: FastScratch,
-    /// SIGReg's directions drawn a step ahead on a second thread (fast path; started at the
-    /// first regularised step).
-    sigreg_prefetch: Option<DirectionPrefetch>,
+    /// The regularizer on the fast path, with its reused buffers.
+    host_reg: HostRegularizer,
 }
 
 /// What a checkpoint holds of the agent.
@@ -400,25 +397,19 @@ impl Pqn {
         let probe = probe_cfg
             .build(reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
-        let fast_regularizer = matches!(regularizer, Regularizer::None | Regularizer::SigReg(_));
+        let host_reg = HostRegularizer::new(built.clone());
         let host = match config.engine {
             Engine::Burn => None,
-            Engine::Auto => fast_regularizer
-                .then(|| HostQNet::new(network, layout, actions, &param_layout))
-                .flatten(),
+            Engine::Auto => HostQNet::new(network, layout, actions, &param_layout),
             Engine::Host => {
-                if !fast_regularizer {
-                    return Err(AgentError::Config(
-                        "pqn.engine = \"host\" supports only the sigreg regularizer (or none); use auto or burn".into(),
-                    ));
-                }
                 Some(HostQNet::new(network, layout, actions, &param_layout).ok_or_else(|| {
                     AgentError::Config(
                         "pqn.engine = \"host\" has no fast path for this network (the Atari CNN); use auto or burn".into(),
                     )
                 })?)
             }
-        };
+        }
+        .map(|h| h.with_simplicial(host_reg.simplicial()));
         Ok(Self {
             optimizer: OptimizerState::new(params.len()),
             config,
@@ -439,9 +430,7 @@ impl Pqn {
             train_pass: HostForward::default(),
             act_pass: RefCell::new(HostForward::default()),
             grad_buf: Vec::new(),
-            sigreg_dirs: Vec::new(),
-            sigreg_scratch: FastScratch::default(),
-            sigreg_prefetch: None,
+            host_reg,
         })
     }
 
@@ -814,37 +803,30 @@ impl Pqn {
         }
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
-        let mut with_sigreg = false;
-        if self.reg_coef > 0.0 {
-            if let BuiltRegularizer::SigReg(sig) = &self.regularizer {
-                let dim = host.embedding_dim();
-                let prefetch = match &mut self.sigreg_prefetch {
-                    Some(p) if p.dim() == dim => p,
-                    slot => slot.insert(DirectionPrefetch::new(sig, dim)),
-                };
-                prefetch.take(step, &mut self.sigreg_dirs);
-                let r = sig.evaluate_fast_slopes_into(
-                    fwd.embedding(),
-                    mb,
-                    &self.sigreg_dirs,
-                    self.reg_coef as f32,
-                    &mut self.sigreg_scratch,
-                );
-                if !r.total.is_finite() {
-                    return Err(nonfinite("regularizer loss", r.total));
-                }
-                reg_loss = r.total;
-                reg_terms = vec![("sigreg_real", r.real), ("sigreg_imag", r.imag)];
-                with_sigreg = true;
+        let regularised = self.reg_coef > 0.0;
+        if regularised {
+            let r = self.host_reg.evaluate(
+                0,
+                fwd.embedding(),
+                mb,
+                &self.params,
+                &host.trunk_weights(),
+                self.reg_coef as f32,
+                step,
+            );
+            if !r.total.is_finite() {
+                return Err(nonfinite("regularizer loss", r.total));
             }
+            reg_loss = r.total;
+            reg_terms = r.terms;
         }
-        let dz = with_sigreg.then_some(EmbeddingGrad::SigReg {
-            scratch: &self.sigreg_scratch,
-            directions: &self.sigreg_dirs,
-        });
+        let dz = regularised.then(|| self.host_reg.embedding_grad(0)).flatten();
         let mut g = std::mem::take(&mut self.grad_buf);
         g.resize(self.params.len(), 0.0);
         host.backward(&self.params, &mut fwd, &dq, dz, &mut g);
+        if regularised {
+            self.host_reg.add_weight_grads(0, &mut g);
+        }
         self.train_pass = fwd;
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
@@ -1384,5 +1366,112 @@ mod tests {
             err.contains("pqn.num_minibatches") && err.contains("30"),
             "{err}"
         );
+    }
+}
+
+#[cfg(test)]
+mod engine_tests {
+    use super::*;
+    use crate::encoders::EncoderKind;
+    use isorl_geometry::regularizers::{
+        CovarianceWhitening, EmbeddingNorm, Parseval, SimplicialEmbedding,
+    };
+
+    fn agent(engine: Engine, regularizer: &Regularizer, obs: &[usize], network: &NetworkConfig) -> Pqn {
+        let config = PqnConfig {
+            engine,
+            ..Default::default()
+        };
+        Pqn::new(
+            config,
+            network,
+            regularizer,
+            0.5,
+            &Space::uniform_box(obs, 0.0, 1.0),
+            &Space::Discrete(3),
+            10_000,
+            7,
+            &Device::flex().autodiff(),
+        )
+        .unwrap()
+    }
+
+    /// Every regularizer trains the same on the fast path as through burn's autodiff: the
+    /// same TD and regularizer losses, gradient norms and parameters after a few steps, on
+    /// an MLP and on the MinAtar network.
+    #[test]
+    fn every_regularizer_trains_alike_on_both_engines() {
+        let regularizers = [
+            Regularizer::SigReg(SigRegConfig::default()),
+            Regularizer::CovarianceWhitening(CovarianceWhitening::default()),
+            Regularizer::EmbeddingNorm(EmbeddingNorm { target: None }),
+            Regularizer::EmbeddingNorm(EmbeddingNorm { target: Some(2.0) }),
+            Regularizer::Parseval(Parseval::default()),
+            Regularizer::SimplicialEmbedding(SimplicialEmbedding::default()),
+        ];
+        let mlp = NetworkConfig {
+            layers: 2,
+            width: 32,
+            ..Default::default()
+        };
+        let minatar = NetworkConfig {
+            encoder: EncoderKind::Minatar,
+            conv_channels: 4,
+            layers: 1,
+            width: 16,
+            ..Default::default()
+        };
+        for (obs_shape, network) in [(vec![5usize], mlp), (vec![10, 10, 2], minatar)] {
+            for regularizer in &regularizers {
+                let mut burn = agent(Engine::Burn, regularizer, &obs_shape, &network);
+                let mut host = agent(Engine::Host, regularizer, &obs_shape, &network);
+                assert!(host.host.is_some() && burn.host.is_none());
+                assert_eq!(burn.params, host.params);
+                let mb = 16;
+                let obs_size: usize = obs_shape.iter().product();
+                for step in 0..3 {
+                    let obs: Vec<f32> = (0..mb * obs_size)
+                        .map(|i| (((i * 13 + step * 7) % 11) as f32 / 11.0).powi(2))
+                        .collect();
+                    let mut onehot = vec![0.0f32; mb * 3];
+                    for k in 0..mb {
+                        onehot[k * 3 + (k + step) % 3] = 1.0;
+                    }
+                    let target: Vec<f32> =
+                        (0..mb).map(|k| ((k * 5 + step) % 7) as f32 * 0.3 - 0.5).collect();
+                    let a = burn.train_step(&obs, &onehot, &target).unwrap();
+                    let b = host.train_step(&obs, &onehot, &target).unwrap();
+                    let what = format!("{} on {obs_shape:?}, step {step}", regularizer.name());
+                    let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * (1.0 + x.abs());
+                    assert!(close(a.td_loss, b.td_loss), "{what}: TD {} vs {}", a.td_loss, b.td_loss);
+                    assert!(close(a.reg_loss, b.reg_loss), "{what}: reg {} vs {}", a.reg_loss, b.reg_loss);
+                    assert!(
+                        close(a.grad_norm, b.grad_norm),
+                        "{what}: grad norm {} vs {}",
+                        a.grad_norm,
+                        b.grad_norm
+                    );
+                    let names: Vec<_> = a.reg_terms.iter().map(|t| t.0).collect();
+                    let host_names: Vec<_> = b.reg_terms.iter().map(|t| t.0).collect();
+                    assert_eq!(names, host_names, "{what}");
+                    for ((_, x), (_, y)) in a.reg_terms.iter().zip(&b.reg_terms) {
+                        assert!(close(*x, *y), "{what}: term {x} vs {y}");
+                    }
+                    let kinds_with_loss = !matches!(
+                        regularizer,
+                        Regularizer::SimplicialEmbedding(_) | Regularizer::None
+                    );
+                    assert_eq!(a.reg_loss > 0.0, kinds_with_loss, "{what}: {}", a.reg_loss);
+                }
+                let scale = burn.params.iter().fold(0f32, |m, p| m.max(p.abs()));
+                for (i, (x, y)) in burn.params.iter().zip(&host.params).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * scale,
+                        "{} on {obs_shape:?}: parameter {i}: burn {x} vs host {y}",
+                        regularizer.name()
+                    );
+                }
+            }
+        }
     }
 }
