@@ -612,6 +612,11 @@ impl Ppo {
         })
     }
 
+    /// The engine that computes the network: always `host`, the CPU fast path.
+    pub fn engine(&self) -> &'static str {
+        "host"
+    }
+
     pub fn config(&self) -> &PpoConfig {
         &self.config
     }

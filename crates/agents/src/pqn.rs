@@ -435,6 +435,15 @@ impl Pqn {
     }
 
     /// The configuration.
+    /// The engine that computes the network: `host` (the CPU fast path) or `burn`.
+    pub fn engine(&self) -> &'static str {
+        if self.host.is_some() {
+            "host"
+        } else {
+            "burn"
+        }
+    }
+
     pub fn config(&self) -> &PqnConfig {
         &self.config
     }

@@ -227,7 +227,7 @@ pub struct TrainBenchRow {
     pub env: String,
     /// λ_sig.
     pub reg_coef: f64,
-    /// Engine that ran (`fast path` or `burn`).
+    /// The engine that ran (`host` or `burn`), from the run summary.
     pub engine: String,
     /// Environment steps timed.
     pub steps: u64,
@@ -328,7 +328,7 @@ fn train_speed_once(
             preset: preset.clone(),
             env: env.clone(),
             reg_coef: *coef,
-            engine: engine.to_string(),
+            engine: summary.engine.clone(),
             steps: summary.steps,
             train_sps: summary.train_sps,
             train_sps_runs: vec![summary.train_sps],

@@ -8,11 +8,12 @@
 use isorl_agents::optim::OptimizerState;
 use isorl_agents::params::ParamLayout;
 use isorl_agents::ppo::{ActionBatch, Normalizers, PpoState};
-use isorl_agents::pqn::{Counters, PqnState, RepresentationReport};
+use isorl_agents::pqn::{Counters, Engine, PqnState, RepresentationReport};
 use isorl_agents::{AgentError, Ppo, Pqn};
 use isorl_envs::VecEnv;
 
 use super::config::{AgentKind, RunConfig};
+use crate::device::BackendChoice;
 
 /// A training agent.
 pub enum Agent {
@@ -44,9 +45,33 @@ impl Agent {
         device: &burn::tensor::Device,
     ) -> Result<Self, String> {
         let (obs, act) = (env.observation_space(), env.action_space());
+        let backend: BackendChoice = config.backend.parse().map_err(|e| format!("backend: {e}"))?;
+        let on_gpu = backend != BackendChoice::Flex;
+        let mut pqn = config.pqn.clone();
+        // The engine follows the backend: the CPU fast path only on the CPU backend.
+        if on_gpu {
+            match pqn.engine {
+                Engine::Auto => pqn.engine = Engine::Burn,
+                Engine::Burn => {}
+                Engine::Host => {
+                    return Err(format!(
+                        "pqn.engine = \"host\" is the CPU fast path, but backend = \"{}\": set \
+                         pqn.engine = \"auto\" (or \"burn\") to train on it, or backend = \"flex\"",
+                        backend.name()
+                    ))
+                }
+            }
+        }
+        if on_gpu && config.agent == AgentKind::Ppo {
+            return Err(format!(
+                "PPO trains on the CPU fast path only; backend = \"{}\" cannot train it (use \
+                 backend = \"flex\")",
+                backend.name()
+            ));
+        }
         match config.agent {
             AgentKind::Pqn => Pqn::new(
-                config.pqn.clone(),
+                pqn,
                 &config.network,
                 &config.regularizer,
                 config.reg_coef,
@@ -81,19 +106,29 @@ impl Agent {
         }
     }
 
+    /// The engine that computes the network (`host` or `burn`).
+    pub fn engine(&self) -> &'static str {
+        match self {
+            Agent::Pqn(a) => a.engine(),
+            Agent::Ppo(a) => a.engine(),
+        }
+    }
+
     /// One rollout and its updates.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationMetrics, AgentError> {
         Ok(match self {
             Agent::Pqn(a) => {
                 let s = a.iterate(env)?;
-                vec![
+                let mut m = vec![
                     ("td_loss", s.td_loss),
                     ("reg_loss", s.reg_loss),
                     ("q_mean", s.q_mean),
                     ("grad_norm", s.grad_norm),
                     ("lr", s.lr),
                     ("epsilon", s.epsilon),
-                ]
+                ];
+                m.extend(part_columns(&s.reg_terms));
+                m
             }
             Agent::Ppo(a) => {
                 let s = a.iterate(env)?;
@@ -108,6 +143,9 @@ impl Agent {
                     ("grad_norm", s.grad_norm),
                     ("lr", s.lr),
                 ]
+                .into_iter()
+                .chain(part_columns(&s.reg_terms))
+                .collect()
             }
         })
     }
@@ -201,4 +239,17 @@ impl Agent {
             }
         }
     }
+}
+
+/// The metrics columns of a regularizer's named terms: SIGReg's real and imaginary parts as
+/// `reg_real`, `reg_imag` (the other regularizers' terms have no column).
+fn part_columns(terms: &[(&'static str, f64)]) -> Vec<(&'static str, f64)> {
+    terms
+        .iter()
+        .filter_map(|&(name, value)| match name {
+            "sigreg_real" => Some(("reg_real", value)),
+            "sigreg_imag" => Some(("reg_imag", value)),
+            _ => None,
+        })
+        .collect()
 }

@@ -43,6 +43,8 @@ pub const COLUMNS: &[&str] = &[
     "wall_seconds",
     // Columns added later go last, so older files' column indices stay valid.
     "dormant_encoder_channel_pct",
+    "reg_real",
+    "reg_imag",
 ];
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).

@@ -73,6 +73,10 @@ pub struct Summary {
     /// `(score − random) / (human − random)` (absent for other envs).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub final_eval_human_normalized: Option<f64>,
+    /// The engine that computed the network: `host` (the CPU fast path) or `burn` (absent
+    /// from summaries written before it was recorded).
+    #[serde(default)]
+    pub engine: String,
 }
 
 /// Accumulators between log points, and everything else a resume needs to continue the
@@ -485,6 +489,9 @@ impl Session {
         let started = Instant::now();
         let total = self.agent.total_iterations();
         let batch = self.agent.batch_size() as u64;
+        if self.verbosity == Verbosity::Normal {
+            eprintln!("engine: {}", self.agent.engine());
+        }
         let bar = self.progress_bar(total * batch);
         let mut interval_train = 0.0f64;
         let mut last_eval = f64::NAN;
@@ -755,6 +762,7 @@ impl Session {
             wall_seconds,
             sps: c.env_steps as f64 / wall_seconds,
             train_sps: c.env_steps as f64 / self.state.train_seconds.max(1e-9),
+            engine: self.agent.engine().to_string(),
             final_eval_human_normalized: isorl_envs::atari::game_of_id(&self.config.env)
                 .map(|g| g.human_normalized(final_eval_return)),
         };
