@@ -6,8 +6,8 @@
 //!   PQN's flax code, `purejaxql/pqn_minatar.py` lines 30–45: VALID, inputs / 255). The
 //!   convolution is written as a Linear over 3×3 patches that the host cuts out of the
 //!   observations: the network's first layer needs no gradient with respect to its input, so
-//!   the unfold costs one pass over memory, and a matmul is ≈ 3.5× faster than burn-flex's
-//!   Conv2d on this shape (measured, DESIGN notes);
+//!   the unfold costs one pass over memory, and a matmul is several times faster than
+//!   burn-flex's Conv2d on this shape (docs/results/fast-path-notes.md);
 //! - Atari frames (`4 × 84 × 84`, CHW, raw 0–255 values) go through the Nature CNN, each conv
 //!   followed by LayerNorm over (C, H, W) when it is on; the division by 255 is on the network
 //!   side.

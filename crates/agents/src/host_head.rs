@@ -1,14 +1,10 @@
 //! The head's term of ∂L/∂embedding in one pass: `(dQ W_headᵀ) ⊙ [relu input > 0]`.
 //!
-//! Why (measured in place on `pqn-cartpole`, B 128, D 256, 2 actions): through faer this was
-//! a K = 2 matmul (12 µs: a matmul that thin spends its time writing its output) and a pass
-//! for the ReLU mask (5 µs); here each row's D values are made in registers, 8 at a time,
-//! from broadcasts of the row's `dQ` against `W_headᵀ`, masked and stored once (≈ 7 µs).
-//!
-//! Tried and dropped: folding SIGReg's back-projection `ds Aᵀ` (K = 16) into the same pass.
-//! Its multiply-adds ran slower here than in faer's matmul (fused 25–30 µs against 19–20 µs
-//! for this kernel plus faer's accumulating matmul, B 128, D 256, interleaved), so SIGReg's
-//! term is still added by faer.
+//! Why: through faer this is a K = 2 matmul (a matmul that thin spends its time writing its
+//! output) and a second pass for the ReLU mask; here each row's D values are made in
+//! registers, 8 at a time, from broadcasts of the row's `dQ` against `W_headᵀ`, masked and
+//! stored once. SIGReg's back-projection `ds Aᵀ` stays in faer, which computes it faster than
+//! this pass would. Measurements: docs/results/fast-path-notes.md.
 
 use pulp::Simd;
 
@@ -90,9 +86,8 @@ impl pulp::WithSimd for Kernel<'_> {
 pub(crate) const FEW_ACTIONS: usize = 4;
 
 /// `g_w += head_inputᵀ · dq` (`g_w` D × a row-major, the head weights' gradient), through a
-/// transposed `a × D` buffer `scratch`. Why: faer took ≈ 24 µs in place for this 256 × 2
-/// output (B 128) — a matmul that thin is all overhead — where these 4 096 multiply-adds
-/// take a few. `d` must [`fits`], `a` ≤ [`FEW_ACTIONS`].
+/// transposed `a × D` buffer `scratch`. Why: a matmul with an output this thin is all
+/// overhead in faer. `d` must [`fits`], `a` ≤ [`FEW_ACTIONS`].
 pub(crate) fn head_weight_grad(
     g_w: &mut [f32],
     head_input: &[f32],

@@ -4,9 +4,8 @@
 //! trunk ([`crate::host_conv`]).
 //!
 //! Why: on these small networks burn-flex spends most of a training step outside the
-//! arithmetic. Measured here (2 cores, release): LayerNorm forward + backward on the MinAtar
-//! conv output (12 800 × 16) takes 5.1 ms through autodiff, and a 128 × 1600 × 128 matmul
-//! 0.97 ms, where faer's matmul takes 0.62 ms and a hand-written LayerNorm a few tens of µs.
+//! arithmetic (LayerNorm through autodiff costs about a hundred times the hand-written one;
+//! docs/results/fast-path-notes.md).
 //! The fast path computes forward and backward by hand on the same flat parameter vector
 //! (same layout, same initialisation: the burn [`QNetwork`](crate::QNetwork) is built first
 //! and flattened), so checkpoints and optimizers do not care which path ran. A test checks
@@ -64,7 +63,7 @@ pub struct HostQNet {
     actions: usize,
     /// The parameter ranges `backward` overwrites whole (the blocks' weight matrices, each
     /// written by one matmul), sorted; everything else is accumulated into, so zeroed first.
-    /// Why: zeroing the whole gradient (≈ 270 KiB on `pqn-cartpole`) cost ≈ 11 µs a step.
+    /// Why: zeroing the whole gradient every step is a pass over all parameters.
     overwritten: Vec<(usize, usize)>,
     /// The simplicial embedding between the trunk and the head, when the run uses it.
     simplicial: Option<SimplicialEmbedding>,

@@ -47,9 +47,8 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
 }
 
 /// Products of at least this many multiply-adds are split over the cores (faer's rayon
-/// split). Measured on this 2-core machine: PQN MinAtar's products (≤ 26M MAC) run faster
-/// single-threaded (8.0k vs 7.2k steps/s with an 8M threshold), whose hand-offs cost more
-/// than they save; PPO MinAtar's 1024-row minibatches (420M MAC) gain from both cores.
+/// split). Below it the hand-offs cost more than they save (PQN MinAtar's products run faster
+/// single-threaded); PPO MinAtar's 1024-row minibatches gain from both cores (docs/results/fast-path-notes.md).
 const PARALLEL_MACS: usize = 1 << 26;
 
 fn par(m: usize, k: usize, n: usize) -> Par {

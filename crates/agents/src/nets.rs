@@ -48,9 +48,8 @@ pub fn orthogonal_linear(d_input: usize, d_output: usize, gain: f64, device: &De
 /// normal matrix from the device's generator, columns signed by R's diagonal (so Q is
 /// Haar-distributed).
 ///
-/// Why not burn's `Initializer::Orthogonal`: its QR on burn-flex took 70 s for the Atari
-/// network (3 136 × 512 and seven 512 × 512 Linears, measured), where faer's takes well under
-/// a second.
+/// Why not burn's `Initializer::Orthogonal`: its QR on burn-flex takes minutes for the Atari
+/// network's matrices, faer's well under a second (docs/results/fast-path-notes.md).
 pub fn orthogonal<const D: usize>(shape: [usize; D], gain: f64, device: &Device) -> Tensor<D> {
     use burn::tensor::{Distribution, TensorData};
     let rows = shape[0];

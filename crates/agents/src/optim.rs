@@ -156,10 +156,8 @@ impl OptimizerConfig {
 ///
 /// Why: where a parameter's gradient is exactly 0 for long (a unit that never fires), its
 /// first moment decays by β₁ each step into the subnormal range and stays there for hundreds
-/// of steps, and arithmetic on subnormals is slow (a microcode assist per operation). On
-/// `ppo-cartpole` at λ_sig 0, ≈ 5 000 of 68 000 first moments were subnormal at any time, and
-/// training ran at 26.6k steps/s (36.4k after this; 38.0k with SIGReg, whose gradients keep
-/// the moments normal). Flushing here, rather than setting the CPU's flush-to-zero flag (which
+/// of steps, and arithmetic on subnormals is slow (a microcode assist per operation; what it
+/// cost `ppo-cartpole` is in docs/results/fast-path-notes.md). Flushing here, rather than setting the CPU's flush-to-zero flag (which
 /// Rust treats as undefined behaviour), changes an update by at most lr · 1.2e-38 / ε, below
 /// any f32 parameter's resolution.
 #[inline(always)]

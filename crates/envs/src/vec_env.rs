@@ -107,9 +107,9 @@ pub struct SyncVecEnv {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Parallelism {
     /// Measure both ways and use the faster: the first 64 batch steps alternate, then every
-    /// 1024th step re-measures the way not in use. Measured here (2 cores, 128 envs): Breakout
-    /// (≈ 18 µs a batch) and CartPole step about 2× faster serially, since the pool's hand-off
-    /// costs ≈ 10–15 µs; SpaceInvaders (≈ 70–90 µs a batch) steps ≈ 1.3× faster on the pool.
+    /// 1024th step re-measures the way not in use. Why: the pool's hand-off costs about as much
+    /// as a cheap game's whole batch step, so cheap games step faster serially and costly
+    /// ones on the pool (measurements: docs/results/fast-path-notes.md).
     Auto,
     /// The pool whenever there are at least this many environments.
     From(usize),

@@ -1,7 +1,8 @@
 //! Times SIGReg's two projections at `pqn-cartpole`'s shape (B 128, D 256, K 16) through faer
 //! in each orientation: `Z A` against `(Aᵀ Zᵀ)ᵀ`, and `ds Aᵀ` against `(A dsᵀ)ᵀ` and the
-//! accumulating `+= ds Aᵀ` the training step uses. Measured here: all within noise of each
-//! other (≈ 15 and ≈ 12 µs), which is why the fast path keeps the plain row-major calls.
+//! accumulating `+= ds Aᵀ` the training step uses. They were within noise of each other
+//! (docs/results/fast-path-notes.md), which is why the fast path keeps the plain row-major
+//! calls.
 //!
 //! ```sh
 //! cargo run --release -p isorl-geometry --example sigreg_matmul_orientations

@@ -2,9 +2,8 @@
 //! networks and optimizers of `isorl-agents`).
 //!
 //! Why: the crates build for baseline x86-64 (SSE2), and Rust never reorders a
-//! floating-point sum, so `iter().sum()` runs one element at a time. Measured on the
-//! `pqn-cartpole` profile, LayerNorm's per-row sums ran as scalar `addss` chains.
-//! [`vectorized`] runs a function compiled for AVX-512, or AVX2 + FMA, where the CPU has
+//! floating-point sum, so `iter().sum()` runs one element at a time (LayerNorm's per-row sums
+//! ran as scalar `addss` chains). [`vectorized`] runs a function compiled for AVX-512, or AVX2 + FMA, where the CPU has
 //! them (pulp's runtime dispatch; plain code elsewhere), and [`sum`] / [`dot`] keep 16 partial sums, an
 //! order the compiler is free to put in vector registers. Results differ from a sequential
 //! sum by rounding only.
@@ -13,9 +12,8 @@
 const LANES: usize = 16;
 
 /// Runs `f` compiled for the best instruction set pulp finds at run time (AVX-512 or
-/// AVX2 + FMA on x86-64 CPUs that have them; on `pqn-minatar` at λ_sig 0, where nothing
-/// else changed, AVX-512 gave 8–13 % more steps per second than AVX2 on a Sapphire Rapids
-/// Xeon). Mark the closure `#[inline(always)]` and have it call only
+/// AVX2 + FMA on x86-64 CPUs that have them; what AVX-512 gains over AVX2 is in
+/// docs/results/fast-path-notes.md). Mark the closure `#[inline(always)]` and have it call only
 /// `#[inline(always)]` functions: code that is not inlined into the dispatched function is
 /// compiled for the baseline (a profile showed the closure body without a single `ymm`).
 #[inline(always)]

@@ -319,7 +319,7 @@ pub fn sin_cos_lanes(x: &[f32], sin: &mut [f32], cos: &mut [f32]) {
 
 /// `n` draws of `rng`. Not inlined on purpose: compiled inside [`crate::lanes::vectorized`]
 /// the compiler kept Xoshiro's four state words in one vector register and paid an extract
-/// per draw (a third of the directions' time, measured).
+/// per draw (a third of the directions' time; docs/results/fast-path-notes.md).
 #[inline(never)]
 fn draw_u64s(rng: &mut impl rand::Rng, n: usize) -> Vec<u64> {
     (0..n).map(|_| rng.next_u64()).collect()
@@ -423,9 +423,8 @@ impl SigReg {
     /// [`SigReg::directions`] into `a` (resized to D × K).
     ///
     /// The normals come from Box–Muller on 24-bit uniforms (one 64-bit draw per pair) with
-    /// the vectorised [`sin_cos_lanes`] and [`ln_lanes`]: measured here, rand_distr's f64
-    /// ziggurat took 33 µs for the 4 096 normals of a step at D = 256, a third of SIGReg's
-    /// whole cost on `pqn-cartpole`. The tails stop at 5.8 σ (u₁ ≥ 2⁻²⁴), which a direction
+    /// the vectorised [`sin_cos_lanes`] and [`ln_lanes`], several times faster than
+    /// rand_distr's f64 ziggurat (docs/results/fast-path-notes.md). The tails stop at 5.8 σ (u₁ ≥ 2⁻²⁴), which a direction
     /// normalised over D coordinates cannot tell from a true normal.
     pub fn directions_into(&self, dim: usize, step: u64, a: &mut Vec<f32>) {
         crate::lanes::vectorized(

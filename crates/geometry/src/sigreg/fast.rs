@@ -1,11 +1,9 @@
 //! SIGReg for the CPU training path: the value and its analytic gradient in f32, fused so that
 //! a step touches little more memory than the embeddings and the directions.
 //!
-//! Why it is shaped this way (measured at `pqn-cartpole`'s shape, B 128, D 256, K 16, T 8,
-//! with `cargo run --release -p isorl-geometry --example sigreg_fast_timing`, interleaved with
-//! the previous version: 57–59 µs → 36–42 µs an evaluation): the previous version kept
-//! `[T][B·K]` tables of sines and cosines (128 KiB) between two faer matmuls and summed them
-//! in f64. Two things change:
+//! Why it is shaped this way (timed by `cargo run --release -p isorl-geometry --example
+//! sigreg_fast_timing`; the numbers, and the table-based version this replaced, are in
+//! docs/results/fast-path-notes.md). Two things keep it small:
 //!
 //! 1. **The frequency grid is folded.** The paper's grid is symmetric (t and −t), and every
 //!    target's φ is even, so cos(−t s) = cos(t s) and sin(−t s) = −sin(t s) make the two
@@ -17,9 +15,8 @@
 //!    slices at a time (pulp's explicit SIMD: 16 on AVX-512, 8 on AVX2) and summed at once;
 //!    the gradient pass makes them again rather than reading a table back.
 //!
-//! The two projections stay faer matmuls: register-blocked loops written here were 15 %
-//! slower than faer at these shapes, and auto-vectorised ones far slower (LLVM vectorised
-//! across the 8 rows of a block, with gathers). What is left is mostly those two matmuls.
+//! The two projections stay faer matmuls: hand-written loops, register-blocked or
+//! auto-vectorised, were slower than faer at these shapes (docs/results/fast-path-notes.md). What is left is mostly those two matmuls.
 //!
 //! Sums over the batch run in f32 within blocks of [`FLUSH_ROWS`] rows and in f64 across
 //! blocks: their rounding stays below the polynomial's own (2e-6). A test holds value and
@@ -139,9 +136,8 @@ pub struct SigRegValue {
 }
 
 /// Reusable buffers of [`SigReg::evaluate_fast_into`]: a training loop keeps one, so a step
-/// allocates nothing. Why: a fresh B × D gradient per call (128 KiB at B = 128, D = 256)
-/// cost more than the matmul that fills it (50 vs 15 µs measured here: blocks of that size
-/// come from the allocator as new, page-faulting mappings).
+/// allocates nothing. Why: a fresh B × D gradient per call costs more than the matmul that
+/// fills it (blocks of that size come from the allocator as new, page-faulting mappings).
 #[derive(Debug, Clone, Default)]
 pub struct FastScratch {
     /// Projections, then their gradients, B × KP (KP: K rounded up to a multiple of [`W`]).

@@ -1,12 +1,12 @@
 //! SIGReg's directions drawn one gradient step ahead on a second thread.
 //!
 //! Why: the directions of step `n` depend only on `(seed, n)`, not on the network, so they
-//! can be drawn while step `n − 1` runs. On `pqn-cartpole` drawing them costs ≈ 20 µs of a
-//! ≈ 830 µs step — a quarter of SIGReg's whole cost there. A persistent worker blocked on a
-//! channel is woken right after a step takes its directions, so its wake-up and the draw
-//! both overlap the rest of that step (forward, backward, optimizer); the training thread
-//! only swaps buffers. (An earlier try with `rayon::join` on every step was slower: called
-//! from outside the pool, `join` sends both closures to the pool and waits.)
+//! can be drawn while step `n − 1` runs; on a small network the draw is a sizeable part of
+//! SIGReg's cost. A persistent worker blocked on a channel is woken right after a step takes
+//! its directions, so its wake-up and the draw both overlap the rest of that step (forward,
+//! backward, optimizer); the training thread only swaps buffers. Not `rayon::join`: called
+//! from outside the pool, `join` sends both closures to the pool and waits. Measurements:
+//! docs/results/fast-path-notes.md.
 //!
 //! The directions are the same numbers [`SigReg::directions_into`] draws, whichever thread
 //! draws them, so runs stay reproducible and resumable. If the worker is gone (it panicked,
@@ -17,8 +17,8 @@ use std::thread::JoinHandle;
 
 use super::SigReg;
 
-/// Steps drawn per job: the worker is woken (a futex call, 3–6 µs measured here) once per
-/// this many steps rather than at every step.
+/// Steps drawn per job: the worker is woken (a futex call, microseconds) once per this many
+/// steps rather than at every step.
 const JOB_STEPS: u64 = 8;
 /// A new job is sent when fewer than this many requested steps are left undelivered.
 const LOW_WATER: u64 = 3;
