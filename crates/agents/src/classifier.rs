@@ -463,6 +463,22 @@ impl ClassifierNet {
         &self.slots
     }
 
+    /// The parameters as a [`crate::params::ParamLayout`] (each slot one flat tensor), what
+    /// optimizers and checkpoints name state by.
+    pub fn param_layout(&self) -> crate::params::ParamLayout {
+        crate::params::ParamLayout {
+            slots: self
+                .slots
+                .iter()
+                .map(|s| crate::params::ParamSlot {
+                    name: s.name.clone(),
+                    shape: vec![s.len],
+                    offset: s.offset,
+                })
+                .collect(),
+        }
+    }
+
     /// Number of parameters.
     pub fn param_count(&self) -> usize {
         self.slots.last().map(|s| s.offset + s.len).unwrap_or(0)

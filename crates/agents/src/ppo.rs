@@ -589,7 +589,7 @@ impl Ppo {
             returns: vec![0.0; config.num_envs],
         };
         Ok(Self {
-            optimizer: OptimizerState::new(params.len()),
+            optimizer: config.optimizer.init(&param_layout),
             config,
             layout,
             policy,
@@ -1207,7 +1207,7 @@ impl Ppo {
     /// Restores a [`Ppo::state`] of an agent of the same configuration.
     pub fn load_state(&mut self, state: PpoState) -> Result<(), AgentError> {
         let n = self.params.len();
-        if state.params.len() != n || state.optimizer.m.len() != n || state.optimizer.v.len() != n {
+        if state.params.len() != n {
             return Err(AgentError::Config(format!(
                 "the checkpoint holds {} parameters, this network has {n}",
                 state.params.len()
@@ -1221,8 +1221,11 @@ impl Ppo {
                 "the checkpoint's normalisation state does not match ppo.normalize_obs / normalize_reward / num_envs".into(),
             ));
         }
+        // Checked by name and shape against this run's optimizer; refused whole if it differs.
+        self.optimizer
+            .restore(state.optimizer.step, state.optimizer.tensors)
+            .map_err(AgentError::Config)?;
         self.params = state.params;
-        self.optimizer = state.optimizer;
         self.counters = state.counters;
         self.normalizers = state.normalizers;
         Ok(())

@@ -411,7 +411,7 @@ impl Pqn {
         }
         .map(|h| h.with_simplicial(host_reg.simplicial()));
         Ok(Self {
-            optimizer: OptimizerState::new(params.len()),
+            optimizer: config.optimizer.init(&param_layout),
             config,
             layout,
             actions,
@@ -903,14 +903,17 @@ impl Pqn {
     /// Restores a state from [`Pqn::state`] of an agent of the same configuration.
     pub fn load_state(&mut self, state: PqnState) -> Result<(), AgentError> {
         let n = self.params.len();
-        if state.params.len() != n || state.optimizer.m.len() != n || state.optimizer.v.len() != n {
+        if state.params.len() != n {
             return Err(AgentError::Config(format!(
                 "the checkpoint holds {} parameters, this network has {n}",
                 state.params.len()
             )));
         }
+        // Checked by name and shape against this run's optimizer; refused whole if it differs.
+        self.optimizer
+            .restore(state.optimizer.step, state.optimizer.tensors)
+            .map_err(AgentError::Config)?;
         self.params = state.params;
-        self.optimizer = state.optimizer;
         self.counters = state.counters;
         if self.host.is_none() {
             self.net = params::load(self.net.clone(), &self.params, &self.param_layout);

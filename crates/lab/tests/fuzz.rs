@@ -462,13 +462,24 @@ fn the_run_config_reader_survives_mutants() {
 
 #[test]
 fn the_checkpoint_reader_survives_mutants() {
+    use isorl_agents::optim::StateTensor;
     use isorl_lab::train::checkpoint::{self, Checkpoint, CheckpointState};
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ckpt.safetensors");
     let ckpt = Checkpoint {
         params: (0..40).map(|i| i as f32 * 0.5).collect(),
-        m: vec![0.125; 40],
-        v: vec![0.25; 40],
+        optimizer: vec![
+            StateTensor {
+                name: "w/m".into(),
+                shape: vec![8, 5],
+                data: vec![0.125; 40],
+            },
+            StateTensor {
+                name: "w/v".into(),
+                shape: vec![8, 5],
+                data: vec![0.25; 40],
+            },
+        ],
         state: CheckpointState {
             agent: "pqn".into(),
             env_id: "CartPole-v1".into(),

@@ -513,11 +513,12 @@ struct RunProgress {
 const CHECKPOINT_AGENT: &str = "shuffle-labels";
 
 /// The progress in the checkpoint at `path`, checked against this run, with its parameters
-/// and optimizer state; `None` when there is no file.
+/// and optimizer state (`fresh` restored from it); `None` when there is no file.
 fn load_progress(
     path: &std::path::Path,
     expected: &RunProgress,
     param_count: usize,
+    mut fresh: OptimizerState,
 ) -> Result<Option<(RunProgress, Vec<f32>, OptimizerState)>, StudyError> {
     if !path.exists() {
         return Ok(None);
@@ -556,18 +557,16 @@ fn load_progress(
     if progress.config != expected.config {
         return stale("of another study config");
     }
-    if ck.params.len() != param_count || ck.m.len() != param_count || ck.v.len() != param_count {
+    if ck.params.len() != param_count {
         return stale(&format!(
             "of a network of {} parameters, this one has {param_count}",
             ck.params.len()
         ));
     }
-    let opt = OptimizerState {
-        step: ck.state.optimizer_step,
-        m: ck.m,
-        v: ck.v,
-    };
-    Ok(Some((progress, ck.params, opt)))
+    if let Err(why) = fresh.restore(ck.state.optimizer_step, ck.optimizer) {
+        return stale(&format!("of another optimizer state ({why})"));
+    }
+    Ok(Some((progress, ck.params, fresh)))
 }
 
 fn save_progress(
@@ -600,8 +599,7 @@ fn save_progress(
         path,
         &crate::train::checkpoint::Checkpoint {
             params: params.to_vec(),
-            m: opt.m.clone(),
-            v: opt.v.clone(),
+            optimizer: opt.tensors.clone(),
             state,
         },
     )
@@ -639,7 +637,7 @@ pub fn run(
         .build(isorl_geometry::rng::mix64(seed ^ purpose::SIGREG))
         .map_err(|e| StudyError::Config(e.to_string()))?;
     let mut params = net.init(&mut stream(seed, 0, purpose::INIT));
-    let mut opt = OptimizerState::new(params.len());
+    let mut opt = config.optimizer.init(&net.param_layout());
     let mut progress = RunProgress {
         method: method.to_string(),
         seed,
@@ -650,7 +648,7 @@ pub fn run(
         rows: Vec::new(),
     };
     if let Some(path) = checkpoint {
-        if let Some((p, saved, o)) = load_progress(path, &progress, params.len())? {
+        if let Some((p, saved, o)) = load_progress(path, &progress, params.len(), opt.clone())? {
             progress = p;
             params = saved;
             opt = o;

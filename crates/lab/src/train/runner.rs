@@ -388,8 +388,7 @@ fn restore(
             params: ckpt.params.clone(),
             optimizer: isorl_agents::optim::OptimizerState {
                 step: ckpt.state.optimizer_step,
-                m: ckpt.m.clone(),
-                v: ckpt.v.clone(),
+                tensors: ckpt.optimizer.clone(),
             },
             counters: ckpt.state.counters,
             extra: ckpt.state.agent_state.clone(),
@@ -673,8 +672,7 @@ impl Session {
         let agent = self.agent.snapshot();
         let ckpt = Checkpoint {
             params: agent.params,
-            m: agent.optimizer.m,
-            v: agent.optimizer.v,
+            optimizer: agent.optimizer.tensors,
             state: CheckpointState {
                 agent: self.agent.name().into(),
                 env_id: self.config.env.clone(),

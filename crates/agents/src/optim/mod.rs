@@ -1,0 +1,452 @@
+//! Optimizers ([`Optimizer`]: Adam and RAdam with PyTorch's semantics, [`adam`]) and
+//! global-norm gradient clipping.
+//!
+//! They act on one flat `f32` host copy of all the parameters (see [`crate::params`]), laid
+//! out by a [`ParamLayout`], not on tensors: the networks CPU-scale RL uses have 10⁴–10⁶
+//! parameters, where a plain loop costs less than the dozens of small tensor operations per
+//! parameter tensor a tensor optimizer would launch. An optimizer's state is a list of named
+//! tensors, each belonging to one parameter (`<parameter>/<role>`, e.g.
+//! `trunk.layers.0.weight/m`) with its own shape, so a checkpoint stores it as named tensors
+//! and an optimizer whose state is not shaped like the parameters (Kron's factors) fits the
+//! same type. burn ships no RAdam, and its gradient clipping by norm clips each tensor on its
+//! own, while PQN and PPO clip the norm over all parameters together.
+//!
+//! Adding an optimizer: a file implementing [`Optimizer`], a variant of [`OptimizerKind`]
+//! (with its hyper-parameters) and its arm in [`OptimizerConfig::optimizer`].
+
+pub mod adam;
+
+use isorl_geometry::lanes;
+use serde::{Deserialize, Serialize};
+
+use crate::params::ParamLayout;
+
+/// Which update rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// Adam (Kingma & Ba), as `torch.optim.Adam`.
+    Adam,
+    /// Rectified Adam (Liu et al. 2020), as `torch.optim.RAdam`: plain momentum SGD while the
+    /// variance estimate is unreliable (ρ_t ≤ 5), rectified Adam after.
+    Radam,
+}
+
+/// An optimizer's hyper-parameters (the learning rate comes with each step, so schedules
+/// live with the agent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerConfig {
+    /// `adam` or `radam`.
+    pub kind: OptimizerKind,
+    /// First-moment decay β₁.
+    pub beta1: f64,
+    /// Second-moment decay β₂.
+    pub beta2: f64,
+    /// ε added to √v (PyTorch's default 1e-8).
+    pub eps: f64,
+}
+
+impl Default for OptimizerConfig {
+    /// RAdam with PyTorch's defaults (the paper's PQN optimizer).
+    fn default() -> Self {
+        Self {
+            kind: OptimizerKind::Radam,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+impl OptimizerConfig {
+    /// β₁, β₂ in [0, 1) and ε a positive number; `prefix` names the table in messages
+    /// (`pqn.optimizer`).
+    pub fn check(&self, prefix: &str) -> Result<(), String> {
+        for (key, v) in [("beta1", self.beta1), ("beta2", self.beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(format!("{prefix}.{key}: {v} must be in [0, 1)"));
+            }
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(format!(
+                "{prefix}.eps: {} must be a positive number (it keeps the update's division finite)",
+                self.eps
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One tensor of an optimizer's state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateTensor {
+    /// `<parameter>/<role>`: the parameter it belongs to (its layout name) and what it holds.
+    pub name: String,
+    /// Its shape (the parameter's for Adam's moments).
+    pub shape: Vec<usize>,
+    /// Its values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl StateTensor {
+    /// Zeros of `shape`, named `<param>/<role>`.
+    pub fn zeros(param: &str, role: &str, shape: &[usize]) -> Self {
+        Self {
+            name: format!("{param}/{role}"),
+            shape: shape.to_vec(),
+            data: vec![0.0; shape.iter().product()],
+        }
+    }
+}
+
+/// Everything a checkpoint needs to continue an optimizer's updates: the updates taken and
+/// its named tensors, in the order the optimizer made them.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OptimizerState {
+    /// Updates taken so far.
+    pub step: u64,
+    /// The state tensors.
+    pub tensors: Vec<StateTensor>,
+}
+
+impl OptimizerState {
+    /// Overwrites each tensor with the saved one of the same name; every saved tensor must
+    /// match one of these by name and shape, and every one of these must be saved. The
+    /// message names the first tensor that does not fit.
+    pub fn restore(&mut self, step: u64, saved: Vec<StateTensor>) -> Result<(), String> {
+        let mut by_name: std::collections::HashMap<String, StateTensor> =
+            saved.into_iter().map(|t| (t.name.clone(), t)).collect();
+        // Checked whole before anything is overwritten: a refused state leaves this one as it
+        // was.
+        for t in &self.tensors {
+            let s = by_name
+                .get(&t.name)
+                .ok_or_else(|| format!("the optimizer state has no tensor `{}`", t.name))?;
+            if s.shape != t.shape || s.data.len() != t.data.len() {
+                return Err(format!(
+                    "optimizer tensor `{}` has shape {:?}, this run's is {:?}",
+                    t.name, s.shape, t.shape
+                ));
+            }
+        }
+        if by_name.len() > self.tensors.len() {
+            let mine: std::collections::HashSet<&str> =
+                self.tensors.iter().map(|t| t.name.as_str()).collect();
+            let extra = by_name
+                .keys()
+                .filter(|k| !mine.contains(k.as_str()))
+                .min()
+                .cloned()
+                .unwrap_or_default();
+            return Err(format!(
+                "the optimizer state holds `{extra}`, which this run's optimizer does not have"
+            ));
+        }
+        for t in &mut self.tensors {
+            t.data = by_name.remove(&t.name).expect("checked above").data;
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+/// An update rule on a flat parameter vector.
+pub trait Optimizer {
+    /// Fresh state for parameters laid out as `layout`.
+    fn init(&self, layout: &ParamLayout) -> OptimizerState;
+
+    /// One update of `params` along `grads` with learning rate `lr`; `state` is what
+    /// [`Optimizer::init`] made for the same layout (or its restored copy).
+    fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64);
+}
+
+impl OptimizerConfig {
+    /// The update rule this config names.
+    pub fn optimizer(&self) -> Box<dyn Optimizer> {
+        match self.kind {
+            OptimizerKind::Adam | OptimizerKind::Radam => Box::new(adam::Adam {
+                rectified: self.kind == OptimizerKind::Radam,
+                beta1: self.beta1,
+                beta2: self.beta2,
+                eps: self.eps,
+            }),
+        }
+    }
+
+    /// Fresh state for parameters laid out as `layout` (see [`Optimizer::init`]).
+    pub fn init(&self, layout: &ParamLayout) -> OptimizerState {
+        self.optimizer().init(layout)
+    }
+
+    /// One update (see [`Optimizer::step`]).
+    pub fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
+        self.optimizer().step(state, params, grads, lr)
+    }
+}
+
+/// `x`, or 0 where `x` is subnormal (|x| < `f32::MIN_POSITIVE`, 1.2e-38).
+///
+/// Why: where a parameter's gradient is exactly 0 for long (a unit that never fires), its
+/// first moment decays by β₁ each step into the subnormal range and stays there for hundreds
+/// of steps, and arithmetic on subnormals is slow (a microcode assist per operation; what it
+/// cost `ppo-cartpole` is in docs/results/fast-path-notes.md). Flushing here, rather than
+/// setting the CPU's flush-to-zero flag (which Rust treats as undefined behaviour), changes an
+/// update by at most lr · 1.2e-38 / ε, below any f32 parameter's resolution.
+#[inline(always)]
+pub(crate) fn flush_subnormal(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        x
+    }
+}
+
+/// Scales `grads` so their joint L2 norm is at most `max_norm` (as
+/// `torch.nn.utils.clip_grad_norm_`: factor `max_norm / (norm + 1e-6)` when below 1), and
+/// returns the norm before clipping. `None` leaves them alone and only measures.
+pub fn clip_global_norm(grads: &mut [f32], max_norm: Option<f64>) -> f64 {
+    let norm = lanes::vectorized(
+        #[inline(always)]
+        || lanes::sum_sq_f64(grads),
+    )
+    .sqrt();
+    if let Some(max_norm) = max_norm {
+        let coef = max_norm / (norm + 1e-6);
+        if coef < 1.0 {
+            let c = coef as f32;
+            grads.iter_mut().for_each(|g| *g *= c);
+        }
+    }
+    norm
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::ParamSlot;
+
+    /// One parameter tensor of `n` values.
+    fn flat(n: usize) -> ParamLayout {
+        ParamLayout {
+            slots: vec![ParamSlot {
+                name: "w".into(),
+                shape: vec![n],
+                offset: 0,
+            }],
+        }
+    }
+
+    fn fresh(cfg: &OptimizerConfig, n: usize) -> OptimizerState {
+        cfg.init(&flat(n))
+    }
+
+    /// RAdam written out from Liu et al.'s Algorithm 2 in f64, one parameter.
+    fn radam_by_hand(grads: &[f64], lr: f64, p0: f64) -> Vec<f64> {
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
+        let (mut m, mut v, mut p) = (0.0, 0.0, p0);
+        let rho_inf = 2.0 / (1.0 - b2) - 1.0;
+        let mut out = vec![];
+        for (i, &g) in grads.iter().enumerate() {
+            let t = (i + 1) as f64;
+            m = b1 * m + (1.0 - b1) * g;
+            v = b2 * v + (1.0 - b2) * g * g;
+            let m_hat = m / (1.0 - b1.powf(t));
+            let rho = rho_inf - 2.0 * t * b2.powf(t) / (1.0 - b2.powf(t));
+            if rho > 5.0 {
+                let l = (1.0 - b2.powf(t)).sqrt() / (v.sqrt() + eps);
+                let r = ((rho - 4.0) * (rho - 2.0) * rho_inf
+                    / ((rho_inf - 4.0) * (rho_inf - 2.0) * rho))
+                    .sqrt();
+                p -= lr * m_hat * r * l;
+            } else {
+                p -= lr * m_hat;
+            }
+            out.push(p);
+        }
+        out
+    }
+
+    #[test]
+    fn radam_follows_its_published_rule_through_the_warm_up_switch() {
+        // ρ_t first exceeds 5 at t = 6 for β₂ = 0.999: the sequence covers both branches.
+        let grads: Vec<f64> = (0..12).map(|i| 0.5 - 0.13 * i as f64).collect();
+        let expected = radam_by_hand(&grads, 0.01, 1.0);
+        let cfg = OptimizerConfig::default();
+        let mut state = fresh(&cfg, 1);
+        let mut p = [1.0f32];
+        for (i, &g) in grads.iter().enumerate() {
+            cfg.step(&mut state, &mut p, &[g as f32], 0.01);
+            assert!(
+                (p[0] as f64 - expected[i]).abs() < 1e-6,
+                "step {}: {} vs {}",
+                i + 1,
+                p[0],
+                expected[i]
+            );
+        }
+        // Steps 1–5 are momentum SGD: the first moves by exactly lr · g.
+        let mut state = fresh(&cfg, 1);
+        let mut p = [0.0f32];
+        cfg.step(&mut state, &mut p, &[2.0], 0.1);
+        assert!((p[0] + 0.2).abs() < 1e-7, "{}", p[0]);
+    }
+
+    #[test]
+    fn moments_of_a_gradient_gone_to_zero_decay_to_exactly_zero_never_subnormal() {
+        for kind in [OptimizerKind::Adam, OptimizerKind::Radam] {
+            let cfg = OptimizerConfig {
+                kind,
+                ..Default::default()
+            };
+            let mut state = fresh(&cfg, 2);
+            let mut p = [0.5f32, 0.5];
+            cfg.step(&mut state, &mut p, &[1e-3, 1.0], 1e-3);
+            // The first unit's gradient stops; m decays by β₁ = 0.9 a step, past 1e-38 after
+            // ≈ 800 steps.
+            for _ in 0..1500 {
+                cfg.step(&mut state, &mut p, &[0.0, 1.0], 1e-3);
+                let (m, v) = (&state.tensors[0].data, &state.tensors[1].data);
+                for x in m.iter().chain(v) {
+                    assert!(!x.is_subnormal(), "{kind:?}: subnormal moment {x:e}");
+                }
+            }
+            assert_eq!(state.tensors[0].name, "w/m");
+            assert_eq!(state.tensors[0].data[0], 0.0, "{kind:?}");
+            assert!(
+                state.tensors[0].data[1] > 0.5 && p.iter().all(|x| x.is_finite()),
+                "{kind:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn radam_first_rectified_step_matches_the_closed_form() {
+        // A constant gradient g: m̂ = g, v = g²(1 − β₂ᵗ), so l = 1/|g| up to ε and the
+        // update at t = 6 is lr · sign(g) · r₆.
+        let cfg = OptimizerConfig::default();
+        let mut state = fresh(&cfg, 1);
+        let mut p = [0.0f32];
+        for _ in 0..5 {
+            cfg.step(&mut state, &mut p, &[3.0], 1e-3);
+        }
+        let before = p[0] as f64;
+        cfg.step(&mut state, &mut p, &[3.0], 1e-3);
+        let (b2, t) = (0.999f64, 6.0f64);
+        let rho_inf = 2.0 / (1.0 - b2) - 1.0;
+        let rho = rho_inf - 2.0 * t * b2.powf(t) / (1.0 - b2.powf(t));
+        let r = ((rho - 4.0) * (rho - 2.0) * rho_inf / ((rho_inf - 4.0) * (rho_inf - 2.0) * rho))
+            .sqrt();
+        let delta = before - p[0] as f64;
+        assert!((delta - 1e-3 * r).abs() < 1e-8, "{delta} vs {}", 1e-3 * r);
+        // And before it, five momentum-SGD steps of lr·g each.
+        assert!((before + 5.0 * 3e-3).abs() < 1e-6, "{before}");
+    }
+
+    #[test]
+    fn adam_first_step_moves_each_parameter_by_lr() {
+        let cfg = OptimizerConfig {
+            kind: OptimizerKind::Adam,
+            ..Default::default()
+        };
+        let mut state = fresh(&cfg, 3);
+        let mut p = [0.0f32, 0.0, 0.0];
+        cfg.step(&mut state, &mut p, &[5.0, -0.01, 0.0], 0.1);
+        assert!(
+            (p[0] + 0.1).abs() < 1e-6 && (p[1] - 0.1).abs() < 1e-4 && p[2] == 0.0,
+            "{p:?}"
+        );
+        // With a constant gradient the bias-corrected moments are exactly g and g², so the
+        // second step moves by lr again (up to f32 rounding).
+        cfg.step(&mut state, &mut p, &[5.0, -0.01, 0.0], 0.1);
+        assert!((p[0] + 0.2).abs() < 1e-5, "{p:?}");
+    }
+
+    #[test]
+    fn clipping_scales_all_gradients_to_the_global_norm() {
+        let mut g = vec![3.0f32, 4.0, 0.0, 12.0]; // norm 13
+        let norm = clip_global_norm(&mut g, Some(6.5));
+        assert!((norm - 13.0).abs() < 1e-9);
+        let after = g.iter().map(|x| x * x).sum::<f32>().sqrt();
+        assert!((after - 6.5).abs() < 1e-4, "{after}");
+        // Directions are kept: one factor for every entry.
+        assert!((g[0] / 3.0 - g[3] / 12.0).abs() < 1e-6 && (g[1] / 4.0 - g[0] / 3.0).abs() < 1e-6);
+        // Below the limit nothing changes.
+        let mut small = vec![0.3f32, 0.4];
+        assert!((clip_global_norm(&mut small, Some(1.0)) - 0.5).abs() < 1e-6);
+        assert_eq!(small, vec![0.3, 0.4]);
+        let mut unclipped = vec![30.0f32, 40.0];
+        assert_eq!(clip_global_norm(&mut unclipped, None), 50.0);
+        assert_eq!(unclipped, vec![30.0, 40.0]);
+    }
+}
+
+#[cfg(test)]
+mod state_tests {
+    use super::*;
+    use crate::params::ParamSlot;
+
+    fn layout() -> ParamLayout {
+        ParamLayout {
+            slots: vec![
+                ParamSlot {
+                    name: "a.weight".into(),
+                    shape: vec![2, 3],
+                    offset: 0,
+                },
+                ParamSlot {
+                    name: "a.bias".into(),
+                    shape: vec![3],
+                    offset: 6,
+                },
+            ],
+        }
+    }
+
+    /// Adam's state is two moments per parameter, named and shaped after it; one update on
+    /// two parameter tensors equals the update of the same values as one tensor.
+    #[test]
+    fn adam_state_is_named_per_parameter_and_splitting_changes_nothing() {
+        let cfg = OptimizerConfig::default();
+        let mut state = cfg.init(&layout());
+        let names: Vec<_> = state.tensors.iter().map(|t| t.name.as_str()).collect();
+        assert_eq!(names, ["a.weight/m", "a.weight/v", "a.bias/m", "a.bias/v"]);
+        assert_eq!(state.tensors[0].shape, [2, 3]);
+        let mut whole = cfg.init(&ParamLayout {
+            slots: vec![ParamSlot {
+                name: "all".into(),
+                shape: vec![9],
+                offset: 0,
+            }],
+        });
+        let (mut p, mut q) = (vec![0.5f32; 9], vec![0.5f32; 9]);
+        for step in 0..8 {
+            let g: Vec<f32> = (0..9).map(|i| ((i * 3 + step) % 5) as f32 - 2.0).collect();
+            cfg.step(&mut state, &mut p, &g, 1e-2);
+            cfg.step(&mut whole, &mut q, &g, 1e-2);
+        }
+        assert_eq!(p, q);
+        assert_eq!(state.tensors[2].data, whole.tensors[0].data[6..]);
+    }
+
+    #[test]
+    fn restoring_checks_every_name_and_shape() {
+        let cfg = OptimizerConfig::default();
+        let mut state = cfg.init(&layout());
+        let mut saved = state.tensors.clone();
+        saved[1].data[0] = 7.0;
+        state.restore(4, saved.clone()).unwrap();
+        assert_eq!((state.step, state.tensors[1].data[0]), (4, 7.0));
+        let mut wrong = saved.clone();
+        wrong[2].shape = vec![4];
+        wrong[2].data = vec![0.0; 4];
+        let err = state.restore(1, wrong).unwrap_err();
+        assert!(err.contains("a.bias/m") && err.contains("[4]"), "{err}");
+        let err = state.restore(1, saved[..3].to_vec()).unwrap_err();
+        assert!(err.contains("no tensor `a.bias/v`"), "{err}");
+        let mut extra = saved.clone();
+        extra.push(StateTensor::zeros("b", "m", &[1]));
+        let err = state.restore(1, extra).unwrap_err();
+        assert!(err.contains("`b/m`"), "{err}");
+    }
+}
