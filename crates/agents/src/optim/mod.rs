@@ -165,12 +165,16 @@ impl OptimizerConfig {
     /// The update rule this config names.
     pub fn optimizer(&self) -> Box<dyn Optimizer> {
         match self.kind {
-            OptimizerKind::Adam | OptimizerKind::Radam => Box::new(adam::Adam {
-                rectified: self.kind == OptimizerKind::Radam,
-                beta1: self.beta1,
-                beta2: self.beta2,
-                eps: self.eps,
-            }),
+            OptimizerKind::Adam | OptimizerKind::Radam => Box::new(self.adam()),
+        }
+    }
+
+    fn adam(&self) -> adam::Adam {
+        adam::Adam {
+            rectified: self.kind == OptimizerKind::Radam,
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
         }
     }
 
@@ -179,9 +183,14 @@ impl OptimizerConfig {
         self.optimizer().init(layout)
     }
 
-    /// One update (see [`Optimizer::step`]).
+    /// One update (see [`Optimizer::step`]); dispatched without an allocation, as it runs
+    /// every gradient step.
     pub fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
-        self.optimizer().step(state, params, grads, lr)
+        match self.kind {
+            OptimizerKind::Adam | OptimizerKind::Radam => {
+                self.adam().step(state, params, grads, lr)
+            }
+        }
     }
 }
 
