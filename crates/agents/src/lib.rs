@@ -12,10 +12,13 @@
 //!   MLP trunk, linear head), forward and backward by hand on a flat parameter vector.
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
+//! - [`agent`]: the [`Agent`] trait the training runner drives, and what PQN and PPO share
+//!   (counters, the representation report).
 //! - [`pqn`]: the PQN agent (docs/algorithms.md §4).
 //! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions, on the CPU
 //!   path.
 
+pub mod agent;
 pub mod classifier;
 pub mod encoders;
 pub mod error;
@@ -31,6 +34,7 @@ pub mod ppo;
 pub mod pqn;
 pub mod torso;
 
+pub use agent::Agent;
 pub use error::AgentError;
 pub use ppo::{Ppo, PpoConfig};
 pub use pqn::{Pqn, PqnConfig};

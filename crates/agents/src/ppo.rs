@@ -29,7 +29,7 @@ use rand_distr::{Distribution as _, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use burn::tensor::Device;
-use isorl_envs::{Actions, Space, VecEnv};
+use isorl_envs::{Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
@@ -40,7 +40,7 @@ use crate::host_net::{HostForward, HostQNet};
 use crate::host_regularizer::HostRegularizer;
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
-use crate::pqn::{argmax, host_report, sample_rows, Counters, RepresentationReport};
+use crate::agent::{argmax, host_report, sample_rows, ActionBatch, Counters, RepresentationReport};
 use crate::torso::{NetworkConfig, QNetwork};
 
 /// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
@@ -382,24 +382,6 @@ impl Policy {
         match self {
             Policy::Categorical { actions } => *actions,
             Policy::Gaussian { dim, .. } => *dim,
-        }
-    }
-}
-
-/// Actions for a batch of observations.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ActionBatch {
-    Discrete(Vec<u32>),
-    /// `batch × dim`, already clipped to the action box.
-    Continuous(Vec<f32>),
-}
-
-impl ActionBatch {
-    /// As the vector env takes them.
-    pub fn as_actions(&self) -> Actions<'_> {
-        match self {
-            ActionBatch::Discrete(a) => Actions::Discrete(a),
-            ActionBatch::Continuous(a) => Actions::Continuous(a),
         }
     }
 }
@@ -1281,6 +1263,84 @@ fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
         f64::NAN
     } else {
         1.0 - vd / vy
+    }
+}
+
+
+impl crate::agent::Agent for Ppo {
+    fn name(&self) -> &'static str {
+        "ppo"
+    }
+
+    fn engine(&self) -> &'static str {
+        Ppo::engine(self)
+    }
+
+    fn iterate(
+        &mut self,
+        env: &mut dyn VecEnv,
+    ) -> Result<crate::agent::IterationMetrics, AgentError> {
+        let s = Ppo::iterate(self, env)?;
+        let mut m = vec![
+            ("policy_loss", s.policy_loss),
+            ("value_loss", s.value_loss),
+            ("entropy", s.entropy),
+            ("approx_kl", s.approx_kl),
+            ("clip_fraction", s.clip_fraction),
+            ("explained_variance", s.explained_variance),
+            ("reg_loss", s.reg_loss),
+            ("grad_norm", s.grad_norm),
+            ("lr", s.lr),
+        ];
+        m.extend(crate::agent::part_columns(&s.reg_terms));
+        Ok(m)
+    }
+
+    fn counters(&self) -> Counters {
+        Ppo::counters(self)
+    }
+
+    fn total_iterations(&self) -> u64 {
+        Ppo::total_iterations(self)
+    }
+
+    fn batch_size(&self) -> usize {
+        self.config.batch_size()
+    }
+
+    fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
+        Ppo::diagnose(self, samples)
+    }
+
+    /// The argmax action, or the Gaussian's mean.
+    fn greedy_actions(&self, obs: &[f32], batch: usize) -> ActionBatch {
+        Ppo::greedy_actions(self, obs, batch)
+    }
+
+    fn param_layout(&self) -> &params::ParamLayout {
+        Ppo::param_layout(self)
+    }
+
+    fn snapshot(&self) -> crate::agent::AgentSnapshot {
+        let s = self.state();
+        crate::agent::AgentSnapshot {
+            params: s.params,
+            optimizer: s.optimizer,
+            counters: s.counters,
+            extra: serde_json::to_value(&s.normalizers).expect("normalisers serialize"),
+        }
+    }
+
+    fn restore(&mut self, s: crate::agent::AgentSnapshot) -> Result<(), AgentError> {
+        let normalizers: Normalizers = serde_json::from_value(s.extra).map_err(|e| {
+            AgentError::Config(format!("PPO normalisation state does not parse: {e}"))
+        })?;
+        self.load_state(PpoState {
+            params: s.params,
+            optimizer: s.optimizer,
+            counters: s.counters,
+            normalizers,
+        })
     }
 }
 

@@ -16,11 +16,13 @@ use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::stream;
 use isorl_geometry::{
-    BuiltRegularizer, Diagnostics, Embeddings, Regularizer, SigReg, SigRegConfig,
+    BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegConfig,
 };
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
+use crate::agent::{argmax, host_report, sample_rows, summarize};
+pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{ConvActivations, HostForward, HostQNet};
@@ -245,17 +247,6 @@ mod purpose {
     pub const REGULARIZER: u64 = 0x5245_4755;
 }
 
-/// Step counters; with the parameters, optimizer and environments they are the whole state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct Counters {
-    /// Rollout-and-update iterations done.
-    pub iterations: u64,
-    /// Environment steps (transitions) collected.
-    pub env_steps: u64,
-    /// Gradient steps taken.
-    pub grad_steps: u64,
-}
-
 /// Means over one iteration's gradient steps.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct IterationStats {
@@ -273,22 +264,6 @@ pub struct IterationStats {
     pub lr: f64,
     /// ε of the rollout.
     pub epsilon: f64,
-}
-
-/// Representation diagnostics at a log point (docs/algorithms.md §3).
-#[derive(Debug, Clone)]
-pub struct RepresentationReport {
-    /// Ranks, spectrum and SIGReg of the embedding.
-    pub embedding: Diagnostics,
-    /// % of dormant encoder units (τ = 0), a unit being every (channel, row, column) element
-    /// of every convolution's output, as the paper's code counts them (docs/algorithms.md §3);
-    /// `None` without an encoder.
-    pub dormant_encoder_pct: Option<f64>,
-    /// % of dormant encoder channels (τ = 0): a channel is dormant when it is 0 at every
-    /// position of every sample; `None` without an encoder.
-    pub dormant_encoder_channel_pct: Option<f64>,
-    /// % of dormant trunk units (τ = 0), over all trunk layers.
-    pub dormant_trunk_pct: f64,
 }
 
 /// One rollout's buffers, `[step][env]`.
@@ -922,53 +897,6 @@ impl Pqn {
     }
 }
 
-/// `samples` distinct rows (at most all) of a `[rows, obs_size]` buffer, drawn from `rng`: the
-/// observations and their count.
-pub(crate) fn sample_rows(
-    buffer: &[f32],
-    obs_size: usize,
-    samples: usize,
-    rng: &mut impl rand::Rng,
-) -> (Vec<f32>, usize) {
-    let available = buffer.len() / obs_size.max(1);
-    let take = samples.min(available);
-    // Distinct indices: a partial Fisher–Yates.
-    let mut idx: Vec<usize> = (0..available).collect();
-    for k in 0..take {
-        let j = rng.random_range(k..available);
-        idx.swap(k, j);
-    }
-    let mut obs = Vec::with_capacity(take * obs_size);
-    for &i in &idx[..take] {
-        obs.extend_from_slice(&buffer[i * obs_size..(i + 1) * obs_size]);
-    }
-    (obs, take)
-}
-
-/// The diagnostics of `take` observations through the CPU fast path.
-pub(crate) fn host_report(
-    host: &HostQNet,
-    params: &[f32],
-    obs: &[f32],
-    take: usize,
-    probe: &SigReg,
-    step: u64,
-) -> Result<RepresentationReport, AgentError> {
-    let fwd = host.forward(params, obs, take);
-    let width = fwd.embedding().len() / take;
-    let embedding =
-        Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
-    let encoder = fwd.encoder_activations(host);
-    let trunk = fwd
-        .trunk_activations(host)
-        .into_iter()
-        .map(|(data, rows, cols)| {
-            Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    summarize(&embedding, &encoder, &trunk, probe, step)
-}
-
 /// Embedding diagnostics and dormancy of one forward pass.
 fn report(
     torso: &TorsoOutput,
@@ -1002,66 +930,79 @@ fn report(
     summarize(&host(&torso.embedding)?, &encoder, &trunk, probe, step)
 }
 
-/// The report from host matrices: embedding, encoder and trunk activations.
-pub(crate) fn summarize(
-    embedding: &Embeddings,
-    encoder: &[ConvActivations],
-    trunk: &[Embeddings],
-    probe: &SigReg,
-    step: u64,
-) -> Result<RepresentationReport, AgentError> {
-    let embedding = Diagnostics::compute(embedding, probe, step).map_err(AgentError::Geometry)?;
-    // An encoder layer's units are its elements, or on their own its channels.
-    let mut per_element = Vec::with_capacity(encoder.len());
-    let mut per_channel = Vec::with_capacity(encoder.len());
-    for a in encoder {
-        let positions = a.data.len() / (a.batch * a.channels).max(1);
-        per_element.push(
-            Embeddings::from_f32(a.batch, positions * a.channels, a.data)
-                .map_err(AgentError::Geometry)?,
-        );
-        per_channel.push(
-            Embeddings::from_f32(a.batch * positions, a.channels, a.data)
-                .map_err(AgentError::Geometry)?,
-        );
-    }
-    let encoder_pct = |layers: &[Embeddings]| (!layers.is_empty()).then(|| dormant_pct(layers));
-    let dormant_encoder_pct = encoder_pct(&per_element);
-    let dormant_encoder_channel_pct = encoder_pct(&per_channel);
-    Ok(RepresentationReport {
-        embedding,
-        dormant_encoder_pct,
-        dormant_encoder_channel_pct,
-        dormant_trunk_pct: dormant_pct(trunk),
-    })
-}
-
-/// % of dormant units (τ = 0) over `layers`, each a `[samples, units]` matrix, pooled by
-/// their unit counts.
-fn dormant_pct(layers: &[Embeddings]) -> f64 {
-    let mut dormant = 0.0;
-    let mut units = 0.0;
-    for a in layers {
-        let width = a.cols() as f64;
-        dormant += isorl_geometry::diagnostics::dormancy(a).dormant_fraction * width;
-        units += width;
-    }
-    100.0 * dormant / units.max(1.0)
-}
-
-/// Index of the largest value (the first on ties).
-pub(crate) fn argmax(values: &[f32]) -> u32 {
-    let mut best = 0;
-    for (i, &v) in values.iter().enumerate() {
-        if v > values[best] {
-            best = i;
-        }
-    }
-    best as u32
-}
-
 fn max(values: &[f32]) -> f32 {
     values.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+}
+
+
+impl crate::agent::Agent for Pqn {
+    fn name(&self) -> &'static str {
+        "pqn"
+    }
+
+    fn engine(&self) -> &'static str {
+        Pqn::engine(self)
+    }
+
+    fn iterate(
+        &mut self,
+        env: &mut dyn VecEnv,
+    ) -> Result<crate::agent::IterationMetrics, AgentError> {
+        let s = Pqn::iterate(self, env)?;
+        let mut m = vec![
+            ("td_loss", s.td_loss),
+            ("reg_loss", s.reg_loss),
+            ("q_mean", s.q_mean),
+            ("grad_norm", s.grad_norm),
+            ("lr", s.lr),
+            ("epsilon", s.epsilon),
+        ];
+        m.extend(crate::agent::part_columns(&s.reg_terms));
+        Ok(m)
+    }
+
+    fn counters(&self) -> Counters {
+        Pqn::counters(self)
+    }
+
+    fn total_iterations(&self) -> u64 {
+        Pqn::total_iterations(self)
+    }
+
+    fn batch_size(&self) -> usize {
+        self.config.batch_size()
+    }
+
+    fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError> {
+        Pqn::diagnose(self, samples)
+    }
+
+    /// Greedy Q actions.
+    fn greedy_actions(&self, obs: &[f32], batch: usize) -> crate::agent::ActionBatch {
+        crate::agent::ActionBatch::Discrete(Pqn::greedy_actions(self, obs, batch))
+    }
+
+    fn param_layout(&self) -> &ParamLayout {
+        Pqn::param_layout(self)
+    }
+
+    fn snapshot(&self) -> crate::agent::AgentSnapshot {
+        let s = self.state();
+        crate::agent::AgentSnapshot {
+            params: s.params,
+            optimizer: s.optimizer,
+            counters: s.counters,
+            extra: serde_json::Value::Null,
+        }
+    }
+
+    fn restore(&mut self, s: crate::agent::AgentSnapshot) -> Result<(), AgentError> {
+        self.load_state(PqnState {
+            params: s.params,
+            optimizer: s.optimizer,
+            counters: s.counters,
+        })
+    }
 }
 
 #[cfg(test)]

@@ -143,7 +143,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     }
     let (config, agent, path) =
         runner::load_agent(&args.dir, args.checkpoint.as_deref()).map_err(|e| anyhow!(e))?;
-    let returns = train::greedy_returns(&agent, &config, args.episodes, args.seed, args.max_steps)
+    let returns = train::greedy_returns(agent.as_ref(), &config, args.episodes, args.seed, args.max_steps)
         .map_err(|e| anyhow!(e))?;
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;

@@ -23,7 +23,7 @@ use isorl_envs::VecEnv;
 use isorl_geometry::rng::mix64;
 use serde::{Deserialize, Serialize};
 
-use super::agent::{Agent, AgentSnapshot, IterationMetrics, LAST_VALUE};
+use super::agent::{build_agent as agent_for, Agent, AgentSnapshot, IterationMetrics, LAST_VALUE};
 use super::checkpoint::{self, Checkpoint, CheckpointState};
 use super::config::RunConfig;
 use super::metrics::{FileLengths, MetricsSink, Row};
@@ -150,7 +150,7 @@ struct Session {
     dir: PathBuf,
     /// Held for the run's life: no other process writes the folder meanwhile.
     _folder: RunFolder,
-    agent: Agent,
+    agent: Box<dyn Agent>,
     env: Box<dyn VecEnv>,
     sink: MetricsSink,
     state: RunnerState,
@@ -167,8 +167,8 @@ fn make_env(config: &RunConfig, n: usize) -> Result<Box<dyn VecEnv>, String> {
     isorl_envs::make_vec(&config.env, n, &config.atari).map_err(|e| format!("env: {e}"))
 }
 
-fn build_agent(config: &RunConfig, env: &dyn VecEnv) -> Result<Agent, String> {
-    Agent::build(config, env, &device(config)?)
+fn build_agent(config: &RunConfig, env: &dyn VecEnv) -> Result<Box<dyn Agent>, String> {
+    agent_for(config, env, &device(config)?)
 }
 
 /// The folder a new run goes to: `out` if given, else `runs/<name>-<env>-s<seed>` with `-2`,
@@ -214,7 +214,7 @@ fn start(
     config: RunConfig,
     folder: RunFolder,
     mut env: Box<dyn VecEnv>,
-    agent: Agent,
+    agent: Box<dyn Agent>,
     verbosity: Verbosity,
 ) -> Result<Summary, String> {
     let dir = folder.dir().to_path_buf();
@@ -319,11 +319,11 @@ fn resume_from(
     config: &RunConfig,
     dir: &Path,
     path: &Path,
-) -> Result<(Agent, Box<dyn VecEnv>, RunnerState, MetricsSink), String> {
+) -> Result<(Box<dyn Agent>, Box<dyn VecEnv>, RunnerState, MetricsSink), String> {
     let ckpt = checkpoint::load(path)?;
     let mut env = make_env(config, config.num_envs())?;
     let mut agent = build_agent(config, env.as_ref())?;
-    restore(&mut agent, env.as_mut(), &ckpt, path, config)?;
+    restore(agent.as_mut(), env.as_mut(), &ckpt, path, config)?;
     let state: RunnerState = serde_json::from_value(ckpt.state.runner.clone()).map_err(|e| {
         format!(
             "checkpoint {}: runner state does not parse: {e}",
@@ -337,7 +337,7 @@ fn resume_from(
 
 /// Puts a checkpoint's parameters, optimizer, counters and environment state into place.
 fn restore(
-    agent: &mut Agent,
+    agent: &mut dyn Agent,
     env: &mut dyn VecEnv,
     ckpt: &Checkpoint,
     path: &Path,
@@ -402,7 +402,7 @@ fn restore(
 pub fn load_agent(
     dir: &Path,
     checkpoint_path: Option<&Path>,
-) -> Result<(RunConfig, Agent, PathBuf), String> {
+) -> Result<(RunConfig, Box<dyn Agent>, PathBuf), String> {
     let config = super::config::load_resolved(&dir.join("config.toml"))?;
     let path = match checkpoint_path {
         Some(p) => p.to_path_buf(),
@@ -411,7 +411,7 @@ pub fn load_agent(
     let ckpt = checkpoint::load(&path)?;
     let mut env = make_env(&config, config.num_envs())?;
     let mut agent = build_agent(&config, env.as_ref())?;
-    restore(&mut agent, env.as_mut(), &ckpt, &path, &config)?;
+    restore(agent.as_mut(), env.as_mut(), &ckpt, &path, &config)?;
     Ok((config, agent, path))
 }
 
@@ -420,7 +420,7 @@ pub fn load_agent(
 /// its partial return. Atari games are evaluated as scores are reported: whole games (no
 /// episodic life), raw rewards.
 pub fn greedy_returns(
-    agent: &Agent,
+    agent: &dyn Agent,
     config: &RunConfig,
     episodes: usize,
     seed: u64,
@@ -618,7 +618,7 @@ impl Session {
         let log_index = self.state.log_points_written as u64;
         let eval_seed = mix64(self.config.seed ^ mix64(log_index ^ 0x4556_414c));
         let eval = greedy_returns(
-            &self.agent,
+            self.agent.as_ref(),
             &self.config,
             self.config.log.eval_episodes,
             eval_seed,
@@ -737,7 +737,7 @@ impl Session {
     fn finish(self, started: Instant) -> Result<Summary, String> {
         let eval_seed = mix64(self.config.seed ^ 0x4649_4e41_4c);
         let returns = greedy_returns(
-            &self.agent,
+            self.agent.as_ref(),
             &self.config,
             self.config.log.final_eval_episodes,
             eval_seed,

@@ -1,0 +1,232 @@
+//! What every agent is to the training runner ([`Agent`]), and the pieces PQN and PPO share:
+//! step counters, the representation report (docs/algorithms.md §3) and the sampling it uses.
+
+use isorl_envs::{Actions, VecEnv};
+use isorl_geometry::{Diagnostics, Embeddings, SigReg};
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+use crate::host_net::{ConvActivations, HostQNet};
+use crate::optim::OptimizerState;
+use crate::params::ParamLayout;
+use crate::AgentError;
+
+/// One iteration's statistics: `(metric column, value)`, the columns of the run's
+/// `metrics.csv` this agent fills.
+pub type IterationMetrics = Vec<(&'static str, f64)>;
+
+/// Actions for a batch of observations: discrete indices or continuous vectors.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ActionBatch {
+    Discrete(Vec<u32>),
+    /// `batch × dim`, already clipped to the action box.
+    Continuous(Vec<f32>),
+}
+
+impl ActionBatch {
+    /// As the vector env takes them.
+    pub fn as_actions(&self) -> Actions<'_> {
+        match self {
+            ActionBatch::Discrete(a) => Actions::Discrete(a),
+            ActionBatch::Continuous(a) => Actions::Continuous(a),
+        }
+    }
+}
+
+
+/// Everything of an agent a checkpoint stores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentSnapshot {
+    /// Flat parameters.
+    pub params: Vec<f32>,
+    /// The optimizer's step and named state.
+    pub optimizer: OptimizerState,
+    /// Counters.
+    pub counters: Counters,
+    /// Agent-specific state (PPO: its normalisers), `null` for PQN.
+    pub extra: serde_json::Value,
+}
+
+/// A trainable agent, as the training runner drives it: one rollout and its updates per
+/// [`Agent::iterate`], diagnostics on demand, and a state a checkpoint can hold.
+pub trait Agent {
+    /// `pqn` or `ppo` (what checkpoints record).
+    fn name(&self) -> &'static str;
+
+    /// The engine that computes the network: `host` (the CPU fast path) or `burn`.
+    fn engine(&self) -> &'static str;
+
+    /// One rollout and its updates, as metrics columns.
+    fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationMetrics, AgentError>;
+
+    /// The counters so far.
+    fn counters(&self) -> Counters;
+
+    /// Iterations of the whole run.
+    fn total_iterations(&self) -> u64;
+
+    /// Environment steps per iteration.
+    fn batch_size(&self) -> usize;
+
+    /// Diagnostics on `samples` transitions of the last rollout; `None` before the first.
+    fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError>;
+
+    /// The greedy (evaluation) actions of `batch` observations.
+    fn greedy_actions(&self, obs: &[f32], batch: usize) -> ActionBatch;
+
+    /// Names, shapes and offsets of the flat parameters.
+    fn param_layout(&self) -> &ParamLayout;
+
+    /// The state a checkpoint holds.
+    fn snapshot(&self) -> AgentSnapshot;
+
+    /// Continues from a checkpoint's state; refused whole (nothing changed) when it does not
+    /// fit this agent.
+    fn restore(&mut self, snapshot: AgentSnapshot) -> Result<(), AgentError>;
+}
+
+/// The metrics columns of a regularizer's named terms: SIGReg's real and imaginary parts as
+/// `reg_real`, `reg_imag` (the other regularizers' terms have no column).
+pub fn part_columns(terms: &[(&'static str, f64)]) -> IterationMetrics {
+    terms
+        .iter()
+        .filter_map(|&(name, value)| match name {
+            "sigreg_real" => Some(("reg_real", value)),
+            "sigreg_imag" => Some(("reg_imag", value)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Step counters; with the parameters, optimizer and environments they are the whole state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    /// Rollout-and-update iterations done.
+    pub iterations: u64,
+    /// Environment steps (transitions) collected.
+    pub env_steps: u64,
+    /// Gradient steps taken.
+    pub grad_steps: u64,
+}
+
+/// Representation diagnostics at a log point (docs/algorithms.md §3).
+#[derive(Debug, Clone)]
+pub struct RepresentationReport {
+    /// Ranks, spectrum and SIGReg of the embedding.
+    pub embedding: Diagnostics,
+    /// % of dormant encoder units (τ = 0), a unit being every (channel, row, column) element
+    /// of every convolution's output, as the paper's code counts them (docs/algorithms.md §3);
+    /// `None` without an encoder.
+    pub dormant_encoder_pct: Option<f64>,
+    /// % of dormant encoder channels (τ = 0): a channel is dormant when it is 0 at every
+    /// position of every sample; `None` without an encoder.
+    pub dormant_encoder_channel_pct: Option<f64>,
+    /// % of dormant trunk units (τ = 0), over all trunk layers.
+    pub dormant_trunk_pct: f64,
+}
+
+/// `samples` distinct rows (at most all) of a `[rows, obs_size]` buffer, drawn from `rng`: the
+/// observations and their count.
+pub(crate) fn sample_rows(
+    buffer: &[f32],
+    obs_size: usize,
+    samples: usize,
+    rng: &mut impl rand::Rng,
+) -> (Vec<f32>, usize) {
+    let available = buffer.len() / obs_size.max(1);
+    let take = samples.min(available);
+    // Distinct indices: a partial Fisher–Yates.
+    let mut idx: Vec<usize> = (0..available).collect();
+    for k in 0..take {
+        let j = rng.random_range(k..available);
+        idx.swap(k, j);
+    }
+    let mut obs = Vec::with_capacity(take * obs_size);
+    for &i in &idx[..take] {
+        obs.extend_from_slice(&buffer[i * obs_size..(i + 1) * obs_size]);
+    }
+    (obs, take)
+}
+
+/// The diagnostics of `take` observations through the CPU fast path.
+pub(crate) fn host_report(
+    host: &HostQNet,
+    params: &[f32],
+    obs: &[f32],
+    take: usize,
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let fwd = host.forward(params, obs, take);
+    let width = fwd.embedding().len() / take;
+    let embedding =
+        Embeddings::from_f32(take, width, fwd.embedding()).map_err(AgentError::Geometry)?;
+    let encoder = fwd.encoder_activations(host);
+    let trunk = fwd
+        .trunk_activations(host)
+        .into_iter()
+        .map(|(data, rows, cols)| {
+            Embeddings::from_f32(rows, cols, &data).map_err(AgentError::Geometry)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    summarize(&embedding, &encoder, &trunk, probe, step)
+}
+
+/// The report from host matrices: embedding, encoder and trunk activations.
+pub(crate) fn summarize(
+    embedding: &Embeddings,
+    encoder: &[ConvActivations],
+    trunk: &[Embeddings],
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let embedding = Diagnostics::compute(embedding, probe, step).map_err(AgentError::Geometry)?;
+    // An encoder layer's units are its elements, or on their own its channels.
+    let mut per_element = Vec::with_capacity(encoder.len());
+    let mut per_channel = Vec::with_capacity(encoder.len());
+    for a in encoder {
+        let positions = a.data.len() / (a.batch * a.channels).max(1);
+        per_element.push(
+            Embeddings::from_f32(a.batch, positions * a.channels, a.data)
+                .map_err(AgentError::Geometry)?,
+        );
+        per_channel.push(
+            Embeddings::from_f32(a.batch * positions, a.channels, a.data)
+                .map_err(AgentError::Geometry)?,
+        );
+    }
+    let encoder_pct = |layers: &[Embeddings]| (!layers.is_empty()).then(|| dormant_pct(layers));
+    let dormant_encoder_pct = encoder_pct(&per_element);
+    let dormant_encoder_channel_pct = encoder_pct(&per_channel);
+    Ok(RepresentationReport {
+        embedding,
+        dormant_encoder_pct,
+        dormant_encoder_channel_pct,
+        dormant_trunk_pct: dormant_pct(trunk),
+    })
+}
+
+/// % of dormant units (τ = 0) over `layers`, each a `[samples, units]` matrix, pooled by
+/// their unit counts.
+fn dormant_pct(layers: &[Embeddings]) -> f64 {
+    let mut dormant = 0.0;
+    let mut units = 0.0;
+    for a in layers {
+        let width = a.cols() as f64;
+        dormant += isorl_geometry::diagnostics::dormancy(a).dormant_fraction * width;
+        units += width;
+    }
+    100.0 * dormant / units.max(1.0)
+}
+
+/// Index of the largest value (the first on ties).
+pub(crate) fn argmax(values: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate() {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
