@@ -19,6 +19,30 @@ use crate::device::BackendChoice;
 /// the others over a log interval).
 pub const LAST_VALUE: &[&str] = &["lr", "epsilon"];
 
+/// The PQN engine a run uses: the CPU fast path only on the CPU backend, so on a GPU backend
+/// `auto` is burn and `host` an error; PPO, which has only the fast path, is refused on a GPU
+/// backend rather than trained on the CPU without a word.
+fn engine_for(backend: BackendChoice, agent: AgentKind, engine: Engine) -> Result<Engine, String> {
+    if backend == BackendChoice::Flex {
+        return Ok(engine);
+    }
+    if agent == AgentKind::Ppo {
+        return Err(format!(
+            "PPO trains on the CPU fast path only; backend = \"{}\" cannot train it (use \
+             backend = \"flex\")",
+            backend.name()
+        ));
+    }
+    match engine {
+        Engine::Auto | Engine::Burn => Ok(Engine::Burn),
+        Engine::Host => Err(format!(
+            "pqn.engine = \"host\" is the CPU fast path, but backend = \"{}\": set \
+             pqn.engine = \"auto\" (or \"burn\") to train on it, or backend = \"flex\"",
+            backend.name()
+        )),
+    }
+}
+
 /// Builds the agent `config` names for `env`.
 pub fn build_agent(
     config: &RunConfig,
@@ -27,29 +51,8 @@ pub fn build_agent(
 ) -> Result<Box<dyn Agent>, String> {
     let (obs, act) = (env.observation_space(), env.action_space());
     let backend: BackendChoice = config.backend.parse().map_err(|e| format!("backend: {e}"))?;
-    let on_gpu = backend != BackendChoice::Flex;
     let mut pqn = config.pqn.clone();
-    // The engine follows the backend: the CPU fast path only on the CPU backend.
-    if on_gpu {
-        match pqn.engine {
-            Engine::Auto => pqn.engine = Engine::Burn,
-            Engine::Burn => {}
-            Engine::Host => {
-                return Err(format!(
-                    "pqn.engine = \"host\" is the CPU fast path, but backend = \"{}\": set \
-                     pqn.engine = \"auto\" (or \"burn\") to train on it, or backend = \"flex\"",
-                    backend.name()
-                ))
-            }
-        }
-    }
-    if on_gpu && config.agent == AgentKind::Ppo {
-        return Err(format!(
-            "PPO trains on the CPU fast path only; backend = \"{}\" cannot train it (use \
-             backend = \"flex\")",
-            backend.name()
-        ));
-    }
+    pqn.engine = engine_for(backend, config.agent, pqn.engine)?;
     match config.agent {
         AgentKind::Pqn => Pqn::new(
             pqn,
@@ -77,4 +80,27 @@ pub fn build_agent(
         .map(|a| Box::new(a) as Box<dyn Agent>),
     }
     .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_engine_follows_the_backend() {
+        use AgentKind::{Ppo, Pqn};
+        use BackendChoice::{Cuda, Flex, Wgpu};
+        for e in [Engine::Auto, Engine::Burn, Engine::Host] {
+            assert_eq!(engine_for(Flex, Pqn, e), Ok(e));
+            assert_eq!(engine_for(Flex, Ppo, e), Ok(e));
+        }
+        for gpu in [Cuda, Wgpu] {
+            assert_eq!(engine_for(gpu, Pqn, Engine::Auto), Ok(Engine::Burn));
+            assert_eq!(engine_for(gpu, Pqn, Engine::Burn), Ok(Engine::Burn));
+            let err = engine_for(gpu, Pqn, Engine::Host).unwrap_err();
+            assert!(err.contains("pqn.engine") && err.contains(gpu.name()), "{err}");
+            let err = engine_for(gpu, Ppo, Engine::Auto).unwrap_err();
+            assert!(err.contains("PPO") && err.contains(gpu.name()), "{err}");
+        }
+    }
 }
