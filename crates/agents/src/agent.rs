@@ -33,7 +33,6 @@ impl ActionBatch {
     }
 }
 
-
 /// Everything of an agent a checkpoint stores.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AgentSnapshot {
@@ -229,4 +228,3 @@ pub(crate) fn argmax(values: &[f32]) -> u32 {
     }
     best as u32
 }
-

@@ -21,9 +21,9 @@ use crate::host_head;
 use crate::host_ops::{
     layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, mm_at_b_replace, sized,
 };
+use crate::host_regularizer::WeightSlot;
 use crate::params::ParamLayout;
 use crate::torso::NetworkConfig;
-use crate::host_regularizer::WeightSlot;
 use isorl_geometry::regularizers::SimplicialEmbedding;
 use isorl_geometry::{lanes, FastScratch};
 

@@ -34,13 +34,13 @@ use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
+use crate::agent::{argmax, host_report, sample_rows, ActionBatch, Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
 use crate::host_regularizer::HostRegularizer;
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
-use crate::agent::{argmax, host_report, sample_rows, ActionBatch, Counters, RepresentationReport};
 use crate::torso::{NetworkConfig, QNetwork};
 
 /// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
@@ -1104,7 +1104,11 @@ impl Ppo {
             }
         }
         g.resize(self.params.len(), 0.0);
-        let embedding_grad = |net| regularised.then(|| regularizer.embedding_grad(net)).flatten();
+        let embedding_grad = |net| {
+            regularised
+                .then(|| regularizer.embedding_grad(net))
+                .flatten()
+        };
         match &self.critic {
             None => self.host.backward(
                 &self.params[..self.actor_len],
@@ -1265,7 +1269,6 @@ fn explained_variance(pred: &[f32], target: &[f32]) -> f64 {
         1.0 - vd / vy
     }
 }
-
 
 impl crate::agent::Agent for Ppo {
     fn name(&self) -> &'static str {

@@ -15,9 +15,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::stream;
-use isorl_geometry::{
-    BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegConfig,
-};
+use isorl_geometry::{BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
@@ -804,7 +802,9 @@ impl Pqn {
             reg_loss = r.total;
             reg_terms = r.terms;
         }
-        let dz = regularised.then(|| self.host_reg.embedding_grad(0)).flatten();
+        let dz = regularised
+            .then(|| self.host_reg.embedding_grad(0))
+            .flatten();
         let mut g = std::mem::take(&mut self.grad_buf);
         g.resize(self.params.len(), 0.0);
         host.backward(&self.params, &mut fwd, &dq, dz, &mut g);
@@ -933,7 +933,6 @@ fn report(
 fn max(values: &[f32]) -> f32 {
     values.iter().copied().fold(f32::NEG_INFINITY, f32::max)
 }
-
 
 impl crate::agent::Agent for Pqn {
     fn name(&self) -> &'static str {
@@ -1330,7 +1329,12 @@ mod engine_tests {
         CovarianceWhitening, EmbeddingNorm, Parseval, SimplicialEmbedding,
     };
 
-    fn agent(engine: Engine, regularizer: &Regularizer, obs: &[usize], network: &NetworkConfig) -> Pqn {
+    fn agent(
+        engine: Engine,
+        regularizer: &Regularizer,
+        obs: &[usize],
+        network: &NetworkConfig,
+    ) -> Pqn {
         let config = PqnConfig {
             engine,
             ..Default::default()
@@ -1392,14 +1396,25 @@ mod engine_tests {
                     for k in 0..mb {
                         onehot[k * 3 + (k + step) % 3] = 1.0;
                     }
-                    let target: Vec<f32> =
-                        (0..mb).map(|k| ((k * 5 + step) % 7) as f32 * 0.3 - 0.5).collect();
+                    let target: Vec<f32> = (0..mb)
+                        .map(|k| ((k * 5 + step) % 7) as f32 * 0.3 - 0.5)
+                        .collect();
                     let a = burn.train_step(&obs, &onehot, &target).unwrap();
                     let b = host.train_step(&obs, &onehot, &target).unwrap();
                     let what = format!("{} on {obs_shape:?}, step {step}", regularizer.name());
                     let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * (1.0 + x.abs());
-                    assert!(close(a.td_loss, b.td_loss), "{what}: TD {} vs {}", a.td_loss, b.td_loss);
-                    assert!(close(a.reg_loss, b.reg_loss), "{what}: reg {} vs {}", a.reg_loss, b.reg_loss);
+                    assert!(
+                        close(a.td_loss, b.td_loss),
+                        "{what}: TD {} vs {}",
+                        a.td_loss,
+                        b.td_loss
+                    );
+                    assert!(
+                        close(a.reg_loss, b.reg_loss),
+                        "{what}: reg {} vs {}",
+                        a.reg_loss,
+                        b.reg_loss
+                    );
                     assert!(
                         close(a.grad_norm, b.grad_norm),
                         "{what}: grad norm {} vs {}",

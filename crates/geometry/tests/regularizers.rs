@@ -144,14 +144,20 @@ fn autodiff(
     let l = loss(zt.clone());
     let value = scalar(l.clone());
     let grads = l.backward();
-    (value, zt.grad(&grads).unwrap().into_data().try_to_vec().unwrap())
+    (
+        value,
+        zt.grad(&grads).unwrap().into_data().try_to_vec().unwrap(),
+    )
 }
 
 fn assert_close(what: &str, host: &[f32], burn: &[f32], rel: f32) {
     let scale = burn.iter().fold(0f32, |m, g| m.max(g.abs()));
     assert!(scale > 0.0, "{what}: a zero gradient tests nothing");
     for (i, (a, b)) in host.iter().zip(burn).enumerate() {
-        assert!((a - b).abs() <= rel * scale, "{what}[{i}]: host {a} vs autodiff {b}");
+        assert!(
+            (a - b).abs() <= rel * scale,
+            "{what}[{i}]: host {a} vs autodiff {b}"
+        );
     }
 }
 
@@ -193,7 +199,11 @@ fn host_whitening_equals_autodiff_and_finite_differences() {
     };
     for idx in [0, 7, 25, batch * dim - 1] {
         let fd = finite_difference(&z, idx, loss);
-        assert!((fd - grad[idx] as f64).abs() < 2e-2 * (1.0 + fd.abs()), "{idx}: fd {fd} vs {}", grad[idx]);
+        assert!(
+            (fd - grad[idx] as f64).abs() < 2e-2 * (1.0 + fd.abs()),
+            "{idx}: fd {fd} vs {}",
+            grad[idx]
+        );
     }
 }
 
@@ -206,7 +216,10 @@ fn host_embedding_norm_equals_autodiff_with_and_without_target() {
         let mut grad = vec![f32::NAN; batch * dim];
         let value = en.host_loss_grad(&z, batch, dim, 0.5, &mut grad);
         let (burn_value, burn) = autodiff(&z, batch, dim, |t| en.loss(t).mul_scalar(0.5));
-        assert!((0.5 * value - burn_value).abs() < 1e-5 * burn_value.abs(), "{target:?}");
+        assert!(
+            (0.5 * value - burn_value).abs() < 1e-5 * burn_value.abs(),
+            "{target:?}"
+        );
         assert_close("embedding norm", &grad, &burn, 1e-5);
     }
 }

@@ -143,8 +143,14 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     }
     let (config, agent, path) =
         runner::load_agent(&args.dir, args.checkpoint.as_deref()).map_err(|e| anyhow!(e))?;
-    let returns = train::greedy_returns(agent.as_ref(), &config, args.episodes, args.seed, args.max_steps)
-        .map_err(|e| anyhow!(e))?;
+    let returns = train::greedy_returns(
+        agent.as_ref(),
+        &config,
+        args.episodes,
+        args.seed,
+        args.max_steps,
+    )
+    .map_err(|e| anyhow!(e))?;
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();

@@ -132,7 +132,10 @@ fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
         assert!(summary.get(key).is_some(), "summary.json lacks {key}");
     }
     assert_eq!(summary["steps"], 2048);
-    assert_eq!(summary["engine"], "host", "auto picks the fast path for this MLP");
+    assert_eq!(
+        summary["engine"], "host",
+        "auto picks the fast path for this MLP"
+    );
     // The training minibatches' SIGReg parts add up to its value, row by row.
     let rows: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl"))
         .unwrap()
@@ -143,7 +146,10 @@ fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
         let part = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k} in {row}"));
         let (real, imag, total) = (part("reg_real"), part("reg_imag"), part("reg_loss"));
         assert!(real > 0.0 && imag >= 0.0, "{row}");
-        assert!((real + imag - total).abs() <= 1e-9 * total.abs().max(1.0), "{row}");
+        assert!(
+            (real + imag - total).abs() <= 1e-9 * total.abs().max(1.0),
+            "{row}"
+        );
     }
     // Checkpoints at iterations 4 and 8; the resolved config reruns.
     assert_eq!(checkpoints(&run).len(), 2);

@@ -35,7 +35,15 @@ fn gram(out: &mut Vec<f32>, a: &[f32], rows: usize, cols: usize) {
 }
 
 /// `out (+)= alpha · a · g` with `a` `[rows, cols]`, `g` `[cols, cols]`.
-fn times(out: &mut [f32], accum: Accum, a: &[f32], g: &[f32], rows: usize, cols: usize, alpha: f32) {
+fn times(
+    out: &mut [f32],
+    accum: Accum,
+    a: &[f32],
+    g: &[f32],
+    rows: usize,
+    cols: usize,
+    alpha: f32,
+) {
     matmul(
         view_mut(out, rows, cols),
         accum,
@@ -79,10 +87,11 @@ impl CovarianceWhitening {
         mean.iter_mut().for_each(|s| *s /= batch as f64);
         let c = &mut scratch.centred;
         c.clear();
-        c.extend(
-            z.chunks_exact(dim)
-                .flat_map(|row| row.iter().zip(&mean).map(|(&v, &mu)| (v as f64 - mu) as f32)),
-        );
+        c.extend(z.chunks_exact(dim).flat_map(|row| {
+            row.iter()
+                .zip(&mean)
+                .map(|(&v, &mu)| (v as f64 - mu) as f32)
+        }));
         let g = &mut scratch.square;
         gram(g, c, batch, dim);
         let (mut variance, mut off) = (0f64, 0f64);
@@ -107,7 +116,15 @@ impl CovarianceWhitening {
                 g[i * dim + j] = dl as f32;
             }
         }
-        times(grad, Accum::Replace, c, g, batch, dim, (2.0 / m) as f32 * scale);
+        times(
+            grad,
+            Accum::Replace,
+            c,
+            g,
+            batch,
+            dim,
+            (2.0 / m) as f32 * scale,
+        );
         (variance / d, off / d)
     }
 }
@@ -206,7 +223,11 @@ impl SimplicialEmbedding {
             .chunks_exact(self.group_size)
             .zip(d.chunks_exact_mut(self.group_size))
         {
-            let inner: f64 = og.iter().zip(dg.iter()).map(|(&o, &g)| o as f64 * g as f64).sum();
+            let inner: f64 = og
+                .iter()
+                .zip(dg.iter())
+                .map(|(&o, &g)| o as f64 * g as f64)
+                .sum();
             for (g, &o) in dg.iter_mut().zip(og) {
                 *g = (inv_t * o as f64 * (*g as f64 - inner)) as f32;
             }

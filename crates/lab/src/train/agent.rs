@@ -50,7 +50,10 @@ pub fn build_agent(
     device: &burn::tensor::Device,
 ) -> Result<Box<dyn Agent>, String> {
     let (obs, act) = (env.observation_space(), env.action_space());
-    let backend: BackendChoice = config.backend.parse().map_err(|e| format!("backend: {e}"))?;
+    let backend: BackendChoice = config
+        .backend
+        .parse()
+        .map_err(|e| format!("backend: {e}"))?;
     let mut pqn = config.pqn.clone();
     pqn.engine = engine_for(backend, config.agent, pqn.engine)?;
     match config.agent {
@@ -98,7 +101,10 @@ mod tests {
             assert_eq!(engine_for(gpu, Pqn, Engine::Auto), Ok(Engine::Burn));
             assert_eq!(engine_for(gpu, Pqn, Engine::Burn), Ok(Engine::Burn));
             let err = engine_for(gpu, Pqn, Engine::Host).unwrap_err();
-            assert!(err.contains("pqn.engine") && err.contains(gpu.name()), "{err}");
+            assert!(
+                err.contains("pqn.engine") && err.contains(gpu.name()),
+                "{err}"
+            );
             let err = engine_for(gpu, Ppo, Engine::Auto).unwrap_err();
             assert!(err.contains("PPO") && err.contains(gpu.name()), "{err}");
         }

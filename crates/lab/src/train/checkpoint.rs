@@ -16,8 +16,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use isorl_agents::optim::StateTensor;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 
 use crate::output::write_atomic;
@@ -89,7 +89,13 @@ pub fn save(path: &Path, checkpoint: &Checkpoint) -> Result<(), String> {
     let mut optimizer: Vec<(String, &[usize], Vec<u8>)> = checkpoint
         .optimizer
         .iter()
-        .map(|t| (format!("{OPTIMIZER_PREFIX}{}", t.name), &t.shape[..], f32_bytes(&t.data)))
+        .map(|t| {
+            (
+                format!("{OPTIMIZER_PREFIX}{}", t.name),
+                &t.shape[..],
+                f32_bytes(&t.data),
+            )
+        })
         .collect();
     optimizer.sort_by(|a, b| a.0.cmp(&b.0));
     let mut parts: Vec<&[u8]> = vec![&params, &state];
@@ -198,7 +204,10 @@ pub fn load(path: &Path) -> Result<Checkpoint, String> {
         serde_json::from_slice(s).map_err(|e| bad(format!("its state does not parse: {e}")))
     };
     if version == Some(VERSION_FLAT_MOMENTS) {
-        let (m, v) = (raw("optimizer.m", Dtype::F32)?, raw("optimizer.v", Dtype::F32)?);
+        let (m, v) = (
+            raw("optimizer.m", Dtype::F32)?,
+            raw("optimizer.v", Dtype::F32)?,
+        );
         verify(&[p, m, v, s])?;
         let state = parse(s)?;
         let optimizer = split_flat_moments(&state.layout, &floats(m), &floats(v)).map_err(bad)?;
@@ -220,7 +229,10 @@ pub fn load(path: &Path) -> Result<Checkpoint, String> {
         let data = raw(name, Dtype::F32)?;
         parts.push(name.as_bytes());
         parts.push(data);
-        let shape = st.tensor(name).map(|t| t.shape().to_vec()).unwrap_or_default();
+        let shape = st
+            .tensor(name)
+            .map(|t| t.shape().to_vec())
+            .unwrap_or_default();
         optimizer.push(StateTensor {
             name: name[OPTIMIZER_PREFIX.len()..].to_string(),
             shape,
@@ -241,7 +253,10 @@ fn split_flat_moments(
     m: &[f32],
     v: &[f32],
 ) -> Result<Vec<StateTensor>, String> {
-    let total: usize = layout.iter().map(|(_, shape)| shape.iter().product::<usize>()).sum();
+    let total: usize = layout
+        .iter()
+        .map(|(_, shape)| shape.iter().product::<usize>())
+        .sum();
     if m.len() != total || v.len() != total {
         return Err(format!(
             "its optimizer moments hold {} and {} values, its parameter layout {total}",
@@ -391,7 +406,10 @@ mod tests {
                 ("optimizer.m", view(vec![3], &m)),
                 ("optimizer.v", view(vec![3], &v)),
                 ("params", view(vec![3], &p)),
-                ("state", TensorView::new(Dtype::U8, vec![s.len()], &s).unwrap()),
+                (
+                    "state",
+                    TensorView::new(Dtype::U8, vec![s.len()], &s).unwrap(),
+                ),
             ],
             Some(
                 [
