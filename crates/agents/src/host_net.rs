@@ -67,6 +67,8 @@ pub struct HostQNet {
     overwritten: Vec<(usize, usize)>,
     /// The simplicial embedding between the trunk and the head, when the run uses it.
     simplicial: Option<SimplicialEmbedding>,
+    /// The trunk's weight matrices (see [`HostQNet::trunk_weights`]).
+    trunk_weights: Vec<WeightSlot>,
 }
 
 /// What the backward pass needs of one block. Buffers are reused from call to call.
@@ -291,6 +293,14 @@ impl HostQNet {
             .map(|b| (b.dense.w, b.dense.w + b.dense.d_in * b.dense.d_out))
             .collect();
         overwritten.sort_unstable();
+        let trunk_weights = blocks[trunk_start(layout)..]
+            .iter()
+            .map(|b| WeightSlot {
+                offset: b.dense.w,
+                d_in: b.dense.d_in,
+                d_out: b.dense.d_out,
+            })
+            .collect();
         Some(Self {
             layout,
             cnn,
@@ -299,6 +309,7 @@ impl HostQNet {
             actions,
             overwritten,
             simplicial: None,
+            trunk_weights,
         })
     }
 
@@ -309,22 +320,14 @@ impl HostQNet {
         self
     }
 
-    /// The first trunk block (after the MinAtar grid convolution, which is a block too).
     fn trunk_start(&self) -> usize {
-        usize::from(matches!(self.layout, InputLayout::Grid { .. }))
+        trunk_start(self.layout)
     }
 
     /// The trunk's weight matrices (what Parseval acts on, as
     /// [`crate::torso::Torso::trunk_weights`] gives them on the burn path).
-    pub fn trunk_weights(&self) -> Vec<WeightSlot> {
-        self.blocks[self.trunk_start()..]
-            .iter()
-            .map(|b| WeightSlot {
-                offset: b.dense.w,
-                d_in: b.dense.d_in,
-                d_out: b.dense.d_out,
-            })
-            .collect()
+    pub fn trunk_weights(&self) -> &[WeightSlot] {
+        &self.trunk_weights
     }
 
     /// Writes the first block's input rows for `batch` observations into `out`; returns
@@ -680,6 +683,11 @@ impl HostQNet {
         fwd.grad_a = dx;
         fwd.grad_b = spare;
     }
+}
+
+/// The first trunk block (after the MinAtar grid convolution, which is a block too).
+fn trunk_start(layout: InputLayout) -> usize {
+    usize::from(matches!(layout, InputLayout::Grid { .. }))
 }
 
 #[cfg(test)]

@@ -87,11 +87,6 @@ impl HostRegularizer {
         }
     }
 
-    /// The regularizer this evaluates.
-    pub fn built(&self) -> &BuiltRegularizer {
-        &self.built
-    }
-
     /// The simplicial layer, when the regularizer is one (networks apply it themselves).
     pub fn simplicial(&self) -> Option<SimplicialEmbedding> {
         match &self.built {

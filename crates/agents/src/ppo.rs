@@ -1087,7 +1087,7 @@ impl Ppo {
                     embedding,
                     b,
                     params,
-                    &weights,
+                    weights,
                     self.reg_coef as f32,
                     step,
                 );

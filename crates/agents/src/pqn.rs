@@ -407,7 +407,6 @@ impl Pqn {
         })
     }
 
-    /// The configuration.
     /// The engine that computes the network: `host` (the CPU fast path) or `burn`.
     pub fn engine(&self) -> &'static str {
         if self.host.is_some() {
@@ -417,6 +416,7 @@ impl Pqn {
         }
     }
 
+    /// The configuration.
     pub fn config(&self) -> &PqnConfig {
         &self.config
     }
@@ -792,7 +792,7 @@ impl Pqn {
                 fwd.embedding(),
                 mb,
                 &self.params,
-                &host.trunk_weights(),
+                host.trunk_weights(),
                 self.reg_coef as f32,
                 step,
             );
