@@ -402,6 +402,7 @@ mod purpose {
     pub const ACT: u64 = 0x5050_4f41_4354;
     pub const SHUFFLE: u64 = 0x5050_4f53_4855;
     pub const SAMPLE: u64 = 0x5050_4f53_414d;
+    pub const OPTIMIZER: u64 = 0x5050_4f4f_5054;
     pub const REGULARIZER: u64 = 0x5050_4f52_4547;
     pub const CRITIC_INIT: u64 = 0x5050_4f43_5249;
     pub const LECUN_INIT: u64 = 0x5050_4f4c_4543;
@@ -571,7 +572,9 @@ impl Ppo {
             returns: vec![0.0; config.num_envs],
         };
         Ok(Self {
-            optimizer: config.optimizer.init(&param_layout),
+            optimizer: config
+                .optimizer
+                .init(&param_layout, mix64(seed ^ purpose::OPTIMIZER)),
             config,
             layout,
             policy,

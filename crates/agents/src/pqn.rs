@@ -14,7 +14,7 @@
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use isorl_envs::{Actions, Space, VecEnv};
-use isorl_geometry::rng::stream;
+use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
@@ -242,6 +242,7 @@ mod purpose {
     pub const EXPLORE: u64 = 0x4558_504c;
     pub const SHUFFLE: u64 = 0x5348_5546;
     pub const SAMPLE: u64 = 0x5341_4d50;
+    pub const OPTIMIZER: u64 = 0x4f50_5449;
     pub const REGULARIZER: u64 = 0x5245_4755;
 }
 
@@ -358,7 +359,7 @@ impl Pqn {
         device.seed(seed);
         let net = QNetwork::new(network, layout, actions, device);
         let (params, param_layout) = params::flatten(&net);
-        let reg_seed = isorl_geometry::rng::mix64(seed ^ purpose::REGULARIZER);
+        let reg_seed = mix64(seed ^ purpose::REGULARIZER);
         let built = regularizer
             .build(network.width, reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
@@ -384,7 +385,9 @@ impl Pqn {
         }
         .map(|h| h.with_simplicial(host_reg.simplicial()));
         Ok(Self {
-            optimizer: config.optimizer.init(&param_layout),
+            optimizer: config
+                .optimizer
+                .init(&param_layout, mix64(seed ^ purpose::OPTIMIZER)),
             config,
             layout,
             actions,

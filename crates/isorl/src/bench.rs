@@ -19,6 +19,35 @@ pub enum Command {
     /// The speed of `isorl study report` on a study of many finished runs (copies of one
     /// short run): seconds to read the run folders, compute the statistics, write the files.
     Report(ReportArgs),
+    /// Milliseconds per optimizer update (Adam, RAdam, Kron) on a preset's network, at the
+    /// start of a run (Kron fits its preconditioner every step) and in its steady state.
+    Optimizer(OptimizerArgs),
+}
+
+#[derive(clap::Args)]
+pub struct OptimizerArgs {
+    /// Preset whose network's parameters are updated.
+    #[arg(long, default_value = "pqn-minatar")]
+    preset: String,
+    /// Environment id [default: the preset's] (it sets the input and action sizes).
+    #[arg(long)]
+    env: Option<String>,
+    /// Optimizers to time.
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = ["radam".to_string(), "kron".to_string()])]
+    optimizers: Vec<String>,
+    /// Updates timed per case and round.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Interleaved rounds; each row reports the median.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Print the network's parameter shapes as JSON (`[{"name", "shape"}]`) and stop (for
+    /// scripts/bench_kron_vs_kron_torch.py).
+    #[arg(long)]
+    shapes: bool,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -127,6 +156,48 @@ pub fn run(cmd: Command) -> Result<()> {
                 t.write,
                 t.read + t.statistics + t.write
             );
+            Ok(())
+        }
+        Command::Optimizer(a) => {
+            let layout = isorl_lab::bench::preset_layout(&a.preset, a.env.as_deref())
+                .map_err(|e| anyhow!(e))?;
+            if a.shapes {
+                let shapes: Vec<_> = layout
+                    .slots
+                    .iter()
+                    .map(|s| serde_json::json!({"name": s.name, "shape": s.shape}))
+                    .collect();
+                println!("{}", serde_json::to_string(&shapes)?);
+                return Ok(());
+            }
+            let kinds = a
+                .optimizers
+                .iter()
+                .map(|o| {
+                    serde_json::from_value(serde_json::Value::String(o.to_ascii_lowercase()))
+                        .map_err(|_| anyhow!("unknown optimizer '{o}'; expected adam, radam or kron"))
+                })
+                .collect::<Result<Vec<isorl_agents::optim::OptimizerKind>>>()?;
+            let rows = isorl_lab::bench::optimizer_speed(&layout, &kinds, a.steps, a.rounds);
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!(
+                "{} ({} parameters in {} tensors), {} updates per case, median of {} rounds",
+                a.preset,
+                layout.len(),
+                layout.slots.len(),
+                a.steps,
+                a.rounds
+            );
+            println!("| optimizer | phase | ms per update |");
+            println!("|---|---|---|");
+            for r in &rows {
+                println!("| {} | {} | {:.3} |", r.optimizer, r.phase, r.ms_per_step);
+            }
             Ok(())
         }
         Command::Learning(a) => {

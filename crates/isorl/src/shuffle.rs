@@ -69,7 +69,10 @@ fn parse_optimizer(s: &str) -> Result<OptimizerKind, String> {
     match s.to_ascii_lowercase().as_str() {
         "adam" => Ok(OptimizerKind::Adam),
         "radam" => Ok(OptimizerKind::Radam),
-        _ => Err(format!("unknown optimizer '{s}'; expected adam or radam")),
+        "kron" => Ok(OptimizerKind::Kron),
+        _ => Err(format!(
+            "unknown optimizer '{s}'; expected adam, radam or kron"
+        )),
     }
 }
 

@@ -449,3 +449,102 @@ mod paired_tests {
         }
     }
 }
+
+/// One optimizer of the optimizer benchmark: milliseconds per update on a preset's network.
+#[derive(Debug, Clone, Serialize)]
+pub struct OptimizerBenchRow {
+    /// `adam`, `radam` or `kron`.
+    pub optimizer: String,
+    /// Which part of a run: `start` (Kron fits its preconditioner every step, its first 500
+    /// steps) or `steady` (Kron's update probability at its 0.03 floor, step ≥ 5 000); Adam's
+    /// steps cost the same in both.
+    pub phase: String,
+    /// Updates timed.
+    pub steps: usize,
+    /// Median over rounds of the mean milliseconds per update.
+    pub ms_per_step: f64,
+    /// Every round's mean, in the order they ran.
+    pub ms_runs: Vec<f64>,
+}
+
+/// The parameter layout of `preset` (on `env`, default the preset's): the shapes an
+/// optimizer sees, for this benchmark and for `scripts/bench_kron_vs_kron_torch.py`.
+pub fn preset_layout(
+    preset: &str,
+    env: Option<&str>,
+) -> Result<isorl_agents::params::ParamLayout, String> {
+    let overrides = crate::train::Overrides {
+        env: env.map(str::to_string),
+        ..Default::default()
+    };
+    let config = crate::train::resolve(crate::train::ConfigSource::Preset(preset), &overrides)?;
+    let envs = isorl_envs::make_vec(&config.env, 1, &config.atari).map_err(|e| e.to_string())?;
+    let device = crate::device::BackendChoice::Flex.device(true)?;
+    let agent = crate::train::agent::build_agent(&config, envs.as_ref(), &device)?;
+    Ok(agent.param_layout().clone())
+}
+
+/// Times optimizer updates on `layout` with fixed pseudo-random gradients: for each of
+/// `kinds`, `steps` updates from a fresh state (`start`) and from a state advanced to step
+/// 10 000 (`steady`: for Kron, steps between preconditioner fits and a fit every 34th), in
+/// `rounds` interleaved rounds.
+pub fn optimizer_speed(
+    layout: &isorl_agents::params::ParamLayout,
+    kinds: &[isorl_agents::optim::OptimizerKind],
+    steps: usize,
+    rounds: usize,
+) -> Vec<OptimizerBenchRow> {
+    use isorl_agents::optim::{OptimizerConfig, OptimizerKind};
+    let n = layout.len();
+    let mut rng = isorl_geometry::rng::stream(1, 0, 0x4f50_5442);
+    let grads: Vec<Vec<f32>> = (0..8)
+        .map(|_| {
+            (0..n)
+                .map(|_| rand::RngExt::random_range(&mut rng, -1e-2f32..1e-2))
+                .collect()
+        })
+        .collect();
+    let mut cases = Vec::new();
+    for &kind in kinds {
+        for phase in ["start", "steady"] {
+            cases.push((kind, phase));
+        }
+    }
+    let mut runs: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
+    for round in 0..rounds.max(1) {
+        for i in round_order(round, cases.len()) {
+            let (kind, phase) = cases[i];
+            let cfg = OptimizerConfig {
+                kind,
+                ..OptimizerConfig::default()
+            };
+            let mut state = cfg.init(layout, 1);
+            if phase == "steady" {
+                state.step = 10_000;
+            }
+            let mut params = vec![0.01f32; n];
+            let t = Instant::now();
+            for s in 0..steps {
+                cfg.step(&mut state, &mut params, &grads[s % grads.len()], 1e-4);
+            }
+            runs[i].push(t.elapsed().as_secs_f64() * 1e3 / steps as f64);
+            std::hint::black_box(&params);
+        }
+    }
+    cases
+        .into_iter()
+        .zip(runs)
+        .map(|((kind, phase), ms_runs)| OptimizerBenchRow {
+            optimizer: match kind {
+                OptimizerKind::Adam => "adam",
+                OptimizerKind::Radam => "radam",
+                OptimizerKind::Kron => "kron",
+            }
+            .into(),
+            phase: phase.into(),
+            steps,
+            ms_per_step: median(ms_runs.clone()),
+            ms_runs,
+        })
+        .collect()
+}

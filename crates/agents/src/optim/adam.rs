@@ -28,7 +28,11 @@ impl Optimizer for Adam {
             tensors.push(StateTensor::zeros(&slot.name, "m", &slot.shape));
             tensors.push(StateTensor::zeros(&slot.name, "v", &slot.shape));
         }
-        OptimizerState { step: 0, tensors }
+        OptimizerState {
+            step: 0,
+            tensors,
+            seed: 0,
+        }
     }
 
     fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {

@@ -1,5 +1,5 @@
-//! Optimizers ([`Optimizer`]: Adam and RAdam with PyTorch's semantics, [`adam`]) and
-//! global-norm gradient clipping.
+//! Optimizers ([`Optimizer`]: Adam and RAdam with PyTorch's semantics, [`adam`]; Kron with
+//! kron-torch's, [`kron`]) and global-norm gradient clipping.
 //!
 //! They act on one flat `f32` host copy of all the parameters (see [`crate::params`]), laid
 //! out by a [`ParamLayout`], not on tensors: the networks CPU-scale RL uses have 10⁴–10⁶
@@ -15,6 +15,9 @@
 //! (with its hyper-parameters) and its arm in [`OptimizerConfig::optimizer`].
 
 pub mod adam;
+pub mod kron;
+
+pub use kron::KronConfig;
 
 use isorl_geometry::lanes;
 use serde::{Deserialize, Serialize};
@@ -30,6 +33,9 @@ pub enum OptimizerKind {
     /// Rectified Adam (Liu et al. 2020), as `torch.optim.RAdam`: plain momentum SGD while the
     /// variance estimate is unreliable (ρ_t ≤ 5), rectified Adam after.
     Radam,
+    /// PSGD with Kronecker-factored preconditioners (Li 2018), as the PyPI package
+    /// `kron-torch` 0.3.3 ([`kron`]); its own settings are in the `kron` table.
+    Kron,
 }
 
 /// An optimizer's hyper-parameters (the learning rate comes with each step, so schedules
@@ -37,14 +43,16 @@ pub enum OptimizerKind {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OptimizerConfig {
-    /// `adam` or `radam`.
+    /// `adam`, `radam` or `kron`.
     pub kind: OptimizerKind,
-    /// First-moment decay β₁.
+    /// First-moment decay β₁ (Kron's momentum too).
     pub beta1: f64,
-    /// Second-moment decay β₂.
+    /// Second-moment decay β₂ (Adam and RAdam).
     pub beta2: f64,
-    /// ε added to √v (PyTorch's default 1e-8).
+    /// ε added to √v (Adam and RAdam; PyTorch's default 1e-8).
     pub eps: f64,
+    /// Kron's settings (used when `kind = "kron"`; kron-torch's defaults).
+    pub kron: KronConfig,
 }
 
 impl Default for OptimizerConfig {
@@ -55,6 +63,7 @@ impl Default for OptimizerConfig {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-8,
+            kron: KronConfig::default(),
         }
     }
 }
@@ -74,7 +83,7 @@ impl OptimizerConfig {
                 self.eps
             ));
         }
-        Ok(())
+        self.kron.check(prefix)
     }
 }
 
@@ -108,6 +117,10 @@ pub struct OptimizerState {
     pub step: u64,
     /// The state tensors.
     pub tensors: Vec<StateTensor>,
+    /// Seed of the optimizer's own random draws (Kron's probes, drawn from the stream of
+    /// `(seed, step)`), derived from the run's seed. Not saved: a resumed run derives it again,
+    /// and [`OptimizerState::restore`] keeps it.
+    pub seed: u64,
 }
 
 impl OptimizerState {
@@ -166,6 +179,14 @@ impl OptimizerConfig {
     pub fn optimizer(&self) -> Box<dyn Optimizer> {
         match self.kind {
             OptimizerKind::Adam | OptimizerKind::Radam => Box::new(self.adam()),
+            OptimizerKind::Kron => Box::new(self.kron()),
+        }
+    }
+
+    fn kron(&self) -> kron::Kron {
+        kron::Kron {
+            beta1: self.beta1,
+            config: self.kron.clone(),
         }
     }
 
@@ -178,9 +199,12 @@ impl OptimizerConfig {
         }
     }
 
-    /// Fresh state for parameters laid out as `layout` (see [`Optimizer::init`]).
-    pub fn init(&self, layout: &ParamLayout) -> OptimizerState {
-        self.optimizer().init(layout)
+    /// Fresh state for parameters laid out as `layout` (see [`Optimizer::init`]), its random
+    /// draws seeded by `seed` (see [`OptimizerState::seed`]).
+    pub fn init(&self, layout: &ParamLayout, seed: u64) -> OptimizerState {
+        let mut state = self.optimizer().init(layout);
+        state.seed = seed;
+        state
     }
 
     /// One update (see [`Optimizer::step`]); dispatched without an allocation, as it runs
@@ -190,6 +214,7 @@ impl OptimizerConfig {
             OptimizerKind::Adam | OptimizerKind::Radam => {
                 self.adam().step(state, params, grads, lr)
             }
+            OptimizerKind::Kron => self.kron().step(state, params, grads, lr),
         }
     }
 }
@@ -247,7 +272,7 @@ mod tests {
     }
 
     fn fresh(cfg: &OptimizerConfig, n: usize) -> OptimizerState {
-        cfg.init(&flat(n))
+        cfg.init(&flat(n), 0)
     }
 
     /// RAdam written out from Liu et al.'s Algorithm 2 in f64, one parameter.
@@ -417,17 +442,20 @@ mod state_tests {
     #[test]
     fn adam_state_is_named_per_parameter_and_splitting_changes_nothing() {
         let cfg = OptimizerConfig::default();
-        let mut state = cfg.init(&layout());
+        let mut state = cfg.init(&layout(), 0);
         let names: Vec<_> = state.tensors.iter().map(|t| t.name.as_str()).collect();
         assert_eq!(names, ["a.weight/m", "a.weight/v", "a.bias/m", "a.bias/v"]);
         assert_eq!(state.tensors[0].shape, [2, 3]);
-        let mut whole = cfg.init(&ParamLayout {
-            slots: vec![ParamSlot {
-                name: "all".into(),
-                shape: vec![9],
-                offset: 0,
-            }],
-        });
+        let mut whole = cfg.init(
+            &ParamLayout {
+                slots: vec![ParamSlot {
+                    name: "all".into(),
+                    shape: vec![9],
+                    offset: 0,
+                }],
+            },
+            0,
+        );
         let (mut p, mut q) = (vec![0.5f32; 9], vec![0.5f32; 9]);
         for step in 0..8 {
             let g: Vec<f32> = (0..9).map(|i| ((i * 3 + step) % 5) as f32 - 2.0).collect();
@@ -441,7 +469,7 @@ mod state_tests {
     #[test]
     fn restoring_checks_every_name_and_shape() {
         let cfg = OptimizerConfig::default();
-        let mut state = cfg.init(&layout());
+        let mut state = cfg.init(&layout(), 0);
         let mut saved = state.tensors.clone();
         saved[1].data[0] = 7.0;
         state.restore(4, saved.clone()).unwrap();

@@ -47,6 +47,7 @@ mod purpose {
     pub const ORDER: u64 = 0x5348_5546_4f52_4445;
     pub const DROPOUT: u64 = 0x5348_5546_4452_4f50;
     pub const SIGREG: u64 = 0x5348_5546_5349_4752;
+    pub const OPTIMIZER: u64 = 0x5348_5546_4f50_5449;
 }
 
 /// Everything a study run depends on. Defaults are the `paper` preset.
@@ -637,7 +638,10 @@ pub fn run(
         .build(isorl_geometry::rng::mix64(seed ^ purpose::SIGREG))
         .map_err(|e| StudyError::Config(e.to_string()))?;
     let mut params = net.init(&mut stream(seed, 0, purpose::INIT));
-    let mut opt = config.optimizer.init(&net.param_layout());
+    let mut opt = config.optimizer.init(
+        &net.param_layout(),
+        isorl_geometry::rng::mix64(seed ^ purpose::OPTIMIZER),
+    );
     let mut progress = RunProgress {
         method: method.to_string(),
         seed,

@@ -389,6 +389,8 @@ fn restore(
             optimizer: isorl_agents::optim::OptimizerState {
                 step: ckpt.state.optimizer_step,
                 tensors: ckpt.optimizer.clone(),
+                // The agent keeps its own (derived from the run's seed).
+                seed: 0,
             },
             counters: ckpt.state.counters,
             extra: ckpt.state.agent_state.clone(),
