@@ -51,7 +51,7 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
 /// single-threaded); PPO MinAtar's 1024-row minibatches gain from both cores (docs/results/fast-path-notes.md).
 const PARALLEL_MACS: usize = 1 << 26;
 
-fn par(m: usize, k: usize, n: usize) -> Par {
+pub(crate) fn par(m: usize, k: usize, n: usize) -> Par {
     if m.saturating_mul(k).saturating_mul(n) >= PARALLEL_MACS {
         Par::rayon(0)
     } else {

@@ -31,14 +31,15 @@
 //! `<param>/momentum` (the parameter's shape), `<param>/q0`, `<param>/q1` (`[d, d]` triangles or
 //! `[d]` diagonals) and `kron/update_counter`.
 
+use faer::linalg::matmul::triangular::{matmul as structured_matmul, BlockStructure};
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
-use faer::{MatMut, MatRef, Par};
+use faer::{Accum, MatMut, MatRef, Par};
 use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use super::{Optimizer, OptimizerState, StateTensor};
-use crate::host_ops::{mm, mm_a_bt, mm_at_b_replace};
+use crate::host_ops::{par, sized};
 use crate::params::ParamLayout;
 
 /// Kron's hyper-parameters beyond the momentum (`beta1` of the optimizer table) and the
@@ -225,7 +226,9 @@ impl Kron {
     /// Whether a dimension of `size` of a parameter with `ndim` (merged) dimensions gets a
     /// triangular factor.
     fn triangular(&self, size: usize, ndim: usize) -> bool {
-        size > 1 && size <= self.config.max_size_triangular && ndim >= self.config.min_ndim_triangular
+        size > 1
+            && size <= self.config.max_size_triangular
+            && ndim >= self.config.min_ndim_triangular
     }
 
     /// One step with the draws of `noise` (see [`KronNoise`]); [`Optimizer::step`] uses the run's
@@ -237,6 +240,18 @@ impl Kron {
         grads: &[f32],
         lr: f64,
         noise: &mut impl KronNoise,
+    ) {
+        WORKSPACE.with_borrow_mut(|wss| self.step_in(state, params, grads, lr, noise, wss))
+    }
+
+    fn step_in(
+        &self,
+        state: &mut OptimizerState,
+        params: &mut [f32],
+        grads: &[f32],
+        lr: f64,
+        noise: &mut impl KronNoise,
+        workspaces: &mut Vec<Workspace>,
     ) {
         assert_eq!(params.len(), grads.len(), "one gradient per parameter");
         let cfg = &self.config;
@@ -257,44 +272,54 @@ impl Kron {
         let (bf, one_minus_b) = (beta as f32, (1.0 - beta) as f32);
         let mut at = 0;
         let mut i = 1;
+        let mut param = 0;
         while i < state.tensors.len() {
-            let shape = state.tensors[i].shape.clone();
-            let ndim = shape.len();
-            let mat = merged(&shape);
+            if workspaces.len() <= param {
+                workspaces.push(Workspace::default());
+            }
+            let ws = &mut workspaces[param];
+            param += 1;
+            let ndim = state.tensors[i].shape.len();
+            let mat = merged(&state.tensors[i].shape);
             let n = mat.rows * mat.cols;
             let factors = if ndim >= 2 { 2 } else { 1 };
             let (ps, gs) = (&mut params[at..at + n], &grads[at..at + n]);
             at += n;
             let (m_tensor, rest) = state.tensors[i..].split_first_mut().expect("a momentum");
-            let m = &mut m_tensor.data;
-            for (mv, &g) in m.iter_mut().zip(gs) {
+            sized(&mut ws.g_hat, n);
+            for ((mv, &g), gh) in m_tensor.data.iter_mut().zip(gs).zip(&mut ws.g_hat) {
                 *mv = *mv * bf + one_minus_b * g;
+                *gh = *mv / debias;
             }
-            let mut g_hat: Vec<f32> = m.iter().map(|v| v / debias).collect();
             let qs = &mut rest[..factors];
             if factors == 2 && balance {
                 balance_factors(qs);
             }
             if update {
-                let mut probe = vec![0.0f32; n];
-                noise.probe(&mut probe);
-                if cfg.momentum_into_precond_update {
-                    update_preconditioner(qs, mat, &mut g_hat, &probe, cfg.precond_lr as f32);
-                } else {
-                    let mut raw = gs.to_vec();
-                    update_preconditioner(qs, mat, &mut raw, &probe, cfg.precond_lr as f32);
+                sized(&mut ws.probe, n);
+                noise.probe(&mut ws.probe);
+                let mut fitted = std::mem::take(&mut ws.g_hat);
+                if !cfg.momentum_into_precond_update {
+                    ws.raw.clear();
+                    ws.raw.extend_from_slice(gs);
+                    std::mem::swap(&mut fitted, &mut ws.raw);
                 }
+                update_preconditioner(qs, mat, &mut fitted, cfg.precond_lr as f32, ws);
+                if !cfg.momentum_into_precond_update {
+                    std::mem::swap(&mut fitted, &mut ws.raw);
+                }
+                ws.g_hat = fitted;
             }
-            let mut pre = precondition(qs, mat, &g_hat);
-            clip_rms(&mut pre);
+            precondition(qs, mat, ws);
+            clip_rms(&mut ws.pre);
             let wd = cfg.weight_decay as f32;
             let step = -(lr as f32);
             if wd != 0.0 && ndim >= 2 {
-                for (p, u) in ps.iter_mut().zip(&pre) {
+                for (p, u) in ps.iter_mut().zip(&ws.pre) {
                     *p += step * (u + wd * *p);
                 }
             } else {
-                for (p, u) in ps.iter_mut().zip(&pre) {
+                for (p, u) in ps.iter_mut().zip(&ws.pre) {
                     *p += step * u;
                 }
             }
@@ -302,6 +327,39 @@ impl Kron {
         }
         assert_eq!(at, params.len(), "optimizer state of another size");
     }
+}
+
+/// Scratch buffers of one parameter's update, kept from step to step (a wide layer's factors
+/// are megabytes; fresh or resized buffers would be fresh zeroed pages every step).
+#[derive(Debug, Default)]
+struct Workspace {
+    /// The debiased momentum (plus the probe's jitter on fit steps).
+    g_hat: Vec<f32>,
+    /// The raw gradient, when the preconditioner is fitted to it.
+    raw: Vec<f32>,
+    probe: Vec<f32>,
+    /// `A`, `B` of the fit, and a product's intermediate.
+    a: Vec<f32>,
+    b: Vec<f32>,
+    tmp: Vec<f32>,
+    /// The preconditioned update.
+    pre: Vec<f32>,
+    /// Per factor.
+    factors: [FactorScratch; 2],
+}
+
+/// A factor's Gram matrices of `A` and `B` (upper halves), its step, and `step · Q`.
+#[derive(Debug, Default)]
+struct FactorScratch {
+    gram_a: Vec<f32>,
+    gram_b: Vec<f32>,
+    term: Vec<f32>,
+    delta: Vec<f32>,
+}
+
+thread_local! {
+    /// One [`Workspace`] per parameter, in parameter order.
+    static WORKSPACE: std::cell::RefCell<Vec<Workspace>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl Optimizer for Kron {
@@ -373,34 +431,69 @@ fn view_mut(data: &mut [f32], rows: usize, cols: usize) -> MatMut<'_, f32> {
     MatMut::from_row_major_slice_mut(data, rows, cols)
 }
 
+/// `out = alpha · lhs · rhs` (`m × k` times `k × n`) where the structures say which halves
+/// of each matter: a product with one triangle costs half a dense one, of two a sixth. Only
+/// `out`'s `dst` half is written.
+fn product(
+    out: &mut Vec<f32>,
+    dst: BlockStructure,
+    (lhs, lhs_structure): (MatRef<'_, f32>, BlockStructure),
+    (rhs, rhs_structure): (MatRef<'_, f32>, BlockStructure),
+    alpha: f32,
+) {
+    let (m, k, n) = (lhs.nrows(), lhs.ncols(), rhs.ncols());
+    sized(out, m * n);
+    structured_matmul(
+        view_mut(out, m, n),
+        dst,
+        Accum::Replace,
+        lhs,
+        lhs_structure,
+        rhs,
+        rhs_structure,
+        alpha,
+        par(m, k, n),
+    );
+}
+
+use BlockStructure::{Rectangular, TriangularLower, TriangularUpper};
+
 /// Is a factor a triangle (`[d, d]`) rather than a diagonal (`[d]`)?
 fn is_triangle(q: &StateTensor) -> bool {
     q.shape.len() == 2
 }
 
-/// `x ← Q x` (left factor, `x` is `rows × cols`).
-fn left_multiply(q: &StateTensor, x: &[f32], mat: Matrix) -> Vec<f32> {
+/// `out = Q x` for the left factor (`x` is `rows × cols`).
+fn left_multiply(out: &mut Vec<f32>, q: &StateTensor, x: &[f32], mat: Matrix) {
     let Matrix { rows, cols } = mat;
     if is_triangle(q) {
-        let mut out = vec![0.0; rows * cols];
-        mm(&mut out, &q.data, x, rows, rows, cols);
-        out
+        product(
+            out,
+            Rectangular,
+            (view(&q.data, rows, rows), TriangularUpper),
+            (view(x, rows, cols), Rectangular),
+            1.0,
+        );
     } else {
-        let mut out = x.to_vec();
-        for (row, &s) in out.chunks_exact_mut(cols).zip(&q.data) {
-            row.iter_mut().for_each(|v| *v *= s);
+        out.clear();
+        for (row, &s) in x.chunks_exact(cols).zip(&q.data) {
+            out.extend(row.iter().map(|v| v * s));
         }
-        out
     }
 }
 
-/// `x ← x Qᵀ` (right factor).
-fn right_multiply_t(q: &StateTensor, x: &mut Vec<f32>, mat: Matrix) {
+/// `x ← x Qᵀ` for the right factor; `tmp` is scratch.
+fn right_multiply_t(x: &mut Vec<f32>, tmp: &mut Vec<f32>, q: &StateTensor, mat: Matrix) {
     let Matrix { rows, cols } = mat;
     if is_triangle(q) {
-        let mut out = vec![0.0; rows * cols];
-        mm_a_bt(&mut out, x, &q.data, rows, cols, cols);
-        *x = out;
+        product(
+            tmp,
+            Rectangular,
+            (view(x, rows, cols), Rectangular),
+            (view(&q.data, cols, cols).transpose(), TriangularLower),
+            1.0,
+        );
+        std::mem::swap(x, tmp);
     } else {
         for row in x.chunks_exact_mut(cols) {
             row.iter_mut().zip(&q.data).for_each(|(v, s)| *v *= s);
@@ -408,20 +501,23 @@ fn right_multiply_t(q: &StateTensor, x: &mut Vec<f32>, mat: Matrix) {
     }
 }
 
-/// `A = Q₀ G Q₁ᵀ` and `B = Q₀⁻ᵀ V Q₁⁻¹` (`_calc_A_and_conjB`, after the probe was added to G).
-fn whitening_pair(qs: &[StateTensor], mat: Matrix, g: &[f32], v: &[f32]) -> (Vec<f32>, Vec<f32>) {
+/// `A = Q₀ G Q₁ᵀ` into `ws.a` and `B = Q₀⁻ᵀ V Q₁⁻¹` into `ws.b` (`_calc_A_and_conjB`, after
+/// the probe's jitter was added to G).
+fn whitening_pair(qs: &[StateTensor], mat: Matrix, g: &[f32], ws: &mut Workspace) {
     let Matrix { rows, cols } = mat;
-    let mut a = left_multiply(&qs[0], g, mat);
+    left_multiply(&mut ws.a, &qs[0], g, mat);
     if let Some(q1) = qs.get(1) {
-        right_multiply_t(q1, &mut a, mat);
+        right_multiply_t(&mut ws.a, &mut ws.tmp, q1, mat);
     }
-    let mut b = v.to_vec();
+    let b = &mut ws.b;
+    b.clear();
+    b.extend_from_slice(&ws.probe);
     // B ← Q₀⁻ᵀ B: solve Q₀ᵀ X = B (Q₀ᵀ is lower triangular).
     let q0 = &qs[0];
     if is_triangle(q0) {
         solve_lower_triangular_in_place(
             view(&q0.data, rows, rows).transpose(),
-            view_mut(&mut b, rows, cols),
+            view_mut(b, rows, cols),
             Par::Seq,
         );
     } else {
@@ -434,7 +530,7 @@ fn whitening_pair(qs: &[StateTensor], mat: Matrix, g: &[f32], v: &[f32]) -> (Vec
         if is_triangle(q1) {
             solve_lower_triangular_in_place(
                 view(&q1.data, cols, cols).transpose(),
-                view_mut(&mut b, rows, cols).transpose_mut(),
+                view_mut(b, rows, cols).transpose_mut(),
                 Par::Seq,
             );
         } else {
@@ -443,45 +539,76 @@ fn whitening_pair(qs: &[StateTensor], mat: Matrix, g: &[f32], v: &[f32]) -> (Vec
             }
         }
     }
-    (a, b)
 }
 
-/// `x xᵀ` contracted over the other dimension, for factor `k` of `mat`: a `[d, d]` Gram
-/// matrix for a triangle, its diagonal for a diagonal factor.
-fn gram(x: &[f32], mat: Matrix, k: usize, triangle: bool) -> Vec<f32> {
+/// `x xᵀ` contracted over the dimension other than factor `k`'s: into `out`, the upper half
+/// of the `[d, d]` Gram matrix for a triangle, its diagonal `[d]` for a diagonal factor.
+fn gram(out: &mut Vec<f32>, x: &[f32], mat: Matrix, k: usize, triangle: bool) {
     let Matrix { rows, cols } = mat;
+    let xm = view(x, rows, cols);
     match (k, triangle) {
-        (0, true) => {
-            let mut out = vec![0.0; rows * rows];
-            mm_a_bt(&mut out, x, x, rows, cols, rows);
-            out
+        (0, true) => product(
+            out,
+            TriangularUpper,
+            (xm, Rectangular),
+            (xm.transpose(), Rectangular),
+            1.0,
+        ),
+        (_, true) => product(
+            out,
+            TriangularUpper,
+            (xm.transpose(), Rectangular),
+            (xm, Rectangular),
+            1.0,
+        ),
+        (0, false) => {
+            out.clear();
+            out.extend(x.chunks_exact(cols).map(|r| r.iter().map(|v| v * v).sum::<f32>()));
         }
-        (_, true) => {
-            let mut out = vec![0.0; cols * cols];
-            mm_at_b_replace(&mut out, x, x, rows, cols, cols);
-            out
-        }
-        (0, false) => x
-            .chunks_exact(cols)
-            .map(|r| r.iter().map(|v| v * v).sum())
-            .collect(),
         (_, false) => {
-            let mut out = vec![0.0f32; cols];
+            out.clear();
+            out.resize(cols, 0.0);
             for r in x.chunks_exact(cols) {
                 out.iter_mut().zip(r).for_each(|(o, v)| *o += v * v);
             }
-            out
         }
     }
 }
 
-/// The one-step power-iteration lower bound of the spectral norm of the symmetric `a`
-/// (`d × d`) whose max-norm is `max_abs` (`_lb`): start from its column of largest norm.
-fn spectral_lower_bound(a: &mut [f32], d: usize, max_abs: f32) -> f32 {
-    a.iter_mut().for_each(|v| *v /= max_abs);
+/// `y = S x` for the symmetric `S` of which `upper` holds the upper half (`d × d`), each
+/// entry divided by `scale` as it is read.
+fn symmetric_matvec(upper: &[f32], d: usize, scale: f32, x: &[f32]) -> Vec<f32> {
+    let mut y = vec![0.0f32; d];
+    for i in 0..d {
+        let row = &upper[i * d..(i + 1) * d];
+        let xi = x[i];
+        let mut acc = row[i] / scale * xi;
+        for j in i + 1..d {
+            let v = row[j] / scale;
+            acc += v * x[j];
+            y[j] += v * xi;
+        }
+        y[i] += acc;
+    }
+    y
+}
+
+/// The one-step power-iteration lower bound of the spectral norm of the symmetric matrix
+/// whose upper half is `upper` (`d × d`) and max-norm `max_abs` (`_lb`): scale by the
+/// max-norm, start from the column of largest norm `c`, `x = cᵀS / ‖cᵀS‖`, bound `‖S x‖`.
+fn spectral_lower_bound(upper: &[f32], d: usize, max_abs: f32) -> f32 {
+    // Column norms² of the scaled matrix, from its upper half (column j = row j).
     let mut col_sq = vec![0.0f32; d];
-    for row in a.chunks_exact(d) {
-        col_sq.iter_mut().zip(row).for_each(|(c, v)| *c += v * v);
+    for i in 0..d {
+        let row = &upper[i * d..(i + 1) * d];
+        let v = row[i] / max_abs;
+        col_sq[i] += v * v;
+        for j in i + 1..d {
+            let v = row[j] / max_abs;
+            let v2 = v * v;
+            col_sq[i] += v2;
+            col_sq[j] += v2;
+        }
     }
     let mut best = 0;
     for (j, &c) in col_sq.iter().enumerate() {
@@ -489,89 +616,125 @@ fn spectral_lower_bound(a: &mut [f32], d: usize, max_abs: f32) -> f32 {
             best = j;
         }
     }
-    let column: Vec<f32> = (0..d).map(|i| a[i * d + best]).collect();
-    // x = columnᵀ A, normalised; then A x.
-    let mut x = vec![0.0f32; d];
-    for (c, row) in column.iter().zip(a.chunks_exact(d)) {
-        x.iter_mut().zip(row).for_each(|(o, v)| *o += c * v);
-    }
+    let column: Vec<f32> = (0..d)
+        .map(|i| {
+            let (r, c) = if i <= best { (i, best) } else { (best, i) };
+            upper[r * d + c] / max_abs
+        })
+        .collect();
+    let mut x = symmetric_matvec(upper, d, max_abs, &column);
     let norm = x.iter().map(|v| v * v).sum::<f32>().sqrt();
     x.iter_mut().for_each(|v| *v /= norm);
-    let ax: Vec<f32> = a
-        .chunks_exact(d)
-        .map(|row| row.iter().zip(&x).map(|(r, v)| r * v).sum::<f32>())
-        .collect();
-    ax.iter().map(|v| v * v).sum::<f32>().sqrt() * max_abs
+    let sx = symmetric_matvec(upper, d, max_abs, &x);
+    sx.iter().map(|v| v * v).sum::<f32>().sqrt() * max_abs
 }
 
-/// One fit of the factors to the pair (`g` + probe, probe) (`_update_precond`); `g` gets the
+/// One fit of the factors to the pair (`g` + jitter, probe) (`_update_precond`); `g` gets the
 /// probe's small multiple added, as in the package (the preconditioned update then uses it).
-fn update_preconditioner(qs: &mut [StateTensor], mat: Matrix, g: &mut [f32], v: &[f32], lr: f32) {
+fn update_preconditioner(
+    qs: &mut [StateTensor],
+    mat: Matrix,
+    g: &mut [f32],
+    lr: f32,
+    ws: &mut Workspace,
+) {
     let mean_abs = (g.iter().map(|x| x.abs() as f64).sum::<f64>() / g.len() as f64) as f32;
     let jitter = f32::EPSILON.sqrt() * mean_abs;
-    g.iter_mut().zip(v).for_each(|(x, n)| *x += jitter * n);
-    let (a, b) = whitening_pair(qs, mat, g, v);
+    g.iter_mut().zip(&ws.probe).for_each(|(x, n)| *x += jitter * n);
+    whitening_pair(qs, mat, g, ws);
     for (k, q) in qs.iter_mut().enumerate() {
         let triangle = is_triangle(q);
-        let ga = gram(&a, mat, k, triangle);
-        let gb = gram(&b, mat, k, triangle);
-        let mut term1: Vec<f32> = ga.iter().zip(&gb).map(|(x, y)| (x - y) * lr).collect();
-        let mut term2: Vec<f32> = ga.iter().zip(&gb).map(|(x, y)| x + y).collect();
-        let norm = max_abs(&term2);
+        let fs = &mut ws.factors[k];
+        gram(&mut fs.gram_a, &ws.a, mat, k, triangle);
+        gram(&mut fs.gram_b, &ws.b, mat, k, triangle);
+        let (ga, gb) = (&fs.gram_a, &fs.gram_b);
         if !triangle {
+            // T₁ = lr (⟨A⟩ − ⟨B⟩), T₂ = ⟨A⟩ + ⟨B⟩; Q ← Q − T₁ Q / max|T₂|.
+            let norm = ga.iter().zip(gb).fold(0.0f32, |m, (a, b)| m.max((a + b).abs()));
             let denom = norm.max(f32::MIN_POSITIVE);
-            for (t, qv) in term1.iter().zip(&mut q.data) {
-                let step = *t * (*qv / denom);
-                *qv -= step;
+            for ((a, b), qv) in ga.iter().zip(gb).zip(&mut q.data) {
+                let t1 = (a - b) * lr;
+                *qv -= t1 * (*qv / denom);
             }
             continue;
         }
+        // Upper halves only: T₁ (kept upper triangular, as `torch.triu`) into `term`, T₂ into
+        // `gram_a` in place.
         let d = q.shape[0];
+        sized(&mut fs.term, d * d);
+        let mut norm = 0.0f32;
         for i in 0..d {
-            term1[i * d..i * d + i].fill(0.0);
+            let r = i * d..(i + 1) * d;
+            let (ga_row, gb_row, t_row) =
+                (&mut fs.gram_a[r.clone()], &fs.gram_b[r.clone()], &mut fs.term[r]);
+            for j in i..d {
+                let (a, b) = (ga_row[j], gb_row[j]);
+                t_row[j] = (a - b) * lr;
+                let t2 = a + b;
+                ga_row[j] = t2;
+                norm = norm.max(t2.abs());
+            }
         }
         let bound = if norm > 0.0 {
-            spectral_lower_bound(&mut term2, d, norm)
+            spectral_lower_bound(&fs.gram_a, d, norm)
         } else {
             norm
         };
         let denom = bound.max(f32::MIN_POSITIVE);
-        term1.iter_mut().for_each(|t| *t /= denom);
-        let mut delta = vec![0.0f32; d * d];
-        mm(&mut delta, &term1, &q.data, d, d, d);
-        q.data.iter_mut().zip(&delta).for_each(|(qv, dv)| *qv -= dv);
+        // Q ← Q − (T₁ / bound) Q: an upper triangle times an upper triangle.
+        product(
+            &mut fs.delta,
+            TriangularUpper,
+            (view(&fs.term, d, d), TriangularUpper),
+            (view(&q.data, d, d), TriangularUpper),
+            1.0 / denom,
+        );
+        for i in 0..d {
+            let r = i * d + i..(i + 1) * d;
+            q.data[r.clone()]
+                .iter_mut()
+                .zip(&fs.delta[r])
+                .for_each(|(qv, dv)| *qv -= dv);
+        }
     }
 }
 
-/// `Q₀ᵀ Q₀ G Q₁ᵀ Q₁` (`_precond_grad`).
-fn precondition(qs: &[StateTensor], mat: Matrix, g: &[f32]) -> Vec<f32> {
+/// `Q₀ᵀ Q₀ G Q₁ᵀ Q₁` of `ws.g_hat` into `ws.pre` (`_precond_grad`).
+fn precondition(qs: &[StateTensor], mat: Matrix, ws: &mut Workspace) {
     let Matrix { rows, cols } = mat;
     let q0 = &qs[0];
-    let mut x = if is_triangle(q0) {
-        let y = left_multiply(q0, g, mat);
-        let mut out = vec![0.0; rows * cols];
-        mm_at_b_replace(&mut out, &q0.data, &y, rows, rows, cols);
-        out
+    if is_triangle(q0) {
+        left_multiply(&mut ws.tmp, q0, &ws.g_hat, mat);
+        product(
+            &mut ws.pre,
+            Rectangular,
+            (view(&q0.data, rows, rows).transpose(), TriangularLower),
+            (view(&ws.tmp, rows, cols), Rectangular),
+            1.0,
+        );
     } else {
-        let mut out = g.to_vec();
-        for (row, &s) in out.chunks_exact_mut(cols).zip(&q0.data) {
-            row.iter_mut().for_each(|v| *v *= s * s);
+        ws.pre.clear();
+        for (row, &s) in ws.g_hat.chunks_exact(cols).zip(&q0.data) {
+            ws.pre.extend(row.iter().map(|v| v * (s * s)));
         }
-        out
-    };
+    }
     if let Some(q1) = qs.get(1) {
         if is_triangle(q1) {
-            right_multiply_t(q1, &mut x, mat);
-            let mut out = vec![0.0; rows * cols];
-            mm(&mut out, &x, &q1.data, rows, cols, cols);
-            x = out;
+            right_multiply_t(&mut ws.pre, &mut ws.tmp, q1, mat);
+            product(
+                &mut ws.tmp,
+                Rectangular,
+                (view(&ws.pre, rows, cols), Rectangular),
+                (view(&q1.data, cols, cols), TriangularUpper),
+                1.0,
+            );
+            std::mem::swap(&mut ws.pre, &mut ws.tmp);
         } else {
-            for row in x.chunks_exact_mut(cols) {
+            for row in ws.pre.chunks_exact_mut(cols) {
                 row.iter_mut().zip(&q1.data).for_each(|(v, s)| *v *= s * s);
             }
         }
     }
-    x
 }
 
 /// Scales `u` so its RMS is at most [`MAX_UPDATE_RMS`] (`_clip_update_rms`).
