@@ -88,6 +88,11 @@ impl Default for KronConfig {
 }
 
 impl KronConfig {
+    /// Whether every setting is kron-torch's default.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
     /// Every value in its range; `prefix` names the table in messages.
     pub fn check(&self, prefix: &str) -> Result<(), String> {
         let positive = [

@@ -51,7 +51,10 @@ pub struct OptimizerConfig {
     pub beta2: f64,
     /// ε added to √v (Adam and RAdam; PyTorch's default 1e-8).
     pub eps: f64,
-    /// Kron's settings (used when `kind = "kron"`; kron-torch's defaults).
+    /// Kron's settings (used when `kind = "kron"`; kron-torch's defaults). Left out of a
+    /// saved config while they are the defaults, so configs of runs that do not use Kron read
+    /// as they did before it existed.
+    #[serde(skip_serializing_if = "KronConfig::is_default")]
     pub kron: KronConfig,
 }
 

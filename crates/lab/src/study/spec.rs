@@ -149,7 +149,7 @@ fn folder_name(s: &str) -> String {
 }
 
 /// The studies shipped with isorl, by name.
-pub const SHIPPED: [(&str, &str); 6] = [
+pub const SHIPPED: [(&str, &str); 7] = [
     ("smoke", include_str!("../../studies/smoke.toml")),
     (
         "minatar-sigreg",
@@ -158,6 +158,10 @@ pub const SHIPPED: [(&str, &str); 6] = [
     (
         "minatar-ablation",
         include_str!("../../studies/minatar-ablation.toml"),
+    ),
+    (
+        "minatar-kron",
+        include_str!("../../studies/minatar-kron.toml"),
     ),
     (
         "minatar-ppo-sigreg",
