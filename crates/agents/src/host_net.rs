@@ -22,34 +22,36 @@ use crate::host_ops::{
     layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, mm_at_b_replace, sized,
 };
 use crate::host_regularizer::WeightSlot;
+use crate::host_residual::{Residual, ResidualBlock, ResidualCache};
 use crate::params::ParamLayout;
-use crate::torso::NetworkConfig;
+use crate::torso::{NetworkConfig, TrunkKind};
 use isorl_geometry::regularizers::SimplicialEmbedding;
 use isorl_geometry::{lanes, FastScratch};
 
 #[derive(Debug, Clone, Copy)]
-struct Dense {
-    w: usize,
-    b: usize,
-    d_in: usize,
-    d_out: usize,
+pub(crate) struct Dense {
+    pub(crate) w: usize,
+    pub(crate) b: usize,
+    pub(crate) d_in: usize,
+    pub(crate) d_out: usize,
 }
 
 #[derive(Debug, Clone, Copy)]
-struct Norm {
-    gamma: usize,
-    beta: usize,
+pub(crate) struct Norm {
+    pub(crate) gamma: usize,
+    pub(crate) beta: usize,
 }
 
+/// Dense → [LayerNorm] → [ReLU].
 #[derive(Debug, Clone, Copy)]
-struct Block {
-    dense: Dense,
-    norm: Option<Norm>,
+pub(crate) struct Block {
+    pub(crate) dense: Dense,
+    pub(crate) norm: Option<Norm>,
     /// ReLU after the (normed) output; the trunk's last block has none (it is the embedding).
-    relu: bool,
+    pub(crate) relu: bool,
     /// Rows of this block's output that form one row of the next block's input (the conv
     /// block: H·W positions per observation), 1 otherwise.
-    merge: usize,
+    pub(crate) merge: usize,
 }
 
 /// The network's structure as offsets into the flat parameter vector.
@@ -58,7 +60,11 @@ pub struct HostQNet {
     layout: InputLayout,
     /// The Nature CNN in front of the trunk (Atari frames, no LayerNorm).
     cnn: Option<HostNatureCnn>,
+    /// The chain from the input: the MinAtar grid convolution, then the MLP trunk's layers
+    /// (or a residual trunk's input block).
     blocks: Vec<Block>,
+    /// A residual or multi-skip trunk's blocks and output layer, after the chain.
+    residual: Option<Residual>,
     head: Dense,
     actions: usize,
     /// The parameter ranges `backward` overwrites whole (the blocks' weight matrices, each
@@ -73,14 +79,14 @@ pub struct HostQNet {
 
 /// What the backward pass needs of one block. Buffers are reused from call to call.
 #[derive(Debug, Clone, Default)]
-struct BlockCache {
+pub(crate) struct BlockCache {
     /// Normalised pre-activations x̂ (with LN) or pre-activations (without).
-    xhat: Vec<f32>,
+    pub(crate) xhat: Vec<f32>,
     /// 1/σ per row (with LN).
-    inv_std: Vec<f32>,
+    pub(crate) inv_std: Vec<f32>,
     /// Output after norm and ReLU: the next block's input (or the embedding for the last).
-    out: Vec<f32>,
-    rows: usize,
+    pub(crate) out: Vec<f32>,
+    pub(crate) rows: usize,
 }
 
 /// A regularizer's term of ∂L/∂embedding, added by [`HostQNet::backward`] to the head's.
@@ -135,6 +141,9 @@ pub struct HostForward {
     /// The simplicial layer's output (the embedding, when the network has the layer).
     simplex: Vec<f32>,
     with_simplex: bool,
+    /// A residual trunk's pass.
+    residual: ResidualCache,
+    with_residual: bool,
 }
 
 impl HostForward {
@@ -143,6 +152,14 @@ impl HostForward {
     pub fn embedding(&self) -> &[f32] {
         if self.with_simplex {
             return &self.simplex;
+        }
+        self.trunk_output()
+    }
+
+    /// The trunk's output (before a simplicial layer).
+    fn trunk_output(&self) -> &[f32] {
+        if self.with_residual {
+            return &self.residual.output.out;
         }
         &self.caches.last().expect("a forward pass").out
     }
@@ -173,11 +190,21 @@ impl HostForward {
     /// Post-ReLU trunk activations per layer (the last is relu(embedding)), `(data, rows, cols)`.
     pub fn trunk_activations(&self, net: &HostQNet) -> Vec<(Vec<f32>, usize, usize)> {
         let first = net.trunk_start();
-        let mut out: Vec<(Vec<f32>, usize, usize)> = self.caches[first..]
-            .iter()
-            .zip(&net.blocks[first..])
-            .map(|(c, b)| (c.out.clone(), c.rows, b.dense.d_out))
-            .collect();
+        let mut out: Vec<(Vec<f32>, usize, usize)> = if self.with_residual {
+            // Each block's hidden activation, then relu(embedding) (as the burn trunk).
+            let width = net.embedding_dim();
+            self.residual
+                .hidden()
+                .map(|h| (h.to_vec(), self.batch, width))
+                .chain([(Vec::new(), self.batch, width)])
+                .collect()
+        } else {
+            self.caches[first..]
+                .iter()
+                .zip(&net.blocks[first..])
+                .map(|(c, b)| (c.out.clone(), c.rows, b.dense.d_out))
+                .collect()
+        };
         if let Some(last) = out.last_mut() {
             last.0.clear();
             last.0.extend(self.embedding().iter().map(|x| x.max(0.0)));
@@ -251,33 +278,78 @@ impl HostQNet {
             InputLayout::Image { .. } => (cnn.as_ref()?.output_size(), 1),
         };
         let _ = merge;
-        // Trunk: all Linear layers, then all LayerNorms (the module's field order).
-        let mut dense = Vec::new();
-        for i in 0..config.layers {
-            let din = if i == 0 { d_in } else { config.width };
-            dense.push(Dense {
-                w: take(&[din, config.width])?,
-                b: take(&[config.width])?,
-                d_in: din,
-                d_out: config.width,
-            });
-        }
-        let mut norms = Vec::new();
-        if config.layer_norm {
-            for _ in 0..config.layers {
-                norms.push(Norm {
-                    gamma: take(&[config.width])?,
-                    beta: take(&[config.width])?,
+        let w = config.width;
+        let mut take_block = |d_in: usize, relu: bool| -> Option<Block> {
+            let dense = Dense {
+                w: take(&[d_in, w])?,
+                b: take(&[w])?,
+                d_in,
+                d_out: w,
+            };
+            let norm = if config.layer_norm {
+                Some(Norm {
+                    gamma: take(&[w])?,
+                    beta: take(&[w])?,
+                })
+            } else {
+                None
+            };
+            Some(Block {
+                dense,
+                norm,
+                relu,
+                merge: 1,
+            })
+        };
+        let residual = if config.trunk.is_mlp() {
+            None
+        } else {
+            // The module's order: the input Linear and its norm, each block's W₀, LN₀, W₁,
+            // LN₁, the output Linear and its norm.
+            blocks.push(take_block(d_in, false)?);
+            let mut res_blocks = Vec::new();
+            for _ in 0..config.blocks {
+                res_blocks.push(ResidualBlock {
+                    first: take_block(w, true)?,
+                    second: take_block(w, false)?,
                 });
             }
-        }
-        for (i, d) in dense.into_iter().enumerate() {
-            blocks.push(Block {
-                dense: d,
-                norm: norms.get(i).copied(),
-                relu: i + 1 < config.layers,
-                merge: 1,
-            });
+            let output = take_block(w, false)?;
+            Some(Residual {
+                blocks: res_blocks,
+                output,
+                global_skip: config.trunk == TrunkKind::Multiskip,
+            })
+        };
+        if residual.is_none() {
+            // Trunk: all Linear layers, then all LayerNorms (the module's field order).
+            let mut dense = Vec::new();
+            for i in 0..config.layers {
+                let din = if i == 0 { d_in } else { w };
+                dense.push(Dense {
+                    w: take(&[din, w])?,
+                    b: take(&[w])?,
+                    d_in: din,
+                    d_out: w,
+                });
+            }
+            let mut norms = Vec::new();
+            if config.layer_norm {
+                for _ in 0..config.layers {
+                    norms.push(Norm {
+                        gamma: take(&[w])?,
+                        beta: take(&[w])?,
+                    });
+                }
+            }
+            for (i, d) in dense.into_iter().enumerate() {
+                blocks.push(Block {
+                    dense: d,
+                    norm: norms.get(i).copied(),
+                    relu: i + 1 < config.layers,
+                    merge: 1,
+                });
+            }
         }
         let head = Dense {
             w: take(&[config.width, actions])?,
@@ -288,23 +360,36 @@ impl HostQNet {
         if slot != params.slots.len() {
             return None;
         }
-        let mut overwritten: Vec<(usize, usize)> = blocks
+        let trunk_denses: Vec<Dense> = blocks[trunk_start(layout)..]
             .iter()
-            .map(|b| (b.dense.w, b.dense.w + b.dense.d_in * b.dense.d_out))
+            .map(|b| b.dense)
+            .chain(residual.iter().flat_map(|r| {
+                r.blocks
+                    .iter()
+                    .flat_map(|b| [b.first.dense, b.second.dense])
+                    .chain([r.output.dense])
+            }))
+            .collect();
+        let mut overwritten: Vec<(usize, usize)> = blocks[..trunk_start(layout)]
+            .iter()
+            .map(|b| b.dense)
+            .chain(trunk_denses.iter().copied())
+            .map(|d| (d.w, d.w + d.d_in * d.d_out))
             .collect();
         overwritten.sort_unstable();
-        let trunk_weights = blocks[trunk_start(layout)..]
+        let trunk_weights = trunk_denses
             .iter()
-            .map(|b| WeightSlot {
-                offset: b.dense.w,
-                d_in: b.dense.d_in,
-                d_out: b.dense.d_out,
+            .map(|d| WeightSlot {
+                offset: d.w,
+                d_in: d.d_in,
+                d_out: d.d_out,
             })
             .collect();
         Some(Self {
             layout,
             cnn,
             blocks,
+            residual,
             head,
             actions,
             overwritten,
@@ -376,7 +461,20 @@ impl HostQNet {
         }
         // The standard deviation of a standard normal truncated to [−2, 2].
         const TRUNCATED_STD: f64 = 0.879_625_661_034_239_8;
-        for dense in self.blocks.iter().map(|b| &b.dense).chain([&self.head]) {
+        let residual = self.residual.iter().flat_map(|r| {
+            r.blocks
+                .iter()
+                .flat_map(|b| [b.first.dense, b.second.dense])
+                .chain([r.output.dense])
+        });
+        let denses: Vec<Dense> = self
+            .blocks
+            .iter()
+            .map(|b| b.dense)
+            .chain(residual)
+            .chain([self.head])
+            .collect();
+        for dense in &denses {
             let std = (1.0 / dense.d_in as f64).sqrt() / TRUNCATED_STD;
             for w in &mut params[dense.w..dense.w + dense.d_in * dense.d_out] {
                 let z = loop {
@@ -400,7 +498,10 @@ impl HostQNet {
 
     /// Width of the embedding (the trunk's output).
     pub fn embedding_dim(&self) -> usize {
-        self.blocks.last().map_or(0, |b| b.dense.d_out)
+        match &self.residual {
+            Some(r) => r.output.dense.d_out,
+            None => self.blocks.last().map_or(0, |b| b.dense.d_out),
+        }
     }
 
     /// Forward pass of `batch` observations on `params`.
@@ -431,76 +532,35 @@ impl HostQNet {
         f.batch = batch;
         f.caches.resize_with(self.blocks.len(), BlockCache::default);
         for (bi, block) in self.blocks.iter().enumerate() {
-            let d = block.dense;
             let (before, rest) = f.caches.split_at_mut(bi);
-            let c = &mut rest[0];
             let x: &[f32] = if bi == 0 {
                 &f.input
             } else {
                 &before[bi - 1].out
             };
-            c.rows = rows;
-            sized(&mut c.xhat, rows * d.d_out);
-            sized(&mut c.out, rows * d.d_out);
-            mm(
-                &mut c.xhat,
-                x,
-                &params[d.w..d.w + d.d_in * d.d_out],
-                rows,
-                d.d_in,
-                d.d_out,
-            );
-            let bias = &params[d.b..d.b + d.d_out];
-            match block.norm {
-                Some(n) => {
-                    let gamma = &params[n.gamma..n.gamma + d.d_out];
-                    let beta = &params[n.beta..n.beta + d.d_out];
-                    sized(&mut c.inv_std, rows);
-                    for ((yrow, orow), is_out) in c
-                        .xhat
-                        .chunks_exact_mut(d.d_out)
-                        .zip(c.out.chunks_exact_mut(d.d_out))
-                        .zip(c.inv_std.iter_mut())
-                    {
-                        yrow.iter_mut().zip(bias).for_each(|(y, b)| *y += b);
-                        let (mean, is) = layer_norm_stats(yrow);
-                        *is_out = is;
-                        for ((y, o), (g, bt)) in yrow
-                            .iter_mut()
-                            .zip(orow.iter_mut())
-                            .zip(gamma.iter().zip(beta))
-                        {
-                            let xh = (*y - mean) * is;
-                            *y = xh;
-                            let v = g * xh + bt;
-                            *o = if block.relu { v.max(0.0) } else { v };
-                        }
-                    }
-                }
-                None => {
-                    for (yrow, orow) in c
-                        .xhat
-                        .chunks_exact_mut(d.d_out)
-                        .zip(c.out.chunks_exact_mut(d.d_out))
-                    {
-                        for ((y, o), b) in yrow.iter_mut().zip(orow.iter_mut()).zip(bias) {
-                            *y += b;
-                            *o = if block.relu { y.max(0.0) } else { *y };
-                        }
-                    }
-                }
-            }
+            block_forward(params, x, rows, block, &mut rest[0]);
             rows /= block.merge;
         }
+        if let Some(res) = &self.residual {
+            let x = &f.caches.last().expect("the input block").out;
+            res.forward(params, x, rows, &mut f.residual);
+        }
+        f.with_residual = self.residual.is_some();
         f.with_simplex = self.simplicial.is_some();
         if let Some(layer) = &self.simplicial {
-            let trunk_out = &f.caches.last().expect("at least one block").out;
+            let trunk_out = if f.with_residual {
+                &f.residual.output.out
+            } else {
+                &f.caches.last().expect("at least one block").out
+            };
             layer.host_forward(trunk_out, &mut f.simplex);
         }
         // The head sees relu(embedding).
         f.head_input.clear();
         let embedding = if f.with_simplex {
             &f.simplex
+        } else if f.with_residual {
+            &f.residual.output.out
         } else {
             &f.caches.last().expect("at least one block").out
         };
@@ -607,71 +667,25 @@ impl HostQNet {
         if let Some(layer) = &self.simplicial {
             layer.host_backward(&fwd.simplex, &mut dx);
         }
+        if let Some(res) = &self.residual {
+            let x = &fwd.caches.last().expect("the input block").out;
+            res.backward(params, grads, x, &mut fwd.residual, &mut dx);
+        }
         for (bi, block) in self.blocks.iter().enumerate().rev() {
-            let c = &fwd.caches[bi];
-            let d = block.dense;
-            let rows = c.rows;
-            // dx is [rows, d_out] (a merged [rows / merge, merge · d_out] is the same memory).
-            let dy = &mut dx;
-            if block.relu {
-                for (g, o) in dy.iter_mut().zip(&c.out) {
-                    if *o <= 0.0 {
-                        *g = 0.0;
-                    }
-                }
-            }
-            if let Some(n) = block.norm {
-                let (head, tail) = grads.split_at_mut(n.beta);
-                let g_gamma = &mut head[n.gamma..n.gamma + d.d_out];
-                let g_beta = &mut tail[..d.d_out];
-                let gamma = &params[n.gamma..n.gamma + d.d_out];
-                for ((drow, xh), &is) in dy
-                    .chunks_exact_mut(d.d_out)
-                    .zip(c.xhat.chunks_exact(d.d_out))
-                    .zip(&c.inv_std)
-                {
-                    for (((dv, &x), (gg, gb)), &gm) in drow
-                        .iter_mut()
-                        .zip(xh)
-                        .zip(g_gamma.iter_mut().zip(g_beta.iter_mut()))
-                        .zip(gamma)
-                    {
-                        *gg += *dv * x;
-                        *gb += *dv;
-                        *dv *= gm;
-                    }
-                    layer_norm_input_grad(drow, xh, is);
-                }
-            }
+            let (below, rest) = fwd.caches.split_at(bi);
+            let c = &rest[0];
             let input: &[f32] = if bi == 0 {
                 &fwd.input
             } else {
-                &fwd.caches[bi - 1].out
+                &below[bi - 1].out
             };
-            mm_at_b_replace(
-                &mut grads[d.w..d.w + d.d_in * d.d_out],
-                input,
-                dy,
-                rows,
-                d.d_in,
-                d.d_out,
-            );
-            let gb = &mut grads[d.b..d.b + d.d_out];
-            for row in dy.chunks_exact(d.d_out) {
-                gb.iter_mut().zip(row).for_each(|(g, v)| *g += v);
-            }
-            if bi == 0 && self.cnn.is_none() {
+            // dx is [rows, d_out] (a merged [rows / merge, merge · d_out] is the same memory).
+            let first_without_cnn = bi == 0 && self.cnn.is_none();
+            let down = (!first_without_cnn).then_some(&mut spare);
+            block_backward(params, grads, block, c, input, &mut dx, down);
+            if first_without_cnn {
                 break;
             }
-            sized(&mut spare, rows * d.d_in);
-            mm_a_bt(
-                &mut spare,
-                dy,
-                &params[d.w..d.w + d.d_in * d.d_out],
-                rows,
-                d.d_out,
-                d.d_in,
-            );
             if bi == 0 {
                 // ∂L/∂features into the CNN.
                 let cnn = self.cnn.as_ref().expect("checked above");
@@ -682,6 +696,140 @@ impl HostQNet {
         }
         fwd.grad_a = dx;
         fwd.grad_b = spare;
+    }
+}
+
+/// Forward of one block (Dense → [LayerNorm] → [ReLU]) on `rows` rows of `x`, into `c`.
+#[inline(always)]
+pub(crate) fn block_forward(
+    params: &[f32],
+    x: &[f32],
+    rows: usize,
+    block: &Block,
+    c: &mut BlockCache,
+) {
+    let d = block.dense;
+    c.rows = rows;
+    sized(&mut c.xhat, rows * d.d_out);
+    sized(&mut c.out, rows * d.d_out);
+    mm(
+        &mut c.xhat,
+        x,
+        &params[d.w..d.w + d.d_in * d.d_out],
+        rows,
+        d.d_in,
+        d.d_out,
+    );
+    let bias = &params[d.b..d.b + d.d_out];
+    match block.norm {
+        Some(n) => {
+            let gamma = &params[n.gamma..n.gamma + d.d_out];
+            let beta = &params[n.beta..n.beta + d.d_out];
+            sized(&mut c.inv_std, rows);
+            for ((yrow, orow), is_out) in c
+                .xhat
+                .chunks_exact_mut(d.d_out)
+                .zip(c.out.chunks_exact_mut(d.d_out))
+                .zip(c.inv_std.iter_mut())
+            {
+                yrow.iter_mut().zip(bias).for_each(|(y, b)| *y += b);
+                let (mean, is) = layer_norm_stats(yrow);
+                *is_out = is;
+                for ((y, o), (g, bt)) in yrow
+                    .iter_mut()
+                    .zip(orow.iter_mut())
+                    .zip(gamma.iter().zip(beta))
+                {
+                    let xh = (*y - mean) * is;
+                    *y = xh;
+                    let v = g * xh + bt;
+                    *o = if block.relu { v.max(0.0) } else { v };
+                }
+            }
+        }
+        None => {
+            for (yrow, orow) in c
+                .xhat
+                .chunks_exact_mut(d.d_out)
+                .zip(c.out.chunks_exact_mut(d.d_out))
+            {
+                for ((y, o), b) in yrow.iter_mut().zip(orow.iter_mut()).zip(bias) {
+                    *y += b;
+                    *o = if block.relu { y.max(0.0) } else { *y };
+                }
+            }
+        }
+    }
+}
+
+/// Backward of one block: `dy` (`[rows, d_out]`, the gradient at its output) is turned into
+/// the gradient at the Dense output in place; the weight gradient is written whole, the bias
+/// and norm gradients are added to `grads`; with `dx`, the gradient at the block's input goes
+/// there.
+#[inline(always)]
+pub(crate) fn block_backward(
+    params: &[f32],
+    grads: &mut [f32],
+    block: &Block,
+    c: &BlockCache,
+    input: &[f32],
+    dy: &mut [f32],
+    dx: Option<&mut Vec<f32>>,
+) {
+    let d = block.dense;
+    let rows = c.rows;
+    if block.relu {
+        for (g, o) in dy.iter_mut().zip(&c.out) {
+            if *o <= 0.0 {
+                *g = 0.0;
+            }
+        }
+    }
+    if let Some(n) = block.norm {
+        let (head, tail) = grads.split_at_mut(n.beta);
+        let g_gamma = &mut head[n.gamma..n.gamma + d.d_out];
+        let g_beta = &mut tail[..d.d_out];
+        let gamma = &params[n.gamma..n.gamma + d.d_out];
+        for ((drow, xh), &is) in dy
+            .chunks_exact_mut(d.d_out)
+            .zip(c.xhat.chunks_exact(d.d_out))
+            .zip(&c.inv_std)
+        {
+            for (((dv, &x), (gg, gb)), &gm) in drow
+                .iter_mut()
+                .zip(xh)
+                .zip(g_gamma.iter_mut().zip(g_beta.iter_mut()))
+                .zip(gamma)
+            {
+                *gg += *dv * x;
+                *gb += *dv;
+                *dv *= gm;
+            }
+            layer_norm_input_grad(drow, xh, is);
+        }
+    }
+    mm_at_b_replace(
+        &mut grads[d.w..d.w + d.d_in * d.d_out],
+        input,
+        dy,
+        rows,
+        d.d_in,
+        d.d_out,
+    );
+    let gb = &mut grads[d.b..d.b + d.d_out];
+    for row in dy.chunks_exact(d.d_out) {
+        gb.iter_mut().zip(row).for_each(|(g, v)| *g += v);
+    }
+    if let Some(dx) = dx {
+        sized(dx, rows * d.d_in);
+        mm_a_bt(
+            dx,
+            dy,
+            &params[d.w..d.w + d.d_in * d.d_out],
+            rows,
+            d.d_out,
+            d.d_in,
+        );
     }
 }
 
@@ -908,5 +1056,62 @@ mod tests {
                 3,
             );
         }
+    }
+
+    /// The residual and multi-skip trunks (with and without LayerNorm, 0–2 blocks, on flat
+    /// and MinAtar inputs): forward and backward equal burn's autodiff.
+    #[test]
+    fn residual_and_multiskip_trunks_match_burn_autodiff() {
+        for trunk in [TrunkKind::Residual, TrunkKind::Multiskip] {
+            for (blocks, layer_norm) in [(2, true), (1, false), (0, true)] {
+                let config = NetworkConfig {
+                    trunk,
+                    blocks,
+                    width: 16,
+                    layer_norm,
+                    conv_channels: 4,
+                    ..Default::default()
+                };
+                agree(config.clone(), InputLayout::Flat { size: 5 }, 3, 8);
+                agree(
+                    config,
+                    InputLayout::Grid {
+                        height: 4,
+                        width: 4,
+                        channels: 2,
+                        padding: GridPadding::Same,
+                        scale: 1.0,
+                    },
+                    4,
+                    3,
+                );
+            }
+        }
+    }
+
+    /// The multi-skip trunk's parameters, in the module's order, and the weights Parseval
+    /// sees: its input, each block's two and its output Linear.
+    #[test]
+    fn the_multiskip_trunk_lays_out_its_parameters_as_the_burn_module() {
+        let device = Device::flex();
+        let config = NetworkConfig {
+            trunk: TrunkKind::Multiskip,
+            blocks: 2,
+            width: 8,
+            ..Default::default()
+        };
+        let layout = InputLayout::Flat { size: 3 };
+        let net = QNetwork::new(&config, layout, 2, &device);
+        let (_, playout) = params::flatten(&net);
+        let names: Vec<&str> = playout.slots.iter().map(|s| s.name.as_str()).collect();
+        assert!(names[0].starts_with("torso.residual.input.weight"), "{names:?}");
+        assert!(names[4].starts_with("torso.residual.blocks.0.w0.weight"), "{names:?}");
+        assert_eq!(playout.slots.len(), 4 + 2 * 8 + 4 + 2, "{names:?}");
+        let host = HostQNet::new(&config, layout, 2, &playout).expect("a fast path");
+        let shapes: Vec<(usize, usize)> =
+            host.trunk_weights().iter().map(|w| (w.d_in, w.d_out)).collect();
+        assert_eq!(shapes, [(3, 8), (8, 8), (8, 8), (8, 8), (8, 8), (8, 8)]);
+        let burn: Vec<[usize; 2]> = net.trunk_weights().iter().map(|w| w.dims()).collect();
+        assert_eq!(burn.len(), shapes.len());
     }
 }

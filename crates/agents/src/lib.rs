@@ -27,6 +27,7 @@ mod host_head;
 pub mod host_net;
 mod host_ops;
 pub mod host_regularizer;
+mod host_residual;
 pub mod nets;
 pub mod optim;
 pub mod params;

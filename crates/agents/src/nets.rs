@@ -155,6 +155,102 @@ impl MlpTrunk {
     }
 }
 
+/// A residual trunk (Castanyer et al. 2025, docs/algorithms.md §4): `g = LN(Linear(x))`, then
+/// `blocks` blocks `x ← x + LN(W₁ relu(LN(W₀ relu(x))))`, plus `g` in each block when
+/// `global_skip` (the multi-skip trunk), then `LN(Linear(x))`, the embedding (no activation,
+/// as the MLP trunk's last layer). Every Linear is `width → width` but the first; orthogonal
+/// init with gain √2, zero biases, as the MLP trunk. Without LayerNorm the norms are left out.
+///
+/// Follows SPEC §4's formula; the reference's `MultiSkipResidualMLP` (Castanyer et al.'s code,
+/// `ResidualBlock.forward`: `relu(x + block(x))`, then `+ global_skip`) places the ReLU after
+/// the sum instead of before `W₀`.
+#[derive(Module, Debug)]
+pub struct ResidualTrunk {
+    input: Linear,
+    input_norm: Option<LayerNorm>,
+    blocks: Vec<ResidualBlock>,
+    output: Linear,
+    output_norm: Option<LayerNorm>,
+    global_skip: bool,
+}
+
+/// One block of a [`ResidualTrunk`]: `LN(W₁ relu(LN(W₀ relu(x))))`.
+#[derive(Module, Debug)]
+pub struct ResidualBlock {
+    w0: Linear,
+    n0: Option<LayerNorm>,
+    w1: Linear,
+    n1: Option<LayerNorm>,
+}
+
+impl ResidualTrunk {
+    /// The trunk for inputs of width `d_input`.
+    pub fn new(
+        d_input: usize,
+        width: usize,
+        blocks: usize,
+        layer_norm: bool,
+        global_skip: bool,
+        device: &Device,
+    ) -> Self {
+        let gain = std::f64::consts::SQRT_2;
+        let norm = || layer_norm.then(|| LayerNormConfig::new(width).init(device));
+        let input = orthogonal_linear(d_input, width, gain, device);
+        let input_norm = norm();
+        let blocks = (0..blocks)
+            .map(|_| ResidualBlock {
+                w0: orthogonal_linear(width, width, gain, device),
+                n0: norm(),
+                w1: orthogonal_linear(width, width, gain, device),
+                n1: norm(),
+            })
+            .collect();
+        Self {
+            input,
+            input_norm,
+            blocks,
+            output: orthogonal_linear(width, width, gain, device),
+            output_norm: norm(),
+            global_skip,
+        }
+    }
+
+    /// The weight matrices in order (input, each block's W₀ and W₁, output).
+    pub fn weights(&self) -> Vec<Tensor<2>> {
+        let mut w = vec![self.input.weight.val()];
+        for b in &self.blocks {
+            w.push(b.w0.weight.val());
+            w.push(b.w1.weight.val());
+        }
+        w.push(self.output.weight.val());
+        w
+    }
+
+    /// `[batch, d_input] → [batch, width]`, with the post-ReLU activations: each block's
+    /// `relu(LN(W₀ relu(x)))`, then `relu(embedding)`.
+    pub fn forward_with_activations(&self, x: Tensor<2>) -> (Tensor<2>, Vec<Tensor<2>>) {
+        let norm = |n: &Option<LayerNorm>, h: Tensor<2>| match n {
+            Some(n) => n.forward(h),
+            None => h,
+        };
+        let mut h = norm(&self.input_norm, self.input.forward(x));
+        let g = h.clone();
+        let mut acts = Vec::with_capacity(self.blocks.len() + 1);
+        for b in &self.blocks {
+            let a = relu(norm(&b.n0, b.w0.forward(relu(h.clone()))));
+            acts.push(a.clone());
+            let y = norm(&b.n1, b.w1.forward(a));
+            h = h + y;
+            if self.global_skip {
+                h = h + g.clone();
+            }
+        }
+        let e = norm(&self.output_norm, self.output.forward(h));
+        acts.push(relu(e.clone()));
+        (e, acts)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

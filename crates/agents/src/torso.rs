@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::encoders::{
     AtariConv, EncoderKind, EncoderMismatch, GridConv, GridPadding, InputLayout, NetInput,
 };
-use crate::nets::{orthogonal_linear, MlpTrunk, MlpTrunkConfig};
+use crate::nets::{orthogonal_linear, MlpTrunk, MlpTrunkConfig, ResidualTrunk};
 
 /// The network's shape. Defaults are the paper's Atari network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -43,6 +43,40 @@ pub struct NetworkConfig {
     pub init: InitKind,
     /// Upper end of the uniform bias init with `init = "lecun_normal"` (gymnax-blines: 0.05).
     pub bias_init_max: f64,
+    /// `mlp` (`layers` Linear layers), `residual` or `multiskip` (`blocks` residual blocks
+    /// between an input and an output Linear; see [`crate::nets::ResidualTrunk`]). Left out of
+    /// a saved config while `mlp`.
+    #[serde(skip_serializing_if = "TrunkKind::is_mlp")]
+    pub trunk: TrunkKind,
+    /// Residual blocks of a `residual` or `multiskip` trunk (the paper's code: 1, 3, 5, 10 for
+    /// its small, medium, large and xlarge networks, widths 512, 1536, 2560, 5120). Left out of
+    /// a saved config while 1.
+    #[serde(skip_serializing_if = "is_one")]
+    pub blocks: usize,
+}
+
+fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+
+/// See [`NetworkConfig::trunk`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrunkKind {
+    /// Linear → [LayerNorm] → ReLU, `layers` times, the last without its ReLU.
+    #[default]
+    Mlp,
+    /// Residual blocks, `x ← x + F(x)`.
+    Residual,
+    /// Residual blocks with the global skip, `x ← x + F(x) + g` (Castanyer et al. 2025).
+    Multiskip,
+}
+
+impl TrunkKind {
+    /// Whether this is the plain MLP trunk.
+    pub fn is_mlp(&self) -> bool {
+        *self == TrunkKind::Mlp
+    }
 }
 
 /// See [`NetworkConfig::init`].
@@ -69,6 +103,8 @@ impl Default for NetworkConfig {
             grid_scale: 1.0,
             init: InitKind::Orthogonal,
             bias_init_max: 0.0,
+            trunk: TrunkKind::Mlp,
+            blocks: 1,
         }
     }
 }
@@ -78,7 +114,9 @@ impl Default for NetworkConfig {
 pub struct Torso {
     grid: Option<GridConv>,
     image: Option<AtariConv>,
+    /// The MLP trunk (no layers when the trunk is residual).
     trunk: MlpTrunk,
+    residual: Option<ResidualTrunk>,
 }
 
 /// One convolution's post-ReLU output, in the layout its encoder computes.
@@ -163,13 +201,29 @@ impl NetworkConfig {
                 AtariConv::output_size(height, width),
             ),
         };
+        let mlp = self.trunk.is_mlp();
         let trunk = MlpTrunkConfig {
-            layers: self.layers,
+            layers: if mlp { self.layers } else { 0 },
             width: self.width,
             layer_norm: self.layer_norm,
         }
         .init(d_in, device);
-        Torso { grid, image, trunk }
+        let residual = (!mlp).then(|| {
+            ResidualTrunk::new(
+                d_in,
+                self.width,
+                self.blocks,
+                self.layer_norm,
+                self.trunk == TrunkKind::Multiskip,
+                device,
+            )
+        });
+        Torso {
+            grid,
+            image,
+            trunk,
+            residual,
+        }
     }
 
     /// A head on the embedding: orthogonal init with `gain`, zero bias.
@@ -201,7 +255,10 @@ impl Torso {
                 (f, a.into_iter().map(ConvOutput::Nchw).collect())
             }
         };
-        let (embedding, mut trunk_activations) = self.trunk.forward_with_activations(features);
+        let (embedding, mut trunk_activations) = match &self.residual {
+            Some(r) => r.forward_with_activations(features),
+            None => self.trunk.forward_with_activations(features),
+        };
         let embedding = match regularizer {
             BuiltRegularizer::SimplicialEmbedding(_) => {
                 let e = regularizer.transform(embedding);
@@ -221,7 +278,10 @@ impl Torso {
 
     /// The trunk's weight matrices `[d_in, d_out]` (what Parseval acts on).
     pub fn trunk_weights(&self) -> Vec<Tensor<2>> {
-        self.trunk.weights()
+        match &self.residual {
+            Some(r) => r.weights(),
+            None => self.trunk.weights(),
+        }
     }
 }
 

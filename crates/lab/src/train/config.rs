@@ -407,6 +407,7 @@ impl RunConfig {
         for (key, value, max) in [
             ("network.width", n.width, limits::WIDTH),
             ("network.layers", n.layers, limits::LAYERS),
+            ("network.blocks", n.blocks, limits::LAYERS),
             (
                 "network.conv_channels",
                 n.conv_channels,
