@@ -238,6 +238,9 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
         ("Pendulum-v1", "ppo"),
         // gymnax-blines' shape: separate lecun-normal actor and critic, SIGReg on both.
         ("Breakout-MinAtar", "ppo-separate"),
+        // Kron (its factors, momenta and update counter in the checkpoint; probes seeded by
+        // step) on the multi-skip trunk.
+        ("Breakout-MinAtar", "kron-multiskip"),
     ] {
         let tmp = tempfile::tempdir().unwrap();
         let cfg = match engine {
@@ -255,6 +258,16 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
                         "encoder = \"flat\"\nlayers = 2\nwidth = 16\ninit = \"lecun_normal\"\nbias_init_max = 0.05",
                     );
                 assert!(text.contains("separate_critic") && text.contains("lecun_normal"));
+                std::fs::write(&cfg, text).unwrap();
+                cfg
+            }
+            "kron-multiskip" => {
+                let cfg = tiny_config(tmp.path(), env, "auto");
+                let text = std::fs::read_to_string(&cfg)
+                    .unwrap()
+                    .replace("engine = \"auto\"\n", "engine = \"auto\"\n[pqn.optimizer]\nkind = \"kron\"\n")
+                    .replace("[network]\n", "[network]\ntrunk = \"multiskip\"\nblocks = 2\n");
+                assert!(text.contains("kind = \"kron\"") && text.contains("multiskip"));
                 std::fs::write(&cfg, text).unwrap();
                 cfg
             }

@@ -149,7 +149,7 @@ fn folder_name(s: &str) -> String {
 }
 
 /// The studies shipped with isorl, by name.
-pub const SHIPPED: [(&str, &str); 7] = [
+pub const SHIPPED: [(&str, &str); 8] = [
     ("smoke", include_str!("../../studies/smoke.toml")),
     (
         "minatar-sigreg",
@@ -166,6 +166,10 @@ pub const SHIPPED: [(&str, &str); 7] = [
     (
         "minatar-ppo-sigreg",
         include_str!("../../studies/minatar-ppo-sigreg.toml"),
+    ),
+    (
+        "minatar-ppo-kron",
+        include_str!("../../studies/minatar-ppo-kron.toml"),
     ),
     (
         "atari10-sigreg",
