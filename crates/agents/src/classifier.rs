@@ -163,6 +163,9 @@ pub struct Slot {
     pub offset: usize,
     /// Number of values.
     pub len: usize,
+    /// Its shape as stored: `[9 · c_in, c_out]` for a conv weight (patch-major, as the
+    /// im2col product reads it), `[d_in, d_out]` for a dense one, `[n]` otherwise.
+    pub shape: Vec<usize>,
     /// Inputs of the layer it belongs to (for the initialisation bound); 0 for the norms.
     fan_in: usize,
     /// What it starts at.
@@ -345,11 +348,13 @@ impl ClassifierNet {
         }
         let mut slots = Vec::new();
         let mut next = 0usize;
-        let mut add = |name: String, len: usize, fan_in: usize, init: Init| {
+        let mut add = |name: String, shape: &[usize], fan_in: usize, init: Init| {
+            let len = shape.iter().product();
             slots.push(Slot {
                 name,
                 offset: next,
                 len,
+                shape: shape.to_vec(),
                 fan_in,
                 init,
             });
@@ -371,11 +376,11 @@ impl ClassifierNet {
             }
             let w = add(
                 format!("conv.{i}.weight"),
-                fan_in * c_out,
+                &[fan_in, c_out],
                 fan_in,
                 Init::Uniform,
             );
-            let b = add(format!("conv.{i}.bias"), c_out, fan_in, Init::Uniform);
+            let b = add(format!("conv.{i}.bias"), &[c_out], fan_in, Init::Uniform);
             let norm = match config.group_norm.get(i / 2) {
                 Some(&groups) if pool => {
                     if groups == 0 || c_out % groups != 0 {
@@ -385,8 +390,8 @@ impl ClassifierNet {
                         ));
                     }
                     Some(GroupNorm {
-                        gamma: add(format!("conv.{i}.norm.gamma"), c_out, 0, Init::One),
-                        beta: add(format!("conv.{i}.norm.beta"), c_out, 0, Init::Zero),
+                        gamma: add(format!("conv.{i}.norm.gamma"), &[c_out], 0, Init::One),
+                        beta: add(format!("conv.{i}.norm.beta"), &[c_out], 0, Init::Zero),
                         groups,
                     })
                 }
@@ -427,10 +432,10 @@ impl ClassifierNet {
             if d_out == 0 {
                 return bad(format!("trunk layer {i} has width 0"));
             }
-            let w = add(format!("trunk.{i}.weight"), d_in * d_out, d_in, weight_init);
-            let b = add(format!("trunk.{i}.bias"), d_out, d_in, bias_init);
-            let gamma = add(format!("trunk.{i}.gamma"), d_out, 0, Init::One);
-            let beta = add(format!("trunk.{i}.beta"), d_out, 0, Init::Zero);
+            let w = add(format!("trunk.{i}.weight"), &[d_in, d_out], d_in, weight_init);
+            let b = add(format!("trunk.{i}.bias"), &[d_out], d_in, bias_init);
+            let gamma = add(format!("trunk.{i}.gamma"), &[d_out], 0, Init::One);
+            let beta = add(format!("trunk.{i}.beta"), &[d_out], 0, Init::Zero);
             trunk.push(TrunkLayer {
                 dense: Dense { w, b, d_in, d_out },
                 gamma,
@@ -438,8 +443,8 @@ impl ClassifierNet {
             });
             d_in = d_out;
         }
-        let w = add("head.weight".into(), d_in * classes, d_in, Init::Uniform);
-        let b = add("head.bias".into(), classes, d_in, Init::Uniform);
+        let w = add("head.weight".into(), &[d_in, classes], d_in, Init::Uniform);
+        let b = add("head.bias".into(), &[classes], d_in, Init::Uniform);
         let head = Dense {
             w,
             b,
@@ -472,7 +477,7 @@ impl ClassifierNet {
                 .iter()
                 .map(|s| crate::params::ParamSlot {
                     name: s.name.clone(),
-                    shape: vec![s.len],
+                    shape: s.shape.clone(),
                     offset: s.offset,
                 })
                 .collect(),

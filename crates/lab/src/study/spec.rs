@@ -496,8 +496,11 @@ mod tests {
                 spec.methods().len() * spec.env_ids().len() * spec.seeds.len(),
                 "{name}"
             );
-            for cell in cells.iter().take(3) {
-                spec.run_config(cell, Path::new(".")).unwrap();
+            // Every method's overrides resolve to a valid run config (one cell each).
+            let mut seen = std::collections::HashSet::new();
+            for cell in cells.iter().filter(|c| seen.insert(c.method.clone())) {
+                spec.run_config(cell, Path::new("."))
+                    .unwrap_or_else(|e| panic!("{name}, method {}: {e}", cell.method));
             }
         }
     }
