@@ -97,6 +97,52 @@ pub fn part_columns(terms: &[(&'static str, f64)]) -> IterationMetrics {
         .collect()
 }
 
+/// How much the regularizer steers a gradient step: with `g` the whole gradient of
+/// `task loss + λ·regularizer` before clipping and `g_reg` the gradient of `λ·regularizer`
+/// alone, the task's part is `g − g_reg`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GradientSplit {
+    /// ‖g − g_reg‖.
+    pub task_norm: f64,
+    /// ‖g_reg‖.
+    pub reg_norm: f64,
+    /// cos(g − g_reg, g_reg); 0 when either is 0.
+    pub cosine: f64,
+}
+
+impl GradientSplit {
+    /// The split of the whole gradient `total` with regularizer part `reg`.
+    pub fn of(total: &[f32], reg: &[f32]) -> Self {
+        let (mut tt, mut rr, mut tr) = (0.0f64, 0.0f64, 0.0f64);
+        for (&g, &r) in total.iter().zip(reg) {
+            let (t, r) = ((g - r) as f64, r as f64);
+            tt += t * t;
+            rr += r * r;
+            tr += t * r;
+        }
+        let (task_norm, reg_norm) = (tt.sqrt(), rr.sqrt());
+        let cosine = if task_norm > 0.0 && reg_norm > 0.0 {
+            tr / (task_norm * reg_norm)
+        } else {
+            0.0
+        };
+        Self {
+            task_norm,
+            reg_norm,
+            cosine,
+        }
+    }
+
+    /// Its metrics columns: `grad_norm_task`, `grad_norm_reg`, `grad_cosine_task_reg`.
+    pub fn columns(&self) -> IterationMetrics {
+        vec![
+            ("grad_norm_task", self.task_norm),
+            ("grad_norm_reg", self.reg_norm),
+            ("grad_cosine_task_reg", self.cosine),
+        ]
+    }
+}
+
 /// Step counters; with the parameters, optimizer and environments they are the whole state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Counters {

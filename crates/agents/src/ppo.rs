@@ -338,6 +338,9 @@ pub struct PpoStats {
     pub reg_terms: Vec<(&'static str, f64)>,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
+    /// On the iteration's first minibatch (regularizer on): the task loss's and λ·regularizer's
+    /// gradient norms before clipping and their cosine (see [`crate::agent::GradientSplit`]).
+    pub grad_split: Option<crate::agent::GradientSplit>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// Mean value estimate of the rollout.
@@ -879,7 +882,10 @@ impl Ppo {
                     mb_data.advantages.push(adv[i]);
                     mb_data.returns.push(returns[i]);
                 }
-                let s = self.train_step(&mb_data, lr)?;
+                let s = self.train_step(&mb_data, lr, count == 0.0)?;
+                if s.grad_split.is_some() {
+                    sums.grad_split = s.grad_split;
+                }
                 sums.policy_loss += s.policy_loss;
                 sums.value_loss += s.value_loss;
                 sums.entropy += s.entropy;
@@ -915,11 +921,11 @@ impl Ppo {
         Ok(sums)
     }
 
-    /// One gradient step on a minibatch.
-    fn train_step(&mut self, m: &Minibatch, lr: f64) -> Result<PpoStats, AgentError> {
+    /// One gradient step on a minibatch; with `split`, also the task/regularizer gradient split.
+    fn train_step(&mut self, m: &Minibatch, lr: f64, split: bool) -> Result<PpoStats, AgentError> {
         let mut pass = std::mem::take(&mut self.pass);
         let mut g = std::mem::take(&mut self.grads);
-        let result = self.loss_and_grad(m, &mut pass, &mut g);
+        let result = self.loss_and_grad(m, &mut pass, &mut g, split);
         self.pass = pass;
         let mut stats = match result {
             Ok(s) => s,
@@ -956,6 +962,7 @@ impl Ppo {
         m: &Minibatch,
         pass: &mut PpoPass,
         g: &mut Vec<f32>,
+        split: bool,
     ) -> Result<PpoStats, AgentError> {
         let b = m.old_log_probs.len();
         let out = self.policy.outputs() + 1;
@@ -1149,6 +1156,41 @@ impl Ppo {
             regularizer.add_weight_grads(1, &mut g[self.actor_len..self.net_len]);
         }
         g[self.net_len..].copy_from_slice(&d_log_std);
+        // The regularizer's part alone (the backward is linear in the head and embedding
+        // gradients; the task's part is the rest).
+        let grad_split = (split && regularised).then(|| {
+            let mut g_reg = vec![0.0f32; g.len()];
+            let zeros = vec![0.0f32; dout.len()];
+            match &self.critic {
+                None => self.host.backward(
+                    &self.params[..self.actor_len],
+                    &mut pass.actor,
+                    &zeros,
+                    embedding_grad(0),
+                    &mut g_reg[..self.actor_len],
+                ),
+                Some(critic) => {
+                    let k = self.policy.outputs();
+                    self.host.backward(
+                        &self.params[..self.actor_len],
+                        &mut pass.actor,
+                        &zeros[..b * k],
+                        embedding_grad(0),
+                        &mut g_reg[..self.actor_len],
+                    );
+                    critic.backward(
+                        &self.params[self.actor_len..self.net_len],
+                        &mut pass.critic,
+                        &zeros[..b],
+                        embedding_grad(1),
+                        &mut g_reg[self.actor_len..self.net_len],
+                    );
+                }
+            }
+            regularizer.add_weight_grads(0, &mut g_reg[..self.actor_len]);
+            regularizer.add_weight_grads(1, &mut g_reg[self.actor_len..self.net_len]);
+            crate::agent::GradientSplit::of(g, &g_reg)
+        });
         Ok(PpoStats {
             policy_loss,
             value_loss,
@@ -1157,6 +1199,7 @@ impl Ppo {
             clip_fraction: clipped as f64 / b as f64,
             reg_loss,
             reg_terms,
+            grad_split,
             ..Default::default()
         })
     }
@@ -1299,6 +1342,9 @@ impl crate::agent::Agent for Ppo {
             ("lr", s.lr),
         ];
         m.extend(crate::agent::part_columns(&s.reg_terms));
+        if let Some(split) = s.grad_split {
+            m.extend(split.columns());
+        }
         Ok(m)
     }
 
@@ -1526,7 +1572,7 @@ mod tests {
         let total =
             |s: &PpoStats| s.policy_loss + vf * s.value_loss - ent * s.entropy + lam * s.reg_loss;
         let mut g = Vec::new();
-        agent.loss_and_grad(&m, &mut pass, &mut g).unwrap();
+        agent.loss_and_grad(&m, &mut pass, &mut g, false).unwrap();
         let scale = g.iter().fold(0.0f32, |a, v| a.max(v.abs())) as f64;
         let n = agent.params.len();
         let mut checked = 0;
@@ -1537,9 +1583,9 @@ mod tests {
             let keep = agent.params[i];
             let mut scratch = Vec::new();
             agent.params[i] = keep + h;
-            let up = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch).unwrap());
+            let up = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch, false).unwrap());
             agent.params[i] = keep - h;
-            let down = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch).unwrap());
+            let down = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch, false).unwrap());
             agent.params[i] = keep;
             let fd = (up - down) / (2.0 * h as f64);
             assert!(

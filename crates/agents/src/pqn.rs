@@ -259,6 +259,10 @@ pub struct IterationStats {
     pub q_mean: f64,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
+    /// On the iteration's first minibatch (fast path, regularizer on): the norms of the task
+    /// loss's and of λ·regularizer's gradients before clipping, and their cosine (see
+    /// [`crate::agent::GradientSplit`]).
+    pub grad_split: Option<crate::agent::GradientSplit>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// ε of the rollout.
@@ -633,7 +637,10 @@ impl Pqn {
                     onehot[k * self.actions + self.rollout.actions[i] as usize] = 1.0;
                     target[k] = targets[i];
                 }
-                let step = self.train_step(&obs, &onehot, &target)?;
+                let step = self.train_step(&obs, &onehot, &target, count == 0.0)?;
+                if step.grad_split.is_some() {
+                    sums.grad_split = step.grad_split;
+                }
                 sums.td_loss += step.td_loss;
                 sums.reg_loss += step.reg_loss;
                 sums.q_mean += step.q_mean;
@@ -656,15 +663,17 @@ impl Pqn {
         Ok(sums)
     }
 
-    /// One gradient step on a minibatch.
+    /// One gradient step on a minibatch; with `split`, also the task/regularizer gradient
+    /// split (fast path only).
     fn train_step(
         &mut self,
         obs: &[f32],
         onehot: &[f32],
         target: &[f32],
+        split: bool,
     ) -> Result<IterationStats, AgentError> {
         if self.host.is_some() {
-            return self.train_step_host(obs, onehot, target);
+            return self.train_step_host(obs, onehot, target, split);
         }
         let mb = target.len();
         let input = self.layout.prepare(obs, mb, &self.device);
@@ -741,6 +750,7 @@ impl Pqn {
                 .collect(),
             q_mean,
             grad_norm,
+            grad_split: None,
             lr,
             epsilon: 0.0,
         })
@@ -752,6 +762,7 @@ impl Pqn {
         obs: &[f32],
         onehot: &[f32],
         target: &[f32],
+        split: bool,
     ) -> Result<IterationStats, AgentError> {
         let host = self.host.as_ref().expect("the fast path");
         let mb = target.len();
@@ -814,6 +825,15 @@ impl Pqn {
         if regularised {
             self.host_reg.add_weight_grads(0, &mut g);
         }
+        // The regularizer's part alone (the backward is linear in its two inputs; the task's
+        // part is the rest), measured before clipping.
+        let grad_split = (split && regularised).then(|| {
+            let mut g_reg = vec![0.0f32; g.len()];
+            dq.fill(0.0);
+            host.backward(&self.params, &mut fwd, &dq, dz, &mut g_reg);
+            self.host_reg.add_weight_grads(0, &mut g_reg);
+            crate::agent::GradientSplit::of(&g, &g_reg)
+        });
         self.train_pass = fwd;
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
@@ -832,6 +852,7 @@ impl Pqn {
             reg_terms,
             q_mean: q_sum / mb as f64,
             grad_norm,
+            grad_split,
             lr,
             epsilon: 0.0,
         })
@@ -960,6 +981,9 @@ impl crate::agent::Agent for Pqn {
             ("epsilon", s.epsilon),
         ];
         m.extend(crate::agent::part_columns(&s.reg_terms));
+        if let Some(split) = s.grad_split {
+            m.extend(split.columns());
+        }
         Ok(m)
     }
 
@@ -1356,6 +1380,43 @@ mod engine_tests {
         .unwrap()
     }
 
+    /// The gradient split on the fast path: λ scales the regularizer's part and leaves the
+    /// task's alone; the two parts add up to the whole gradient; without the regularizer there
+    /// is no split.
+    #[test]
+    fn the_gradient_split_scales_with_lambda_and_adds_up_to_the_whole_gradient() {
+        let network = NetworkConfig {
+            layers: 2,
+            width: 16,
+            ..Default::default()
+        };
+        let sigreg = Regularizer::SigReg(SigRegConfig::default());
+        let mb = 16;
+        let obs: Vec<f32> = (0..mb * 5).map(|i| ((i * 13) % 11) as f32 / 11.0).collect();
+        let mut onehot = vec![0.0f32; mb * 3];
+        (0..mb).for_each(|k| onehot[k * 3 + k % 3] = 1.0);
+        let target: Vec<f32> = (0..mb).map(|k| (k % 7) as f32 * 0.3 - 0.5).collect();
+        // One agent's start for all three (burn's init draws from a shared device generator).
+        let start = agent(Engine::Host, &sigreg, &[5], &network).params;
+        let split_at = |coef: f64| {
+            let mut a = agent(Engine::Host, &sigreg, &[5], &network);
+            a.reg_coef = coef;
+            a.params = start.clone();
+            a.train_step(&obs, &onehot, &target, true).unwrap()
+        };
+        let (one, two) = (split_at(1.0), split_at(2.0));
+        let (s1, s2) = (one.grad_split.unwrap(), two.grad_split.unwrap());
+        assert!(s1.reg_norm > 0.0 && s1.task_norm > 0.0, "{s1:?}");
+        assert!((s1.task_norm - s2.task_norm).abs() <= 1e-6 * s1.task_norm, "{s1:?} {s2:?}");
+        assert!((s2.reg_norm - 2.0 * s1.reg_norm).abs() <= 1e-5 * s2.reg_norm, "{s1:?} {s2:?}");
+        assert!((s1.cosine - s2.cosine).abs() < 1e-5, "{s1:?} {s2:?}");
+        let whole = (s1.task_norm.powi(2) + s1.reg_norm.powi(2)
+            + 2.0 * s1.task_norm * s1.reg_norm * s1.cosine)
+            .sqrt();
+        assert!((whole - one.grad_norm).abs() <= 1e-4 * one.grad_norm, "{whole} vs {}", one.grad_norm);
+        assert!(split_at(0.0).grad_split.is_none());
+    }
+
     /// Every regularizer trains the same on the fast path as through burn's autodiff: the
     /// same TD and regularizer losses, gradient norms and parameters after a few steps, on
     /// an MLP and on the MinAtar network.
@@ -1402,8 +1463,8 @@ mod engine_tests {
                     let target: Vec<f32> = (0..mb)
                         .map(|k| ((k * 5 + step) % 7) as f32 * 0.3 - 0.5)
                         .collect();
-                    let a = burn.train_step(&obs, &onehot, &target).unwrap();
-                    let b = host.train_step(&obs, &onehot, &target).unwrap();
+                    let a = burn.train_step(&obs, &onehot, &target, false).unwrap();
+                    let b = host.train_step(&obs, &onehot, &target, false).unwrap();
                     let what = format!("{} on {obs_shape:?}, step {step}", regularizer.name());
                     let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * (1.0 + x.abs());
                     assert!(

@@ -150,6 +150,13 @@ fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
             (real + imag - total).abs() <= 1e-9 * total.abs().max(1.0),
             "{row}"
         );
+        // The gradient split: two positive norms and a cosine.
+        let (task, reg, cos) = (
+            part("grad_norm_task"),
+            part("grad_norm_reg"),
+            part("grad_cosine_task_reg"),
+        );
+        assert!(task > 0.0 && reg > 0.0 && (-1.0..=1.0).contains(&cos), "{row}");
     }
     // Checkpoints at iterations 4 and 8; the resolved config reruns.
     assert_eq!(checkpoints(&run).len(), 2);
@@ -203,6 +210,9 @@ fn a_ppo_run_logs_its_columns_and_evaluates_discrete_and_continuous() {
             "explained_variance",
             "reg_loss",
             "sigreg",
+            "grad_norm_task",
+            "grad_norm_reg",
+            "grad_cosine_task_reg",
             "feature_rank",
             "dormant_trunk_pct",
             "eval_return",

@@ -45,6 +45,9 @@ pub const COLUMNS: &[&str] = &[
     "dormant_encoder_channel_pct",
     "reg_real",
     "reg_imag",
+    "grad_norm_task",
+    "grad_norm_reg",
+    "grad_cosine_task_reg",
 ];
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
