@@ -143,6 +143,69 @@ impl GradientSplit {
     }
 }
 
+/// How much one iteration's update changed the agent on a fixed probe batch (the rollout's
+/// first observations): its policy and its embedding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Churn {
+    /// PQN: the fraction of probe states whose greedy action changed; PPO: the mean
+    /// KL(π_before ‖ π_after).
+    pub policy: f64,
+    /// The mean cosine distance 1 − cos(z_before, z_after) of the probe states' embeddings.
+    pub representation: f64,
+}
+
+impl Churn {
+    /// From `(Q values, embeddings)` before and after, `actions` Q values per row.
+    pub fn of_q(before: &(Vec<f32>, Vec<f32>), after: &(Vec<f32>, Vec<f32>), actions: usize) -> Self {
+        let rows = before.0.len() / actions.max(1);
+        let changed = before
+            .0
+            .chunks_exact(actions)
+            .zip(after.0.chunks_exact(actions))
+            .filter(|(b, a)| argmax(b) != argmax(a))
+            .count();
+        Self {
+            policy: changed as f64 / rows.max(1) as f64,
+            representation: cosine_distance(&before.1, &after.1, rows),
+        }
+    }
+
+    /// Its metrics columns: `policy_churn`, `repr_churn`.
+    pub fn columns(&self) -> IterationMetrics {
+        vec![
+            ("policy_churn", self.policy),
+            ("repr_churn", self.representation),
+        ]
+    }
+}
+
+/// The mean over `rows` rows of 1 − cos(a_i, b_i), computed as ‖â − b̂‖² / 2 of the unit
+/// vectors (exactly 0 for equal rows, never negative); a pair with a zero row counts 0 if both
+/// are zero, 1 otherwise.
+pub(crate) fn cosine_distance(a: &[f32], b: &[f32], rows: usize) -> f64 {
+    if rows == 0 {
+        return 0.0;
+    }
+    let d = a.len() / rows;
+    let norm = |x: &[f32]| x.iter().map(|&u| (u as f64) * (u as f64)).sum::<f64>().sqrt();
+    let mut total = 0.0f64;
+    for (x, y) in a.chunks_exact(d).zip(b.chunks_exact(d)) {
+        let (nx, ny) = (norm(x), norm(y));
+        total += if nx > 0.0 && ny > 0.0 {
+            x.iter()
+                .zip(y)
+                .map(|(&u, &v)| (u as f64 / nx - v as f64 / ny).powi(2))
+                .sum::<f64>()
+                / 2.0
+        } else if nx == ny {
+            0.0
+        } else {
+            1.0
+        };
+    }
+    total / rows as f64
+}
+
 /// Step counters; with the parameters, optimizer and environments they are the whole state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Counters {

@@ -153,10 +153,17 @@ impl PpoConfig {
                 self.batch_size()
             ));
         }
-        for (name, v) in [("ppo.lr", self.lr), ("ppo.clip_coef", self.clip_coef)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(format!("{name} = {v} must be a positive number"));
-            }
+        if !(self.lr.is_finite() && self.lr >= 0.0) {
+            return bad(format!(
+                "ppo.lr = {} must be a number ≥ 0 (0 freezes the network)",
+                self.lr
+            ));
+        }
+        if !(self.clip_coef.is_finite() && self.clip_coef > 0.0) {
+            return bad(format!(
+                "ppo.clip_coef = {} must be a positive number",
+                self.clip_coef
+            ));
         }
         for (name, v) in [
             ("ppo.gamma", self.gamma),
@@ -341,11 +348,16 @@ pub struct PpoStats {
     /// On the iteration's first minibatch (regularizer on): the task loss's and λ·regularizer's
     /// gradient norms before clipping and their cosine (see [`crate::agent::GradientSplit`]).
     pub grad_split: Option<crate::agent::GradientSplit>,
+    /// How much the iteration's update changed the policy and the embedding.
+    pub churn: Option<crate::agent::Churn>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// Mean value estimate of the rollout.
     pub value_mean: f64,
 }
+
+/// Observations of the rollout (its first) on which churn is measured.
+const CHURN_PROBE: usize = 128;
 
 /// What a checkpoint holds of the agent.
 #[derive(Debug, Clone, PartialEq)]
@@ -841,12 +853,74 @@ impl Ppo {
             self.config.gae_lambda as f32,
         );
         self.rollout = r;
+        let obs_size = self.layout.obs_size();
+        let probe_rows = (n * t_len).min(CHURN_PROBE);
+        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let before = self.policy_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&adv, &returns)?;
+        let after = self.policy_and_embedding(&probe_obs, probe_rows);
+        stats.churn = Some(self.churn(&before, &after, probe_rows));
         stats.explained_variance = explained_variance(&self.rollout.values, &returns);
         stats.value_mean =
             self.rollout.values.iter().map(|&v| v as f64).sum::<f64>() / (n * t_len) as f64;
         self.counters.iterations += 1;
         Ok(stats)
+    }
+
+    /// The policy outputs (without the value) and the embeddings of `batch` observations as
+    /// the network sees them, with the log-std for continuous actions.
+    fn policy_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut pass = PpoPass::default();
+        self.forward(obs, batch, &mut pass);
+        let out = self.policy.outputs() + 1;
+        let policy = pass
+            .out
+            .chunks_exact(out)
+            .flat_map(|row| row[..out - 1].iter().copied())
+            .collect();
+        (policy, pass.actor.embedding().to_vec(), self.log_std().to_vec())
+    }
+
+    /// Churn between two [`Ppo::policy_and_embedding`]s: the mean KL(π_before ‖ π_after) and
+    /// the embeddings' mean cosine distance.
+    fn churn(
+        &self,
+        before: &(Vec<f32>, Vec<f32>, Vec<f32>),
+        after: &(Vec<f32>, Vec<f32>, Vec<f32>),
+        rows: usize,
+    ) -> crate::agent::Churn {
+        let k = self.policy.outputs();
+        let mut kl = 0.0f64;
+        match &self.policy {
+            Policy::Categorical { .. } => {
+                let (mut lb, mut la) = (vec![0.0f32; k], vec![0.0f32; k]);
+                for (b, a) in before.0.chunks_exact(k).zip(after.0.chunks_exact(k)) {
+                    log_softmax(b, &mut lb);
+                    log_softmax(a, &mut la);
+                    kl += lb
+                        .iter()
+                        .zip(&la)
+                        .map(|(&p, &q)| (p as f64).exp() * (p - q) as f64)
+                        .sum::<f64>();
+                }
+            }
+            Policy::Gaussian { .. } => {
+                let (sb, sa) = (&before.2, &after.2);
+                for (b, a) in before.0.chunks_exact(k).zip(after.0.chunks_exact(k)) {
+                    for d in 0..k {
+                        let (lsb, lsa) = (sb[d] as f64, sa[d] as f64);
+                        let diff = (b[d] - a[d]) as f64;
+                        kl += lsa - lsb + ((2.0 * lsb).exp() + diff * diff)
+                            / (2.0 * (2.0 * lsa).exp())
+                            - 0.5;
+                    }
+                }
+            }
+        }
+        crate::agent::Churn {
+            policy: kl / rows.max(1) as f64,
+            representation: crate::agent::cosine_distance(&before.1, &after.1, rows),
+        }
     }
 
     /// `update_epochs` passes of minibatch steps.
@@ -1344,6 +1418,9 @@ impl crate::agent::Agent for Ppo {
         m.extend(crate::agent::part_columns(&s.reg_terms));
         if let Some(split) = s.grad_split {
             m.extend(split.columns());
+        }
+        if let Some(churn) = s.churn {
+            m.extend(churn.columns());
         }
         Ok(m)
     }

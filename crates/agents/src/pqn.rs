@@ -155,8 +155,11 @@ impl PqnConfig {
                 return bad(key, format!("{v} is outside [0, 1]"));
             }
         }
-        if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return bad("lr", format!("{} must be a positive number", self.lr));
+        if !(self.lr >= 0.0 && self.lr.is_finite()) {
+            return bad(
+                "lr",
+                format!("{} must be a number ≥ 0 (0 freezes the network)", self.lr),
+            );
         }
         if !(self.max_grad_norm >= 0.0) {
             return bad(
@@ -263,11 +266,17 @@ pub struct IterationStats {
     /// loss's and of λ·regularizer's gradients before clipping, and their cosine (see
     /// [`crate::agent::GradientSplit`]).
     pub grad_split: Option<crate::agent::GradientSplit>,
+    /// How much the iteration's update changed the greedy policy and the embedding (see
+    /// [`crate::agent::Churn`]).
+    pub churn: Option<crate::agent::Churn>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// ε of the rollout.
     pub epsilon: f64,
 }
+
+/// Observations of the rollout (its first) on which churn is measured.
+const CHURN_PROBE: usize = 128;
 
 /// One rollout's buffers, `[step][env]`.
 #[derive(Debug, Default, Clone)]
@@ -498,6 +507,19 @@ impl Pqn {
         out.q.into_data().try_to_vec::<f32>().expect("f32 Q values")
     }
 
+    /// Q values and embeddings of `batch` observations, without autodiff.
+    fn q_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>) {
+        if let Some(host) = &self.host {
+            let fwd = host.forward(&self.params, obs, batch);
+            return (fwd.q.clone(), fwd.embedding().to_vec());
+        }
+        let net = self.net.valid();
+        let device = self.device.clone().without_autodiff();
+        let out = net.forward(self.layout.prepare(obs, batch, &device), &self.regularizer);
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32 values");
+        (values(out.q), values(out.torso.embedding))
+    }
+
     /// Greedy actions for `batch` observations (evaluation).
     pub fn greedy_actions(&self, obs: &[f32], batch: usize) -> Vec<u32> {
         let net = self.acting_net();
@@ -604,7 +626,13 @@ impl Pqn {
             self.config.gamma as f32,
             self.config.lambda as f32,
         );
+        // Churn across this iteration's update, on the rollout's first observations.
+        let probe_rows = (n * t_len).min(CHURN_PROBE);
+        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let before = self.q_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&targets)?;
+        let after = self.q_and_embedding(&probe_obs, probe_rows);
+        stats.churn = Some(crate::agent::Churn::of_q(&before, &after, self.actions));
         stats.epsilon = eps;
         self.counters.iterations += 1;
         Ok(stats)
@@ -751,6 +779,7 @@ impl Pqn {
             q_mean,
             grad_norm,
             grad_split: None,
+            churn: None,
             lr,
             epsilon: 0.0,
         })
@@ -853,6 +882,7 @@ impl Pqn {
             q_mean: q_sum / mb as f64,
             grad_norm,
             grad_split,
+            churn: None,
             lr,
             epsilon: 0.0,
         })
@@ -983,6 +1013,9 @@ impl crate::agent::Agent for Pqn {
         m.extend(crate::agent::part_columns(&s.reg_terms));
         if let Some(split) = s.grad_split {
             m.extend(split.columns());
+        }
+        if let Some(churn) = s.churn {
+            m.extend(churn.columns());
         }
         Ok(m)
     }

@@ -459,3 +459,42 @@ fn config_mistakes_are_one_clear_error() {
         stderr(&out)
     );
 }
+
+/// Churn measures what an update changed: with a learning rate of 0 nothing changes, so both
+/// columns are exactly 0 at every log point; with learning they are not.
+#[test]
+fn churn_is_zero_without_learning_and_positive_with_it() {
+    for agent in ["pqn", "ppo"] {
+        for lr in ["0.0", "1e-3"] {
+            let tmp = tempfile::tempdir().unwrap();
+            let cfg = match agent {
+                "pqn" => tiny_config(tmp.path(), "CartPole-v1", "auto"),
+                _ => tiny_ppo_config(tmp.path(), "CartPole-v1"),
+            };
+            let text = std::fs::read_to_string(&cfg).unwrap();
+            assert!(text.contains("lr = 1e-3"), "the tiny config sets lr = 1e-3");
+            std::fs::write(&cfg, text.replacen("lr = 1e-3", &format!("lr = {lr}"), 1)).unwrap();
+            let run = tmp.path().join("run");
+            train(&cfg, &run);
+            let rows: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl"))
+                .unwrap()
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+            let mut moved = 0.0;
+            for row in &rows {
+                for col in ["policy_churn", "repr_churn"] {
+                    let v = row[col].as_f64().unwrap_or_else(|| panic!("{col} in {row}"));
+                    if lr == "0.0" {
+                        assert_eq!(v, 0.0, "{agent}: {col} with lr 0 in {row}");
+                    }
+                    assert!(v >= 0.0, "{agent}: {col} {v}");
+                    moved += v;
+                }
+            }
+            if lr != "0.0" {
+                assert!(moved > 0.0, "{agent}: learning changed nothing?");
+            }
+        }
+    }
+}

@@ -48,6 +48,8 @@ pub const COLUMNS: &[&str] = &[
     "grad_norm_task",
     "grad_norm_reg",
     "grad_cosine_task_reg",
+    "policy_churn",
+    "repr_churn",
 ];
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
