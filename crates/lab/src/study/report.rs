@@ -23,12 +23,16 @@ use crate::train::metrics::{read_csv, Row};
 use crate::train::runner::Summary;
 
 /// The diagnostic columns whose AUC is reported, with their table headings.
-pub const DIAGNOSTICS: [(&str, &str); 5] = [
+pub const DIAGNOSTICS: [(&str, &str); 9] = [
     ("sigreg", "SIGReg"),
     ("feature_rank", "feature rank"),
     ("srank", "srank"),
     ("dormant_trunk_pct", "dormant trunk %"),
     ("dormant_encoder_pct", "dormant encoder %"),
+    ("grad_norm_reg", "reg. grad norm"),
+    ("grad_cosine_task_reg", "task-reg grad cosine"),
+    ("policy_churn", "policy churn"),
+    ("repr_churn", "repr. churn"),
 ];
 
 /// One finished run as the report reads it.
