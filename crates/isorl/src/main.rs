@@ -35,7 +35,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the greedy policy of a run's checkpoint and report its return.
     Eval(train::EvalArgs),
-    /// Draw the learning curves (return, SIGReg, feature rank, dormant %) of run folders.
+    /// Draw the learning curves (return, SIGReg, feature rank, dormant %, task and regularizer
+    /// gradient norms, churn) of run folders.
     Plot(train::PlotArgs),
     /// The shuffled-label classification study: labels re-drawn every phase, baseline vs
     /// SIGReg; per-epoch accuracy, SIGReg, rank, dormancy; table.md, summary.json, a figure.

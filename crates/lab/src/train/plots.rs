@@ -1,5 +1,6 @@
-//! Learning-curve figures of run folders: return, SIGReg, feature rank and dormant trunk
-//! units against environment steps, one line per run (`curves.png` of a run, `isorl plot`).
+//! Learning-curve figures of run folders: return, SIGReg, feature rank, dormant trunk units,
+//! the task and regularizer gradient norms and churn against environment steps, one line per
+//! run (`curves.png` of a run, `isorl plot`).
 
 use std::path::Path;
 
@@ -9,7 +10,7 @@ use super::metrics::Row;
 use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
 /// The panels: (title, column, second column drawn dashed).
-const PANELS: [(&str, &str, Option<&str>); 4] = [
+const PANELS: [(&str, &str, Option<&str>); 6] = [
     (
         "return (solid: training episodes, dashed: greedy eval)",
         "episodic_return",
@@ -18,14 +19,24 @@ const PANELS: [(&str, &str, Option<&str>); 4] = [
     ("SIGReg of the embedding", "sigreg", None),
     ("feature rank", "feature_rank", None),
     ("dormant trunk units (%)", "dormant_trunk_pct", None),
+    (
+        "gradient norm (solid: task, dashed: λ·regularizer)",
+        "grad_norm_task",
+        Some("grad_norm_reg"),
+    ),
+    (
+        "churn per update (solid: policy, dashed: embedding)",
+        "policy_churn",
+        Some("repr_churn"),
+    ),
 ];
 
-/// Draws the 2 × 2 learning-curve figure of `runs` (label, rows) to `path`.
+/// Draws the 2 × 3 learning-curve figure of `runs` (label, rows) to `path`.
 pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), String> {
     init_fonts();
-    let root = BitMapBackend::new(path, (1200, 820)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1500, 820)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
-    let panels = root.split_evenly((2, 2));
+    let panels = root.split_evenly((2, 3));
     let max_step = runs
         .iter()
         .flat_map(|(_, rows)| rows.iter().map(|r| r.get("step")))
