@@ -869,8 +869,13 @@ impl Ppo {
 
     /// The policy outputs (without the value) and the embeddings of `batch` observations as
     /// the network sees them, with the log-std for continuous actions.
-    fn policy_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let mut pass = PpoPass::default();
+    fn policy_and_embedding(
+        &mut self,
+        obs: &[f32],
+        batch: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        // The rollout's buffers, reused.
+        let mut pass = std::mem::take(&mut self.pass);
         self.forward(obs, batch, &mut pass);
         let out = self.policy.outputs() + 1;
         let policy = pass
@@ -878,7 +883,9 @@ impl Ppo {
             .chunks_exact(out)
             .flat_map(|row| row[..out - 1].iter().copied())
             .collect();
-        (policy, pass.actor.embedding().to_vec(), self.log_std().to_vec())
+        let embedding = pass.actor.embedding().to_vec();
+        self.pass = pass;
+        (policy, embedding, self.log_std().to_vec())
     }
 
     /// Churn between two [`Ppo::policy_and_embedding`]s: the mean KL(π_before ‖ π_after) and

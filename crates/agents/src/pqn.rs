@@ -510,8 +510,9 @@ impl Pqn {
     /// Q values and embeddings of `batch` observations, without autodiff.
     fn q_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>) {
         if let Some(host) = &self.host {
-            let fwd = host.forward(&self.params, obs, batch);
-            return (fwd.q.clone(), fwd.embedding().to_vec());
+            let mut pass = self.act_pass.borrow_mut();
+            host.forward_into(&self.params, obs, batch, &mut pass);
+            return (pass.q.clone(), pass.embedding().to_vec());
         }
         let net = self.net.valid();
         let device = self.device.clone().without_autodiff();
