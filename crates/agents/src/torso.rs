@@ -22,7 +22,7 @@ pub struct NetworkConfig {
     pub encoder: EncoderKind,
     /// Output channels of the MinAtar convolution.
     pub conv_channels: usize,
-    /// Linear layers in the trunk.
+    /// Linear layers of an `mlp` trunk (its depth).
     pub layers: usize,
     /// Width of the trunk (and of the embedding).
     pub width: usize,
