@@ -246,15 +246,17 @@ impl Kron {
         lr: f64,
         noise: &mut impl KronNoise,
     ) {
-        WORKSPACE.with_borrow_mut(|wss| self.step_in(state, params, grads, lr, noise, wss))
+        WORKSPACE.with_borrow_mut(|workspaces| {
+            self.step_in(state, params, (grads, lr), noise, workspaces)
+        })
     }
 
+    /// [`Kron::step_with`] on this thread's scratch buffers.
     fn step_in(
         &self,
         state: &mut OptimizerState,
         params: &mut [f32],
-        grads: &[f32],
-        lr: f64,
+        (grads, lr): (&[f32], f64),
         noise: &mut impl KronNoise,
         workspaces: &mut Vec<Workspace>,
     ) {
