@@ -156,7 +156,11 @@ pub struct Churn {
 
 impl Churn {
     /// From `(Q values, embeddings)` before and after, `actions` Q values per row.
-    pub fn of_q(before: &(Vec<f32>, Vec<f32>), after: &(Vec<f32>, Vec<f32>), actions: usize) -> Self {
+    pub fn of_q(
+        before: &(Vec<f32>, Vec<f32>),
+        after: &(Vec<f32>, Vec<f32>),
+        actions: usize,
+    ) -> Self {
         let rows = before.0.len() / actions.max(1);
         let changed = before
             .0
@@ -187,7 +191,12 @@ pub(crate) fn cosine_distance(a: &[f32], b: &[f32], rows: usize) -> f64 {
         return 0.0;
     }
     let d = a.len() / rows;
-    let norm = |x: &[f32]| x.iter().map(|&u| (u as f64) * (u as f64)).sum::<f64>().sqrt();
+    let norm = |x: &[f32]| {
+        x.iter()
+            .map(|&u| (u as f64) * (u as f64))
+            .sum::<f64>()
+            .sqrt()
+    };
     let mut total = 0.0f64;
     for (x, y) in a.chunks_exact(d).zip(b.chunks_exact(d)) {
         let (nx, ny) = (norm(x), norm(y));

@@ -432,7 +432,12 @@ impl ClassifierNet {
             if d_out == 0 {
                 return bad(format!("trunk layer {i} has width 0"));
             }
-            let w = add(format!("trunk.{i}.weight"), &[d_in, d_out], d_in, weight_init);
+            let w = add(
+                format!("trunk.{i}.weight"),
+                &[d_in, d_out],
+                d_in,
+                weight_init,
+            );
             let b = add(format!("trunk.{i}.bias"), &[d_out], d_in, bias_init);
             let gamma = add(format!("trunk.{i}.gamma"), &[d_out], 0, Init::One);
             let beta = add(format!("trunk.{i}.beta"), &[d_out], 0, Init::Zero);

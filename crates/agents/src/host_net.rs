@@ -1104,12 +1104,21 @@ mod tests {
         let net = QNetwork::new(&config, layout, 2, &device);
         let (_, playout) = params::flatten(&net);
         let names: Vec<&str> = playout.slots.iter().map(|s| s.name.as_str()).collect();
-        assert!(names[0].starts_with("torso.residual.input.weight"), "{names:?}");
-        assert!(names[4].starts_with("torso.residual.blocks.0.w0.weight"), "{names:?}");
+        assert!(
+            names[0].starts_with("torso.residual.input.weight"),
+            "{names:?}"
+        );
+        assert!(
+            names[4].starts_with("torso.residual.blocks.0.w0.weight"),
+            "{names:?}"
+        );
         assert_eq!(playout.slots.len(), 4 + 2 * 8 + 4 + 2, "{names:?}");
         let host = HostQNet::new(&config, layout, 2, &playout).expect("a fast path");
-        let shapes: Vec<(usize, usize)> =
-            host.trunk_weights().iter().map(|w| (w.d_in, w.d_out)).collect();
+        let shapes: Vec<(usize, usize)> = host
+            .trunk_weights()
+            .iter()
+            .map(|w| (w.d_in, w.d_out))
+            .collect();
         assert_eq!(shapes, [(3, 8), (8, 8), (8, 8), (8, 8), (8, 8), (8, 8)]);
         let burn: Vec<[usize; 2]> = net.trunk_weights().iter().map(|w| w.dims()).collect();
         assert_eq!(burn.len(), shapes.len());

@@ -64,7 +64,13 @@ impl Residual {
             r.clear();
             r.extend(h.iter().map(|v| v.max(0.0)));
             block_forward(params, r, rows, &block.first, &mut c.first[k]);
-            block_forward(params, &c.first[k].out, rows, &block.second, &mut c.second[k]);
+            block_forward(
+                params,
+                &c.first[k].out,
+                rows,
+                &block.second,
+                &mut c.second[k],
+            );
             let out = &mut rest[0];
             out.clear();
             let y = &c.second[k].out;
@@ -90,7 +96,15 @@ impl Residual {
         dx: &mut Vec<f32>,
     ) {
         let last: &[f32] = c.out.last().map_or(x, |v| v.as_slice());
-        block_backward(params, grads, &self.output, &c.output, last, dx, Some(&mut c.dh));
+        block_backward(
+            params,
+            grads,
+            &self.output,
+            &c.output,
+            last,
+            dx,
+            Some(&mut c.dh),
+        );
         if self.global_skip {
             c.dg.clear();
             c.dg.resize(c.dh.len(), 0.0);

@@ -917,8 +917,8 @@ impl Ppo {
                     for d in 0..k {
                         let (lsb, lsa) = (sb[d] as f64, sa[d] as f64);
                         let diff = (b[d] - a[d]) as f64;
-                        kl += lsa - lsb + ((2.0 * lsb).exp() + diff * diff)
-                            / (2.0 * (2.0 * lsa).exp())
+                        kl += lsa - lsb
+                            + ((2.0 * lsb).exp() + diff * diff) / (2.0 * (2.0 * lsa).exp())
                             - 0.5;
                     }
                 }
@@ -1667,9 +1667,17 @@ mod tests {
             let keep = agent.params[i];
             let mut scratch = Vec::new();
             agent.params[i] = keep + h;
-            let up = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch, false).unwrap());
+            let up = total(
+                &agent
+                    .loss_and_grad(&m, &mut pass, &mut scratch, false)
+                    .unwrap(),
+            );
             agent.params[i] = keep - h;
-            let down = total(&agent.loss_and_grad(&m, &mut pass, &mut scratch, false).unwrap());
+            let down = total(
+                &agent
+                    .loss_and_grad(&m, &mut pass, &mut scratch, false)
+                    .unwrap(),
+            );
             agent.params[i] = keep;
             let fd = (up - down) / (2.0 * h as f64);
             assert!(

@@ -1441,13 +1441,24 @@ mod engine_tests {
         let (one, two) = (split_at(1.0), split_at(2.0));
         let (s1, s2) = (one.grad_split.unwrap(), two.grad_split.unwrap());
         assert!(s1.reg_norm > 0.0 && s1.task_norm > 0.0, "{s1:?}");
-        assert!((s1.task_norm - s2.task_norm).abs() <= 1e-6 * s1.task_norm, "{s1:?} {s2:?}");
-        assert!((s2.reg_norm - 2.0 * s1.reg_norm).abs() <= 1e-5 * s2.reg_norm, "{s1:?} {s2:?}");
+        assert!(
+            (s1.task_norm - s2.task_norm).abs() <= 1e-6 * s1.task_norm,
+            "{s1:?} {s2:?}"
+        );
+        assert!(
+            (s2.reg_norm - 2.0 * s1.reg_norm).abs() <= 1e-5 * s2.reg_norm,
+            "{s1:?} {s2:?}"
+        );
         assert!((s1.cosine - s2.cosine).abs() < 1e-5, "{s1:?} {s2:?}");
-        let whole = (s1.task_norm.powi(2) + s1.reg_norm.powi(2)
+        let whole = (s1.task_norm.powi(2)
+            + s1.reg_norm.powi(2)
             + 2.0 * s1.task_norm * s1.reg_norm * s1.cosine)
             .sqrt();
-        assert!((whole - one.grad_norm).abs() <= 1e-4 * one.grad_norm, "{whole} vs {}", one.grad_norm);
+        assert!(
+            (whole - one.grad_norm).abs() <= 1e-4 * one.grad_norm,
+            "{whole} vs {}",
+            one.grad_norm
+        );
         assert!(split_at(0.0).grad_split.is_none());
     }
 

@@ -175,7 +175,9 @@ pub fn run(cmd: Command) -> Result<()> {
                 .iter()
                 .map(|o| {
                     serde_json::from_value(serde_json::Value::String(o.to_ascii_lowercase()))
-                        .map_err(|_| anyhow!("unknown optimizer '{o}'; expected adam, radam or kron"))
+                        .map_err(|_| {
+                            anyhow!("unknown optimizer '{o}'; expected adam, radam or kron")
+                        })
                 })
                 .collect::<Result<Vec<isorl_agents::optim::OptimizerKind>>>()?;
             let rows = isorl_lab::bench::optimizer_speed(&layout, &kinds, a.steps, a.rounds);

@@ -156,7 +156,10 @@ fn a_run_folder_has_config_metrics_events_checkpoints_and_summary() {
             part("grad_norm_reg"),
             part("grad_cosine_task_reg"),
         );
-        assert!(task > 0.0 && reg > 0.0 && (-1.0..=1.0).contains(&cos), "{row}");
+        assert!(
+            task > 0.0 && reg > 0.0 && (-1.0..=1.0).contains(&cos),
+            "{row}"
+        );
     }
     // Checkpoints at iterations 4 and 8; the resolved config reruns.
     assert_eq!(checkpoints(&run).len(), 2);
@@ -275,8 +278,14 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
                 let cfg = tiny_config(tmp.path(), env, "auto");
                 let text = std::fs::read_to_string(&cfg)
                     .unwrap()
-                    .replace("engine = \"auto\"\n", "engine = \"auto\"\n[pqn.optimizer]\nkind = \"kron\"\n")
-                    .replace("[network]\n", "[network]\ntrunk = \"multiskip\"\nblocks = 2\n");
+                    .replace(
+                        "engine = \"auto\"\n",
+                        "engine = \"auto\"\n[pqn.optimizer]\nkind = \"kron\"\n",
+                    )
+                    .replace(
+                        "[network]\n",
+                        "[network]\ntrunk = \"multiskip\"\nblocks = 2\n",
+                    );
                 assert!(text.contains("kind = \"kron\"") && text.contains("multiskip"));
                 std::fs::write(&cfg, text).unwrap();
                 cfg
@@ -484,7 +493,9 @@ fn churn_is_zero_without_learning_and_positive_with_it() {
             let mut moved = 0.0;
             for row in &rows {
                 for col in ["policy_churn", "repr_churn"] {
-                    let v = row[col].as_f64().unwrap_or_else(|| panic!("{col} in {row}"));
+                    let v = row[col]
+                        .as_f64()
+                        .unwrap_or_else(|| panic!("{col} in {row}"));
                     if lr == "0.0" {
                         assert_eq!(v, 0.0, "{agent}: {col} with lr 0 in {row}");
                     }

@@ -101,7 +101,9 @@ impl KronConfig {
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{prefix}.kron.{key}: {v} must be a positive number"));
+                return Err(format!(
+                    "{prefix}.kron.{key}: {v} must be a positive number"
+                ));
             }
         }
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
@@ -570,7 +572,10 @@ fn gram(out: &mut Vec<f32>, x: &[f32], mat: Matrix, k: usize, triangle: bool) {
         ),
         (0, false) => {
             out.clear();
-            out.extend(x.chunks_exact(cols).map(|r| r.iter().map(|v| v * v).sum::<f32>()));
+            out.extend(
+                x.chunks_exact(cols)
+                    .map(|r| r.iter().map(|v| v * v).sum::<f32>()),
+            );
         }
         (_, false) => {
             out.clear();
@@ -647,7 +652,9 @@ fn update_preconditioner(
 ) {
     let mean_abs = (g.iter().map(|x| x.abs() as f64).sum::<f64>() / g.len() as f64) as f32;
     let jitter = f32::EPSILON.sqrt() * mean_abs;
-    g.iter_mut().zip(&ws.probe).for_each(|(x, n)| *x += jitter * n);
+    g.iter_mut()
+        .zip(&ws.probe)
+        .for_each(|(x, n)| *x += jitter * n);
     whitening_pair(qs, mat, g, ws);
     for (k, q) in qs.iter_mut().enumerate() {
         let triangle = is_triangle(q);
@@ -657,7 +664,10 @@ fn update_preconditioner(
         let (ga, gb) = (&fs.gram_a, &fs.gram_b);
         if !triangle {
             // T₁ = lr (⟨A⟩ − ⟨B⟩), T₂ = ⟨A⟩ + ⟨B⟩; Q ← Q − T₁ Q / max|T₂|.
-            let norm = ga.iter().zip(gb).fold(0.0f32, |m, (a, b)| m.max((a + b).abs()));
+            let norm = ga
+                .iter()
+                .zip(gb)
+                .fold(0.0f32, |m, (a, b)| m.max((a + b).abs()));
             let denom = norm.max(f32::MIN_POSITIVE);
             for ((a, b), qv) in ga.iter().zip(gb).zip(&mut q.data) {
                 let t1 = (a - b) * lr;
@@ -672,8 +682,11 @@ fn update_preconditioner(
         let mut norm = 0.0f32;
         for i in 0..d {
             let r = i * d..(i + 1) * d;
-            let (ga_row, gb_row, t_row) =
-                (&mut fs.gram_a[r.clone()], &fs.gram_b[r.clone()], &mut fs.term[r]);
+            let (ga_row, gb_row, t_row) = (
+                &mut fs.gram_a[r.clone()],
+                &fs.gram_b[r.clone()],
+                &mut fs.term[r],
+            );
             for j in i..d {
                 let (a, b) = (ga_row[j], gb_row[j]);
                 t_row[j] = (a - b) * lr;
