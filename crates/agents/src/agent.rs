@@ -84,17 +84,25 @@ pub trait Agent {
     fn restore(&mut self, snapshot: AgentSnapshot) -> Result<(), AgentError>;
 }
 
-/// The metrics columns of a regularizer's named terms: SIGReg's real and imaginary parts as
-/// `reg_real`, `reg_imag` (the other regularizers' terms have no column).
-pub fn part_columns(terms: &[(&'static str, f64)]) -> IterationMetrics {
-    terms
+/// The columns every agent logs beside its own: the regularizer's named terms (SIGReg's real
+/// and imaginary parts as `reg_real`, `reg_imag`; the other regularizers' terms have no
+/// column), the gradient split and churn where they were measured.
+pub fn regularizer_columns(
+    terms: &[(&'static str, f64)],
+    split: Option<GradientSplit>,
+    churn: Option<Churn>,
+) -> IterationMetrics {
+    let mut m: IterationMetrics = terms
         .iter()
         .filter_map(|&(name, value)| match name {
             "sigreg_real" => Some(("reg_real", value)),
             "sigreg_imag" => Some(("reg_imag", value)),
             _ => None,
         })
-        .collect()
+        .collect();
+    m.extend(split.iter().flat_map(GradientSplit::columns));
+    m.extend(churn.iter().flat_map(Churn::columns));
+    m
 }
 
 /// How much the regularizer steers a gradient step: with `g` the whole gradient of

@@ -1422,13 +1422,11 @@ impl crate::agent::Agent for Ppo {
             ("grad_norm", s.grad_norm),
             ("lr", s.lr),
         ];
-        m.extend(crate::agent::part_columns(&s.reg_terms));
-        if let Some(split) = s.grad_split {
-            m.extend(split.columns());
-        }
-        if let Some(churn) = s.churn {
-            m.extend(churn.columns());
-        }
+        m.extend(crate::agent::regularizer_columns(
+            &s.reg_terms,
+            s.grad_split,
+            s.churn,
+        ));
         Ok(m)
     }
 

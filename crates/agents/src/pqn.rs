@@ -1011,13 +1011,11 @@ impl crate::agent::Agent for Pqn {
             ("lr", s.lr),
             ("epsilon", s.epsilon),
         ];
-        m.extend(crate::agent::part_columns(&s.reg_terms));
-        if let Some(split) = s.grad_split {
-            m.extend(split.columns());
-        }
-        if let Some(churn) = s.churn {
-            m.extend(churn.columns());
-        }
+        m.extend(crate::agent::regularizer_columns(
+            &s.reg_terms,
+            s.grad_split,
+            s.churn,
+        ));
         Ok(m)
     }
 

@@ -307,17 +307,20 @@ impl Kron {
             if update {
                 sized(&mut ws.probe, n);
                 noise.probe(&mut ws.probe);
-                let mut fitted = std::mem::take(&mut ws.g_hat);
-                if !cfg.momentum_into_precond_update {
-                    ws.raw.clear();
-                    ws.raw.extend_from_slice(gs);
-                    std::mem::swap(&mut fitted, &mut ws.raw);
+                // Fitted to the debiased momentum (which keeps the probe's jitter, as in the
+                // package) or to a copy of the raw gradient.
+                let precond_lr = cfg.precond_lr as f32;
+                if cfg.momentum_into_precond_update {
+                    let mut fitted = std::mem::take(&mut ws.g_hat);
+                    update_preconditioner(qs, mat, &mut fitted, precond_lr, ws);
+                    ws.g_hat = fitted;
+                } else {
+                    let mut raw = std::mem::take(&mut ws.raw);
+                    raw.clear();
+                    raw.extend_from_slice(gs);
+                    update_preconditioner(qs, mat, &mut raw, precond_lr, ws);
+                    ws.raw = raw;
                 }
-                update_preconditioner(qs, mat, &mut fitted, cfg.precond_lr as f32, ws);
-                if !cfg.momentum_into_precond_update {
-                    std::mem::swap(&mut fitted, &mut ws.raw);
-                }
-                ws.g_hat = fitted;
             }
             precondition(qs, mat, ws);
             clip_rms(&mut ws.pre);
