@@ -59,20 +59,20 @@ pub(crate) struct Block {
 pub struct HostQNet {
     layout: InputLayout,
     /// The Nature CNN in front of the trunk (Atari frames, no LayerNorm).
-    cnn: Option<HostNatureCnn>,
+    pub(crate) cnn: Option<HostNatureCnn>,
     /// The chain from the input: the MinAtar grid convolution, then the MLP trunk's layers
     /// (or a residual trunk's input block).
-    blocks: Vec<Block>,
+    pub(crate) blocks: Vec<Block>,
     /// A residual or multi-skip trunk's blocks and output layer, after the chain.
-    residual: Option<Residual>,
-    head: Dense,
+    pub(crate) residual: Option<Residual>,
+    pub(crate) head: Dense,
     actions: usize,
     /// The parameter ranges `backward` overwrites whole (the blocks' weight matrices, each
     /// written by one matmul), sorted; everything else is accumulated into, so zeroed first.
     /// Why: zeroing the whole gradient every step is a pass over all parameters.
     overwritten: Vec<(usize, usize)>,
     /// The simplicial embedding between the trunk and the head, when the run uses it.
-    simplicial: Option<SimplicialEmbedding>,
+    pub(crate) simplicial: Option<SimplicialEmbedding>,
     /// The trunk's weight matrices (see [`HostQNet::trunk_weights`]).
     trunk_weights: Vec<WeightSlot>,
 }
@@ -125,11 +125,11 @@ pub struct HostForward {
     /// `[batch, actions]`.
     pub q: Vec<f32>,
     /// The first block's input (observations or their 3×3 patches).
-    input: Vec<f32>,
+    pub(crate) input: Vec<f32>,
     /// `relu(embedding)`, the head's input.
-    head_input: Vec<f32>,
-    caches: Vec<BlockCache>,
-    batch: usize,
+    pub(crate) head_input: Vec<f32>,
+    pub(crate) caches: Vec<BlockCache>,
+    pub(crate) batch: usize,
     /// Backward scratch: the gradient flowing down, and the one below it.
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
@@ -142,7 +142,7 @@ pub struct HostForward {
     simplex: Vec<f32>,
     with_simplex: bool,
     /// A residual trunk's pass.
-    residual: ResidualCache,
+    pub(crate) residual: ResidualCache,
     with_residual: bool,
 }
 

@@ -103,3 +103,27 @@ pub(crate) fn mm_a_bt(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize,
         par(m, n, k),
     );
 }
+
+/// `out += a · b` with a `[m, k]`, b `[k, n]`.
+pub(crate) fn mm_add(out: &mut [f32], a: &[f32], b: &[f32], m: usize, k: usize, n: usize) {
+    matmul(
+        view_mut(out, m, n),
+        Accum::Add,
+        view(a, m, k),
+        view(b, k, n),
+        1.0f32,
+        par(m, k, n),
+    );
+}
+
+/// `out += a · bᵀ` with a `[m, n]`, b `[k, n]`, out `[m, k]`.
+pub(crate) fn mm_a_bt_add(out: &mut [f32], a: &[f32], b: &[f32], m: usize, n: usize, k: usize) {
+    matmul(
+        view_mut(out, m, k),
+        Accum::Add,
+        view(a, m, n),
+        view(b, k, n).transpose(),
+        1.0f32,
+        par(m, n, k),
+    );
+}

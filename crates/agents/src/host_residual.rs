@@ -28,10 +28,10 @@ pub(crate) struct Residual {
 #[derive(Debug, Clone, Default)]
 pub(crate) struct ResidualCache {
     /// Per block: `relu(x)` (W₀'s input), the two blocks' caches, the block's output.
-    relu_in: Vec<Vec<f32>>,
-    first: Vec<BlockCache>,
-    second: Vec<BlockCache>,
-    out: Vec<Vec<f32>>,
+    pub(crate) relu_in: Vec<Vec<f32>>,
+    pub(crate) first: Vec<BlockCache>,
+    pub(crate) second: Vec<BlockCache>,
+    pub(crate) out: Vec<Vec<f32>>,
     /// The output block's cache; its `out` is the embedding.
     pub(crate) output: BlockCache,
     /// Backward scratch.
