@@ -7,6 +7,7 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::host_net::{ConvActivations, HostQNet};
+use crate::landscape::{HessianReport, HessianSettings, ParamGroup};
 use crate::optim::OptimizerState;
 use crate::params::ParamLayout;
 use crate::AgentError;
@@ -82,6 +83,96 @@ pub trait Agent {
     /// Continues from a checkpoint's state; refused whole (nothing changed) when it does not
     /// fit this agent.
     fn restore(&mut self, snapshot: AgentSnapshot) -> Result<(), AgentError>;
+
+    /// Whether this agent and network can measure the loss landscape; the error says why not.
+    fn landscape_support(&self) -> Result<(), AgentError> {
+        Err(AgentError::Config(format!(
+            "the Hessian diagnostics are not implemented for {}",
+            self.name()
+        )))
+    }
+
+    /// Asks the next [`Agent::iterate`] to measure the loss landscape before and after its
+    /// update (the `hessian_*` columns, and `hessian_seconds`, the time it took).
+    fn request_landscape(&mut self, request: LandscapeRequest) -> Result<(), AgentError> {
+        let _ = request;
+        self.landscape_support()
+    }
+
+    /// The loss landscape at the current parameters on a fresh rollout of `env`, without an
+    /// update (`isorl landscape`).
+    fn landscape(
+        &mut self,
+        env: &mut dyn VecEnv,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        let _ = (env, request);
+        self.landscape_support()?;
+        unreachable!("an agent that supports the landscape implements it")
+    }
+}
+
+/// What the landscape measurement takes the Hessian over, and how.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LandscapeRequest {
+    /// The parameter group.
+    pub group: ParamGroup,
+    /// Iteration and probe counts.
+    pub settings: HessianSettings,
+}
+
+/// The flat ranges of each parameter group that has parameters (`encoder`, `trunk`, `head`),
+/// named by their `grad_norm_<group>` column.
+pub fn group_ranges(layout: &ParamLayout) -> Vec<(&'static str, Vec<(usize, usize)>)> {
+    [
+        (ParamGroup::Encoder, "grad_norm_encoder"),
+        (ParamGroup::Trunk, "grad_norm_trunk"),
+        (ParamGroup::Head, "grad_norm_head"),
+    ]
+    .into_iter()
+    .map(|(g, column)| (column, g.ranges(layout, layout.len())))
+    .filter(|(_, r)| !r.is_empty())
+    .collect()
+}
+
+/// The norm of `g` over each group of [`group_ranges`].
+pub fn group_norms(
+    groups: &[(&'static str, Vec<(usize, usize)>)],
+    g: &[f32],
+) -> Vec<(&'static str, f64)> {
+    groups
+        .iter()
+        .map(|(column, ranges)| {
+            let sq: f64 = ranges
+                .iter()
+                .flat_map(|&(a, b)| &g[a..b])
+                .map(|v| (*v as f64) * (*v as f64))
+                .sum();
+            (*column, sq.sqrt())
+        })
+        .collect()
+}
+
+/// The cosine between `g` and the gradient kept in `previous` (`None` when it is empty or
+/// either is 0); `g` is kept for the next call.
+pub fn cosine_with_previous(previous: &mut Vec<f32>, g: &[f32]) -> Option<f64> {
+    let cosine = (previous.len() == g.len()).then(|| {
+        let (mut dot, mut na, mut nb) = (0.0f64, 0.0f64, 0.0f64);
+        for (a, b) in previous.iter().zip(g) {
+            let (a, b) = (*a as f64, *b as f64);
+            dot += a * b;
+            na += a * a;
+            nb += b * b;
+        }
+        if na > 0.0 && nb > 0.0 {
+            dot / (na * nb).sqrt()
+        } else {
+            0.0
+        }
+    });
+    previous.clear();
+    previous.extend_from_slice(g);
+    cosine
 }
 
 /// The columns every agent logs beside its own: the regularizer's named terms (SIGReg's real

@@ -60,14 +60,15 @@ impl ParamGroup {
     }
 
     /// The group of the parameter named `name` (a path of the module tree such as
-    /// `torso.encoder.conv.weight`, `torso.mlp.layers.0.weight`, `head.bias`): `head` for the
-    /// output layers, `encoder` under an `encoder` module, `trunk` for the rest.
+    /// `torso.grid.conv.weight`, `torso.trunk.layers.0.weight`, `head.bias`): `head` for the
+    /// output layers (and PPO's `log_std`), `encoder` under the MinAtar grid convolution
+    /// (`grid`) or the Atari CNN (`image`), `trunk` for the rest.
     pub fn of_param(name: &str) -> ParamGroup {
         let parts: Vec<&str> = name.split('.').collect();
         let is = |p: &str| parts.iter().any(|s| *s == p);
-        if parts.first().is_some_and(|s| s.contains("head")) || is("head") || is("value_head") {
+        if is("head") || name == "log_std" {
             ParamGroup::Head
-        } else if is("encoder") {
+        } else if is("grid") || is("image") || is("encoder") {
             ParamGroup::Encoder
         } else {
             ParamGroup::Trunk
@@ -534,10 +535,13 @@ mod tests {
     #[test]
     fn groups_follow_parameter_names() {
         use ParamGroup::*;
-        assert_eq!(ParamGroup::of_param("torso.encoder.conv.weight"), Encoder);
-        assert_eq!(ParamGroup::of_param("torso.mlp.layers.0.weight"), Trunk);
+        assert_eq!(ParamGroup::of_param("torso.grid.conv.weight"), Encoder);
+        assert_eq!(ParamGroup::of_param("critic.torso.image.convs.0.weight"), Encoder);
+        assert_eq!(ParamGroup::of_param("torso.trunk.layers.0.weight"), Trunk);
         assert_eq!(ParamGroup::of_param("torso.residual.blocks.0.w0.weight"), Trunk);
         assert_eq!(ParamGroup::of_param("head.bias"), Head);
+        assert_eq!(ParamGroup::of_param("critic.head.weight"), Head);
+        assert_eq!(ParamGroup::of_param("log_std"), Head);
         assert!(ParamGroup::parse("trunks").unwrap_err().contains("encoder, trunk"));
         assert_eq!(ParamGroup::parse("head"), Ok(Head));
     }

@@ -350,6 +350,12 @@ pub struct PpoStats {
     pub grad_split: Option<crate::agent::GradientSplit>,
     /// How much the iteration's update changed the policy and the embedding.
     pub churn: Option<crate::agent::Churn>,
+    /// The gradient's norm per parameter group before clipping (`grad_norm_encoder`, ...),
+    /// mean over the steps.
+    pub grad_groups: Vec<(&'static str, f64)>,
+    /// Mean cosine between consecutive minibatch gradients (before clipping) within the
+    /// iteration (at least two minibatch steps).
+    pub grad_cosine: Option<f64>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// Mean value estimate of the rollout.
@@ -462,6 +468,10 @@ pub struct Ppo {
     /// The regularizer with its reused buffers (network 0 the actor, 1 the separate critic;
     /// a cell because the loss is computed through `&self`).
     regularizer: RefCell<HostRegularizer>,
+    /// Flat ranges of the parameter groups with parameters, for `grad_norm_<group>`.
+    grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
+    /// The previous minibatch gradient of this iteration (for `grad_cosine`).
+    prev_grad: Vec<f32>,
 }
 
 impl Ppo {
@@ -586,6 +596,7 @@ impl Ppo {
             ret: config.normalize_reward.then(|| RunningMeanStd::new(1)),
             returns: vec![0.0; config.num_envs],
         };
+        let grad_groups = crate::agent::group_ranges(&param_layout);
         Ok(Self {
             optimizer: config
                 .optimizer
@@ -609,6 +620,8 @@ impl Ppo {
             pass: PpoPass::default(),
             regularizer: RefCell::new(host_reg),
             grads: Vec::new(),
+            grad_groups,
+            prev_grad: Vec::new(),
         })
     }
 
@@ -943,6 +956,9 @@ impl Ppo {
         let mut count = 0.0;
         let lr = self.lr();
         let mut mb_data = Minibatch::with_capacity(mb, obs_size, aw);
+        let mut group_sums: Vec<(&'static str, f64)> = Vec::new();
+        let (mut cosine_sum, mut cosines) = (0.0f64, 0usize);
+        self.prev_grad.clear();
         'epochs: for _ in 0..self.config.update_epochs {
             for i in (1..batch).rev() {
                 let j = rng.random_range(0..=i);
@@ -974,6 +990,16 @@ impl Ppo {
                 sums.clip_fraction += s.clip_fraction;
                 sums.reg_loss += s.reg_loss;
                 sums.grad_norm += s.grad_norm;
+                for (name, v) in s.grad_groups {
+                    match group_sums.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, t)) => *t += v,
+                        None => group_sums.push((name, v)),
+                    }
+                }
+                if let Some(c) = s.grad_cosine {
+                    cosine_sum += c;
+                    cosines += 1;
+                }
                 for (name, v) in s.reg_terms {
                     match term_sums.iter_mut().find(|(n, _)| *n == name) {
                         Some((_, t)) => *t += v,
@@ -998,6 +1024,8 @@ impl Ppo {
             *v /= count;
         }
         sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_groups = group_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
         sums.lr = lr;
         Ok(sums)
     }
@@ -1015,6 +1043,8 @@ impl Ppo {
                 return Err(e);
             }
         };
+        stats.grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
+        stats.grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
         if !grad_norm.is_finite() {
@@ -1427,6 +1457,8 @@ impl crate::agent::Agent for Ppo {
             s.grad_split,
             s.churn,
         ));
+        m.extend(s.grad_groups.iter().copied());
+        m.extend(s.grad_cosine.map(|c| ("grad_cosine", c)));
         Ok(m)
     }
 

@@ -19,12 +19,13 @@ use isorl_geometry::{BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegCo
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{argmax, host_report, sample_rows, summarize};
+use crate::agent::{argmax, host_report, sample_rows, summarize, LandscapeRequest};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{ConvActivations, HostForward, HostQNet};
 use crate::host_regularizer::HostRegularizer;
+use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
@@ -247,6 +248,7 @@ mod purpose {
     pub const SAMPLE: u64 = 0x5341_4d50;
     pub const OPTIMIZER: u64 = 0x4f50_5449;
     pub const REGULARIZER: u64 = 0x5245_4755;
+    pub const LANDSCAPE: u64 = 0x4c41_4e44;
 }
 
 /// Means over one iteration's gradient steps.
@@ -269,6 +271,15 @@ pub struct IterationStats {
     /// How much the iteration's update changed the greedy policy and the embedding (see
     /// [`crate::agent::Churn`]).
     pub churn: Option<crate::agent::Churn>,
+    /// The gradient's norm per parameter group before clipping (`grad_norm_encoder`, ...),
+    /// mean over the steps (fast path).
+    pub grad_groups: Vec<(&'static str, f64)>,
+    /// Mean cosine between consecutive minibatch gradients (before clipping) within the
+    /// iteration (fast path, at least two minibatch steps).
+    pub grad_cosine: Option<f64>,
+    /// The loss landscape before and after this iteration's update, where it was requested.
+    /// and the seconds the two measurements took.
+    pub hessian: Option<(HessianReport, HessianReport, f64)>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// ε of the rollout.
@@ -288,6 +299,14 @@ struct Rollout {
     truncated: Vec<bool>,
     next_q: Vec<f32>,
     final_q: Vec<f32>,
+}
+
+/// The transitions the landscape is measured on.
+#[derive(Debug, Default, Clone)]
+struct LandscapeBatch {
+    obs: Vec<f32>,
+    actions: Vec<usize>,
+    targets: Vec<f32>,
 }
 
 /// The PQN agent: its network, optimizer and counters.
@@ -315,6 +334,12 @@ pub struct Pqn {
     grad_buf: Vec<f32>,
     /// The regularizer on the fast path, with its reused buffers.
     host_reg: HostRegularizer,
+    /// Flat ranges of the parameter groups with parameters, for `grad_norm_<group>`.
+    grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
+    /// The previous minibatch gradient of this iteration (for `grad_cosine`).
+    prev_grad: Vec<f32>,
+    /// The landscape measurement asked of the next iteration.
+    landscape: Option<LandscapeRequest>,
 }
 
 /// What a checkpoint holds of the agent.
@@ -397,6 +422,7 @@ impl Pqn {
             }
         }
         .map(|h| h.with_simplicial(host_reg.simplicial()));
+        let grad_groups = crate::agent::group_ranges(&param_layout);
         Ok(Self {
             optimizer: config
                 .optimizer
@@ -420,6 +446,9 @@ impl Pqn {
             act_pass: RefCell::new(HostForward::default()),
             grad_buf: Vec::new(),
             host_reg,
+            grad_groups,
+            prev_grad: Vec::new(),
+            landscape: None,
         })
     }
 
@@ -531,6 +560,41 @@ impl Pqn {
     /// One rollout and its updates on `env`, which must already be reset and hold
     /// `num_envs` environments.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats, AgentError> {
+        let (targets, eps) = self.collect(env)?;
+        let (n, t_len) = (self.config.num_envs, self.config.num_steps);
+        let obs_size = self.layout.obs_size();
+        // The landscape on one fixed minibatch of this rollout, before and after the update.
+        let started = std::time::Instant::now();
+        let probe = match self.landscape.take() {
+            Some(request) => {
+                let batch = self.landscape_batch(&targets);
+                let before = self.measure_landscape(&batch, &request)?;
+                Some((request, batch, before))
+            }
+            None => None,
+        };
+        let mut landscape_seconds = started.elapsed().as_secs_f64();
+        // Churn across this iteration's update, on the rollout's first observations.
+        let probe_rows = (n * t_len).min(CHURN_PROBE);
+        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let before = self.q_and_embedding(&probe_obs, probe_rows);
+        let mut stats = self.update(&targets)?;
+        let after = self.q_and_embedding(&probe_obs, probe_rows);
+        stats.churn = Some(crate::agent::Churn::of_q(&before, &after, self.actions));
+        if let Some((request, batch, before)) = probe {
+            let started = std::time::Instant::now();
+            let after = self.measure_landscape(&batch, &request)?;
+            landscape_seconds += started.elapsed().as_secs_f64();
+            stats.hessian = Some((before, after, landscape_seconds));
+        }
+        stats.epsilon = eps;
+        self.counters.iterations += 1;
+        Ok(stats)
+    }
+
+    /// One rollout on `env` with the current network: its buffers, the Q(λ) targets and the
+    /// rollout's ε. Counts the environment steps.
+    fn collect(&mut self, env: &mut dyn VecEnv) -> Result<(Vec<f32>, f64), AgentError> {
         let (n, t_len) = (self.config.num_envs, self.config.num_steps);
         if env.num_envs() != n {
             return Err(AgentError::Config(format!(
@@ -627,16 +691,100 @@ impl Pqn {
             self.config.gamma as f32,
             self.config.lambda as f32,
         );
-        // Churn across this iteration's update, on the rollout's first observations.
-        let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
-        let before = self.q_and_embedding(&probe_obs, probe_rows);
-        let mut stats = self.update(&targets)?;
-        let after = self.q_and_embedding(&probe_obs, probe_rows);
-        stats.churn = Some(crate::agent::Churn::of_q(&before, &after, self.actions));
-        stats.epsilon = eps;
-        self.counters.iterations += 1;
-        Ok(stats)
+        Ok((targets, eps))
+    }
+
+    /// The landscape's fixed minibatch: one minibatch's worth of the rollout's transitions,
+    /// drawn without replacement from the iteration's stream.
+    fn landscape_batch(&self, targets: &[f32]) -> LandscapeBatch {
+        let batch = self.config.batch_size();
+        let mb = batch / self.config.num_minibatches;
+        let obs_size = self.layout.obs_size();
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
+        let mut order: Vec<usize> = (0..batch).collect();
+        for i in 0..mb.min(batch.saturating_sub(1)) {
+            let j = rng.random_range(i..batch);
+            order.swap(i, j);
+        }
+        let mut b = LandscapeBatch::default();
+        for &i in &order[..mb] {
+            b.obs
+                .extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
+            b.actions.push(self.rollout.actions[i] as usize);
+            b.targets.push(targets[i]);
+        }
+        b
+    }
+
+    /// Whether the landscape can be measured on this agent's network.
+    fn landscape_support(&self) -> Result<&HostQNet, AgentError> {
+        let host = self.host.as_ref().ok_or_else(|| {
+            AgentError::Config(
+                "the Hessian diagnostics need the CPU fast path; this run's engine is burn"
+                    .into(),
+            )
+        })?;
+        host.hvp_support().map_err(AgentError::Config)?;
+        Ok(host)
+    }
+
+    /// λ_max, λ_min, condition number and trace of the TD loss's Hessian (targets fixed, no
+    /// regularizer: the loss the paper's code differentiates) on `batch`, with respect to
+    /// the request's parameter group. Seeded by the iteration, so the measurements before
+    /// and after an update use the same probes.
+    fn measure_landscape(
+        &self,
+        batch: &LandscapeBatch,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        let host = self.landscape_support()?;
+        let (mb, a) = (batch.targets.len(), self.actions);
+        let fwd = host.forward(&self.params, &batch.obs, mb);
+        let mut dq = vec![0.0f32; mb * a];
+        for k in 0..mb {
+            let i = k * a + batch.actions[k];
+            dq[i] = 2.0 * (fwd.q[i] - batch.targets[k]) / mb as f32;
+        }
+        let ranges = request.group.ranges(&self.param_layout, self.params.len());
+        if ranges.is_empty() {
+            return Err(AgentError::Config(format!(
+                "this network has no {} parameters to take the Hessian over",
+                request.group.name()
+            )));
+        }
+        let acts = &batch.actions;
+        let mut curvature = |qdot: &[f32], out: &mut [f32]| {
+            out.fill(0.0);
+            for k in 0..mb {
+                let i = k * a + acts[k];
+                out[i] = 2.0 * qdot[i] / mb as f32;
+            }
+        };
+        let params = &self.params;
+        let mut op = GroupHvp::new(ranges, params.len(), |v: &[f32], out: &mut [f32]| {
+            host.hvp(params, &fwd, v, &dq, &mut curvature, out)
+        });
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE);
+        Ok(landscape::measure(&mut op, &request.settings, &mut rng))
+    }
+
+    /// Asks the next iteration for the landscape before and after its update.
+    pub fn request_landscape(&mut self, request: LandscapeRequest) -> Result<(), AgentError> {
+        self.landscape_support()?;
+        self.landscape = Some(request);
+        Ok(())
+    }
+
+    /// The landscape at the current parameters on a fresh rollout of `env` (no update).
+    pub fn landscape(
+        &mut self,
+        env: &mut dyn VecEnv,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        self.landscape_support()?;
+        let (targets, _) = self.collect(env)?;
+        let batch = self.landscape_batch(&targets);
+        self.measure_landscape(&batch, request)
     }
 
     /// `update_epochs` passes of minibatch updates towards `targets`.
@@ -649,6 +797,9 @@ impl Pqn {
         let mut sums = IterationStats::default();
         let mut term_sums: Vec<(&'static str, f64)> = Vec::new();
         let mut count = 0.0;
+        let mut group_sums: Vec<(&'static str, f64)> = Vec::new();
+        let (mut cosine_sum, mut cosines) = (0.0f64, 0usize);
+        self.prev_grad.clear();
         let mut obs = vec![0.0f32; mb * obs_size];
         let mut onehot = vec![0.0f32; mb * self.actions];
         let mut target = vec![0.0f32; mb];
@@ -675,6 +826,16 @@ impl Pqn {
                 sums.q_mean += step.q_mean;
                 sums.grad_norm += step.grad_norm;
                 sums.lr = step.lr;
+                for (name, v) in step.grad_groups {
+                    match group_sums.iter_mut().find(|(n, _)| *n == name) {
+                        Some((_, s)) => *s += v,
+                        None => group_sums.push((name, v)),
+                    }
+                }
+                if let Some(c) = step.grad_cosine {
+                    cosine_sum += c;
+                    cosines += 1;
+                }
                 for (name, v) in step.reg_terms {
                     match term_sums.iter_mut().find(|(n, _)| *n == name) {
                         Some((_, s)) => *s += v,
@@ -689,6 +850,8 @@ impl Pqn {
         sums.q_mean /= count;
         sums.grad_norm /= count;
         sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_groups = group_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
         Ok(sums)
     }
 
@@ -781,6 +944,9 @@ impl Pqn {
             grad_norm,
             grad_split: None,
             churn: None,
+            grad_groups: Vec::new(),
+            grad_cosine: None,
+            hessian: None,
             lr,
             epsilon: 0.0,
         })
@@ -865,6 +1031,8 @@ impl Pqn {
             crate::agent::GradientSplit::of(&g, &g_reg)
         });
         self.train_pass = fwd;
+        let grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
+        let grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
         if !grad_norm.is_finite() {
@@ -884,6 +1052,9 @@ impl Pqn {
             grad_norm,
             grad_split,
             churn: None,
+            grad_groups,
+            grad_cosine,
+            hessian: None,
             lr,
             epsilon: 0.0,
         })
@@ -1016,7 +1187,30 @@ impl crate::agent::Agent for Pqn {
             s.grad_split,
             s.churn,
         ));
+        m.extend(s.grad_groups.iter().copied());
+        m.extend(s.grad_cosine.map(|c| ("grad_cosine", c)));
+        if let Some((before, after, seconds)) = &s.hessian {
+            m.extend(landscape::columns(before, false));
+            m.extend(landscape::columns(after, true));
+            m.push(("hessian_seconds", *seconds));
+        }
         Ok(m)
+    }
+
+    fn landscape_support(&self) -> Result<(), AgentError> {
+        Pqn::landscape_support(self).map(|_| ())
+    }
+
+    fn request_landscape(&mut self, request: LandscapeRequest) -> Result<(), AgentError> {
+        Pqn::request_landscape(self, request)
+    }
+
+    fn landscape(
+        &mut self,
+        env: &mut dyn VecEnv,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        Pqn::landscape(self, env, request)
     }
 
     fn counters(&self) -> Counters {

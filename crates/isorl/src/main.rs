@@ -3,6 +3,7 @@
 mod bench;
 mod diagnose;
 mod envs;
+mod landscape;
 mod play;
 mod shuffle;
 mod study;
@@ -35,6 +36,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the greedy policy of a run's checkpoint and report its return.
     Eval(train::EvalArgs),
+    /// The TD loss's Hessian at a run's checkpoint: λ_max, λ_min, condition number, trace.
+    Landscape(landscape::Args),
     /// Draw the learning curves (return, SIGReg, feature rank, dormant %, task and regularizer
     /// gradient norms, churn) of run folders.
     Plot(train::PlotArgs),
@@ -67,6 +70,7 @@ fn main() {
         Command::ShuffleLabels(args) => shuffle::run(args),
         Command::Train(args) => train::run_train(args),
         Command::Eval(args) => train::run_eval(args),
+        Command::Landscape(args) => landscape::run(args),
         Command::Plot(args) => train::run_plot(args),
         Command::Study(cmd) => study::run(cmd),
     };

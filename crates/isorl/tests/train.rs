@@ -509,3 +509,97 @@ fn churn_is_zero_without_learning_and_positive_with_it() {
         }
     }
 }
+
+/// Rows of a run's metrics.jsonl.
+fn jsonl_rows(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// The landscape columns: measured at every `log.hessian_every`-th log point only, finite,
+/// equal before and after an update that changes nothing (lr 0: same parameters, minibatch
+/// and probes), and the measurement leaves training untouched (every other column equal to a
+/// run without it).
+#[test]
+fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tiny_config(tmp.path(), "Breakout-MinAtar", "auto");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    let plain = tmp.path().join("plain");
+    train(&cfg, &plain);
+    let with = |extra: &str, name: &str| {
+        let c = tmp.path().join(format!("{name}.toml"));
+        std::fs::write(&c, text.replace("[log]\n", &format!("[log]\n{extra}\n"))).unwrap();
+        let run = tmp.path().join(name);
+        train(&c, &run);
+        run
+    };
+    let every2 = with("hessian_every = 2\nhessian_probes = 5", "every2");
+    let rows = jsonl_rows(&every2);
+    assert_eq!(rows.len(), 4);
+    for (i, row) in rows.iter().enumerate() {
+        let measured = (i + 1) % 2 == 0;
+        for col in isorl_agents::landscape::COLUMNS {
+            assert_eq!(row[col].is_f64(), measured, "{col} at log point {i}: {row}");
+        }
+        if measured {
+            let lmax = row["hessian_lambda_max"].as_f64().unwrap();
+            let lmin = row["hessian_lambda_min"].as_f64().unwrap();
+            let cond = row["hessian_condition"].as_f64().unwrap();
+            assert!(lmax.is_finite() && lmin.is_finite() && lmax.abs() > 0.0, "{row}");
+            assert!(lmin <= lmax, "{row}");
+            assert!((cond - lmax.abs() / lmin.abs().max(1e-3)).abs() <= 1e-9 * cond, "{row}");
+            assert!(row["hessian_seconds"].as_f64().unwrap() > 0.0);
+        }
+        for col in ["grad_norm_encoder", "grad_norm_trunk", "grad_norm_head", "grad_cosine"] {
+            assert!(row[col].as_f64().is_some_and(f64::is_finite), "{col}: {row}");
+        }
+    }
+    // Training is the same with and without the measurement.
+    let strip = |dir: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                l.split(',')
+                    .zip(&header)
+                    .filter(|(_, h)| {
+                        !h.starts_with("hessian_")
+                            && !isorl_lab::train::metrics::TIMING_COLUMNS.contains(h)
+                    })
+                    .map(|(c, _)| c)
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .collect()
+    };
+    assert_eq!(strip(&plain), strip(&every2));
+    // No learning: the landscape after the update is the one before it.
+    let frozen = {
+        let c = tmp.path().join("frozen.toml");
+        let t = text
+            .replacen("lr = 1e-3", "lr = 0.0", 1)
+            .replace("[log]\n", "[log]\nhessian_every = 1\nhessian_probes = 5\nhessian_group = \"trunk\"\n");
+        std::fs::write(&c, t).unwrap();
+        let run = tmp.path().join("frozen");
+        train(&c, &run);
+        run
+    };
+    for row in jsonl_rows(&frozen) {
+        for col in ["lambda_max", "lambda_min", "condition", "trace"] {
+            let before = row[format!("hessian_{col}")].as_f64().unwrap();
+            let after = row[format!("hessian_{col}_after")].as_f64().unwrap();
+            assert_eq!(before, after, "{col}: {row}");
+        }
+    }
+    // A PPO run and a bad group are refused before training, by key.
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, text.replace("[log]\n", "[log]\nhessian_group = \"trunks\"\n")).unwrap();
+    let out = isorl(&train_args(&bad, &tmp.path().join("bad")));
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("log.hessian_group"), "{}", stderr(&out));
+}

@@ -136,6 +136,64 @@ pub struct LogConfig {
     /// Transitions of the current rollout the diagnostics are computed on (docs/algorithms.md §3:
     /// 128).
     pub diagnostic_samples: usize,
+    /// Measure the TD loss's Hessian (the `hessian_*` columns, docs/algorithms.md §6) at every
+    /// this many log points, before and after that iteration's update; 0: never (it costs
+    /// about a thousand Hessian-vector products a measurement).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub hessian_every: usize,
+    /// The parameter group the Hessian is taken over: `encoder`, `trunk`, `head` or `all`.
+    #[serde(skip_serializing_if = "is_all")]
+    pub hessian_group: String,
+    /// Power iterations (λ_max) and inverse iterations (λ_min) of a measurement.
+    #[serde(skip_serializing_if = "is_twenty")]
+    pub hessian_power_iters: usize,
+    /// Conjugate-gradient steps per inverse-iteration solve (at most).
+    #[serde(skip_serializing_if = "is_fifty")]
+    pub hessian_cg_iters: usize,
+    /// Rademacher probes of the trace estimate.
+    #[serde(skip_serializing_if = "is_fifty")]
+    pub hessian_probes: usize,
+}
+
+// Left out of saved configs while default, so run folders written before these keys existed
+// still read the same (a study resumes their cells).
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+fn is_all(v: &str) -> bool {
+    v == "all"
+}
+fn is_twenty(v: &usize) -> bool {
+    *v == 20
+}
+fn is_fifty(v: &usize) -> bool {
+    *v == 50
+}
+
+impl LogConfig {
+    /// The landscape request of `log.hessian_*`, or the error naming the bad key.
+    pub fn landscape_request(&self) -> Result<isorl_agents::agent::LandscapeRequest, String> {
+        use isorl_agents::landscape::{HessianSettings, ParamGroup};
+        let group = ParamGroup::parse(&self.hessian_group).map_err(|e| format!("log.hessian_group: {e}"))?;
+        for (key, v) in [
+            ("log.hessian_power_iters", self.hessian_power_iters),
+            ("log.hessian_cg_iters", self.hessian_cg_iters),
+            ("log.hessian_probes", self.hessian_probes),
+        ] {
+            if v == 0 || v > 10_000 {
+                return Err(format!("{key}: {v} must be between 1 and 10000"));
+            }
+        }
+        Ok(isorl_agents::agent::LandscapeRequest {
+            group,
+            settings: HessianSettings {
+                power_iters: self.hessian_power_iters,
+                cg_iters: self.hessian_cg_iters,
+                trace_probes: self.hessian_probes,
+                ..HessianSettings::default()
+            },
+        })
+    }
 }
 
 impl Default for LogConfig {
@@ -146,6 +204,11 @@ impl Default for LogConfig {
             final_eval_episodes: 20,
             eval_max_steps: 27_000,
             diagnostic_samples: 128,
+            hessian_every: 0,
+            hessian_group: "all".into(),
+            hessian_power_iters: 20,
+            hessian_cg_iters: 50,
+            hessian_probes: 50,
         }
     }
 }
@@ -373,6 +436,12 @@ impl RunConfig {
         }
         if self.log.points == 0 {
             return Err("log.points: must be at least 1".into());
+        }
+        self.log.landscape_request()?;
+        if self.log.hessian_every > 0 && self.agent == AgentKind::Ppo {
+            return Err("log.hessian_every: the Hessian diagnostics are implemented for PQN; \
+                        PPO runs cannot measure them yet (set it to 0)"
+                .into());
         }
         if self.log.eval_max_steps == 0 {
             return Err("log.eval_max_steps: must be at least 1".into());

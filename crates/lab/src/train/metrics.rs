@@ -50,10 +50,23 @@ pub const COLUMNS: &[&str] = &[
     "grad_cosine_task_reg",
     "policy_churn",
     "repr_churn",
+    "grad_norm_encoder",
+    "grad_norm_trunk",
+    "grad_norm_head",
+    "grad_cosine",
+    "hessian_lambda_max",
+    "hessian_lambda_min",
+    "hessian_condition",
+    "hessian_trace",
+    "hessian_lambda_max_after",
+    "hessian_lambda_min_after",
+    "hessian_condition_after",
+    "hessian_trace_after",
+    "hessian_seconds",
 ];
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
-pub const TIMING_COLUMNS: &[&str] = &["sps", "wall_seconds"];
+pub const TIMING_COLUMNS: &[&str] = &["sps", "wall_seconds", "hessian_seconds"];
 
 /// One log point: a value per column (NaN where there is none, written as an empty CSV cell
 /// and JSON `null`).

@@ -417,6 +417,30 @@ pub fn load_agent(
     Ok((config, agent, path))
 }
 
+/// The loss landscape (docs/algorithms.md §6) of a run's checkpoint (`None`: the newest) on
+/// the rollout the run would have collected next from it (the checkpoint's environment
+/// state), without an update: `isorl landscape`.
+pub fn landscape_of_checkpoint(
+    dir: &Path,
+    checkpoint_path: Option<&Path>,
+    request: &isorl_agents::agent::LandscapeRequest,
+) -> Result<(RunConfig, PathBuf, isorl_agents::landscape::HessianReport), String> {
+    let config = super::config::load_resolved(&dir.join("config.toml"))?;
+    let path = match checkpoint_path {
+        Some(p) => p.to_path_buf(),
+        None => latest_checkpoint(dir)?,
+    };
+    let ckpt = checkpoint::load(&path)?;
+    let mut env = make_env(&config, config.num_envs())?;
+    let mut agent = build_agent(&config, env.as_ref())?;
+    restore(agent.as_mut(), env.as_mut(), &ckpt, &path, &config)?;
+    agent.landscape_support().map_err(|e| e.to_string())?;
+    let report = agent
+        .landscape(env.as_mut(), request)
+        .map_err(|e| e.to_string())?;
+    Ok((config, path, report))
+}
+
 /// Greedy returns of `episodes` episodes, one per environment, on fresh environments of the
 /// run's env seeded from `seed`; an episode longer than `max_steps` is cut and counts with
 /// its partial return. Atari games are evaluated as scores are reported: whole games (no
@@ -497,13 +521,35 @@ impl Session {
         let mut interval_train = 0.0f64;
         let mut last_eval = f64::NAN;
         let mut last_return = f64::NAN;
+        let landscape = self.config.log.landscape_request()?;
+        let hessian_every = self.config.log.hessian_every as u64;
+        if hessian_every > 0 {
+            self.agent
+                .landscape_support()
+                .map_err(|e| format!("log.hessian_every: {e}"))?;
+        }
+        let points = self.config.log.points as u64;
         while self.agent.counters().iterations < total {
+            let next = self.agent.counters().iterations + 1;
+            if hessian_every > 0
+                && is_log_point(next, total, points)
+                && (self.state.log_points_written as u64 + 1).is_multiple_of(hessian_every)
+            {
+                if let Err(e) = self.agent.request_landscape(landscape) {
+                    return Err(self.fail(e, started));
+                }
+            }
             let t0 = Instant::now();
             let stats = match self.agent.iterate(self.env.as_mut()) {
                 Ok(s) => s,
                 Err(e) => return Err(self.fail(e, started)),
             };
-            let dt = t0.elapsed().as_secs_f64();
+            // The landscape measurement is a diagnostic, not training time.
+            let measuring = stats
+                .iter()
+                .find(|(c, _)| *c == "hessian_seconds")
+                .map_or(0.0, |(_, s)| *s);
+            let dt = (t0.elapsed().as_secs_f64() - measuring).max(0.0);
             interval_train += dt;
             self.state.train_seconds += dt;
             for ep in self.env.drain_episodes() {
