@@ -1,4 +1,4 @@
-//! The image classifier of the shuffled-label study (docs/algorithms.md §6), forward and backward
+//! The image classifier of the shuffled-label study (docs/algorithms.md §9), forward and backward
 //! by hand.
 //!
 //! Structure: 3×3 SAME convolutions with ReLU, a 2×2 max-pool after every second one, each

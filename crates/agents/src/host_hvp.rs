@@ -1,5 +1,5 @@
 //! Exact Hessian-vector products on the CPU fast path, for the landscape diagnostics
-//! ([`crate::landscape`], docs/algorithms.md §6).
+//! ([`crate::landscape`], docs/algorithms.md §9).
 //!
 //! Forward-over-reverse differentiation (Pearlmutter's R-operator): for a parameter tangent
 //! `v`, the forward pass is differentiated along `v` (the tangent of every activation), the

@@ -1,5 +1,5 @@
 //! The loss landscape around the current parameters, from Hessian-vector products alone
-//! (docs/algorithms.md §6): the extreme eigenvalues of the Hessian, its condition number and
+//! (docs/algorithms.md §9): the extreme eigenvalues of the Hessian, its condition number and
 //! its trace, as the paper's released code measures them
 //! (asahebpa/IsoGaussian-DRL `utils/representation_dynamics.py`, `compute_losslandscape_metrics`,
 //! lines 206-292: power iteration, shifted inverse iteration through conjugate gradients,

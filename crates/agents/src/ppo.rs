@@ -34,11 +34,15 @@ use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
-use crate::agent::{argmax, host_report, sample_rows, ActionBatch, Counters, RepresentationReport};
+use crate::agent::{
+    argmax, host_report, sample_rows, ActionBatch, Counters, LandscapeRequest,
+    RepresentationReport,
+};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
 use crate::host_regularizer::HostRegularizer;
+use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::torso::{NetworkConfig, QNetwork};
@@ -356,6 +360,9 @@ pub struct PpoStats {
     /// Mean cosine between consecutive minibatch gradients (before clipping) within the
     /// iteration (at least two minibatch steps).
     pub grad_cosine: Option<f64>,
+    /// The loss landscape before and after this iteration's update, where it was requested,
+    /// and the seconds the two measurements took.
+    pub hessian: Option<(HessianReport, HessianReport, f64)>,
     /// Learning rate of the last step.
     pub lr: f64,
     /// Mean value estimate of the rollout.
@@ -427,6 +434,7 @@ mod purpose {
     pub const REGULARIZER: u64 = 0x5050_4f52_4547;
     pub const CRITIC_INIT: u64 = 0x5050_4f43_5249;
     pub const LECUN_INIT: u64 = 0x5050_4f4c_4543;
+    pub const LANDSCAPE: u64 = 0x5050_4f4c_414e;
 }
 
 /// One forward pass of the agent's networks.
@@ -472,6 +480,8 @@ pub struct Ppo {
     grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
     /// The previous minibatch gradient of this iteration (for `grad_cosine`).
     prev_grad: Vec<f32>,
+    /// The landscape measurement asked of the next iteration.
+    landscape: Option<LandscapeRequest>,
 }
 
 impl Ppo {
@@ -622,6 +632,7 @@ impl Ppo {
             grads: Vec::new(),
             grad_groups,
             prev_grad: Vec::new(),
+            landscape: None,
         })
     }
 
@@ -737,6 +748,42 @@ impl Ppo {
 
     /// One rollout and its updates on `env` (reset, `num_envs` environments).
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<PpoStats, AgentError> {
+        let (adv, returns) = self.collect(env)?;
+        let (n, t_len) = (self.config.num_envs, self.config.num_steps);
+        let started = std::time::Instant::now();
+        // The landscape on one fixed minibatch of this rollout, before and after the update.
+        let probe = match self.landscape.take() {
+            Some(request) => {
+                let batch = self.landscape_batch(&adv, &returns);
+                let before = self.measure_landscape(&batch, &request)?;
+                Some((request, batch, before))
+            }
+            None => None,
+        };
+        let mut landscape_seconds = started.elapsed().as_secs_f64();
+        let obs_size = self.layout.obs_size();
+        let probe_rows = (n * t_len).min(CHURN_PROBE);
+        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let before = self.policy_and_embedding(&probe_obs, probe_rows);
+        let mut stats = self.update(&adv, &returns)?;
+        let after = self.policy_and_embedding(&probe_obs, probe_rows);
+        stats.churn = Some(self.churn(&before, &after, probe_rows));
+        if let Some((request, batch, before)) = probe {
+            let started = std::time::Instant::now();
+            let after = self.measure_landscape(&batch, &request)?;
+            landscape_seconds += started.elapsed().as_secs_f64();
+            stats.hessian = Some((before, after, landscape_seconds));
+        }
+        stats.explained_variance = explained_variance(&self.rollout.values, &returns);
+        stats.value_mean =
+            self.rollout.values.iter().map(|&v| v as f64).sum::<f64>() / (n * t_len) as f64;
+        self.counters.iterations += 1;
+        Ok(stats)
+    }
+
+    /// One rollout on `env` with the current policy into the rollout buffers, and its
+    /// advantages and returns. Counts the environment steps.
+    fn collect(&mut self, env: &mut dyn VecEnv) -> Result<(Vec<f32>, Vec<f32>), AgentError> {
         let (n, t_len) = (self.config.num_envs, self.config.num_steps);
         if env.num_envs() != n {
             return Err(AgentError::Config(format!(
@@ -866,18 +913,247 @@ impl Ppo {
             self.config.gae_lambda as f32,
         );
         self.rollout = r;
-        let obs_size = self.layout.obs_size();
-        let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
-        let before = self.policy_and_embedding(&probe_obs, probe_rows);
-        let mut stats = self.update(&adv, &returns)?;
-        let after = self.policy_and_embedding(&probe_obs, probe_rows);
-        stats.churn = Some(self.churn(&before, &after, probe_rows));
-        stats.explained_variance = explained_variance(&self.rollout.values, &returns);
-        stats.value_mean =
-            self.rollout.values.iter().map(|&v| v as f64).sum::<f64>() / (n * t_len) as f64;
-        self.counters.iterations += 1;
-        Ok(stats)
+        Ok((adv, returns))
+    }
+
+    /// The landscape's fixed minibatch: one minibatch's worth of the rollout's transitions,
+    /// drawn without replacement from the iteration's stream.
+    fn landscape_batch(&self, adv: &[f32], returns: &[f32]) -> Minibatch {
+        let batch = self.config.batch_size();
+        let mb = batch / self.config.num_minibatches;
+        let (obs_size, aw) = (self.layout.obs_size(), self.act_width());
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
+        let mut order: Vec<usize> = (0..batch).collect();
+        for i in 0..mb.min(batch.saturating_sub(1)) {
+            let j = rng.random_range(i..batch);
+            order.swap(i, j);
+        }
+        let mut m = Minibatch::with_capacity(mb, obs_size, aw);
+        let ro = &self.rollout;
+        for &i in &order[..mb] {
+            m.obs
+                .extend_from_slice(&ro.obs[i * obs_size..(i + 1) * obs_size]);
+            m.actions
+                .extend_from_slice(&ro.actions[i * aw..(i + 1) * aw]);
+            m.old_log_probs.push(ro.log_probs[i]);
+            m.old_values.push(ro.values[i]);
+            m.advantages.push(adv[i]);
+            m.returns.push(returns[i]);
+        }
+        m
+    }
+
+    /// Whether the landscape can be measured on this agent: categorical policies on the fast
+    /// path's networks.
+    pub fn landscape_support(&self) -> Result<(), AgentError> {
+        if let Policy::Gaussian { .. } = self.policy {
+            return Err(AgentError::Config(
+                "the Hessian diagnostics are implemented for discrete-action PPO; a Gaussian \
+                 policy's log-std coupling is not"
+                    .into(),
+            ));
+        }
+        self.host.hvp_support().map_err(AgentError::Config)?;
+        if let Some(c) = &self.critic {
+            c.hvp_support().map_err(AgentError::Config)?;
+        }
+        Ok(())
+    }
+
+    /// λ_max, λ_min, condition number and trace of the Hessian of the PPO loss (clipped
+    /// surrogate − ent_coef·entropy + vf_coef·value loss, the regularizer left out) on `m`,
+    /// with respect to the request's group. ReLU masks, the surrogate's and the value loss's
+    /// active branches are held (their second derivatives taken as 0, as autodiff does).
+    fn measure_landscape(
+        &self,
+        m: &Minibatch,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        self.landscape_support()?;
+        let b = m.old_log_probs.len();
+        let mut pass = PpoPass::default();
+        self.forward(&m.obs, b, &mut pass);
+        let rows = self.landscape_rows(m, &pass);
+        let ranges = request.group.ranges(&self.param_layout, self.net_len);
+        if ranges.is_empty() {
+            return Err(AgentError::Config(format!(
+                "this network has no {} parameters to take the Hessian over",
+                request.group.name()
+            )));
+        }
+        let params_len = self.params.len();
+        let mut op = GroupHvp::new(ranges, params_len, |v: &[f32], hv: &mut [f32]| {
+            self.hvp_on(&pass, &rows, v, hv)
+        });
+        let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE);
+        Ok(landscape::measure(&mut op, &request.settings, &mut rng))
+    }
+
+    /// `hv = H v` over the network parameters (the log-std's part untouched) at the forward
+    /// pass `pass` whose rows' loss terms are `rows`: the actor's product, and the separate
+    /// critic's (the loss is a sum of a logits part and a value part, so H is block-diagonal
+    /// between the two networks).
+    fn hvp_on(&self, pass: &PpoPass, rows: &[RowCurvature], v: &[f32], hv: &mut [f32]) {
+        let k = self.policy.outputs();
+        let out = k + 1;
+        let grad: Vec<f32> = rows.iter().flat_map(|r| r.grad.iter().copied()).collect();
+        let (actor_len, net_len) = (self.actor_len, self.net_len);
+        let params = &self.params;
+        match &self.critic {
+            None => {
+                let mut curv = |qd: &[f32], o: &mut [f32]| {
+                    for (r, (qd, o)) in rows
+                        .iter()
+                        .zip(qd.chunks_exact(out).zip(o.chunks_exact_mut(out)))
+                    {
+                        r.curvature(qd, o);
+                    }
+                };
+                self.host.hvp(
+                    &params[..actor_len],
+                    &pass.actor,
+                    &v[..actor_len],
+                    &grad,
+                    &mut curv,
+                    &mut hv[..actor_len],
+                );
+            }
+            Some(critic) => {
+                let d_actor: Vec<f32> = grad
+                    .chunks_exact(out)
+                    .flat_map(|g| g[..k].iter().copied())
+                    .collect();
+                let d_critic: Vec<f32> = grad.chunks_exact(out).map(|g| g[k]).collect();
+                let mut full = vec![0.0f32; out];
+                let mut res = vec![0.0f32; out];
+                let mut actor_curv = |qd: &[f32], o: &mut [f32]| {
+                    for (r, (qd, o)) in rows
+                        .iter()
+                        .zip(qd.chunks_exact(k).zip(o.chunks_exact_mut(k)))
+                    {
+                        full[..k].copy_from_slice(qd);
+                        full[k] = 0.0;
+                        r.curvature(&full, &mut res);
+                        o.copy_from_slice(&res[..k]);
+                    }
+                };
+                self.host.hvp(
+                    &params[..actor_len],
+                    &pass.actor,
+                    &v[..actor_len],
+                    &d_actor,
+                    &mut actor_curv,
+                    &mut hv[..actor_len],
+                );
+                let mut critic_curv = |qd: &[f32], o: &mut [f32]| {
+                    for (r, (qd, o)) in rows.iter().zip(qd.iter().zip(o.iter_mut())) {
+                        *o = r.value_curvature * qd;
+                    }
+                };
+                critic.hvp(
+                    &params[actor_len..net_len],
+                    &pass.critic,
+                    &v[actor_len..net_len],
+                    &d_critic,
+                    &mut critic_curv,
+                    &mut hv[actor_len..net_len],
+                );
+            }
+        }
+    }
+
+    /// Per row of `m` (categorical policy): the task loss's gradient in the outputs
+    /// (logits, value) and what its curvature needs — the loss of
+    /// [`Ppo::loss_and_grad`] without the regularizer.
+    fn landscape_rows(&self, m: &Minibatch, pass: &PpoPass) -> Vec<RowCurvature> {
+        let b = m.old_log_probs.len();
+        let actions = self.policy.outputs();
+        let out = actions + 1;
+        let adv = self.normalized_advantages(&m.advantages);
+        let clip = self.config.clip_coef as f32;
+        let inv_b = 1.0 / b as f32;
+        let (vf, ent_c) = (self.config.vf_coef as f32, self.config.ent_coef as f32);
+        let mut lp = vec![0.0f32; actions];
+        (0..b)
+            .map(|k| {
+                let row = &pass.out[k * out..(k + 1) * out];
+                let a = m.actions[k] as usize;
+                log_softmax(&row[..actions], &mut lp);
+                let ratio = (lp[a] - m.old_log_probs[k]).exp();
+                let (_, dr) = clipped_surrogate(adv[k], ratio, clip);
+                let h: f32 = -lp.iter().map(|l| l.exp() * l).sum::<f32>();
+                let p: Vec<f32> = lp.iter().map(|l| l.exp()).collect();
+                let mut grad = vec![0.0f32; out];
+                let dlp = dr * ratio * inv_b;
+                for j in 0..actions {
+                    let onehot = if j == a { 1.0 } else { 0.0 };
+                    grad[j] = dlp * (onehot - p[j]) + ent_c * inv_b * p[j] * (lp[j] + h);
+                }
+                let value = row[actions];
+                let err = value - m.returns[k];
+                // ½ vf (v − R)² on the active branch: curvature vf/B, or 0 where the clipped
+                // branch holds the value fixed.
+                let (dv, active) = if self.config.clip_vloss {
+                    let old = m.old_values[k];
+                    let delta = (value - old).clamp(-clip, clip);
+                    let err_c = old + delta - m.returns[k];
+                    if err * err >= err_c * err_c {
+                        (2.0 * err, true)
+                    } else if (value - old).abs() < clip {
+                        (2.0 * err_c, true)
+                    } else {
+                        (0.0, false)
+                    }
+                } else {
+                    (2.0 * err, true)
+                };
+                grad[actions] = vf * 0.5 * dv * inv_b;
+                RowCurvature {
+                    grad,
+                    p,
+                    log_p: lp.clone(),
+                    action: a,
+                    surrogate: dr * ratio * inv_b,
+                    entropy: h,
+                    entropy_coef: ent_c * inv_b,
+                    value_curvature: if active { vf * inv_b } else { 0.0 },
+                }
+            })
+            .collect()
+    }
+
+    /// The minibatch's advantages, normalised when `ppo.norm_adv` is on.
+    fn normalized_advantages(&self, advantages: &[f32]) -> Vec<f32> {
+        let b = advantages.len();
+        let mut adv = advantages.to_vec();
+        if self.config.norm_adv && b > 1 {
+            let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / b as f64;
+            let var =
+                adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (b as f64 - 1.0);
+            let std = var.sqrt() + 1e-8;
+            adv.iter_mut()
+                .for_each(|a| *a = ((*a as f64 - mean) / std) as f32);
+        }
+        adv
+    }
+
+    /// Asks the next iteration for the landscape before and after its update.
+    pub fn request_landscape(&mut self, request: LandscapeRequest) -> Result<(), AgentError> {
+        self.landscape_support()?;
+        self.landscape = Some(request);
+        Ok(())
+    }
+
+    /// The landscape at the current parameters on a fresh rollout of `env` (no update).
+    pub fn landscape(
+        &mut self,
+        env: &mut dyn VecEnv,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        self.landscape_support()?;
+        let (adv, returns) = self.collect(env)?;
+        let batch = self.landscape_batch(&adv, &returns);
+        self.measure_landscape(&batch, request)
     }
 
     /// The policy outputs (without the value) and the embeddings of `batch` observations as
@@ -1085,16 +1361,7 @@ impl Ppo {
             env_steps,
         };
         self.forward(&m.obs, b, pass);
-        // Normalised advantages.
-        let mut adv = m.advantages.clone();
-        if self.config.norm_adv && b > 1 {
-            let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / b as f64;
-            let var =
-                adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (b as f64 - 1.0);
-            let std = var.sqrt() + 1e-8;
-            adv.iter_mut()
-                .for_each(|a| *a = ((*a as f64 - mean) / std) as f32);
-        }
+        let adv = self.normalized_advantages(&m.advantages);
         let clip = self.config.clip_coef as f32;
         let inv_b = 1.0 / b as f32;
         let (vf, ent_c) = (self.config.vf_coef as f32, self.config.ent_coef as f32);
@@ -1375,6 +1642,46 @@ impl Ppo {
     }
 }
 
+/// What the Hessian of one row's PPO loss in its outputs needs (categorical policy).
+struct RowCurvature {
+    /// ∂ℓ/∂(logits, value).
+    grad: Vec<f32>,
+    p: Vec<f32>,
+    log_p: Vec<f32>,
+    action: usize,
+    /// ∂ℓ/∂ratio · ratio / B on the surrogate's active branch (0 on the clipped one).
+    surrogate: f32,
+    /// H(π).
+    entropy: f32,
+    /// ent_coef / B.
+    entropy_coef: f32,
+    /// ∂²ℓ/∂v².
+    value_curvature: f32,
+}
+
+impl RowCurvature {
+    /// `out = ∇²ℓ · u` for an output tangent `u` (logits, value). With r the ratio and
+    /// s = (∂ℓ/∂r)·r/B: ∇²_z(s·r/r) = s[(e_a − p)(e_a − p)ᵀ − (diag p − ppᵀ)]; the entropy's
+    /// (∇²H u)_j = −p_j (log p_j + H + 1)(u_j − p·u) + p_j Σ_k p_k (log p_k + H) u_k, taken
+    /// with −ent_coef/B; the value's ∂²ℓ/∂v².
+    fn curvature(&self, u: &[f32], out: &mut [f32]) {
+        let k = self.p.len();
+        let p = &self.p;
+        let pu: f32 = p.iter().zip(u).map(|(a, b)| a * b).sum();
+        let ea_p_u = u[self.action] - pu;
+        let plh_u: f32 = (0..k)
+            .map(|j| p[j] * (self.log_p[j] + self.entropy) * u[j])
+            .sum();
+        for j in 0..k {
+            let ea_p = if j == self.action { 1.0 } else { 0.0 } - p[j];
+            let surrogate = self.surrogate * (ea_p * ea_p_u - p[j] * (u[j] - pu));
+            let h_u = -p[j] * (self.log_p[j] + self.entropy + 1.0) * (u[j] - pu) + p[j] * plh_u;
+            out[j] = surrogate - self.entropy_coef * h_u;
+        }
+        out[k] = self.value_curvature * u[k];
+    }
+}
+
 /// One minibatch gathered from the rollout.
 struct Minibatch {
     obs: Vec<f32>,
@@ -1459,7 +1766,28 @@ impl crate::agent::Agent for Ppo {
         ));
         m.extend(s.grad_groups.iter().copied());
         m.extend(s.grad_cosine.map(|c| ("grad_cosine", c)));
+        if let Some((before, after, seconds)) = &s.hessian {
+            m.extend(landscape::columns(before, false));
+            m.extend(landscape::columns(after, true));
+            m.push(("hessian_seconds", *seconds));
+        }
         Ok(m)
+    }
+
+    fn landscape_support(&self) -> Result<(), AgentError> {
+        Ppo::landscape_support(self)
+    }
+
+    fn request_landscape(&mut self, request: LandscapeRequest) -> Result<(), AgentError> {
+        Ppo::request_landscape(self, request)
+    }
+
+    fn landscape(
+        &mut self,
+        env: &mut dyn VecEnv,
+        request: &LandscapeRequest,
+    ) -> Result<HessianReport, AgentError> {
+        Ppo::landscape(self, env, request)
     }
 
     fn counters(&self) -> Counters {
@@ -1723,6 +2051,116 @@ mod tests {
 
     fn sigreg() -> Regularizer {
         Regularizer::SigReg(SigRegConfig::default())
+    }
+
+    /// The PPO loss's Hessian-vector product (exact, through the networks' tangents and the
+    /// per-row curvature of the surrogate, entropy and value terms) equals central differences
+    /// of `loss_and_grad`'s gradient, shared trunk and separate critic; and it is symmetric.
+    #[test]
+    fn the_ppo_hessian_product_matches_differences_of_its_gradient() {
+        for separate_critic in [false, true] {
+            let network = NetworkConfig {
+                layers: 2,
+                width: 8,
+                layer_norm: true,
+                ..Default::default()
+            };
+            let config = PpoConfig {
+                ent_coef: 0.5,
+                vf_coef: 0.7,
+                separate_critic,
+                clip_vloss: false,
+                ..Default::default()
+            };
+            let mut agent = Ppo::new(
+                config,
+                &network,
+                &Regularizer::None,
+                0.0,
+                &Space::uniform_box(&[3], -1.0, 1.0),
+                &Space::Discrete(3),
+                1000,
+                3,
+                &Device::flex(),
+            )
+            .unwrap();
+            for (i, v) in agent.params.iter_mut().enumerate() {
+                *v = *v * 1.5 + 0.05 * (((i * 7919) % 17) as f32 / 17.0 - 0.5);
+            }
+            let b = 6;
+            let out = 4;
+            let mut rng = stream(9, 0, 0);
+            let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut pass = PpoPass::default();
+            agent.forward(&obs, b, &mut pass);
+            let mut m = Minibatch::with_capacity(b, 3, 1);
+            m.obs = obs.clone();
+            for k in 0..b {
+                let row = &pass.out[k * out..(k + 1) * out];
+                let a = k % 3;
+                m.actions.push(a as f32);
+                let mut l = vec![0.0; 3];
+                log_softmax(&row[..3], &mut l);
+                m.old_log_probs.push(l[a] + 0.03 * (k as f32 - 2.5));
+                m.old_values.push(row[3]);
+                m.advantages.push(rng.random_range(-1.0..1.0));
+                m.returns.push(rng.random_range(-1.0..1.0));
+            }
+            let n = agent.params.len();
+            let net_len = agent.net_len;
+            let keep = agent.params.clone();
+            let grad_at = |agent: &mut Ppo, params: &[f32]| {
+                agent.params.copy_from_slice(params);
+                let mut g = Vec::new();
+                let mut pass = PpoPass::default();
+                agent.loss_and_grad(&m, &mut pass, &mut g, false).unwrap();
+                agent.params.copy_from_slice(&keep);
+                g
+            };
+            let hvp = |agent: &Ppo, v: &[f32]| -> Vec<f32> {
+                let mut pass = PpoPass::default();
+                agent.forward(&m.obs, b, &mut pass);
+                let rows = agent.landscape_rows(&m, &pass);
+                let mut hv = vec![0.0f32; n];
+                agent.hvp_on(&pass, &rows, v, &mut hv);
+                hv
+            };
+            for trial in 0..3 {
+                let v: Vec<f32> = (0..n)
+                    .map(|i| {
+                        if i < net_len {
+                            (((i + trial) * 2654435761usize) % 1000) as f32 / 1000.0 - 0.5
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let h = 1e-3f32;
+                let plus: Vec<f32> = keep.iter().zip(&v).map(|(p, d)| p + h * d).collect();
+                let minus: Vec<f32> = keep.iter().zip(&v).map(|(p, d)| p - h * d).collect();
+                let (gp, gm) = (grad_at(&mut agent, &plus), grad_at(&mut agent, &minus));
+                let fd: Vec<f64> = gp[..net_len]
+                    .iter()
+                    .zip(&gm[..net_len])
+                    .map(|(a, b)| ((a - b) / (2.0 * h)) as f64)
+                    .collect();
+                let exact = hvp(&agent, &v);
+                let num: f64 = exact[..net_len]
+                    .iter()
+                    .zip(&fd)
+                    .map(|(a, b)| (*a as f64 - b).powi(2))
+                    .sum();
+                let den: f64 = fd.iter().map(|b| b * b).sum();
+                let e = (num / den).sqrt();
+                eprintln!("separate critic {separate_critic}: relative error {e:.1e}");
+                assert!(e < 1e-3, "separate critic {separate_critic}: relative error {e}");
+            }
+            let u: Vec<f32> = (0..n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
+            let w: Vec<f32> = (0..n).map(|i| ((i * 3) % 5) as f32 - 2.0).collect();
+            let uhw: f64 = u.iter().zip(&hvp(&agent, &w)).map(|(a, b)| (a * b) as f64).sum();
+            let whu: f64 = w.iter().zip(&hvp(&agent, &u)).map(|(a, b)| (a * b) as f64).sum();
+            assert!((uhw - whu).abs() <= 1e-4 * uhw.abs().max(whu.abs()), "{uhw} vs {whu}");
+        }
     }
 
     #[test]

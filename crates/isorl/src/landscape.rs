@@ -1,4 +1,4 @@
-//! `isorl landscape`: the TD loss's Hessian spectrum at a saved checkpoint.
+//! `isorl landscape`: the task loss's Hessian spectrum at a saved checkpoint.
 
 use std::path::PathBuf;
 
@@ -7,10 +7,11 @@ use isorl_agents::agent::LandscapeRequest;
 use isorl_agents::landscape::{HessianSettings, ParamGroup};
 use isorl_lab::train::runner;
 
-/// λ_max, λ_min, the condition number λ_max/|λ_min| and the trace of the TD loss's Hessian
-/// (targets fixed, regularizer left out, as the paper's code measures it) at a run's
-/// checkpoint, on one minibatch of the next rollout. Exact Hessian-vector products on the CPU
-/// fast path (PQN; MLP, MinAtar and residual networks); see docs/algorithms.md §6.
+/// λ_max, λ_min, the condition number |λ_max|/|λ_min| and the trace of the task loss's
+/// Hessian (PQN's TD loss with its targets fixed, or discrete PPO's clipped loss; the
+/// regularizer left out, as the paper's code measures it) at a run's checkpoint, on one
+/// minibatch of the rollout that follows it. Exact Hessian-vector products on the CPU fast
+/// path (MLP, MinAtar and residual networks); see docs/algorithms.md §9.
 #[derive(clap::Args)]
 pub struct Args {
     /// A run folder.

@@ -36,7 +36,7 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the greedy policy of a run's checkpoint and report its return.
     Eval(train::EvalArgs),
-    /// The TD loss's Hessian at a run's checkpoint: λ_max, λ_min, condition number, trace.
+    /// The task loss's Hessian at a run's checkpoint: λ_max, λ_min, condition number, trace.
     Landscape(landscape::Args),
     /// Draw the learning curves (return, SIGReg, feature rank, dormant %, task and regularizer
     /// gradient norms, churn) of run folders.

@@ -23,7 +23,7 @@ use crate::train::metrics::{read_csv, Row};
 use crate::train::runner::Summary;
 
 /// The diagnostic columns whose AUC is reported, with their table headings.
-pub const DIAGNOSTICS: [(&str, &str); 9] = [
+pub const DIAGNOSTICS: [(&str, &str); 13] = [
     ("sigreg", "SIGReg"),
     ("feature_rank", "feature rank"),
     ("srank", "srank"),
@@ -33,6 +33,10 @@ pub const DIAGNOSTICS: [(&str, &str); 9] = [
     ("grad_cosine_task_reg", "task-reg grad cosine"),
     ("policy_churn", "policy churn"),
     ("repr_churn", "repr. churn"),
+    ("grad_cosine", "consecutive grad cosine"),
+    ("hessian_condition", "Hessian condition"),
+    ("hessian_lambda_max", "Hessian λ_max"),
+    ("hessian_trace", "Hessian trace"),
 ];
 
 /// One finished run as the report reads it.

@@ -149,7 +149,7 @@ fn folder_name(s: &str) -> String {
 }
 
 /// The studies shipped with isorl, by name.
-pub const SHIPPED: [(&str, &str); 8] = [
+pub const SHIPPED: [(&str, &str); 9] = [
     ("smoke", include_str!("../../studies/smoke.toml")),
     (
         "minatar-sigreg",
@@ -162,6 +162,10 @@ pub const SHIPPED: [(&str, &str); 8] = [
     (
         "minatar-kron",
         include_str!("../../studies/minatar-kron.toml"),
+    ),
+    (
+        "minatar-landscape",
+        include_str!("../../studies/minatar-landscape.toml"),
     ),
     (
         "minatar-ppo-sigreg",

@@ -136,7 +136,7 @@ pub struct LogConfig {
     /// Transitions of the current rollout the diagnostics are computed on (docs/algorithms.md §3:
     /// 128).
     pub diagnostic_samples: usize,
-    /// Measure the TD loss's Hessian (the `hessian_*` columns, docs/algorithms.md §6) at every
+    /// Measure the task loss's Hessian (the `hessian_*` columns, docs/algorithms.md §9) at every
     /// this many log points, before and after that iteration's update; 0: never (it costs
     /// about a thousand Hessian-vector products a measurement).
     #[serde(skip_serializing_if = "is_zero")]
@@ -438,11 +438,6 @@ impl RunConfig {
             return Err("log.points: must be at least 1".into());
         }
         self.log.landscape_request()?;
-        if self.log.hessian_every > 0 && self.agent == AgentKind::Ppo {
-            return Err("log.hessian_every: the Hessian diagnostics are implemented for PQN; \
-                        PPO runs cannot measure them yet (set it to 0)"
-                .into());
-        }
         if self.log.eval_max_steps == 0 {
             return Err("log.eval_max_steps: must be at least 1".into());
         }

@@ -417,7 +417,7 @@ pub fn load_agent(
     Ok((config, agent, path))
 }
 
-/// The loss landscape (docs/algorithms.md §6) of a run's checkpoint (`None`: the newest) on
+/// The loss landscape (docs/algorithms.md §9) of a run's checkpoint (`None`: the newest) on
 /// the rollout the run would have collected next from it (the checkpoint's environment
 /// state), without an update: `isorl landscape`.
 pub fn landscape_of_checkpoint(
