@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
-"""The paper's loss-landscape table from a `minatar-landscape` study folder.
+"""The condition-number tables of a `minatar-landscape` study folder (standard library only).
 
-For each game and method: the TD loss's Hessian condition number κ = |λ_max| / max(|λ_min|,
-1e-3), λ_max and the trace, each averaged over the run's log points (before the update) and
-then over seeds; and the ratio κ_baseline / κ_SIGReg of those averages (the paper's table),
-beside the geometric-mean ratio (κ spans orders of magnitude). Standard library only.
+Two condition numbers, baseline against SIGReg, per game:
+- the embedding covariance's (`condition_number`): the paper's tab:cond_avg, "the
+  time-averaged ratio κ_baseline / κ_SIGReg" — here the ratio at each log point of runs of the
+  same seed, averaged over the log points, then over seeds;
+- the TD loss's Hessian's (`hessian_condition`, |λ_max| / max(|λ_min|, 1e-3)), the same way,
+  beside the Hessian's λ_max and trace ratios (time-averaged alike).
+Also the geometric mean of the per-point ratios, since κ spans orders of magnitude.
 
-    python3 scripts/landscape_table.py STUDY_DIR [--baseline pqn] [--method pqn-sigreg] > table.md
+    python3 scripts/landscape_table.py STUDY_DIR [--pair pqn:pqn-sigreg ...] > table.md
 """
 import argparse
 import csv
@@ -15,66 +18,106 @@ import pathlib
 import statistics
 
 
-def column(rows, name):
+def load(run_dir):
+    rows = list(csv.DictReader(open(run_dir / "metrics.csv")))
+    return {int(r["iteration"]): r for r in rows}
+
+
+def value(row, key):
+    v = row.get(key, "")
+    if v in ("", None):
+        return None
+    x = float(v)
+    return x if math.isfinite(x) and x > 0 else None
+
+
+def ratios(base, other, key):
+    """Per-log-point ratios base/other over the iterations both measured."""
     out = []
-    for r in rows:
-        v = r.get(name, "")
-        if v not in ("", None):
-            x = float(v)
-            if math.isfinite(x):
-                out.append(x)
+    for it, rb in base.items():
+        ro = other.get(it)
+        if ro is None:
+            continue
+        a, b = value(rb, key), value(ro, key)
+        if a is not None and b is not None:
+            out.append(a / b)
     return out
 
 
-def run_means(run_dir):
-    rows = list(csv.DictReader(open(run_dir / "metrics.csv")))
-    res = {}
-    for key in ["hessian_condition", "hessian_lambda_max", "hessian_lambda_min", "hessian_trace",
-                "hessian_condition_after", "feature_rank", "episodic_return"]:
-        v = column(rows, key)
-        res[key] = statistics.fmean(v) if v else float("nan")
-        if key == "hessian_condition":
-            res["log_kappa"] = statistics.fmean(math.log10(x) for x in v) if v else float("nan")
-    return res
+def mean_of(rows, key):
+    v = [value(r, key) for r in rows.values()]
+    v = [x for x in v if x is not None]
+    return statistics.fmean(v) if v else float("nan")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", type=pathlib.Path)
-    ap.add_argument("--baseline", default="pqn")
-    ap.add_argument("--method", default="pqn-sigreg")
+    ap.add_argument("--pair", action="append",
+                    help="BASELINE:METHOD method names (default pqn:pqn-sigreg and, when "
+                         "present, pqn-trunk-hessian:pqn-sigreg-trunk-hessian)")
     a = ap.parse_args()
     runs = a.study / "runs"
-    games = sorted({p.name for m in runs.iterdir() for p in m.iterdir()})
-    print(f"| Game | method | seeds | return AUC | feature rank | λ_max | λ_min | trace | κ | "
-          f"log10 κ |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    ratios = []
-    for g in games:
-        agg = {}
-        for m in [a.baseline, a.method]:
-            seeds = sorted((runs / m / g).glob("s*"))
-            means = [run_means(s) for s in seeds if (s / "summary.json").exists()]
-            if not means:
+    pairs = a.pair or [p for p in ["pqn:pqn-sigreg",
+                                   "pqn-trunk-hessian:pqn-sigreg-trunk-hessian"]
+                       if all((runs / m).is_dir() for m in p.split(":"))]
+    keys = [("condition_number", "embedding κ"), ("hessian_condition", "Hessian κ"),
+            ("hessian_lambda_max", "Hessian λ_max"), ("hessian_trace", "Hessian trace")]
+    print("Time-averaged ratios baseline / SIGReg (mean over log points of the per-point ratio, "
+          "then over seeds; in brackets the geometric mean of the per-point ratios).\n")
+    print("| Hessian over | Game | seeds | " + " | ".join(h for _, h in keys) + " |")
+    print("|---|---|---|" + "---|" * len(keys))
+    for pair in pairs:
+        b_name, s_name = pair.split(":")
+        group = "trunk" if "trunk" in b_name else "all"
+        games = sorted(p.name for p in (runs / b_name).iterdir())
+        for g in games:
+            seeds = sorted(p.name for p in (runs / b_name / g).iterdir())
+            cells = []
+            used = 0
+            per_key = {k: ([], []) for k, _ in keys}
+            for s in seeds:
+                bd, sd = runs / b_name / g / s, runs / s_name / g / s
+                if not ((bd / "summary.json").exists() and (sd / "summary.json").exists()):
+                    continue
+                used += 1
+                base, other = load(bd), load(sd)
+                for k, _ in keys:
+                    r = ratios(base, other, k)
+                    if r:
+                        per_key[k][0].append(statistics.fmean(r))
+                        per_key[k][1].append(statistics.fmean(math.log10(x) for x in r))
+            for k, _ in keys:
+                arith, logs = per_key[k]
+                if arith:
+                    cells.append(f"{statistics.fmean(arith):.3g} [{10 ** statistics.fmean(logs):.3g}]")
+                else:
+                    cells.append("–")
+            print(f"| {group} | {g} | {used} | " + " | ".join(cells) + " |")
+    print("\nMeans over log points and seeds:\n")
+    cols = [("episodic_return", "return AUC"), ("feature_rank", "feature rank"),
+            ("condition_number", "embedding κ"), ("hessian_lambda_max", "λ_max"),
+            ("hessian_lambda_min", "λ_min"), ("hessian_trace", "trace"),
+            ("hessian_condition", "Hessian κ")]
+    print("| Method | Game | " + " | ".join(h for _, h in cols) + " |")
+    print("|---|---|" + "---|" * len(cols))
+    for m in sorted(p.name for p in runs.iterdir()):
+        for g in sorted(p.name for p in (runs / m).iterdir()):
+            loaded = [load(d) for d in sorted((runs / m / g).iterdir())
+                      if (d / "summary.json").exists()]
+            if not loaded:
                 continue
-            agg[m] = {k: statistics.fmean(x[k] for x in means) for k in means[0]}
-            r = agg[m]
-            print(f"| {g} | {m} | {len(means)} | {r['episodic_return']:.2f} | "
-                  f"{r['feature_rank']:.1f} | {r['hessian_lambda_max']:.3g} | "
-                  f"{r['hessian_lambda_min']:.3g} | {r['hessian_trace']:.3g} | "
-                  f"{r['hessian_condition']:.3g} | {r['log_kappa']:.2f} |")
-        if len(agg) == 2:
-            b, s = agg[a.baseline], agg[a.method]
-            ratios.append((g, b["hessian_condition"] / s["hessian_condition"],
-                           10 ** (b["log_kappa"] - s["log_kappa"]),
-                           b["hessian_lambda_max"] / s["hessian_lambda_max"],
-                           b["hessian_trace"] / s["hessian_trace"]))
-    print()
-    print(f"| Game | κ_{a.baseline} / κ_{a.method} (means) | geometric-mean ratio | "
-          f"λ_max ratio | trace ratio |")
-    print("|---|---|---|---|---|")
-    for g, r1, r2, r3, r4 in ratios:
-        print(f"| {g} | {r1:.2f} | {r2:.2f} | {r3:.2f} | {r4:.2f} |")
+            cells = []
+            for k, _ in cols:
+                if k == "hessian_lambda_min":
+                    v = [float(r[k]) for rows in loaded for r in rows.values() if r.get(k)]
+                    cells.append(f"{statistics.fmean(v):.3g}" if v else "–")
+                elif k == "episodic_return":
+                    v = [float(r[k]) for rows in loaded for r in rows.values() if r.get(k)]
+                    cells.append(f"{statistics.fmean(v):.2f}" if v else "–")
+                else:
+                    cells.append(f"{statistics.fmean(mean_of(rows, k) for rows in loaded):.3g}")
+            print(f"| {m} | {g} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -202,14 +202,15 @@ impl HostQNet {
     /// Whether [`HostQNet::hvp`] can compute this network: an error naming the part it cannot.
     pub fn hvp_support(&self) -> Result<(), String> {
         if self.cnn.is_some() {
-            return Err("Hessian-vector products are not implemented for the Nature CNN \
+            return Err(
+                "Hessian-vector products are not implemented for the Nature CNN \
                  encoder (Atari); they cover MLP, MinAtar and residual networks"
-                .into());
+                    .into(),
+            );
         }
         if self.simplicial.is_some() {
             return Err(
-                "Hessian-vector products are not implemented for the simplicial embedding"
-                    .into(),
+                "Hessian-vector products are not implemented for the simplicial embedding".into(),
             );
         }
         Ok(())
@@ -508,8 +509,7 @@ mod tests {
                 }
             };
             let mut hv = vec![0.0f32; self.params.len()];
-            self.net
-                .hvp(&self.params, &f, v, &dq, &mut curv, &mut hv);
+            self.net.hvp(&self.params, &f, v, &dq, &mut curv, &mut hv);
             hv
         }
     }
@@ -637,11 +637,7 @@ mod tests {
     }
 
     fn rel_err(a: &[f32], b: &[f64]) -> f64 {
-        let num: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| (*x as f64 - y).powi(2))
-            .sum();
+        let num: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - y).powi(2)).sum();
         let den: f64 = b.iter().map(|y| y * y).sum();
         (num / den).sqrt()
     }
@@ -674,7 +670,10 @@ mod tests {
             assert!(e < 1e-4, "relative error {e} for {config:?}");
             worst = worst.max(e);
         }
-        eprintln!("{:?} trunk, {} params: worst relative error {worst:.1e}", config.trunk, n);
+        eprintln!(
+            "{:?} trunk, {} params: worst relative error {worst:.1e}",
+            config.trunk, n
+        );
         let u: Vec<f32> = (0..n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
         let w: Vec<f32> = (0..n).map(|i| ((i * 3) % 5) as f32 - 2.0).collect();
         let uhw: f64 = u.iter().zip(&c.hvp(&w)).map(|(a, b)| (a * b) as f64).sum();
@@ -690,7 +689,11 @@ mod tests {
     fn the_head_block_is_the_exact_hessian_of_a_quadratic() {
         // With everything below the head fixed, the TD loss is quadratic in the head:
         // H = (2/B) Σ_k [h_k; 1][h_k; 1]ᵀ on the column of action a_k.
-        let c = case(mlp(true, TrunkKind::Mlp, 1), InputLayout::Flat { size: 4 }, 5);
+        let c = case(
+            mlp(true, TrunkKind::Mlp, 1),
+            InputLayout::Flat { size: 4 },
+            5,
+        );
         let f = c.net.forward(&c.params, &c.obs, c.batch);
         let hd = c.net.head;
         let n = c.params.len();

@@ -490,13 +490,21 @@ mod tests {
             trace_probes: 10,
             eps: 1e-3,
         };
-        let r = measure(&mut with_spectrum(&eigs, 9), &settings, &mut stream(1, 0, 0));
+        let r = measure(
+            &mut with_spectrum(&eigs, 9),
+            &settings,
+            &mut stream(1, 0, 0),
+        );
         assert!((r.lambda_max - 19.0).abs() < 1e-6, "{r:?}");
         assert!((r.lambda_min + 0.25).abs() < 1e-5, "{r:?}");
         assert!((r.condition - 76.0).abs() < 1e-2, "{r:?}");
         assert_eq!(r.dim, 20);
         // 301 power products, 301 solves of at most 20 (n) products each, 10 probes.
-        assert!(r.hvps > 301 + 10 && r.hvps <= 301 + 301 * 20 + 10, "{}", r.hvps);
+        assert!(
+            r.hvps > 301 + 10 && r.hvps <= 301 + 301 * 20 + 10,
+            "{}",
+            r.hvps
+        );
         // A singular Hessian: |λ_min| is floored at ε.
         let r = measure(
             &mut with_spectrum(&[2.0, 1.0, 0.0], 2),
@@ -504,7 +512,10 @@ mod tests {
             &mut stream(1, 0, 0),
         );
         assert!(r.lambda_min.abs() < 1e-6, "{r:?}");
-        assert!((r.condition - 2.0 / 1e-3).abs() < 1e-3 * 2.0 / 1e-3, "{r:?}");
+        assert!(
+            (r.condition - 2.0 / 1e-3).abs() < 1e-3 * 2.0 / 1e-3,
+            "{r:?}"
+        );
     }
 
     #[test]
@@ -536,13 +547,21 @@ mod tests {
     fn groups_follow_parameter_names() {
         use ParamGroup::*;
         assert_eq!(ParamGroup::of_param("torso.grid.conv.weight"), Encoder);
-        assert_eq!(ParamGroup::of_param("critic.torso.image.convs.0.weight"), Encoder);
+        assert_eq!(
+            ParamGroup::of_param("critic.torso.image.convs.0.weight"),
+            Encoder
+        );
         assert_eq!(ParamGroup::of_param("torso.trunk.layers.0.weight"), Trunk);
-        assert_eq!(ParamGroup::of_param("torso.residual.blocks.0.w0.weight"), Trunk);
+        assert_eq!(
+            ParamGroup::of_param("torso.residual.blocks.0.w0.weight"),
+            Trunk
+        );
         assert_eq!(ParamGroup::of_param("head.bias"), Head);
         assert_eq!(ParamGroup::of_param("critic.head.weight"), Head);
         assert_eq!(ParamGroup::of_param("log_std"), Head);
-        assert!(ParamGroup::parse("trunks").unwrap_err().contains("encoder, trunk"));
+        assert!(ParamGroup::parse("trunks")
+            .unwrap_err()
+            .contains("encoder, trunk"));
         assert_eq!(ParamGroup::parse("head"), Ok(Head));
     }
 

@@ -35,8 +35,7 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
 use crate::agent::{
-    argmax, host_report, sample_rows, ActionBatch, Counters, LandscapeRequest,
-    RepresentationReport,
+    argmax, host_report, sample_rows, ActionBatch, Counters, LandscapeRequest, RepresentationReport,
 };
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -1300,7 +1299,10 @@ impl Ppo {
             *v /= count;
         }
         sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
-        sums.grad_groups = group_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_groups = group_sums
+            .into_iter()
+            .map(|(n, s)| (n, s / count))
+            .collect();
         sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
         sums.lr = lr;
         Ok(sums)
@@ -2153,13 +2155,27 @@ mod tests {
                 let den: f64 = fd.iter().map(|b| b * b).sum();
                 let e = (num / den).sqrt();
                 eprintln!("separate critic {separate_critic}: relative error {e:.1e}");
-                assert!(e < 1e-3, "separate critic {separate_critic}: relative error {e}");
+                assert!(
+                    e < 1e-3,
+                    "separate critic {separate_critic}: relative error {e}"
+                );
             }
             let u: Vec<f32> = (0..n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
             let w: Vec<f32> = (0..n).map(|i| ((i * 3) % 5) as f32 - 2.0).collect();
-            let uhw: f64 = u.iter().zip(&hvp(&agent, &w)).map(|(a, b)| (a * b) as f64).sum();
-            let whu: f64 = w.iter().zip(&hvp(&agent, &u)).map(|(a, b)| (a * b) as f64).sum();
-            assert!((uhw - whu).abs() <= 1e-4 * uhw.abs().max(whu.abs()), "{uhw} vs {whu}");
+            let uhw: f64 = u
+                .iter()
+                .zip(&hvp(&agent, &w))
+                .map(|(a, b)| (a * b) as f64)
+                .sum();
+            let whu: f64 = w
+                .iter()
+                .zip(&hvp(&agent, &u))
+                .map(|(a, b)| (a * b) as f64)
+                .sum();
+            assert!(
+                (uhw - whu).abs() <= 1e-4 * uhw.abs().max(whu.abs()),
+                "{uhw} vs {whu}"
+            );
         }
     }
 

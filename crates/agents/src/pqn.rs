@@ -720,8 +720,7 @@ impl Pqn {
     fn landscape_support(&self) -> Result<&HostQNet, AgentError> {
         let host = self.host.as_ref().ok_or_else(|| {
             AgentError::Config(
-                "the Hessian diagnostics need the CPU fast path; this run's engine is burn"
-                    .into(),
+                "the Hessian diagnostics need the CPU fast path; this run's engine is burn".into(),
             )
         })?;
         host.hvp_support().map_err(AgentError::Config)?;
@@ -850,7 +849,10 @@ impl Pqn {
         sums.q_mean /= count;
         sums.grad_norm /= count;
         sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
-        sums.grad_groups = group_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        sums.grad_groups = group_sums
+            .into_iter()
+            .map(|(n, s)| (n, s / count))
+            .collect();
         sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
         Ok(sums)
     }

@@ -88,8 +88,14 @@ pub fn run(args: Args) -> Result<()> {
         );
         println!("  λ_max      {:>14.6e}", r.lambda_max);
         println!("  λ_min      {:>14.6e}", r.lambda_min);
-        println!("  condition  {:>14.6e}  (|λ_max| / max(|λ_min|, 1e-3))", r.condition);
-        println!("  trace      {:>14.6e}  ± {:.2e} (standard error)", r.trace, r.trace_se);
+        println!(
+            "  condition  {:>14.6e}  (|λ_max| / max(|λ_min|, 1e-3))",
+            r.condition
+        );
+        println!(
+            "  trace      {:>14.6e}  ± {:.2e} (standard error)",
+            r.trace, r.trace_se
+        );
         println!("  {} Hessian-vector products in {seconds:.2} s", r.hvps);
     }
     Ok(())

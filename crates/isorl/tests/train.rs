@@ -549,13 +549,27 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
             let lmax = row["hessian_lambda_max"].as_f64().unwrap();
             let lmin = row["hessian_lambda_min"].as_f64().unwrap();
             let cond = row["hessian_condition"].as_f64().unwrap();
-            assert!(lmax.is_finite() && lmin.is_finite() && lmax.abs() > 0.0, "{row}");
+            assert!(
+                lmax.is_finite() && lmin.is_finite() && lmax.abs() > 0.0,
+                "{row}"
+            );
             assert!(lmin <= lmax, "{row}");
-            assert!((cond - lmax.abs() / lmin.abs().max(1e-3)).abs() <= 1e-9 * cond, "{row}");
+            assert!(
+                (cond - lmax.abs() / lmin.abs().max(1e-3)).abs() <= 1e-9 * cond,
+                "{row}"
+            );
             assert!(row["hessian_seconds"].as_f64().unwrap() > 0.0);
         }
-        for col in ["grad_norm_encoder", "grad_norm_trunk", "grad_norm_head", "grad_cosine"] {
-            assert!(row[col].as_f64().is_some_and(f64::is_finite), "{col}: {row}");
+        for col in [
+            "grad_norm_encoder",
+            "grad_norm_trunk",
+            "grad_norm_head",
+            "grad_cosine",
+        ] {
+            assert!(
+                row[col].as_f64().is_some_and(f64::is_finite),
+                "{col}: {row}"
+            );
         }
     }
     // Training is the same with and without the measurement.
@@ -581,9 +595,10 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
     // No learning: the landscape after the update is the one before it.
     let frozen = {
         let c = tmp.path().join("frozen.toml");
-        let t = text
-            .replacen("lr = 1e-3", "lr = 0.0", 1)
-            .replace("[log]\n", "[log]\nhessian_every = 1\nhessian_probes = 5\nhessian_group = \"trunk\"\n");
+        let t = text.replacen("lr = 1e-3", "lr = 0.0", 1).replace(
+            "[log]\n",
+            "[log]\nhessian_every = 1\nhessian_probes = 5\nhessian_group = \"trunk\"\n",
+        );
         std::fs::write(&c, t).unwrap();
         let run = tmp.path().join("frozen");
         train(&c, &run);
@@ -596,10 +611,46 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
             assert_eq!(before, after, "{col}: {row}");
         }
     }
-    // A PPO run and a bad group are refused before training, by key.
+    // `isorl landscape` on the run's newest checkpoint: the same quantities, as JSON.
+    let out = isorl(&[
+        "landscape",
+        every2.to_str().unwrap(),
+        "--group",
+        "head",
+        "--probes",
+        "5",
+        "--json",
+    ]);
+    ok(&out);
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(j["group"], "head");
+    // Head of a 16-wide embedding and 3 actions: 16·3 + 3 parameters.
+    assert_eq!(j["params"], 51, "{j}");
+    let (lmax, lmin) = (
+        j["lambda_max"].as_f64().unwrap(),
+        j["lambda_min"].as_f64().unwrap(),
+    );
+    // The TD loss is quadratic in the head: its Hessian there is positive semi-definite.
+    assert!(lmax > 0.0 && lmin > -1e-3 * lmax, "{j}");
+    assert!(
+        j["trace"].as_f64().unwrap() > 0.0 && j["hvps"].as_u64().unwrap() > 20,
+        "{j}"
+    );
+    let out = isorl(&["landscape", every2.to_str().unwrap(), "--group", "heads"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--group"), "{}", stderr(&out));
+    // A bad group in a config is refused before training, by key.
     let bad = tmp.path().join("bad.toml");
-    std::fs::write(&bad, text.replace("[log]\n", "[log]\nhessian_group = \"trunks\"\n")).unwrap();
+    std::fs::write(
+        &bad,
+        text.replace("[log]\n", "[log]\nhessian_group = \"trunks\"\n"),
+    )
+    .unwrap();
     let out = isorl(&train_args(&bad, &tmp.path().join("bad")));
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("log.hessian_group"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("log.hessian_group"),
+        "{}",
+        stderr(&out)
+    );
 }

@@ -174,7 +174,8 @@ impl LogConfig {
     /// The landscape request of `log.hessian_*`, or the error naming the bad key.
     pub fn landscape_request(&self) -> Result<isorl_agents::agent::LandscapeRequest, String> {
         use isorl_agents::landscape::{HessianSettings, ParamGroup};
-        let group = ParamGroup::parse(&self.hessian_group).map_err(|e| format!("log.hessian_group: {e}"))?;
+        let group = ParamGroup::parse(&self.hessian_group)
+            .map_err(|e| format!("log.hessian_group: {e}"))?;
         for (key, v) in [
             ("log.hessian_power_iters", self.hessian_power_iters),
             ("log.hessian_cg_iters", self.hessian_cg_iters),

@@ -10,7 +10,7 @@ use super::metrics::Row;
 use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
 /// The panels: (title, column, second column drawn dashed).
-const PANELS: [(&str, &str, Option<&str>); 6] = [
+const PANELS: [(&str, &str, Option<&str>); 9] = [
     (
         "return (solid: training episodes, dashed: greedy eval)",
         "episodic_return",
@@ -29,26 +29,54 @@ const PANELS: [(&str, &str, Option<&str>); 6] = [
         "policy_churn",
         Some("repr_churn"),
     ),
+    // The third row, drawn when a run measured the landscape (log10 of the values).
+    (
+        "log10 Hessian condition (solid: before, dashed: after the update)",
+        "hessian_condition",
+        Some("hessian_condition_after"),
+    ),
+    (
+        "log10 Hessian (solid: λ_max, dashed: trace)",
+        "hessian_lambda_max",
+        Some("hessian_trace"),
+    ),
+    (
+        "cosine of consecutive minibatch gradients",
+        "grad_cosine",
+        None,
+    ),
 ];
 
-/// Draws the 2 × 3 learning-curve figure of `runs` (label, rows) to `path`.
+/// Panels whose values are drawn as log10 (they span orders of magnitude).
+const LOG_PANELS: [&str; 2] = ["hessian_condition", "hessian_lambda_max"];
+
+/// Draws the learning-curve figure of `runs` (label, rows) to `path`: 2 × 3 panels, and a third
+/// row (the Hessian's condition number, λ_max and trace, the consecutive-gradient cosine) when
+/// a run measured the landscape.
 pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), String> {
     init_fonts();
-    let root = BitMapBackend::new(path, (1500, 820)).into_drawing_area();
+    let landscape = runs
+        .iter()
+        .any(|(_, rows)| rows.iter().any(|r| r.get("hessian_lambda_max").is_finite()));
+    let rows_of_panels = if landscape { 3 } else { 2 };
+    let root = BitMapBackend::new(path, (1500, 410 * rows_of_panels as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
-    let panels = root.split_evenly((2, 3));
+    let panels = root.split_evenly((rows_of_panels, 3));
     let max_step = runs
         .iter()
         .flat_map(|(_, rows)| rows.iter().map(|r| r.get("step")))
         .filter(|s| s.is_finite())
         .fold(1.0f64, f64::max);
     for (area, (title, column, dashed)) in panels.iter().zip(PANELS) {
+        let log = LOG_PANELS.contains(&column);
+        let y = move |v: f64| if log { v.abs().log10() } else { v };
         let values: Vec<f64> = runs
             .iter()
             .flat_map(|(_, rows)| {
                 rows.iter()
                     .flat_map(|r| [r.get(column), dashed.map(|d| r.get(d)).unwrap_or(f64::NAN)])
             })
+            .map(y)
             .filter(|v| v.is_finite())
             .collect();
         let (lo, hi) = padded_range(values);
@@ -72,7 +100,7 @@ pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), Str
             let color = Palette99::pick(i).to_rgba();
             let points = |col: &str| -> Vec<(f64, f64)> {
                 rows.iter()
-                    .map(|r| (r.get("step"), r.get(col)))
+                    .map(|r| (r.get("step"), y(r.get(col))))
                     .filter(|(x, y)| x.is_finite() && y.is_finite())
                     .collect()
             };
