@@ -65,7 +65,7 @@ impl ParamGroup {
     /// (`grid`) or the Atari CNN (`image`), `trunk` for the rest.
     pub fn of_param(name: &str) -> ParamGroup {
         let parts: Vec<&str> = name.split('.').collect();
-        let is = |p: &str| parts.iter().any(|s| *s == p);
+        let is = |p: &str| parts.contains(&p);
         if is("head") || name == "log_std" {
             ParamGroup::Head
         } else if is("grid") || is("image") || is("encoder") {
