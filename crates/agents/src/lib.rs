@@ -19,6 +19,7 @@
 //!   path.
 
 pub mod agent;
+pub mod chunks;
 pub mod classifier;
 pub mod encoders;
 pub mod error;

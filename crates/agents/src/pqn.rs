@@ -328,9 +328,11 @@ pub struct Pqn {
     rollout: Rollout,
     /// The CPU fast path, when it runs this network.
     host: Option<HostQNet>,
-    /// Its reused buffers: one set for training steps, one for acting.
-    train_pass: HostForward,
-    act_pass: RefCell<HostForward>,
+    /// Its reused buffers, one per row chunk ([`crate::chunks`]): for training steps, for
+    /// acting; each chunk's gradient.
+    train_passes: Vec<HostForward>,
+    act_passes: RefCell<Vec<HostForward>>,
+    chunk_grads: Vec<Vec<f32>>,
     grad_buf: Vec<f32>,
     /// The regularizer on the fast path, with its reused buffers.
     host_reg: HostRegularizer,
@@ -442,8 +444,9 @@ impl Pqn {
             counters: Counters::default(),
             rollout: Rollout::default(),
             host,
-            train_pass: HostForward::default(),
-            act_pass: RefCell::new(HostForward::default()),
+            train_passes: Vec::new(),
+            act_passes: RefCell::new(Vec::new()),
+            chunk_grads: Vec::new(),
             grad_buf: Vec::new(),
             host_reg,
             grad_groups,
@@ -523,9 +526,10 @@ impl Pqn {
     fn q_values(&self, net: Option<&QNetwork>, obs: &[f32], batch: usize) -> Vec<f32> {
         let net = match (&self.host, net) {
             (Some(host), _) => {
-                let mut pass = self.act_pass.borrow_mut();
-                host.forward_into(&self.params, obs, batch, &mut pass);
-                return pass.q.clone();
+                let mut passes = self.act_passes.borrow_mut();
+                let obs_size = self.layout.obs_size();
+                crate::chunks::forward(host, &self.params, obs, obs_size, batch, &mut passes);
+                return crate::chunks::gather(&passes, |f| &f.q);
             }
             (None, Some(net)) => net,
             (None, None) => unreachable!("the burn path acts with a burn network"),
@@ -539,9 +543,13 @@ impl Pqn {
     /// Q values and embeddings of `batch` observations, without autodiff.
     fn q_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>) {
         if let Some(host) = &self.host {
-            let mut pass = self.act_pass.borrow_mut();
-            host.forward_into(&self.params, obs, batch, &mut pass);
-            return (pass.q.clone(), pass.embedding().to_vec());
+            let mut passes = self.act_passes.borrow_mut();
+            let obs_size = self.layout.obs_size();
+            crate::chunks::forward(host, &self.params, obs, obs_size, batch, &mut passes);
+            return (
+                crate::chunks::gather(&passes, |f| &f.q),
+                crate::chunks::gather(&passes, |f| f.embedding()),
+            );
         }
         let net = self.net.valid();
         let device = self.device.clone().without_autodiff();
@@ -965,14 +973,17 @@ impl Pqn {
         let host = self.host.as_ref().expect("the fast path");
         let mb = target.len();
         let a = self.actions;
-        let mut fwd = std::mem::take(&mut self.train_pass);
-        host.forward_into(&self.params, obs, mb, &mut fwd);
+        let mut passes = std::mem::take(&mut self.train_passes);
+        let obs_size = self.layout.obs_size();
+        crate::chunks::forward(host, &self.params, obs, obs_size, mb, &mut passes);
+        let q = crate::chunks::gather(&passes, |f| &f.q);
+        let embedding = crate::chunks::gather(&passes, |f| f.embedding());
         let step = self.counters.grad_steps;
         let mut dq = vec![0.0f32; mb * a];
         let (mut td, mut q_sum) = (0.0f64, 0.0f64);
         for k in 0..mb {
             let row = &onehot[k * a..(k + 1) * a];
-            let q_sa: f32 = fwd.q[k * a..(k + 1) * a]
+            let q_sa: f32 = q[k * a..(k + 1) * a]
                 .iter()
                 .zip(row)
                 .map(|(q, m)| q * m)
@@ -1001,7 +1012,7 @@ impl Pqn {
         if regularised {
             let r = self.host_reg.evaluate(
                 0,
-                fwd.embedding(),
+                &embedding,
                 mb,
                 &self.params,
                 host.trunk_weights(),
@@ -1016,23 +1027,44 @@ impl Pqn {
         }
         let dz = regularised
             .then(|| self.host_reg.embedding_grad(0))
-            .flatten();
+            .flatten()
+            .map(|d| crate::chunks::dense_embedding_grad(d, embedding.len()));
         let mut g = std::mem::take(&mut self.grad_buf);
-        g.resize(self.params.len(), 0.0);
-        host.backward(&self.params, &mut fwd, &dq, dz, &mut g);
+        let mut chunk_grads = std::mem::take(&mut self.chunk_grads);
+        let width = host.embedding_dim();
+        crate::chunks::backward(
+            host,
+            &self.params,
+            &mut passes,
+            &dq,
+            dz.as_deref(),
+            width,
+            &mut chunk_grads,
+            &mut g,
+        );
         if regularised {
             self.host_reg.add_weight_grads(0, &mut g);
         }
         // The regularizer's part alone (the backward is linear in its two inputs; the task's
         // part is the rest), measured before clipping.
         let grad_split = (split && regularised).then(|| {
-            let mut g_reg = vec![0.0f32; g.len()];
+            let mut g_reg = Vec::new();
             dq.fill(0.0);
-            host.backward(&self.params, &mut fwd, &dq, dz, &mut g_reg);
+            crate::chunks::backward(
+                host,
+                &self.params,
+                &mut passes,
+                &dq,
+                dz.as_deref(),
+                width,
+                &mut chunk_grads,
+                &mut g_reg,
+            );
             self.host_reg.add_weight_grads(0, &mut g_reg);
             crate::agent::GradientSplit::of(&g, &g_reg)
         });
-        self.train_pass = fwd;
+        self.train_passes = passes;
+        self.chunk_grads = chunk_grads;
         let grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
         let grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);

@@ -18,6 +18,33 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Worker threads for training, studies and benchmarks [default: $RAYON_NUM_THREADS, or
+    /// every core]. Results do not depend on it: the fast path cuts batches into fixed chunks
+    /// and reduces them in a fixed order.
+    #[arg(long, global = true, value_name = "N")]
+    threads: Option<usize>,
+}
+
+/// The pool every command runs on: `--threads`, else `RAYON_NUM_THREADS`, else every core.
+/// The command runs inside it, so parallel loops start on a worker (with one thread they run
+/// inline, with no hand-off).
+fn thread_pool(threads: Option<usize>) -> anyhow::Result<rayon::ThreadPool> {
+    let from_env = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0);
+    let n = match threads {
+        Some(0) => anyhow::bail!("--threads 0: must be at least 1"),
+        Some(n) if n > 1024 => anyhow::bail!("--threads {n}: at most 1024"),
+        Some(n) => n,
+        None => from_env.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, usize::from)
+        }),
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .map_err(|e| anyhow::anyhow!("cannot start {n} worker threads: {e}"))
 }
 
 #[derive(Subcommand)]
@@ -62,7 +89,15 @@ fn main() {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
-    let result = match cli.command {
+    let result = thread_pool(cli.threads).and_then(|pool| pool.install(|| run(cli.command)));
+    if let Err(e) = result {
+        eprintln!("error: {}", isorl_lab::output::printable(&format!("{e:#}")));
+        std::process::exit(1);
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Diagnose(args) => diagnose::run(args),
         Command::Envs(cmd) => envs::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
@@ -73,10 +108,6 @@ fn main() {
         Command::Landscape(args) => landscape::run(args),
         Command::Plot(args) => train::run_plot(args),
         Command::Study(cmd) => study::run(cmd),
-    };
-    if let Err(e) = result {
-        eprintln!("error: {}", isorl_lab::output::printable(&format!("{e:#}")));
-        std::process::exit(1);
     }
 }
 

@@ -208,7 +208,8 @@ fn run_study(a: RunArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let cores = local::cores();
+    // The cores this command may use (`--threads`, else every core), divided between jobs.
+    let cores = rayon::current_num_threads();
     let jobs = a.jobs.unwrap_or(cores).max(1);
     let plan = LocalPlan {
         exe,

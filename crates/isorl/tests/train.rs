@@ -654,3 +654,41 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
         stderr(&out)
     );
 }
+
+/// Results do not depend on the thread count: the same run on 1, 2 and 3 worker threads
+/// (PQN's 256-row minibatches cut into 4 chunks; PPO) writes identical metrics (timing aside)
+/// and identical parameters, and records the count in summary.json.
+#[test]
+fn runs_are_identical_on_any_number_of_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pqn = tiny_config(tmp.path(), "Breakout-MinAtar", "auto");
+    let text = std::fs::read_to_string(&pqn).unwrap();
+    assert!(text.contains("num_minibatches = 4"));
+    std::fs::write(&pqn, text.replace("num_minibatches = 4", "num_minibatches = 1")).unwrap();
+    let ppo = tiny_ppo_config(tmp.path(), "CartPole-v1");
+    for (name, cfg) in [("pqn", &pqn), ("ppo", &ppo)] {
+        let mut seen: Option<(Vec<String>, Vec<u8>)> = None;
+        for threads in ["1", "2", "3"] {
+            let run = tmp.path().join(format!("{name}-{threads}"));
+            let mut args = vec!["--threads", threads];
+            args.extend(train_args(cfg, &run));
+            ok(&isorl(&args));
+            let summary: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+            assert_eq!(summary["threads"], threads.parse::<u64>().unwrap(), "{summary}");
+            let metrics = metrics_without_timing(&run);
+            let last = checkpoints(&run).pop().unwrap();
+            let params = safetensors_params(&std::fs::read(last).unwrap());
+            match &seen {
+                None => seen = Some((metrics, params)),
+                Some((m, p)) => {
+                    assert_eq!(&metrics, m, "{name}: metrics with {threads} threads");
+                    assert!(&params == p, "{name}: parameters with {threads} threads");
+                }
+            }
+        }
+    }
+    let out = isorl(&["--threads", "0", "envs", "list"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--threads 0"), "{}", stderr(&out));
+}

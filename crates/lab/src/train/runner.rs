@@ -77,6 +77,10 @@ pub struct Summary {
     /// from summaries written before it was recorded).
     #[serde(default)]
     pub engine: String,
+    /// Worker threads the run computed on (`--threads`; absent from older summaries, 0
+    /// there). Results do not depend on it.
+    #[serde(default)]
+    pub threads: usize,
 }
 
 /// Accumulators between log points, and everything else a resume needs to continue the
@@ -809,6 +813,7 @@ impl Session {
             sps: c.env_steps as f64 / wall_seconds,
             train_sps: c.env_steps as f64 / self.state.train_seconds.max(1e-9),
             engine: self.agent.engine().to_string(),
+            threads: rayon::current_num_threads(),
             final_eval_human_normalized: isorl_envs::atari::game_of_id(&self.config.env)
                 .map(|g| g.human_normalized(final_eval_return)),
         };

@@ -1,0 +1,216 @@
+//! Data parallelism on the CPU fast path with results independent of the thread count.
+//!
+//! A batch of rows (a minibatch, the acting batch) is cut into chunks of [`CHUNK_ROWS`] rows —
+//! a cut that depends on the batch size only. Each chunk's forward and backward run on rayon's
+//! pool, and the chunks' parameter gradients are summed in chunk order (per element, so the
+//! sum can itself be split over threads). One thread or sixteen compute the same numbers in
+//! the same order, so a run's metrics and parameters are bit-identical whatever `--threads`
+//! is. Statistics over the whole batch (the TD loss, the regularizer on the whole embedding)
+//! are computed once on the gathered outputs.
+
+use rayon::prelude::*;
+
+use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
+
+/// Rows per chunk. Large enough that each chunk's products stay efficient, small enough that
+/// the MinAtar and CartPole minibatches (128 rows) split in two.
+pub const CHUNK_ROWS: usize = 64;
+
+/// The chunks of `rows` rows: `(first row, rows)`.
+pub fn spans(rows: usize) -> Vec<(usize, usize)> {
+    (0..rows.div_ceil(CHUNK_ROWS))
+        .map(|c| {
+            let start = c * CHUNK_ROWS;
+            (start, CHUNK_ROWS.min(rows - start))
+        })
+        .collect()
+}
+
+/// Forward of `rows` observations (`obs_size` values each) chunk by chunk, on the pool, into
+/// `passes` (one per chunk, reused).
+pub fn forward(
+    net: &HostQNet,
+    params: &[f32],
+    obs: &[f32],
+    obs_size: usize,
+    rows: usize,
+    passes: &mut Vec<HostForward>,
+) {
+    let spans = spans(rows);
+    passes.resize_with(spans.len(), HostForward::default);
+    passes
+        .par_iter_mut()
+        .zip(&spans)
+        .for_each(|(pass, &(start, n))| {
+            net.forward_into(
+                params,
+                &obs[start * obs_size..(start + n) * obs_size],
+                n,
+                pass,
+            )
+        });
+}
+
+/// One per-row output of the chunks' passes, concatenated in row order.
+pub fn gather(passes: &[HostForward], part: impl Fn(&HostForward) -> &[f32]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(passes.iter().map(|p| part(p).len()).sum());
+    for p in passes {
+        out.extend_from_slice(part(p));
+    }
+    out
+}
+
+/// A regularizer's embedding gradient as a dense `rows × width` buffer (`len` values), so
+/// each chunk can take its rows of it.
+pub fn dense_embedding_grad(grad: EmbeddingGrad<'_>, len: usize) -> Vec<f32> {
+    match grad {
+        EmbeddingGrad::Dense(d) => d.to_vec(),
+        EmbeddingGrad::SigReg {
+            scratch,
+            directions,
+        } => {
+            let mut dz = vec![0.0f32; len];
+            scratch.add_gradient_to(&mut dz, directions);
+            dz
+        }
+    }
+}
+
+/// Backward of every chunk of `passes` (from [`forward`]) with head gradient `dq`
+/// (`rows × outputs`) and embedding gradient `dz` (`rows × width`), each chunk into its own
+/// buffer of `chunk_grads`, then their sum in chunk order into `grads`.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    net: &HostQNet,
+    params: &[f32],
+    passes: &mut [HostForward],
+    dq: &[f32],
+    dz: Option<&[f32]>,
+    width: usize,
+    chunk_grads: &mut Vec<Vec<f32>>,
+    grads: &mut Vec<f32>,
+) {
+    let rows: usize = passes.iter().map(|p| p.batch).sum();
+    let outputs = dq.len() / rows.max(1);
+    let spans = spans(rows);
+    chunk_grads.resize_with(spans.len(), Vec::new);
+    passes
+        .par_iter_mut()
+        .zip(chunk_grads.par_iter_mut())
+        .zip(&spans)
+        .for_each(|((pass, g), &(start, n))| {
+            g.resize(params.len(), 0.0);
+            let dz = dz.map(|d| EmbeddingGrad::Dense(&d[start * width..(start + n) * width]));
+            net.backward(
+                params,
+                pass,
+                &dq[start * outputs..(start + n) * outputs],
+                dz,
+                g,
+            );
+        });
+    reduce(chunk_grads, grads);
+}
+
+/// `out = Σ_c parts[c]` with the chunks added in order for every element.
+pub fn reduce(parts: &[Vec<f32>], out: &mut Vec<f32>) {
+    let len = parts.first().map_or(0, Vec::len);
+    out.clear();
+    out.resize(len, 0.0);
+    const BLOCK: usize = 1 << 14;
+    out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, o)| {
+        let (at, n) = (b * BLOCK, o.len());
+        o.copy_from_slice(&parts[0][at..at + n]);
+        for p in &parts[1..] {
+            o.iter_mut().zip(&p[at..at + n]).for_each(|(o, v)| *o += v);
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spans_cover_the_rows_in_order() {
+        assert_eq!(spans(128), vec![(0, 64), (64, 64)]);
+        assert_eq!(spans(130), vec![(0, 64), (64, 64), (128, 2)]);
+        assert_eq!(spans(5), vec![(0, 5)]);
+        assert!(spans(0).is_empty());
+    }
+
+    /// The chunked forward and backward agree with the whole-batch ones (only the order of
+    /// the sums over rows differs), with a regularizer's embedding gradient, on the MinAtar
+    /// network.
+    #[test]
+    fn chunked_passes_agree_with_whole_batch_passes() {
+        use crate::encoders::{GridPadding, InputLayout};
+        use crate::torso::{NetworkConfig, QNetwork};
+        let config = NetworkConfig {
+            conv_channels: 4,
+            layers: 1,
+            width: 16,
+            layer_norm: true,
+            ..Default::default()
+        };
+        let layout = InputLayout::Grid {
+            height: 5,
+            width: 5,
+            channels: 2,
+            padding: GridPadding::Valid,
+            scale: 1.0,
+        };
+        let device = burn::tensor::Device::flex();
+        device.seed(4);
+        let q = QNetwork::new(&config, layout, 3, &device);
+        let (params, playout) = crate::params::flatten(&q);
+        let net = HostQNet::new(&config, layout, 3, &playout).unwrap();
+        let rows = 150; // 64 + 64 + 22
+        let obs: Vec<f32> = (0..rows * 50).map(|i| ((i * 37) % 11) as f32 / 11.0).collect();
+        let mut passes = Vec::new();
+        forward(&net, &params, &obs, 50, rows, &mut passes);
+        assert_eq!(passes.len(), 3);
+        let mut whole = net.forward(&params, &obs, rows);
+        let q_chunked = gather(&passes, |f| &f.q);
+        assert_eq!(q_chunked.len(), whole.q.len());
+        for (a, b) in q_chunked.iter().zip(&whole.q) {
+            assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        let dq: Vec<f32> = (0..rows * 3).map(|i| ((i % 7) as f32 - 3.0) * 0.01).collect();
+        let dz: Vec<f32> = (0..rows * 16).map(|i| ((i % 5) as f32 - 2.0) * 0.003).collect();
+        let (mut chunk_grads, mut g) = (Vec::new(), Vec::new());
+        backward(&net, &params, &mut passes, &dq, Some(&dz), 16, &mut chunk_grads, &mut g);
+        let mut want = vec![0.0f32; params.len()];
+        net.backward(
+            &params,
+            &mut whole,
+            &dq,
+            Some(EmbeddingGrad::Dense(&dz)),
+            &mut want,
+        );
+        let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        for (i, (a, b)) in g.iter().zip(&want).enumerate() {
+            assert!((a - b).abs() <= 1e-5 * scale, "parameter {i}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn the_reduction_adds_chunks_in_order_whatever_the_pool() {
+        let parts: Vec<Vec<f32>> = (0..5)
+            .map(|c| (0..40_000).map(|i| ((i * 7 + c * 13) % 101) as f32 * 1e-3).collect())
+            .collect();
+        let mut want = parts[0].clone();
+        for p in &parts[1..] {
+            want.iter_mut().zip(p).for_each(|(a, b)| *a += b);
+        }
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut out = Vec::new();
+            pool.install(|| reduce(&parts, &mut out));
+            assert_eq!(out, want, "{threads} threads");
+        }
+    }
+}
