@@ -439,10 +439,17 @@ mod purpose {
 /// One forward pass of the agent's networks.
 #[derive(Debug, Default)]
 struct PpoPass {
-    /// The actor's network (with the shared trunk: both heads).
+    /// The actor's network (with the shared trunk: both heads), the whole batch at once (the
+    /// landscape's products).
     actor: HostForward,
-    /// The separate critic's network.
+    /// The separate critic's network, likewise.
     critic: HostForward,
+    /// The actor's and the critic's passes per row chunk ([`crate::chunks`]): training and
+    /// acting.
+    actors: Vec<HostForward>,
+    critics: Vec<HostForward>,
+    /// Per-chunk gradient buffers.
+    chunk_grads: Vec<Vec<f32>>,
     /// `[batch, policy outputs + 1]`: the policy's outputs, then the value.
     out: Vec<f32>,
 }
@@ -696,8 +703,36 @@ impl Ppo {
         x
     }
 
-    /// Both heads' outputs for `batch` observations into `pass.out`.
+    /// Both heads' outputs for `batch` observations into `pass.out`, chunk by chunk on the
+    /// worker pool (`pass.actors`, `pass.critics`).
     fn forward(&self, obs: &[f32], batch: usize, pass: &mut PpoPass) {
+        let obs_size = self.layout.obs_size();
+        let actor = &self.params[..self.actor_len];
+        crate::chunks::forward(&self.host, actor, obs, obs_size, batch, &mut pass.actors);
+        pass.out.clear();
+        match &self.critic {
+            None => {
+                for f in &pass.actors {
+                    pass.out.extend_from_slice(&f.q);
+                }
+            }
+            Some(critic) => {
+                let params = &self.params[self.actor_len..self.net_len];
+                crate::chunks::forward(critic, params, obs, obs_size, batch, &mut pass.critics);
+                let k = self.policy.outputs();
+                for (fa, fc) in pass.actors.iter().zip(&pass.critics) {
+                    for (row, v) in fa.q.chunks_exact(k).zip(&fc.q) {
+                        pass.out.extend_from_slice(row);
+                        pass.out.push(*v);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Ppo::forward`] in one pass per network (`pass.actor`, `pass.critic`), as the
+    /// landscape's Hessian-vector products take it.
+    fn forward_whole(&self, obs: &[f32], batch: usize, pass: &mut PpoPass) {
         self.host
             .forward_into(&self.params[..self.actor_len], obs, batch, &mut pass.actor);
         pass.out.clear();
@@ -971,7 +1006,7 @@ impl Ppo {
         self.landscape_support()?;
         let b = m.old_log_probs.len();
         let mut pass = PpoPass::default();
-        self.forward(&m.obs, b, &mut pass);
+        self.forward_whole(&m.obs, b, &mut pass);
         let rows = self.landscape_rows(m, &pass);
         let ranges = request.group.ranges(&self.param_layout, self.net_len);
         if ranges.is_empty() {
@@ -1171,7 +1206,7 @@ impl Ppo {
             .chunks_exact(out)
             .flat_map(|row| row[..out - 1].iter().copied())
             .collect();
-        let embedding = pass.actor.embedding().to_vec();
+        let embedding = crate::chunks::gather(&pass.actors, |f| f.embedding());
         self.pass = pass;
         (policy, embedding, self.log_std().to_vec())
     }
@@ -1457,16 +1492,18 @@ impl Ppo {
         let mut reg_terms = Vec::new();
         let mut regularizer = self.regularizer.borrow_mut();
         let regularised = self.reg_coef > 0.0;
+        let actor_embedding = crate::chunks::gather(&pass.actors, |f| f.embedding());
+        let critic_embedding = crate::chunks::gather(&pass.critics, |f| f.embedding());
         if regularised {
             // Sums over the actor and the separate critic, whose terms share the directions.
             let mut nets = vec![(
-                pass.actor.embedding(),
+                actor_embedding.as_slice(),
                 &self.params[..self.actor_len],
                 self.host.trunk_weights(),
             )];
             if let Some(critic) = &self.critic {
                 nets.push((
-                    pass.critic.embedding(),
+                    critic_embedding.as_slice(),
                     &self.params[self.actor_len..self.net_len],
                     critic.trunk_weights(),
                 ));
@@ -1494,43 +1531,56 @@ impl Ppo {
             }
         }
         g.resize(self.params.len(), 0.0);
-        let embedding_grad = |net| {
-            regularised
-                .then(|| regularizer.embedding_grad(net))
-                .flatten()
-        };
-        match &self.critic {
-            None => self.host.backward(
-                &self.params[..self.actor_len],
-                &mut pass.actor,
-                &dout,
-                embedding_grad(0),
-                &mut g[..self.actor_len],
+        // The regularizer's embedding gradients, dense, so each chunk takes its rows.
+        let dz_actor = regularised
+            .then(|| regularizer.embedding_grad(0))
+            .flatten()
+            .map(|d| crate::chunks::dense_embedding_grad(d, actor_embedding.len()));
+        let dz_critic = regularised
+            .then(|| regularizer.embedding_grad(1))
+            .flatten()
+            .map(|d| crate::chunks::dense_embedding_grad(d, critic_embedding.len()));
+        let k = self.policy.outputs();
+        let (d_actor, d_critic): (Vec<f32>, Vec<f32>) = match &self.critic {
+            None => (dout.clone(), Vec::new()),
+            Some(_) => (
+                dout.chunks_exact(out)
+                    .flat_map(|row| row[..k].iter().copied())
+                    .collect(),
+                dout.chunks_exact(out).map(|row| row[k]).collect(),
             ),
-            Some(critic) => {
-                let k = self.policy.outputs();
-                let mut d_actor = Vec::with_capacity(b * k);
-                let mut d_critic = Vec::with_capacity(b);
-                for row in dout.chunks_exact(out) {
-                    d_actor.extend_from_slice(&row[..k]);
-                    d_critic.push(row[k]);
-                }
-                self.host.backward(
-                    &self.params[..self.actor_len],
-                    &mut pass.actor,
-                    &d_actor,
-                    embedding_grad(0),
-                    &mut g[..self.actor_len],
-                );
-                critic.backward(
+        };
+        // ∂/∂parameters of both networks from head gradients `(actor, critic)` and the
+        // regularizer's embedding gradients, into `into`.
+        let mut chunk_grads = std::mem::take(&mut pass.chunk_grads);
+        let mut net_grad = Vec::new();
+        let mut both = |pass: &mut PpoPass, da: &[f32], dc: &[f32], into: &mut [f32]| {
+            crate::chunks::backward(
+                &self.host,
+                &self.params[..self.actor_len],
+                &mut pass.actors,
+                da,
+                dz_actor.as_deref(),
+                self.host.embedding_dim(),
+                &mut chunk_grads,
+                &mut net_grad,
+            );
+            into[..self.actor_len].copy_from_slice(&net_grad);
+            if let Some(critic) = &self.critic {
+                crate::chunks::backward(
+                    critic,
                     &self.params[self.actor_len..self.net_len],
-                    &mut pass.critic,
-                    &d_critic,
-                    embedding_grad(1),
-                    &mut g[self.actor_len..self.net_len],
+                    &mut pass.critics,
+                    dc,
+                    dz_critic.as_deref(),
+                    critic.embedding_dim(),
+                    &mut chunk_grads,
+                    &mut net_grad,
                 );
+                into[self.actor_len..self.net_len].copy_from_slice(&net_grad);
             }
-        }
+        };
+        both(pass, &d_actor, &d_critic, g);
         if regularised {
             regularizer.add_weight_grads(0, &mut g[..self.actor_len]);
             regularizer.add_weight_grads(1, &mut g[self.actor_len..self.net_len]);
@@ -1540,37 +1590,14 @@ impl Ppo {
         // gradients; the task's part is the rest).
         let grad_split = (split && regularised).then(|| {
             let mut g_reg = vec![0.0f32; g.len()];
-            let zeros = vec![0.0f32; dout.len()];
-            match &self.critic {
-                None => self.host.backward(
-                    &self.params[..self.actor_len],
-                    &mut pass.actor,
-                    &zeros,
-                    embedding_grad(0),
-                    &mut g_reg[..self.actor_len],
-                ),
-                Some(critic) => {
-                    let k = self.policy.outputs();
-                    self.host.backward(
-                        &self.params[..self.actor_len],
-                        &mut pass.actor,
-                        &zeros[..b * k],
-                        embedding_grad(0),
-                        &mut g_reg[..self.actor_len],
-                    );
-                    critic.backward(
-                        &self.params[self.actor_len..self.net_len],
-                        &mut pass.critic,
-                        &zeros[..b],
-                        embedding_grad(1),
-                        &mut g_reg[self.actor_len..self.net_len],
-                    );
-                }
-            }
+            let zeros_a = vec![0.0f32; d_actor.len()];
+            let zeros_c = vec![0.0f32; d_critic.len()];
+            both(pass, &zeros_a, &zeros_c, &mut g_reg);
             regularizer.add_weight_grads(0, &mut g_reg[..self.actor_len]);
             regularizer.add_weight_grads(1, &mut g_reg[self.actor_len..self.net_len]);
             crate::agent::GradientSplit::of(g, &g_reg)
         });
+        pass.chunk_grads = chunk_grads;
         Ok(PpoStats {
             policy_loss,
             value_loss,
@@ -2121,7 +2148,7 @@ mod tests {
             };
             let hvp = |agent: &Ppo, v: &[f32]| -> Vec<f32> {
                 let mut pass = PpoPass::default();
-                agent.forward(&m.obs, b, &mut pass);
+                agent.forward_whole(&m.obs, b, &mut pass);
                 let rows = agent.landscape_rows(&m, &pass);
                 let mut hv = vec![0.0f32; n];
                 agent.hvp_on(&pass, &rows, v, &mut hv);

@@ -656,7 +656,8 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
 }
 
 /// Results do not depend on the thread count: the same run on 1, 2 and 3 worker threads
-/// (PQN's 256-row minibatches cut into 4 chunks; PPO) writes identical metrics (timing aside)
+/// (PQN's 256-row and PPO's 128-row minibatches cut into 64-row chunks) writes identical
+/// metrics (timing aside)
 /// and identical parameters, and records the count in summary.json.
 #[test]
 fn runs_are_identical_on_any_number_of_threads() {
@@ -665,7 +666,9 @@ fn runs_are_identical_on_any_number_of_threads() {
     let text = std::fs::read_to_string(&pqn).unwrap();
     assert!(text.contains("num_minibatches = 4"));
     std::fs::write(&pqn, text.replace("num_minibatches = 4", "num_minibatches = 1")).unwrap();
-    let ppo = tiny_ppo_config(tmp.path(), "CartPole-v1");
+    let ppo = tiny_ppo_config(tmp.path(), "Breakout-MinAtar");
+    let text = std::fs::read_to_string(&ppo).unwrap();
+    std::fs::write(&ppo, text.replace("num_minibatches = 4", "num_minibatches = 1")).unwrap();
     for (name, cfg) in [("pqn", &pqn), ("ppo", &ppo)] {
         let mut seen: Option<(Vec<String>, Vec<u8>)> = None;
         for threads in ["1", "2", "3"] {
