@@ -1,7 +1,7 @@
 //! Data parallelism on the CPU fast path with results independent of the thread count.
 //!
-//! A batch of rows (a minibatch, the acting batch) is cut into chunks of [`CHUNK_ROWS`] rows —
-//! a cut that depends on the batch size only. Each chunk's forward and backward run on rayon's
+//! A batch of rows (a minibatch, the acting batch) is cut into chunks of [`chunk_rows`] rows —
+//! a cut that depends on the batch size and the network only. Each chunk's forward and backward run on rayon's
 //! pool, and the chunks' parameter gradients are summed in chunk order (per element, so the
 //! sum can itself be split over threads). One thread or sixteen compute the same numbers in
 //! the same order, so a run's metrics and parameters are bit-identical whatever `--threads`
@@ -12,16 +12,34 @@ use rayon::prelude::*;
 
 use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
 
-/// Rows per chunk. Large enough that each chunk's products stay efficient, small enough that
-/// the MinAtar and CartPole minibatches (128 rows) split in two.
-pub const CHUNK_ROWS: usize = 64;
+/// Below this many row × parameter products a batch is one chunk: splitting costs more
+/// than it saves (the CartPole presets' 128-row minibatches of ≈ 68k-parameter networks stay
+/// whole, and compute exactly as unchunked code; MinAtar's PQN network, 132k, splits).
+const SMALL_WORK: usize = 12_000_000;
 
-/// The chunks of `rows` rows: `(first row, rows)`.
-pub fn spans(rows: usize) -> Vec<(usize, usize)> {
-    (0..rows.div_ceil(CHUNK_ROWS))
+/// Networks from this many parameters get longer chunks: each chunk writes a whole weight
+/// gradient, and with short chunks those writes (and their sum) outweigh the products.
+const LARGE_NET: usize = 200_000;
+
+/// Rows per chunk for `rows` rows of a network of `params` parameters: all of them for small
+/// work, else 64 (256 for large networks). A function of the batch and the network, never of
+/// the thread count.
+pub fn chunk_rows(rows: usize, params: usize) -> usize {
+    if rows.saturating_mul(params) < SMALL_WORK {
+        rows.max(1)
+    } else if params < LARGE_NET {
+        64
+    } else {
+        256
+    }
+}
+
+/// The chunks of `rows` rows, `chunk` at a time: `(first row, rows)`.
+pub fn spans(rows: usize, chunk: usize) -> Vec<(usize, usize)> {
+    (0..rows.div_ceil(chunk))
         .map(|c| {
-            let start = c * CHUNK_ROWS;
-            (start, CHUNK_ROWS.min(rows - start))
+            let start = c * chunk;
+            (start, chunk.min(rows - start))
         })
         .collect()
 }
@@ -36,7 +54,21 @@ pub fn forward(
     rows: usize,
     passes: &mut Vec<HostForward>,
 ) {
-    let spans = spans(rows);
+    let chunk = chunk_rows(rows, params.len());
+    forward_in(net, params, obs, obs_size, rows, chunk, passes);
+}
+
+/// [`forward`] with `chunk` rows per chunk.
+fn forward_in(
+    net: &HostQNet,
+    params: &[f32],
+    obs: &[f32],
+    obs_size: usize,
+    rows: usize,
+    chunk: usize,
+    passes: &mut Vec<HostForward>,
+) {
+    let spans = spans(rows, chunk);
     passes.resize_with(spans.len(), HostForward::default);
     passes
         .par_iter_mut()
@@ -92,7 +124,15 @@ pub fn backward(
 ) {
     let rows: usize = passes.iter().map(|p| p.batch).sum();
     let outputs = dq.len() / rows.max(1);
-    let spans = spans(rows);
+    // The forward's chunks.
+    let spans: Vec<(usize, usize)> = passes
+        .iter()
+        .scan(0, |start, p| {
+            let span = (*start, p.batch);
+            *start += p.batch;
+            Some(span)
+        })
+        .collect();
     chunk_grads.resize_with(spans.len(), Vec::new);
     passes
         .par_iter_mut()
@@ -133,10 +173,14 @@ mod tests {
 
     #[test]
     fn spans_cover_the_rows_in_order() {
-        assert_eq!(spans(128), vec![(0, 64), (64, 64)]);
-        assert_eq!(spans(130), vec![(0, 64), (64, 64), (128, 2)]);
-        assert_eq!(spans(5), vec![(0, 5)]);
-        assert!(spans(0).is_empty());
+        assert_eq!(spans(128, 64), vec![(0, 64), (64, 64)]);
+        assert_eq!(spans(130, 64), vec![(0, 64), (64, 64), (128, 2)]);
+        assert_eq!(spans(5, 64), vec![(0, 5)]);
+        assert!(spans(0, 64).is_empty());
+        // pqn-cartpole's minibatch stays whole; pqn-minatar's and ppo-minatar's split.
+        assert_eq!(chunk_rows(128, 68_000), 128);
+        assert_eq!(chunk_rows(128, 132_467), 64);
+        assert_eq!(chunk_rows(1024, 477_268), 256);
     }
 
     /// The chunked forward and backward agree with the whole-batch ones (only the order of
@@ -166,9 +210,11 @@ mod tests {
         let (params, playout) = crate::params::flatten(&q);
         let net = HostQNet::new(&config, layout, 3, &playout).unwrap();
         let rows = 150; // 64 + 64 + 22
-        let obs: Vec<f32> = (0..rows * 50).map(|i| ((i * 37) % 11) as f32 / 11.0).collect();
+        let obs: Vec<f32> = (0..rows * 50)
+            .map(|i| ((i * 37) % 11) as f32 / 11.0)
+            .collect();
         let mut passes = Vec::new();
-        forward(&net, &params, &obs, 50, rows, &mut passes);
+        forward_in(&net, &params, &obs, 50, rows, 64, &mut passes);
         assert_eq!(passes.len(), 3);
         let mut whole = net.forward(&params, &obs, rows);
         let q_chunked = gather(&passes, |f| &f.q);
@@ -176,10 +222,23 @@ mod tests {
         for (a, b) in q_chunked.iter().zip(&whole.q) {
             assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "{a} vs {b}");
         }
-        let dq: Vec<f32> = (0..rows * 3).map(|i| ((i % 7) as f32 - 3.0) * 0.01).collect();
-        let dz: Vec<f32> = (0..rows * 16).map(|i| ((i % 5) as f32 - 2.0) * 0.003).collect();
+        let dq: Vec<f32> = (0..rows * 3)
+            .map(|i| ((i % 7) as f32 - 3.0) * 0.01)
+            .collect();
+        let dz: Vec<f32> = (0..rows * 16)
+            .map(|i| ((i % 5) as f32 - 2.0) * 0.003)
+            .collect();
         let (mut chunk_grads, mut g) = (Vec::new(), Vec::new());
-        backward(&net, &params, &mut passes, &dq, Some(&dz), 16, &mut chunk_grads, &mut g);
+        backward(
+            &net,
+            &params,
+            &mut passes,
+            &dq,
+            Some(&dz),
+            16,
+            &mut chunk_grads,
+            &mut g,
+        );
         let mut want = vec![0.0f32; params.len()];
         net.backward(
             &params,
@@ -197,7 +256,11 @@ mod tests {
     #[test]
     fn the_reduction_adds_chunks_in_order_whatever_the_pool() {
         let parts: Vec<Vec<f32>> = (0..5)
-            .map(|c| (0..40_000).map(|i| ((i * 7 + c * 13) % 101) as f32 * 1e-3).collect())
+            .map(|c| {
+                (0..40_000)
+                    .map(|i| ((i * 7 + c * 13) % 101) as f32 * 1e-3)
+                    .collect()
+            })
             .collect();
         let mut want = parts[0].clone();
         for p in &parts[1..] {

@@ -37,9 +37,9 @@ fn thread_pool(threads: Option<usize>) -> anyhow::Result<rayon::ThreadPool> {
         Some(0) => anyhow::bail!("--threads 0: must be at least 1"),
         Some(n) if n > 1024 => anyhow::bail!("--threads {n}: at most 1024"),
         Some(n) => n,
-        None => from_env.unwrap_or_else(|| {
-            std::thread::available_parallelism().map_or(1, usize::from)
-        }),
+        None => {
+            from_env.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+        }
     };
     rayon::ThreadPoolBuilder::new()
         .num_threads(n)
@@ -89,6 +89,10 @@ fn main() {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
+    // faer's own automatic parallelism (its operators and decompositions: the diagnostics'
+    // Gram matrices and eigenvalues) splits work by the thread count, which would make those
+    // numbers depend on `--threads`; isorl parallelises over its own fixed chunks instead.
+    faer::set_global_parallelism(faer::Par::Seq);
     let result = thread_pool(cli.threads).and_then(|pool| pool.install(|| run(cli.command)));
     if let Err(e) = result {
         eprintln!("error: {}", isorl_lab::output::printable(&format!("{e:#}")));

@@ -656,19 +656,27 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
 }
 
 /// Results do not depend on the thread count: the same run on 1, 2 and 3 worker threads
-/// (PQN's 256-row and PPO's 128-row minibatches cut into 64-row chunks) writes identical
+/// (PQN's 256-row and PPO's 128-row minibatches, cut into 64-row chunks) writes identical
 /// metrics (timing aside)
 /// and identical parameters, and records the count in summary.json.
 #[test]
 fn runs_are_identical_on_any_number_of_threads() {
     let tmp = tempfile::tempdir().unwrap();
     let pqn = tiny_config(tmp.path(), "Breakout-MinAtar", "auto");
+    // Networks and minibatches large enough to be cut (docs/algorithms.md §4: chunks).
     let text = std::fs::read_to_string(&pqn).unwrap();
-    assert!(text.contains("num_minibatches = 4"));
-    std::fs::write(&pqn, text.replace("num_minibatches = 4", "num_minibatches = 1")).unwrap();
+    assert!(text.contains("num_minibatches = 4") && text.contains("width = 16"));
+    let text = text
+        .replace("num_minibatches = 4", "num_minibatches = 1")
+        .replace("width = 16", "width = 192");
+    std::fs::write(&pqn, text).unwrap();
     let ppo = tiny_ppo_config(tmp.path(), "Breakout-MinAtar");
     let text = std::fs::read_to_string(&ppo).unwrap();
-    std::fs::write(&ppo, text.replace("num_minibatches = 4", "num_minibatches = 1")).unwrap();
+    let text = text
+        .replace("num_minibatches = 4", "num_minibatches = 1")
+        .replace("layers = 1\nwidth = 16", "layers = 2\nwidth = 256");
+    assert!(text.contains("width = 256"));
+    std::fs::write(&ppo, text).unwrap();
     for (name, cfg) in [("pqn", &pqn), ("ppo", &ppo)] {
         let mut seen: Option<(Vec<String>, Vec<u8>)> = None;
         for threads in ["1", "2", "3"] {
@@ -678,7 +686,11 @@ fn runs_are_identical_on_any_number_of_threads() {
             ok(&isorl(&args));
             let summary: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
-            assert_eq!(summary["threads"], threads.parse::<u64>().unwrap(), "{summary}");
+            assert_eq!(
+                summary["threads"],
+                threads.parse::<u64>().unwrap(),
+                "{summary}"
+            );
             let metrics = metrics_without_timing(&run);
             let last = checkpoints(&run).pop().unwrap();
             let params = safetensors_params(&std::fs::read(last).unwrap());
