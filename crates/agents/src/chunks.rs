@@ -70,6 +70,11 @@ fn forward_in(
 ) {
     let spans = spans(rows, chunk);
     passes.resize_with(spans.len(), HostForward::default);
+    if let ([pass], [(_, n)]) = (passes.as_mut_slice(), spans.as_slice()) {
+        // One chunk: no hand-off to the pool.
+        net.forward_into(params, obs, *n, pass);
+        return;
+    }
     passes
         .par_iter_mut()
         .zip(&spans)
@@ -109,18 +114,19 @@ pub fn dense_embedding_grad(grad: EmbeddingGrad<'_>, len: usize) -> Vec<f32> {
 }
 
 /// Backward of every chunk of `passes` (from [`forward`]) with head gradient `dq`
-/// (`rows × outputs`) and embedding gradient `dz` (`rows × width`), each chunk into its own
-/// buffer of `chunk_grads`, then their sum in chunk order into `grads`.
+/// (`rows × outputs`) and a regularizer's embedding gradient `dz` (of all rows; made dense,
+/// `rows × width`, when there are several chunks), each chunk into its own
+/// buffer of `chunk_grads`, then their sum in chunk order into `grads` (`params.len()` long).
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     net: &HostQNet,
     params: &[f32],
     passes: &mut [HostForward],
     dq: &[f32],
-    dz: Option<&[f32]>,
+    dz: Option<EmbeddingGrad<'_>>,
     width: usize,
     chunk_grads: &mut Vec<Vec<f32>>,
-    grads: &mut Vec<f32>,
+    grads: &mut [f32],
 ) {
     let rows: usize = passes.iter().map(|p| p.batch).sum();
     let outputs = dq.len() / rows.max(1);
@@ -134,6 +140,13 @@ pub fn backward(
         })
         .collect();
     chunk_grads.resize_with(spans.len(), Vec::new);
+    if let ([pass], [_]) = (&mut *passes, spans.as_slice()) {
+        // One chunk: its gradient is the gradient, computed in place.
+        net.backward(params, pass, dq, dz, grads);
+        return;
+    }
+    let dz = dz.map(|d| dense_embedding_grad(d, rows * width));
+    let dz = dz.as_deref();
     passes
         .par_iter_mut()
         .zip(chunk_grads.par_iter_mut())
@@ -152,19 +165,24 @@ pub fn backward(
     reduce(chunk_grads, grads);
 }
 
-/// `out = Σ_c parts[c]` with the chunks added in order for every element.
-pub fn reduce(parts: &[Vec<f32>], out: &mut Vec<f32>) {
-    let len = parts.first().map_or(0, Vec::len);
-    out.clear();
-    out.resize(len, 0.0);
-    const BLOCK: usize = 1 << 14;
-    out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, o)| {
+/// `out = Σ_c parts[c]` with the chunks added in order for every element (`out` as long as
+/// each part).
+pub fn reduce(parts: &[Vec<f32>], out: &mut [f32]) {
+    let len = out.len();
+    const BLOCK: usize = 1 << 15;
+    let sum_block = |(b, o): (usize, &mut [f32])| {
         let (at, n) = (b * BLOCK, o.len());
         o.copy_from_slice(&parts[0][at..at + n]);
         for p in &parts[1..] {
             o.iter_mut().zip(&p[at..at + n]).for_each(|(o, v)| *o += v);
         }
-    });
+    };
+    // Each element's sum is the same whichever thread computes its block.
+    if len * parts.len() < 1 << 20 {
+        out.chunks_mut(BLOCK).enumerate().for_each(sum_block);
+    } else {
+        out.par_chunks_mut(BLOCK).enumerate().for_each(sum_block);
+    }
 }
 
 #[cfg(test)]
@@ -228,13 +246,13 @@ mod tests {
         let dz: Vec<f32> = (0..rows * 16)
             .map(|i| ((i % 5) as f32 - 2.0) * 0.003)
             .collect();
-        let (mut chunk_grads, mut g) = (Vec::new(), Vec::new());
+        let (mut chunk_grads, mut g) = (Vec::new(), vec![0.0; params.len()]);
         backward(
             &net,
             &params,
             &mut passes,
             &dq,
-            Some(&dz),
+            Some(EmbeddingGrad::Dense(&dz)),
             16,
             &mut chunk_grads,
             &mut g,
@@ -271,7 +289,7 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            let mut out = Vec::new();
+            let mut out = vec![0.0; want.len()];
             pool.install(|| reduce(&parts, &mut out));
             assert_eq!(out, want, "{threads} threads");
         }

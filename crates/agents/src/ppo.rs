@@ -1492,8 +1492,15 @@ impl Ppo {
         let mut reg_terms = Vec::new();
         let mut regularizer = self.regularizer.borrow_mut();
         let regularised = self.reg_coef > 0.0;
-        let actor_embedding = crate::chunks::gather(&pass.actors, |f| f.embedding());
-        let critic_embedding = crate::chunks::gather(&pass.critics, |f| f.embedding());
+        let embeddings = |passes: &[HostForward]| {
+            if regularised {
+                crate::chunks::gather(passes, |f| f.embedding())
+            } else {
+                Vec::new()
+            }
+        };
+        let actor_embedding = embeddings(&pass.actors);
+        let critic_embedding = embeddings(&pass.critics);
         if regularised {
             // Sums over the actor and the separate critic, whose terms share the directions.
             let mut nets = vec![(
@@ -1531,18 +1538,16 @@ impl Ppo {
             }
         }
         g.resize(self.params.len(), 0.0);
-        // The regularizer's embedding gradients, dense, so each chunk takes its rows.
+        // The regularizer's embedding gradients.
         let dz_actor = regularised
             .then(|| regularizer.embedding_grad(0))
-            .flatten()
-            .map(|d| crate::chunks::dense_embedding_grad(d, actor_embedding.len()));
+            .flatten();
         let dz_critic = regularised
             .then(|| regularizer.embedding_grad(1))
-            .flatten()
-            .map(|d| crate::chunks::dense_embedding_grad(d, critic_embedding.len()));
+            .flatten();
         let k = self.policy.outputs();
         let (d_actor, d_critic): (Vec<f32>, Vec<f32>) = match &self.critic {
-            None => (dout.clone(), Vec::new()),
+            None => (std::mem::take(&mut dout), Vec::new()),
             Some(_) => (
                 dout.chunks_exact(out)
                     .flat_map(|row| row[..k].iter().copied())
@@ -1553,31 +1558,28 @@ impl Ppo {
         // ∂/∂parameters of both networks from head gradients `(actor, critic)` and the
         // regularizer's embedding gradients, into `into`.
         let mut chunk_grads = std::mem::take(&mut pass.chunk_grads);
-        let mut net_grad = Vec::new();
         let mut both = |pass: &mut PpoPass, da: &[f32], dc: &[f32], into: &mut [f32]| {
             crate::chunks::backward(
                 &self.host,
                 &self.params[..self.actor_len],
                 &mut pass.actors,
                 da,
-                dz_actor.as_deref(),
+                dz_actor,
                 self.host.embedding_dim(),
                 &mut chunk_grads,
-                &mut net_grad,
+                &mut into[..self.actor_len],
             );
-            into[..self.actor_len].copy_from_slice(&net_grad);
             if let Some(critic) = &self.critic {
                 crate::chunks::backward(
                     critic,
                     &self.params[self.actor_len..self.net_len],
                     &mut pass.critics,
                     dc,
-                    dz_critic.as_deref(),
+                    dz_critic,
                     critic.embedding_dim(),
                     &mut chunk_grads,
-                    &mut net_grad,
+                    &mut into[self.actor_len..self.net_len],
                 );
-                into[self.actor_len..self.net_len].copy_from_slice(&net_grad);
             }
         };
         both(pass, &d_actor, &d_critic, g);

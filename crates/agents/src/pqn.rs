@@ -1027,9 +1027,9 @@ impl Pqn {
         }
         let dz = regularised
             .then(|| self.host_reg.embedding_grad(0))
-            .flatten()
-            .map(|d| crate::chunks::dense_embedding_grad(d, embedding.len()));
+            .flatten();
         let mut g = std::mem::take(&mut self.grad_buf);
+        g.resize(self.params.len(), 0.0);
         let mut chunk_grads = std::mem::take(&mut self.chunk_grads);
         let width = host.embedding_dim();
         crate::chunks::backward(
@@ -1037,7 +1037,7 @@ impl Pqn {
             &self.params,
             &mut passes,
             &dq,
-            dz.as_deref(),
+            dz,
             width,
             &mut chunk_grads,
             &mut g,
@@ -1048,14 +1048,14 @@ impl Pqn {
         // The regularizer's part alone (the backward is linear in its two inputs; the task's
         // part is the rest), measured before clipping.
         let grad_split = (split && regularised).then(|| {
-            let mut g_reg = Vec::new();
+            let mut g_reg = vec![0.0f32; g.len()];
             dq.fill(0.0);
             crate::chunks::backward(
                 host,
                 &self.params,
                 &mut passes,
                 &dq,
-                dz.as_deref(),
+                dz,
                 width,
                 &mut chunk_grads,
                 &mut g_reg,
