@@ -1539,12 +1539,8 @@ impl Ppo {
         }
         g.resize(self.params.len(), 0.0);
         // The regularizer's embedding gradients.
-        let dz_actor = regularised
-            .then(|| regularizer.embedding_grad(0))
-            .flatten();
-        let dz_critic = regularised
-            .then(|| regularizer.embedding_grad(1))
-            .flatten();
+        let dz_actor = regularised.then(|| regularizer.embedding_grad(0)).flatten();
+        let dz_critic = regularised.then(|| regularizer.embedding_grad(1)).flatten();
         let k = self.policy.outputs();
         let (d_actor, d_critic): (Vec<f32>, Vec<f32>) = match &self.critic {
             None => (std::mem::take(&mut dout), Vec::new()),
