@@ -121,6 +121,19 @@ pub struct LandscapeRequest {
     pub settings: HessianSettings,
 }
 
+/// `take` distinct indices of `0..n`, drawn without replacement from `rng` (a partial
+/// Fisher–Yates shuffle), in draw order: the landscape's fixed minibatch.
+pub fn draw_without_replacement(n: usize, take: usize, rng: &mut impl rand::Rng) -> Vec<usize> {
+    let take = take.min(n);
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in 0..take.min(n.saturating_sub(1)) {
+        let j = rng.random_range(i..n);
+        order.swap(i, j);
+    }
+    order.truncate(take);
+    order
+}
+
 /// The flat ranges of each parameter group that has parameters (`encoder`, `trunk`, `head`),
 /// named by their `grad_norm_<group>` column.
 pub fn group_ranges(layout: &ParamLayout) -> Vec<(&'static str, Vec<(usize, usize)>)> {

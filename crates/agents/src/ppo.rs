@@ -957,14 +957,9 @@ impl Ppo {
         let mb = batch / self.config.num_minibatches;
         let (obs_size, aw) = (self.layout.obs_size(), self.act_width());
         let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
-        let mut order: Vec<usize> = (0..batch).collect();
-        for i in 0..mb.min(batch.saturating_sub(1)) {
-            let j = rng.random_range(i..batch);
-            order.swap(i, j);
-        }
         let mut m = Minibatch::with_capacity(mb, obs_size, aw);
         let ro = &self.rollout;
-        for &i in &order[..mb] {
+        for i in crate::agent::draw_without_replacement(batch, mb, &mut rng) {
             m.obs
                 .extend_from_slice(&ro.obs[i * obs_size..(i + 1) * obs_size]);
             m.actions

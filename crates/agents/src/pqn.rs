@@ -709,13 +709,8 @@ impl Pqn {
         let mb = batch / self.config.num_minibatches;
         let obs_size = self.layout.obs_size();
         let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
-        let mut order: Vec<usize> = (0..batch).collect();
-        for i in 0..mb.min(batch.saturating_sub(1)) {
-            let j = rng.random_range(i..batch);
-            order.swap(i, j);
-        }
         let mut b = LandscapeBatch::default();
-        for &i in &order[..mb] {
+        for i in crate::agent::draw_without_replacement(batch, mb, &mut rng) {
             b.obs
                 .extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
             b.actions.push(self.rollout.actions[i] as usize);

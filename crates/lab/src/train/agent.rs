@@ -17,19 +17,10 @@ use crate::device::BackendChoice;
 
 /// Columns logged as their latest value rather than an interval mean (the runner averages
 /// the others over a log interval).
-pub const LAST_VALUE: &[&str] = &[
-    "lr",
-    "epsilon",
-    "hessian_lambda_max",
-    "hessian_lambda_min",
-    "hessian_condition",
-    "hessian_trace",
-    "hessian_lambda_max_after",
-    "hessian_lambda_min_after",
-    "hessian_condition_after",
-    "hessian_trace_after",
-    "hessian_seconds",
-];
+pub fn is_last_value(column: &str) -> bool {
+    matches!(column, "lr" | "epsilon" | "hessian_seconds")
+        || isorl_agents::landscape::COLUMNS.contains(&column)
+}
 
 /// The PQN engine a run uses: the CPU fast path only on the CPU backend, so on a GPU backend
 /// `auto` is burn and `host` an error; PPO, which has only the fast path, is refused on a GPU

@@ -23,7 +23,9 @@ use isorl_envs::VecEnv;
 use isorl_geometry::rng::mix64;
 use serde::{Deserialize, Serialize};
 
-use super::agent::{build_agent as agent_for, Agent, AgentSnapshot, IterationMetrics, LAST_VALUE};
+use super::agent::{
+    build_agent as agent_for, is_last_value, Agent, AgentSnapshot, IterationMetrics,
+};
 use super::checkpoint::{self, Checkpoint, CheckpointState};
 use super::config::RunConfig;
 use super::metrics::{FileLengths, MetricsSink, Row};
@@ -409,6 +411,15 @@ pub fn load_agent(
     dir: &Path,
     checkpoint_path: Option<&Path>,
 ) -> Result<(RunConfig, Box<dyn Agent>, PathBuf), String> {
+    let (config, agent, _, path) = load_agent_and_env(dir, checkpoint_path)?;
+    Ok((config, agent, path))
+}
+
+/// [`load_agent`], with the training environments restored to the checkpoint's state.
+fn load_agent_and_env(
+    dir: &Path,
+    checkpoint_path: Option<&Path>,
+) -> Result<(RunConfig, Box<dyn Agent>, Box<dyn VecEnv>, PathBuf), String> {
     let config = super::config::load_resolved(&dir.join("config.toml"))?;
     let path = match checkpoint_path {
         Some(p) => p.to_path_buf(),
@@ -418,7 +429,7 @@ pub fn load_agent(
     let mut env = make_env(&config, config.num_envs())?;
     let mut agent = build_agent(&config, env.as_ref())?;
     restore(agent.as_mut(), env.as_mut(), &ckpt, &path, &config)?;
-    Ok((config, agent, path))
+    Ok((config, agent, env, path))
 }
 
 /// The loss landscape (docs/algorithms.md §9) of a run's checkpoint (`None`: the newest) on
@@ -429,15 +440,7 @@ pub fn landscape_of_checkpoint(
     checkpoint_path: Option<&Path>,
     request: &isorl_agents::agent::LandscapeRequest,
 ) -> Result<(RunConfig, PathBuf, isorl_agents::landscape::HessianReport), String> {
-    let config = super::config::load_resolved(&dir.join("config.toml"))?;
-    let path = match checkpoint_path {
-        Some(p) => p.to_path_buf(),
-        None => latest_checkpoint(dir)?,
-    };
-    let ckpt = checkpoint::load(&path)?;
-    let mut env = make_env(&config, config.num_envs())?;
-    let mut agent = build_agent(&config, env.as_ref())?;
-    restore(agent.as_mut(), env.as_mut(), &ckpt, &path, &config)?;
+    let (config, mut agent, mut env, path) = load_agent_and_env(dir, checkpoint_path)?;
     agent.landscape_support().map_err(|e| e.to_string())?;
     let report = agent
         .landscape(env.as_mut(), request)
@@ -641,12 +644,12 @@ impl Session {
         row.set("episodic_return", episodic);
         row.set("episodes", s.episodes as f64);
         for (column, sum) in &s.sums {
-            if !LAST_VALUE.contains(&column.as_str()) {
+            if !is_last_value(column) {
                 row.set(column, sum / k);
             }
         }
         for &(column, value) in last {
-            if LAST_VALUE.contains(&column) {
+            if is_last_value(column) {
                 row.set(column, value);
             }
         }
