@@ -277,7 +277,7 @@ pub struct IterationStats {
     /// Mean cosine between consecutive minibatch gradients (before clipping) within the
     /// iteration (fast path, at least two minibatch steps).
     pub grad_cosine: Option<f64>,
-    /// The loss landscape before and after this iteration's update, where it was requested.
+    /// The loss landscape before and after this iteration's update, where it was requested,
     /// and the seconds the two measurements took.
     pub hessian: Option<(HessianReport, HessianReport, f64)>,
     /// Learning rate of the last step.
@@ -972,7 +972,12 @@ impl Pqn {
         let obs_size = self.layout.obs_size();
         crate::chunks::forward(host, &self.params, obs, obs_size, mb, &mut passes);
         let q = crate::chunks::gather(&passes, |f| &f.q);
-        let embedding = crate::chunks::gather(&passes, |f| f.embedding());
+        let regularised = self.reg_coef > 0.0;
+        let embedding = if regularised {
+            crate::chunks::gather(&passes, |f| f.embedding())
+        } else {
+            Vec::new()
+        };
         let step = self.counters.grad_steps;
         let mut dq = vec![0.0f32; mb * a];
         let (mut td, mut q_sum) = (0.0f64, 0.0f64);
@@ -1003,7 +1008,6 @@ impl Pqn {
         }
         let mut reg_loss = 0.0;
         let mut reg_terms = Vec::new();
-        let regularised = self.reg_coef > 0.0;
         if regularised {
             let r = self.host_reg.evaluate(
                 0,
