@@ -188,13 +188,68 @@ pub fn cosine_with_previous(previous: &mut Vec<f32>, g: &[f32]) -> Option<f64> {
     cosine
 }
 
+/// Means over an iteration's gradient steps of the per-step values every agent logs: the
+/// regularizer's named terms, the per-group gradient norms, and the consecutive-gradient
+/// cosine (over the steps that have one).
+#[derive(Debug, Clone, Default)]
+pub struct StepMeans {
+    terms: Vec<(&'static str, f64)>,
+    groups: Vec<(&'static str, f64)>,
+    cosine_sum: f64,
+    cosines: usize,
+    steps: usize,
+}
+
+impl StepMeans {
+    /// One step's values.
+    pub fn add(
+        &mut self,
+        terms: &[(&'static str, f64)],
+        groups: &[(&'static str, f64)],
+        cosine: Option<f64>,
+    ) {
+        for (sums, items) in [(&mut self.terms, terms), (&mut self.groups, groups)] {
+            for &(name, v) in items {
+                match sums.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, s)) => *s += v,
+                    None => sums.push((name, v)),
+                }
+            }
+        }
+        if let Some(c) = cosine {
+            self.cosine_sum += c;
+            self.cosines += 1;
+        }
+        self.steps += 1;
+    }
+
+    /// The means: `(terms, groups, cosine)`.
+    #[allow(clippy::type_complexity)]
+    pub fn finish(
+        self,
+    ) -> (
+        Vec<(&'static str, f64)>,
+        Vec<(&'static str, f64)>,
+        Option<f64>,
+    ) {
+        let n = self.steps as f64;
+        let mean = |v: Vec<(&'static str, f64)>| v.into_iter().map(|(k, s)| (k, s / n)).collect();
+        let cosine = (self.cosines > 0).then(|| self.cosine_sum / self.cosines as f64);
+        (mean(self.terms), mean(self.groups), cosine)
+    }
+}
+
 /// The columns every agent logs beside its own: the regularizer's named terms (SIGReg's real
 /// and imaginary parts as `reg_real`, `reg_imag`; the other regularizers' terms have no
-/// column), the gradient split and churn where they were measured.
-pub fn regularizer_columns(
+/// column), the gradient split, churn, the per-group gradient norms, the consecutive-gradient
+/// cosine and the landscape (before, after, seconds) where they were measured.
+pub fn shared_columns(
     terms: &[(&'static str, f64)],
     split: Option<GradientSplit>,
     churn: Option<Churn>,
+    grad_groups: &[(&'static str, f64)],
+    grad_cosine: Option<f64>,
+    hessian: Option<&(HessianReport, HessianReport, f64)>,
 ) -> IterationMetrics {
     let mut m: IterationMetrics = terms
         .iter()
@@ -206,6 +261,13 @@ pub fn regularizer_columns(
         .collect();
     m.extend(split.iter().flat_map(GradientSplit::columns));
     m.extend(churn.iter().flat_map(Churn::columns));
+    m.extend(grad_groups.iter().copied());
+    m.extend(grad_cosine.map(|c| ("grad_cosine", c)));
+    if let Some((before, after, seconds)) = hessian {
+        m.extend(crate::landscape::columns(before, false));
+        m.extend(crate::landscape::columns(after, true));
+        m.push(("hessian_seconds", *seconds));
+    }
     m
 }
 

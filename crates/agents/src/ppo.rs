@@ -1257,12 +1257,10 @@ impl Ppo {
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SHUFFLE);
         let mut order: Vec<usize> = (0..batch).collect();
         let mut sums = PpoStats::default();
-        let mut term_sums: Vec<(&'static str, f64)> = Vec::new();
+        let mut means = crate::agent::StepMeans::default();
         let mut count = 0.0;
         let lr = self.lr();
         let mut mb_data = Minibatch::with_capacity(mb, obs_size, aw);
-        let mut group_sums: Vec<(&'static str, f64)> = Vec::new();
-        let (mut cosine_sum, mut cosines) = (0.0f64, 0usize);
         self.prev_grad.clear();
         'epochs: for _ in 0..self.config.update_epochs {
             for i in (1..batch).rev() {
@@ -1295,22 +1293,7 @@ impl Ppo {
                 sums.clip_fraction += s.clip_fraction;
                 sums.reg_loss += s.reg_loss;
                 sums.grad_norm += s.grad_norm;
-                for (name, v) in s.grad_groups {
-                    match group_sums.iter_mut().find(|(n, _)| *n == name) {
-                        Some((_, t)) => *t += v,
-                        None => group_sums.push((name, v)),
-                    }
-                }
-                if let Some(c) = s.grad_cosine {
-                    cosine_sum += c;
-                    cosines += 1;
-                }
-                for (name, v) in s.reg_terms {
-                    match term_sums.iter_mut().find(|(n, _)| *n == name) {
-                        Some((_, t)) => *t += v,
-                        None => term_sums.push((name, v)),
-                    }
-                }
+                means.add(&s.reg_terms, &s.grad_groups, s.grad_cosine);
                 count += 1.0;
                 if self.config.target_kl > 0.0 && s.approx_kl > self.config.target_kl {
                     break 'epochs;
@@ -1328,12 +1311,7 @@ impl Ppo {
         ] {
             *v /= count;
         }
-        sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
-        sums.grad_groups = group_sums
-            .into_iter()
-            .map(|(n, s)| (n, s / count))
-            .collect();
-        sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
+        (sums.reg_terms, sums.grad_groups, sums.grad_cosine) = means.finish();
         sums.lr = lr;
         Ok(sums)
     }
@@ -1781,18 +1759,14 @@ impl crate::agent::Agent for Ppo {
             ("grad_norm", s.grad_norm),
             ("lr", s.lr),
         ];
-        m.extend(crate::agent::regularizer_columns(
+        m.extend(crate::agent::shared_columns(
             &s.reg_terms,
             s.grad_split,
             s.churn,
+            &s.grad_groups,
+            s.grad_cosine,
+            s.hessian.as_ref(),
         ));
-        m.extend(s.grad_groups.iter().copied());
-        m.extend(s.grad_cosine.map(|c| ("grad_cosine", c)));
-        if let Some((before, after, seconds)) = &s.hessian {
-            m.extend(landscape::columns(before, false));
-            m.extend(landscape::columns(after, true));
-            m.push(("hessian_seconds", *seconds));
-        }
         Ok(m)
     }
 

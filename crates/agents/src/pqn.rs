@@ -797,10 +797,8 @@ impl Pqn {
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SHUFFLE);
         let mut order: Vec<usize> = (0..batch).collect();
         let mut sums = IterationStats::default();
-        let mut term_sums: Vec<(&'static str, f64)> = Vec::new();
+        let mut means = crate::agent::StepMeans::default();
         let mut count = 0.0;
-        let mut group_sums: Vec<(&'static str, f64)> = Vec::new();
-        let (mut cosine_sum, mut cosines) = (0.0f64, 0usize);
         self.prev_grad.clear();
         let mut obs = vec![0.0f32; mb * obs_size];
         let mut onehot = vec![0.0f32; mb * self.actions];
@@ -828,22 +826,7 @@ impl Pqn {
                 sums.q_mean += step.q_mean;
                 sums.grad_norm += step.grad_norm;
                 sums.lr = step.lr;
-                for (name, v) in step.grad_groups {
-                    match group_sums.iter_mut().find(|(n, _)| *n == name) {
-                        Some((_, s)) => *s += v,
-                        None => group_sums.push((name, v)),
-                    }
-                }
-                if let Some(c) = step.grad_cosine {
-                    cosine_sum += c;
-                    cosines += 1;
-                }
-                for (name, v) in step.reg_terms {
-                    match term_sums.iter_mut().find(|(n, _)| *n == name) {
-                        Some((_, s)) => *s += v,
-                        None => term_sums.push((name, v)),
-                    }
-                }
+                means.add(&step.reg_terms, &step.grad_groups, step.grad_cosine);
                 count += 1.0;
             }
         }
@@ -851,12 +834,7 @@ impl Pqn {
         sums.reg_loss /= count;
         sums.q_mean /= count;
         sums.grad_norm /= count;
-        sums.reg_terms = term_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
-        sums.grad_groups = group_sums
-            .into_iter()
-            .map(|(n, s)| (n, s / count))
-            .collect();
-        sums.grad_cosine = (cosines > 0).then(|| cosine_sum / cosines as f64);
+        (sums.reg_terms, sums.grad_groups, sums.grad_cosine) = means.finish();
         Ok(sums)
     }
 
@@ -1215,18 +1193,14 @@ impl crate::agent::Agent for Pqn {
             ("lr", s.lr),
             ("epsilon", s.epsilon),
         ];
-        m.extend(crate::agent::regularizer_columns(
+        m.extend(crate::agent::shared_columns(
             &s.reg_terms,
             s.grad_split,
             s.churn,
+            &s.grad_groups,
+            s.grad_cosine,
+            s.hessian.as_ref(),
         ));
-        m.extend(s.grad_groups.iter().copied());
-        m.extend(s.grad_cosine.map(|c| ("grad_cosine", c)));
-        if let Some((before, after, seconds)) = &s.hessian {
-            m.extend(landscape::columns(before, false));
-            m.extend(landscape::columns(after, true));
-            m.push(("hessian_seconds", *seconds));
-        }
         Ok(m)
     }
 
