@@ -27,6 +27,19 @@ pub enum EnvError {
              (ALE is GPL-2.0): rebuild with `cargo build --release --features atari`"
     )]
     AtariDisabled { id: String },
+    /// A MuJoCo id in a build without the engine.
+    #[error(
+        "'{id}' runs on MuJoCo; this isorl was built without the `mujoco` cargo feature: \
+         run `scripts/mujoco-lib` and rebuild with `cargo build --release --features mujoco` \
+         (README, \"MuJoCo\")"
+    )]
+    MujocoDisabled { id: String },
+    /// The task's model XML is missing or does not load.
+    #[error("MuJoCo task '{id}': {reason}; {}", crate::mujoco::assets::HOW_TO_INSTALL)]
+    MujocoAssets { id: String, reason: String },
+    /// The physics engine failed.
+    #[error("physics of '{id}': {reason}")]
+    Physics { id: String, reason: String },
     /// No ROM file for an Atari game.
     #[error("no ROM file {file} for {game}; looked in: {}; {}", .searched.join(", "), crate::atari::roms::HOW_TO_GET_ROMS)]
     RomNotFound {

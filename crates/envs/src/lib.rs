@@ -11,6 +11,8 @@
 //! - [`minatar`]: MinAtar games in both settings (`MinAtar/Breakout`, `Breakout-MinAtar`).
 //! - [`atari`]: Atari 2600 games with envpool's preprocessing (`Breakout-v5`); the emulator
 //!   (ALE, GPL) only with the `atari` cargo feature.
+//! - [`mujoco`]: Gymnasium's v5 locomotion tasks (`Hopper-v5`, …); the engine (MuJoCo
+//!   3.17.0) only with the `mujoco` cargo feature.
 //! - [`registry`]: environments by id (`make("CartPole-v1")`), with close matches for typos.
 
 pub mod atari;
@@ -18,6 +20,7 @@ pub mod classic;
 pub mod env;
 pub mod error;
 pub mod minatar;
+pub mod mujoco;
 pub mod registry;
 pub mod space;
 pub mod vec_env;

@@ -4,6 +4,7 @@ use crate::atari::{self, AtariOptions};
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
+use crate::mujoco;
 use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Seaquest, Setting, SpaceInvaders};
 use crate::vec_env::{SyncVecEnv, VecEnv};
 
@@ -94,6 +95,9 @@ pub const REGISTRY: &[EnvSpec] = &[
 /// Makes the environment registered as `id`; an unknown id lists the close matches. Atari
 /// ids (`Breakout-v5`) get the default (training) preprocessing, [`AtariOptions`].
 pub fn make(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    if let Some(made) = mujoco::make_env(id) {
+        return made;
+    }
     if atari::games::looks_atari(id) {
         return Ok(Box::new(atari::make_env(id, &AtariOptions::default())?));
     }
@@ -133,10 +137,10 @@ pub const MAX_VEC_ENVS: usize = 65_536;
 /// Registered ids within a small edit distance of `id` (case-insensitive), closest first.
 pub fn close_matches(id: &str) -> Vec<String> {
     let want = id.to_ascii_lowercase();
-    let mut scored: Vec<(usize, &str)> = REGISTRY
-        .iter()
-        .map(|s| {
-            let have = s.id.to_ascii_lowercase();
+    let ids = REGISTRY.iter().map(|s| s.id).chain(mujoco::TASKS.iter().map(|t| t.id));
+    let mut scored: Vec<(usize, &str)> = ids
+        .map(|id| {
+            let have = id.to_ascii_lowercase();
             let d = levenshtein(&want, &have);
             // A shared stem ("cartpole" in "CartPole-v0") counts as close too.
             let stem = have.split('-').next().unwrap_or("");
@@ -145,7 +149,7 @@ pub fn close_matches(id: &str) -> Vec<String> {
             } else {
                 d
             };
-            (d, s.id)
+            (d, id)
         })
         .filter(|(d, id)| *d <= 3.max(id.len() / 3))
         .collect();
@@ -185,5 +189,11 @@ mod tests {
         let err = make("Zork").err().unwrap().to_string();
         assert!(err.contains("isorl envs list"), "{err}");
         assert!(make("Pendulum-v1").is_ok());
+        let err = make("Hopper-v4").err().unwrap().to_string();
+        assert!(err.contains("Hopper-v5"), "{err}");
+        if !mujoco::ENABLED {
+            let err = make("Hopper-v5").err().unwrap().to_string();
+            assert!(err.contains("--features mujoco"), "{err}");
+        }
     }
 }

@@ -138,7 +138,7 @@ pub fn game_set(name: &str) -> Option<Vec<String>> {
 /// Whether `id` looks like an Atari id (`<Something>-v5`), known game or not: such ids get
 /// Atari-specific errors.
 pub fn looks_atari(id: &str) -> bool {
-    id.ends_with("-v5")
+    id.ends_with("-v5") && crate::mujoco::task_of_id(id).is_none()
 }
 
 #[cfg(test)]
