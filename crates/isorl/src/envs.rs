@@ -104,6 +104,20 @@ pub fn run(cmd: Command) -> Result<()> {
                     spec.summary
                 );
             }
+            for task in isorl_envs::mujoco::TASKS {
+                println!(
+                    "{:<18} {:<18} {:<28} {}{}",
+                    task.id,
+                    format!("({})", task.obs_dim),
+                    format!("Box({}, {}, ({}))", -task.action_bound, task.action_bound, task.action_dim),
+                    task.summary,
+                    if isorl_envs::mujoco::ENABLED {
+                        ""
+                    } else {
+                        "; needs the `mujoco` cargo feature"
+                    }
+                );
+            }
             println!(
                 "{:<18} {:<18} {:<28} Atari 2600 games with envpool's preprocessing; {}",
                 "<Game>-v5",

@@ -29,7 +29,12 @@ const SAVED_STATE: u32 = MjtState::mjSTATE_INTEGRATION as u32;
 fn model_of(spec: &TaskSpec) -> Result<Arc<MjModel>, EnvError> {
     static MODELS: Mutex<Option<HashMap<Task, Arc<MjModel>>>> = Mutex::new(None);
     let mut models = MODELS.lock().unwrap_or_else(|e| e.into_inner());
-    let models = models.get_or_insert_with(HashMap::new);
+    let models = models.get_or_insert_with(|| {
+        // SAFETY: every MuJoCo call of isorl goes through a model from here, and this runs
+        // once, under the lock, before the first model exists: no thread uses MuJoCo yet.
+        unsafe { mujoco_rs::logging::set_log_handler(report_once) };
+        HashMap::new()
+    });
     if let Some(m) = models.get(&spec.task) {
         return Ok(m.clone());
     }
@@ -46,21 +51,43 @@ fn model_of(spec: &TaskSpec) -> Result<Arc<MjModel>, EnvError> {
     let m = model.ffi();
     let (nq, nv, nu) = (m.nq as usize, m.nv as usize, m.nu as usize);
     let obs = observation_len(spec.task, nq, nv, m.nbody as usize);
-    if nu != spec.action_dim || obs != spec.obs_dim {
+    let bounded = model
+        .actuator_ctrlrange()
+        .iter()
+        .all(|r| r[0] as f32 == -spec.action_bound && r[1] as f32 == spec.action_bound);
+    if nu != spec.action_dim || obs != spec.obs_dim || !bounded {
         return Err(EnvError::MujocoAssets {
             id: spec.id.to_string(),
             reason: format!(
-                "{} has {nu} actuators and gives {obs} observations; {} expects {} and {} \
-                 (another Gymnasium version?)",
+                "{} has {nu} actuators{} and gives {obs} observations; {} expects {} in \
+                 [−{b}, {b}] and {} (another Gymnasium version?)",
                 path.display(),
+                if bounded { "" } else { " with other control ranges" },
                 spec.id,
                 spec.action_dim,
-                spec.obs_dim
+                spec.obs_dim,
+                b = spec.action_bound,
             ),
         });
     }
     models.insert(spec.task, model.clone());
     Ok(model)
+}
+
+/// MuJoCo's messages go to stderr, each text once per process, instead of MuJoCo's default
+/// `MUJOCO_LOG.TXT` in the working directory. Gymnasium's XMLs use the deprecated
+/// `settotalmass`; that notice is left out.
+fn report_once(message: &MjLogMessage) {
+    static SEEN: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let subject = message.subject();
+    if subject.contains("settotalmass") {
+        return;
+    }
+    let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
+    if !seen.iter().any(|s| s == subject) {
+        eprintln!("MuJoCo {:?}: {subject} (reported once)", message.level());
+        seen.push(subject.to_string());
+    }
 }
 
 fn observation_len(task: Task, nq: usize, nv: usize, nbody: usize) -> usize {

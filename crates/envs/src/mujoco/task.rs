@@ -56,6 +56,8 @@ pub struct TaskSpec {
     pub obs_dim: usize,
     /// Action length.
     pub action_dim: usize,
+    /// Every actuator's control range is `[−action_bound, action_bound]`.
+    pub action_bound: f32,
 }
 
 /// Gymnasium's `max_episode_steps` of every v5 locomotion task.
@@ -77,6 +79,7 @@ pub const TASKS: &[TaskSpec] = &[
         healthy_reward: 0.0,
         obs_dim: 17,
         action_dim: 6,
+        action_bound: 1.0,
     },
     TaskSpec {
         id: "Hopper-v5",
@@ -92,6 +95,7 @@ pub const TASKS: &[TaskSpec] = &[
         healthy_reward: 1.0,
         obs_dim: 11,
         action_dim: 3,
+        action_bound: 1.0,
     },
     TaskSpec {
         id: "Walker2d-v5",
@@ -107,6 +111,7 @@ pub const TASKS: &[TaskSpec] = &[
         healthy_reward: 1.0,
         obs_dim: 17,
         action_dim: 6,
+        action_bound: 1.0,
     },
     TaskSpec {
         id: "Ant-v5",
@@ -122,6 +127,7 @@ pub const TASKS: &[TaskSpec] = &[
         healthy_reward: 1.0,
         obs_dim: 105,
         action_dim: 8,
+        action_bound: 1.0,
     },
     TaskSpec {
         id: "Humanoid-v5",
@@ -137,6 +143,7 @@ pub const TASKS: &[TaskSpec] = &[
         healthy_reward: 5.0,
         obs_dim: 348,
         action_dim: 17,
+        action_bound: 0.4,
     },
 ];
 

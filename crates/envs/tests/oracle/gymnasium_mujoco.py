@@ -8,7 +8,9 @@ put in by the environment's set_state(qpos, qvel), since the reset noise comes f
 generator; then it steps the float32 actions until the episode ends or they run out.
 """
 import json
+import os
 import sys
+import tempfile
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +18,9 @@ import numpy as np
 INFO_KEYS = ["reward_forward", "reward_ctrl", "reward_contact", "reward_survive", "x_velocity",
              "x_position"]
 
+# MuJoCo writes its warnings (Gymnasium's XMLs use a deprecated attribute) to MUJOCO_LOG.TXT in
+# the working directory: keep that out of the source tree.
+os.chdir(tempfile.mkdtemp(prefix="isorl-mujoco-oracle-"))
 plan = json.load(sys.stdin)
 env = gym.make(plan["id"])
 out = []
