@@ -46,6 +46,11 @@ pub trait Env: Send {
     fn action_names(&self) -> Vec<&'static str> {
         Vec::new()
     }
+    /// Named terms of the last step, as Gymnasium's `info` dict has them (MuJoCo: the reward's
+    /// parts, `x_velocity`, `x_position`); empty where an environment has none.
+    fn step_info(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
     /// Names of the observation channels of grid observations (empty otherwise).
     fn channel_names(&self) -> Vec<&'static str> {
         Vec::new()

@@ -68,16 +68,17 @@ fn record(id: &str, min_steps: usize, kick: fn(usize, &mut [f64])) -> Vec<Episod
                 .map(|(l, h)| rng.random_range(*l..*h))
                 .collect();
             let step = env.step(Action::Continuous(&a), &mut obs).unwrap();
-            let p = env.reward_parts();
             ep.actions.push(a);
             ep.obs.push(env.observation_f64().to_vec());
             ep.reward.push(step.reward);
             ep.terminated.push(step.terminated);
             ep.truncated.push(step.truncated);
-            ep.info.push(json!({
-                "reward_forward": p.forward, "reward_ctrl": p.ctrl, "reward_contact": p.contact,
-                "reward_survive": p.survive, "x_velocity": p.x_velocity, "x_position": p.x_position,
-            }));
+            let info: serde_json::Map<String, serde_json::Value> = env
+                .step_info()
+                .into_iter()
+                .map(|(k, v)| (k.to_string(), json!(v)))
+                .collect();
+            ep.info.push(serde_json::Value::Object(info));
             steps += 1;
             if step.terminated || step.truncated {
                 break;
@@ -123,7 +124,14 @@ fn check(id: &str, episodes: &[Episode]) -> (usize, usize, usize) {
             worst_reward = worst_reward.max((ours.reward[t] - r).abs());
             assert_eq!(ours.terminated[t], theirs["terminated"][t], "{at}: terminated");
             assert_eq!(ours.truncated[t], theirs["truncated"][t], "{at}: truncated");
-            for (key, value) in theirs["info"][t].as_object().unwrap() {
+            let info = theirs["info"][t].as_object().unwrap();
+            assert_eq!(
+                info.keys().collect::<Vec<_>>().len(),
+                ours.info[t].as_object().unwrap().len(),
+                "{at}: info keys {info:?} vs {}",
+                ours.info[t]
+            );
+            for (key, value) in info {
                 let (x, y) = (ours.info[t][key].as_f64().unwrap(), value.as_f64().unwrap());
                 assert!(close(x, y), "{at}: info {key} {x} vs {y}");
             }

@@ -9,7 +9,7 @@ use isorl_lab::train::{self, runner, ConfigSource, Overrides, Verbosity};
 #[derive(clap::Args)]
 pub struct TrainArgs {
     /// A shipped preset: pqn-cartpole, pqn-minatar, pqn-atari, ppo-cartpole,
-    /// ppo-minatar-gymnax-blines, ppo-minatar, ppo-atari, ppo-pendulum, ppo-locomotion.
+    /// ppo-minatar-gymnax-blines, ppo-minatar, ppo-atari, ppo-pendulum, ppo-locomotion, ppo-mujoco.
     #[arg(long, conflicts_with_all = ["config", "resume"])]
     preset: Option<String>,
     /// A TOML run config (a run folder's config.toml works too).

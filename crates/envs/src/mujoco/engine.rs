@@ -74,13 +74,16 @@ fn model_of(spec: &TaskSpec) -> Result<Arc<MjModel>, EnvError> {
     Ok(model)
 }
 
-/// MuJoCo's messages go to stderr, each text once per process, instead of MuJoCo's default
+/// MuJoCo's warnings and errors go to stderr, each text once per process (its info messages,
+/// such as compile times, nowhere), instead of MuJoCo's default
 /// `MUJOCO_LOG.TXT` in the working directory. Gymnasium's XMLs use the deprecated
 /// `settotalmass`; that notice is left out.
 fn report_once(message: &MjLogMessage) {
     static SEEN: Mutex<Vec<String>> = Mutex::new(Vec::new());
     let subject = message.subject();
-    if subject.contains("settotalmass") {
+    let level = message.level();
+    let reported = matches!(level, MjtLogLevel::mjLOG_WARNING | MjtLogLevel::mjLOG_ERROR);
+    if !reported || subject.contains("settotalmass") {
         return;
     }
     let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
@@ -384,6 +387,19 @@ impl Env for MujocoEnv {
             terminated,
             truncated,
         })
+    }
+
+    fn step_info(&self) -> Vec<(&'static str, f64)> {
+        let p = self.parts;
+        let mut info = vec![("reward_forward", p.forward), ("reward_ctrl", p.ctrl)];
+        if self.spec.contact_cost_weight > 0.0 {
+            info.push(("reward_contact", p.contact));
+        }
+        if self.spec.healthy_reward > 0.0 {
+            info.push(("reward_survive", p.survive));
+        }
+        info.extend([("x_velocity", p.x_velocity), ("x_position", p.x_position)]);
+        info
     }
 
     fn save_state(&self) -> serde_json::Value {

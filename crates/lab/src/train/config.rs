@@ -47,6 +47,7 @@ pub const PRESETS: &[(&str, &str)] = &[
         "ppo-locomotion",
         include_str!("../../presets/ppo-locomotion.toml"),
     ),
+    ("ppo-mujoco", include_str!("../../presets/ppo-mujoco.toml")),
 ];
 
 /// Upper bounds on the sizes a config asks for: far above any real run, low enough that a

@@ -1,0 +1,98 @@
+//! `isorl train` on a real MuJoCo task (feature `mujoco`): a tiny PPO + SIGReg run on
+//! Hopper-v5 with the `ppo-mujoco` preset's settings (separate actor and critic, observation and
+//! reward normalisation) leaves a run folder, and resuming it from its first checkpoint (the
+//! physics states in the checkpoint) ends with the same parameters and metrics as the
+//! uninterrupted run. The models come from the gymnasium that `.venv` (or `$ISORL_PYTHON`) has.
+#![cfg(feature = "mujoco")]
+
+mod common;
+
+use common::{checkpoints, metrics_without_timing, safetensors_params};
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn isorl(args: &[&str]) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+#[test]
+fn a_tiny_ppo_hopper_run_trains_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let full = tmp.path().join("full");
+    let run = |out: &Path| {
+        isorl(&[
+            "train",
+            "--preset",
+            "ppo-mujoco",
+            "--env",
+            "Hopper-v5",
+            "--seed",
+            "4",
+            "--steps",
+            "768",
+            "--set",
+            "ppo.num_envs=2",
+            "--set",
+            "ppo.num_steps=128",
+            "--set",
+            "ppo.num_minibatches=4",
+            "--set",
+            "ppo.update_epochs=2",
+            "--set",
+            "log.points=3",
+            "--set",
+            "log.eval_episodes=1",
+            "--set",
+            "log.final_eval_episodes=1",
+            "--set",
+            "log.eval_max_steps=50",
+            "--set",
+            "log.diagnostic_samples=32",
+            "--set",
+            "checkpoint.every_iterations=1",
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+    };
+    run(&full);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["steps"].as_u64(), Some(768), "{summary}");
+    assert_eq!(summary["env"].as_str(), Some("Hopper-v5"), "{summary}");
+    let metrics = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    for column in ["policy_loss", "sigreg", "feature_rank", "episodic_return"] {
+        assert!(header.contains(&column), "{column} missing from {header:?}");
+    }
+
+    // A crash after the first checkpoint, then --resume.
+    let half = tmp.path().join("half");
+    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
+    for e in std::fs::read_dir(&full).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() && p.file_name().unwrap() != "summary.json" {
+            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let first = &checkpoints(&full)[0];
+    std::fs::copy(first, half.join("checkpoints").join(first.file_name().unwrap())).unwrap();
+    isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]);
+    assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
+    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
+    assert_eq!(
+        safetensors_params(&last(&full)),
+        safetensors_params(&last(&half)),
+        "final parameters differ"
+    );
+}
