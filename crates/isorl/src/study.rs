@@ -33,8 +33,8 @@ pub enum Command {
 #[derive(clap::Args)]
 pub struct RunArgs {
     /// A shipped study (`isorl study list`: smoke, minatar-sigreg, minatar-ablation,
-    /// minatar-kron, minatar-landscape, minatar-ppo-sigreg, minatar-ppo-kron, atari10-sigreg,
-    /// atari57-sigreg), a study TOML file, or a study folder to continue.
+    /// minatar-kron, minatar-landscape, minatar-ppo-sigreg, minatar-ppo-kron, mujoco-sigreg,
+    /// atari10-sigreg, atari57-sigreg), a study TOML file, or a study folder to continue.
     study: String,
     /// Study folder [default: runs/study-<name>, or STUDY itself when it is a folder].
     #[arg(long)]

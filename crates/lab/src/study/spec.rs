@@ -149,7 +149,7 @@ fn folder_name(s: &str) -> String {
 }
 
 /// The studies shipped with isorl, by name.
-pub const SHIPPED: [(&str, &str); 9] = [
+pub const SHIPPED: [(&str, &str); 10] = [
     ("smoke", include_str!("../../studies/smoke.toml")),
     (
         "minatar-sigreg",
@@ -174,6 +174,10 @@ pub const SHIPPED: [(&str, &str); 9] = [
     (
         "minatar-ppo-kron",
         include_str!("../../studies/minatar-ppo-kron.toml"),
+    ),
+    (
+        "mujoco-sigreg",
+        include_str!("../../studies/mujoco-sigreg.toml"),
     ),
     (
         "atari10-sigreg",
