@@ -35,7 +35,10 @@ pub enum EnvError {
     )]
     MujocoDisabled { id: String },
     /// The task's model XML is missing or does not load.
-    #[error("MuJoCo task '{id}': {reason}; {}", crate::mujoco::assets::HOW_TO_INSTALL)]
+    #[error(
+        "MuJoCo task '{id}': {reason}; {}",
+        crate::mujoco::assets::HOW_TO_INSTALL
+    )]
     MujocoAssets { id: String, reason: String },
     /// The physics engine failed.
     #[error("physics of '{id}': {reason}")]

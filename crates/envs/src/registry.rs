@@ -4,8 +4,8 @@ use crate::atari::{self, AtariOptions};
 use crate::classic::{Acrobot, CartPole, Classic, MountainCar, Pendulum};
 use crate::env::Env;
 use crate::error::EnvError;
-use crate::mujoco;
 use crate::minatar::{Asterix, Breakout, Freeway, MinAtar, Seaquest, Setting, SpaceInvaders};
+use crate::mujoco;
 use crate::vec_env::{SyncVecEnv, VecEnv};
 
 /// One registered environment.
@@ -137,7 +137,10 @@ pub const MAX_VEC_ENVS: usize = 65_536;
 /// Registered ids within a small edit distance of `id` (case-insensitive), closest first.
 pub fn close_matches(id: &str) -> Vec<String> {
     let want = id.to_ascii_lowercase();
-    let ids = REGISTRY.iter().map(|s| s.id).chain(mujoco::TASKS.iter().map(|t| t.id));
+    let ids = REGISTRY
+        .iter()
+        .map(|s| s.id)
+        .chain(mujoco::TASKS.iter().map(|t| t.id));
     let mut scored: Vec<(usize, &str)> = ids
         .map(|id| {
             let have = id.to_ascii_lowercase();

@@ -103,13 +103,24 @@ fn check(id: &str, episodes: &[Episode]) -> (usize, usize, usize) {
             "qpos": e.qpos, "qvel": e.qvel, "actions": e.actions,
         })).collect::<Vec<_>>(),
     });
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/oracle/gymnasium_mujoco.py");
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/oracle/gymnasium_mujoco.py"
+    );
     let got = oracle::run_json(&py, script, &plan);
     let (mut steps, mut terms, mut truncs) = (0, 0, 0);
     let (mut worst_obs, mut worst_reward) = (0f64, 0f64);
-    for (k, (ours, theirs)) in episodes.iter().zip(got["episodes"].as_array().unwrap()).enumerate() {
+    for (k, (ours, theirs)) in episodes
+        .iter()
+        .zip(got["episodes"].as_array().unwrap())
+        .enumerate()
+    {
         let n = theirs["reward"].as_array().unwrap().len();
-        assert_eq!(n, ours.reward.len(), "{id} episode {k}: episode lengths differ");
+        assert_eq!(
+            n,
+            ours.reward.len(),
+            "{id} episode {k}: episode lengths differ"
+        );
         for t in 0..n {
             let at = format!("{id} episode {k} step {t}");
             let obs = theirs["obs"][t].as_array().unwrap();
@@ -120,9 +131,16 @@ fn check(id: &str, episodes: &[Episode]) -> (usize, usize, usize) {
                 worst_obs = worst_obs.max((x - y).abs());
             }
             let r = theirs["reward"][t].as_f64().unwrap();
-            assert!(close(ours.reward[t], r), "{at}: reward {} vs {r}", ours.reward[t]);
+            assert!(
+                close(ours.reward[t], r),
+                "{at}: reward {} vs {r}",
+                ours.reward[t]
+            );
             worst_reward = worst_reward.max((ours.reward[t] - r).abs());
-            assert_eq!(ours.terminated[t], theirs["terminated"][t], "{at}: terminated");
+            assert_eq!(
+                ours.terminated[t], theirs["terminated"][t],
+                "{at}: terminated"
+            );
             assert_eq!(ours.truncated[t], theirs["truncated"][t], "{at}: truncated");
             let info = theirs["info"][t].as_object().unwrap();
             assert_eq!(
@@ -153,19 +171,28 @@ fn no_kick(_: usize, _: &mut [f64]) {}
 #[test]
 fn half_cheetah_matches_gymnasium_through_truncation() {
     let (steps, _, truncs) = check("HalfCheetah-v5", &record("HalfCheetah-v5", 1200, no_kick));
-    assert!(steps >= 1200 && truncs >= 1, "{steps} steps, {truncs} truncations");
+    assert!(
+        steps >= 1200 && truncs >= 1,
+        "{steps} steps, {truncs} truncations"
+    );
 }
 
 #[test]
 fn hopper_matches_gymnasium_through_terminations() {
     let (steps, terms, _) = check("Hopper-v5", &record("Hopper-v5", 1000, no_kick));
-    assert!(steps >= 1000 && terms >= 2, "{steps} steps, {terms} terminations");
+    assert!(
+        steps >= 1000 && terms >= 2,
+        "{steps} steps, {terms} terminations"
+    );
 }
 
 #[test]
 fn walker2d_matches_gymnasium_through_terminations() {
     let (steps, terms, _) = check("Walker2d-v5", &record("Walker2d-v5", 1000, no_kick));
-    assert!(steps >= 1000 && terms >= 2, "{steps} steps, {terms} terminations");
+    assert!(
+        steps >= 1000 && terms >= 2,
+        "{steps} steps, {terms} terminations"
+    );
 }
 
 #[test]
@@ -177,23 +204,38 @@ fn ant_matches_gymnasium_through_terminations() {
         }
     }
     let (steps, terms, _) = check("Ant-v5", &record("Ant-v5", 1000, throw_up));
-    assert!(steps >= 1000 && terms >= 2, "{steps} steps, {terms} terminations");
+    assert!(
+        steps >= 1000 && terms >= 2,
+        "{steps} steps, {terms} terminations"
+    );
 }
 
 #[test]
 fn humanoid_matches_gymnasium() {
     let (steps, terms, _) = check("Humanoid-v5", &record("Humanoid-v5", 1000, no_kick));
-    assert!(steps >= 1000 && terms >= 1, "{steps} steps, {terms} terminations");
+    assert!(
+        steps >= 1000 && terms >= 1,
+        "{steps} steps, {terms} terminations"
+    );
 }
 
 #[test]
 fn a_checkpointed_env_continues_bit_for_bit() {
-    for id in ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5"] {
+    for id in [
+        "HalfCheetah-v5",
+        "Hopper-v5",
+        "Walker2d-v5",
+        "Ant-v5",
+        "Humanoid-v5",
+    ] {
         let mut a = make(id);
         let (low, high) = bounds(&a);
         let mut rng = SmallRng::seed_from_u64(3);
         let mut actions = || -> Vec<f32> {
-            low.iter().zip(&high).map(|(l, h)| rng.random_range(*l..*h) * 0.3).collect()
+            low.iter()
+                .zip(&high)
+                .map(|(l, h)| rng.random_range(*l..*h) * 0.3)
+                .collect()
         };
         let mut obs = vec![0f32; a.spec().obs_dim];
         a.reset(Some(11), &mut obs);
@@ -202,7 +244,8 @@ fn a_checkpointed_env_continues_bit_for_bit() {
         }
         let saved = serde_json::to_string(&a.save_state()).unwrap();
         let mut b = make(id);
-        b.load_state(&serde_json::from_str(&saved).unwrap()).unwrap();
+        b.load_state(&serde_json::from_str(&saved).unwrap())
+            .unwrap();
         let mut obs_b = obs.clone();
         for t in 0..40 {
             let act = actions();
@@ -228,20 +271,31 @@ fn a_checkpointed_env_continues_bit_for_bit() {
 fn bad_actions_and_states_are_refused() {
     let mut env = make("Hopper-v5");
     let mut obs = vec![0f32; 11];
-    let err = env.step(Action::Continuous(&[0.0; 3]), &mut obs).unwrap_err();
+    let err = env
+        .step(Action::Continuous(&[0.0; 3]), &mut obs)
+        .unwrap_err();
     assert!(err.to_string().contains("needs a reset"), "{err}");
     env.reset(Some(0), &mut obs);
     for bad in [&[0.0f32; 2][..], &[0.0, f32::NAN, 0.0]] {
         let err = env.step(Action::Continuous(bad), &mut obs).unwrap_err();
-        assert!(err.to_string().contains("outside the action space"), "{err}");
+        assert!(
+            err.to_string().contains("outside the action space"),
+            "{err}"
+        );
     }
     let err = env.step(Action::Discrete(1), &mut obs).unwrap_err();
-    assert!(err.to_string().contains("outside the action space"), "{err}");
+    assert!(
+        err.to_string().contains("outside the action space"),
+        "{err}"
+    );
     let mut state = env.save_state();
     state["physics"] = json!([1.0, 2.0]);
     let err = env.load_state(&state).unwrap_err().to_string();
     assert!(err.contains("physics values"), "{err}");
-    let err = env.set_state(&[0.0; 3], &[0.0; 6], &mut obs).unwrap_err().to_string();
+    let err = env
+        .set_state(&[0.0; 3], &[0.0; 6], &mut obs)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("nq = 6"), "{err}");
 }
 
@@ -251,7 +305,9 @@ fn the_vector_env_resumes_exactly() {
     let atari = isorl_envs::atari::AtariOptions::default();
     let mut a = make_vec("Hopper-v5", 4, &atari).unwrap();
     a.reset(5);
-    let actions: Vec<f32> = (0..12).map(|i| ((i * 37 % 11) as f32 / 11.0) - 0.5).collect();
+    let actions: Vec<f32> = (0..12)
+        .map(|i| ((i * 37 % 11) as f32 / 11.0) - 0.5)
+        .collect();
     for _ in 0..30 {
         a.step(Actions::Continuous(&actions)).unwrap();
     }
@@ -266,4 +322,30 @@ fn the_vector_env_resumes_exactly() {
         assert_eq!(a.terminated(), b.terminated());
     }
     assert_eq!(a.drain_episodes(), b.drain_episodes());
+}
+
+#[test]
+fn the_side_view_draws_the_body_and_follows_it() {
+    use isorl_envs::mujoco::render::side_view;
+    let mut env = make("Walker2d-v5");
+    let mut obs = vec![0f32; 17];
+    env.reset(Some(0), &mut obs);
+    let (w, h) = (160, 120);
+    let first = side_view(&env, w, h);
+    assert_eq!(first.len(), w * h);
+    // The body is drawn darker than the sky, above the floor (the floor starts at row 96).
+    let body = first[..96 * w].iter().filter(|&&p| p < 200).count();
+    assert!(body > 100, "{body} body pixels");
+    for _ in 0..5 {
+        env.step(
+            Action::Continuous(&[1.0, -1.0, 1.0, -1.0, 1.0, -1.0]),
+            &mut obs,
+        )
+        .unwrap();
+    }
+    assert_ne!(
+        first,
+        side_view(&env, w, h),
+        "the drawing does not follow the state"
+    );
 }

@@ -15,17 +15,19 @@ pub enum Command {
     /// Uniform random actions through the vector env: steps per second and episode statistics.
     Bench(BenchArgs),
     /// Play a MinAtar game in the terminal, one frame per key press; for an Atari id
-    /// (`Breakout-v5`), run random actions and write the preprocessed frames as a PNG strip.
+    /// (`Breakout-v5`), run random actions and write the preprocessed frames as a PNG strip;
+    /// for a MuJoCo task (`Hopper-v5`), random actions drawn from the side as a PNG strip.
     Play {
-        /// A MinAtar id (MinAtar/Breakout, Breakout-MinAtar) or an Atari id (Breakout-v5).
+        /// A MinAtar id (MinAtar/Breakout, Breakout-MinAtar), an Atari id (Breakout-v5) or a
+        /// MuJoCo task (Hopper-v5).
         env: String,
         /// Seed of the game.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Atari: agent steps of random play to draw.
+        /// Atari and MuJoCo: agent steps of random play to draw.
         #[arg(long, default_value_t = 32)]
         steps: usize,
-        /// Atari: the PNG to write (default `<ENV>-frames.png`).
+        /// Atari and MuJoCo: the PNG to write (default `<ENV>-frames.png`).
         #[arg(long)]
         png: Option<std::path::PathBuf>,
     },
@@ -109,7 +111,10 @@ pub fn run(cmd: Command) -> Result<()> {
                     "{:<18} {:<18} {:<28} {}{}",
                     task.id,
                     format!("({})", task.obs_dim),
-                    format!("Box({}, {}, ({}))", -task.action_bound, task.action_bound, task.action_dim),
+                    format!(
+                        "Box({}, {}, ({}))",
+                        -task.action_bound, task.action_bound, task.action_dim
+                    ),
                     task.summary,
                     if isorl_envs::mujoco::ENABLED {
                         ""
@@ -129,6 +134,20 @@ pub fn run(cmd: Command) -> Result<()> {
                     "needs the `atari` cargo feature (ALE, GPL)"
                 }
             );
+        }
+        Command::Play {
+            env,
+            seed,
+            steps,
+            png,
+        } if isorl_envs::mujoco::task_of_id(&env).is_some() => {
+            #[cfg(feature = "mujoco")]
+            crate::play::mujoco_strip(&env, seed, steps, png)?;
+            #[cfg(not(feature = "mujoco"))]
+            {
+                let _ = (seed, steps, png);
+                return Err(anyhow!(isorl_envs::EnvError::MujocoDisabled { id: env }));
+            }
         }
         Command::Play { env, seed, .. } if !isorl_envs::atari::games::looks_atari(&env) => {
             crate::play::run(&env, seed)?

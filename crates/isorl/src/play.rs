@@ -220,6 +220,58 @@ pub fn atari_strip(
     Ok(())
 }
 
+/// `isorl envs play <MuJoCo task>`: random actions for `steps` steps, each state drawn from the
+/// side (`isorl_envs::mujoco::render`) into one PNG strip.
+#[cfg(feature = "mujoco")]
+pub fn mujoco_strip(
+    id: &str,
+    seed: u64,
+    steps: usize,
+    png: Option<std::path::PathBuf>,
+) -> Result<()> {
+    use isorl_envs::mujoco::{render::side_view, task_of_id, MujocoEnv};
+    use isorl_envs::{Action, Env, Space};
+    use rand::{rngs::SmallRng, RngExt, SeedableRng};
+    const W: usize = 160;
+    const H: usize = 120;
+    if steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    let spec = task_of_id(id).ok_or_else(|| anyhow!("{id} is no MuJoCo task"))?;
+    let mut env = MujocoEnv::new(spec)?;
+    let Space::Box { low, high, .. } = env.action_space() else {
+        bail!("{id} has no box action space");
+    };
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut obs = vec![0f32; spec.obs_dim];
+    env.reset(Some(seed), &mut obs);
+    let mut frames = vec![side_view(&env, W, H)];
+    let (mut total, mut episodes) = (0.0, 0);
+    for _ in 1..steps {
+        let a: Vec<f32> = low
+            .iter()
+            .zip(&high)
+            .map(|(l, h)| rng.random_range(*l..*h))
+            .collect();
+        let s = env.step(Action::Continuous(&a), &mut obs)?;
+        total += s.reward;
+        frames.push(side_view(&env, W, H));
+        if s.terminated || s.truncated {
+            episodes += 1;
+            env.reset(None, &mut obs);
+        }
+    }
+    let path = png.unwrap_or_else(|| format!("{id}-frames.png").into());
+    let refs: Vec<&[u8]> = frames.iter().map(|f| f.as_slice()).collect();
+    isorl_lab::plot::gray_strip(&path, &refs, H, W, 8, 2).map_err(|e| anyhow!(e))?;
+    println!(
+        "{id}: {steps} frames of random play (seed {seed}, reward {total:.2}, {episodes} episodes \
+         ended) drawn from the side into {}",
+        path.display()
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -86,7 +86,11 @@ fn a_tiny_ppo_hopper_run_trains_and_resumes_exactly() {
         }
     }
     let first = &checkpoints(&full)[0];
-    std::fs::copy(first, half.join("checkpoints").join(first.file_name().unwrap())).unwrap();
+    std::fs::copy(
+        first,
+        half.join("checkpoints").join(first.file_name().unwrap()),
+    )
+    .unwrap();
     isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]);
     assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
     let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();

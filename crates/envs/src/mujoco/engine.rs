@@ -62,7 +62,11 @@ fn model_of(spec: &TaskSpec) -> Result<Arc<MjModel>, EnvError> {
                 "{} has {nu} actuators{} and gives {obs} observations; {} expects {} in \
                  [−{b}, {b}] and {} (another Gymnasium version?)",
                 path.display(),
-                if bounded { "" } else { " with other control ranges" },
+                if bounded {
+                    ""
+                } else {
+                    " with other control ranges"
+                },
                 spec.id,
                 spec.action_dim,
                 spec.obs_dim,
@@ -145,6 +149,11 @@ impl MujocoEnv {
         Ok(env)
     }
 
+    /// The engine's data (for drawing).
+    pub(crate) fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
     /// The task it runs.
     pub fn spec(&self) -> &'static TaskSpec {
         self.spec
@@ -172,7 +181,12 @@ impl MujocoEnv {
 
     /// Gymnasium's `set_state(qpos, qvel)` (then `mj_forward`), starting a new episode from
     /// it: how the oracle tests put both implementations in one state.
-    pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64], obs: &mut [f32]) -> Result<(), EnvError> {
+    pub fn set_state(
+        &mut self,
+        qpos: &[f64],
+        qvel: &[f64],
+        obs: &mut [f32],
+    ) -> Result<(), EnvError> {
         let m = self.data.model().ffi();
         if qpos.len() != m.nq as usize || qvel.len() != m.nv as usize {
             return Err(EnvError::BadState {
@@ -240,7 +254,12 @@ impl MujocoEnv {
             Task::Ant => {
                 o.extend_from_slice(&d.qpos()[2..]);
                 o.extend_from_slice(d.qvel());
-                o.extend(d.cfrc_ext()[1..].iter().flatten().map(|f| f.clamp(-1.0, 1.0)));
+                o.extend(
+                    d.cfrc_ext()[1..]
+                        .iter()
+                        .flatten()
+                        .map(|f| f.clamp(-1.0, 1.0)),
+                );
             }
             Task::Humanoid => {
                 o.extend_from_slice(&d.qpos()[2..]);
@@ -328,7 +347,11 @@ impl Env for MujocoEnv {
             return Err(EnvError::NeedsReset { env_index: None });
         }
         let a = match action {
-            Action::Continuous(a) if a.len() == self.spec.action_dim && a.iter().all(|x| x.is_finite()) => a,
+            Action::Continuous(a)
+                if a.len() == self.spec.action_dim && a.iter().all(|x| x.is_finite()) =>
+            {
+                a
+            }
             other => {
                 return Err(EnvError::InvalidAction {
                     action: format!("{other:?}"),
@@ -365,7 +388,11 @@ impl Env for MujocoEnv {
             }
         };
         let forward = self.spec.forward_weight * velocity;
-        let survive = if healthy { self.spec.healthy_reward } else { 0.0 };
+        let survive = if healthy {
+            self.spec.healthy_reward
+        } else {
+            0.0
+        };
         let contact = self.contact_cost();
         self.parts = RewardParts {
             forward,
@@ -494,7 +521,11 @@ mod tests {
     fn numpy_sum_adds_everything_once() {
         for n in [0usize, 1, 7, 8, 9, 17, 128, 129, 300] {
             let a: Vec<f64> = (0..n).map(|i| i as f64).collect();
-            assert_eq!(numpy_sum(&a), (n * n.saturating_sub(1) / 2) as f64, "n = {n}");
+            assert_eq!(
+                numpy_sum(&a),
+                (n * n.saturating_sub(1) / 2) as f64,
+                "n = {n}"
+            );
         }
     }
 }

@@ -6,7 +6,8 @@
 //! - [`assets`]: where Gymnasium's model XMLs are (none are committed).
 //! - `engine` (cargo feature `mujoco`): [`MujocoEnv`], the tasks on MuJoCo 3.17.0 through the
 //!   `mujoco-rs` crate, linked against the `libmujoco.so` that PyPI's `mujoco==3.17.0` wheel
-//!   ships (`scripts/mujoco-lib` makes the link folder; README, "MuJoCo").
+//!   ships (`scripts/mujoco-lib` makes the link folder; README, "MuJoCo"); [`render`]'s side
+//!   view draws its state without OpenGL.
 //!
 //! Observations, rewards, termination and the 1000-step truncation follow the Python tasks
 //! exactly; the reset noise has their distribution but isorl's generator, so oracle tests put
@@ -15,6 +16,8 @@
 pub mod assets;
 #[cfg(feature = "mujoco")]
 mod engine;
+#[cfg(feature = "mujoco")]
+pub mod render;
 pub mod task;
 
 #[cfg(feature = "mujoco")]
