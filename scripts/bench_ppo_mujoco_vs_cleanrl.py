@@ -22,10 +22,24 @@ import subprocess
 import tempfile
 
 
+# CleanRL's script calls `TransformObservation(env, f)`, the gymnasium 0.29 signature; gymnasium
+# 1.x also wants the new observation space (None keeps the old one). The script itself runs
+# unchanged, with that default added.
+LAUNCH = """
+import runpy, sys
+import gymnasium as gym
+init = gym.wrappers.TransformObservation.__init__
+gym.wrappers.TransformObservation.__init__ = (
+    lambda self, env, func, observation_space=None: init(self, env, func, observation_space))
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
 def cleanrl_sps(python, script, env, steps, seed):
     work = tempfile.mkdtemp(prefix="isorl-cleanrl-")
-    out = subprocess.run([python, os.path.abspath(script), "--env-id", env, "--total-timesteps",
-                          str(steps), "--seed", str(seed), "--no-cuda"],
+    out = subprocess.run([python, "-c", LAUNCH, os.path.abspath(script), "--env-id", env,
+                          "--total-timesteps", str(steps), "--seed", str(seed), "--no-cuda"],
                          cwd=work, check=True, capture_output=True, text=True).stdout
     sps = re.findall(r"^SPS: (\d+)", out, flags=re.M)
     if not sps:
