@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{checkpoints, metrics_without_timing, safetensors_params};
+use common::{assert_resume_matches_the_uninterrupted_run, isorl_ok};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
@@ -39,18 +39,7 @@ fn python_with_ale() -> String {
 }
 
 fn isorl(py: &str, args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
-        .args(args)
-        .env("ISORL_PYTHON", py)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+    isorl_ok(args, &[("ISORL_PYTHON", py)])
 }
 
 /// 4 iterations of 2 envs × 8 steps, a checkpoint every 2 iterations.
@@ -103,30 +92,9 @@ fn train(py: &str, cfg: &Path, out: &Path) {
     );
 }
 
-/// Copies `full` as it stood at its first checkpoint (a crash), resumes it, and checks the
-/// metrics and final parameters equal the uninterrupted run's.
+/// The resume check of `common`, with the ROMs' Python.
 fn resume_matches_the_uninterrupted_run(py: &str, full: &Path, half: &Path) {
-    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
-    for e in std::fs::read_dir(full).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() && p.file_name().unwrap() != "summary.json" {
-            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-    let first = &checkpoints(full)[0];
-    std::fs::copy(
-        first,
-        half.join("checkpoints").join(first.file_name().unwrap()),
-    )
-    .unwrap();
-    isorl(py, &["train", "--resume", half.to_str().unwrap(), "-q"]);
-    assert_eq!(metrics_without_timing(full), metrics_without_timing(half));
-    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
-    assert_eq!(
-        safetensors_params(&last(full)),
-        safetensors_params(&last(half)),
-        "final parameters differ"
-    );
+    assert_resume_matches_the_uninterrupted_run(full, half, &[("ISORL_PYTHON", py)]);
 }
 
 /// PPO through the Nature CNN without LayerNorm (the host path): a tiny run on Breakout-v5

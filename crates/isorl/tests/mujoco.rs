@@ -7,22 +7,11 @@
 
 mod common;
 
-use common::{checkpoints, metrics_without_timing, safetensors_params};
+use common::{assert_resume_matches_the_uninterrupted_run, isorl_ok};
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn isorl(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
+fn isorl(args: &[&str]) {
+    isorl_ok(args, &[]);
 }
 
 #[test]
@@ -77,26 +66,5 @@ fn a_tiny_ppo_hopper_run_trains_and_resumes_exactly() {
     }
 
     // A crash after the first checkpoint, then --resume.
-    let half = tmp.path().join("half");
-    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
-    for e in std::fs::read_dir(&full).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_file() && p.file_name().unwrap() != "summary.json" {
-            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
-        }
-    }
-    let first = &checkpoints(&full)[0];
-    std::fs::copy(
-        first,
-        half.join("checkpoints").join(first.file_name().unwrap()),
-    )
-    .unwrap();
-    isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]);
-    assert_eq!(metrics_without_timing(&full), metrics_without_timing(&half));
-    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
-    assert_eq!(
-        safetensors_params(&last(&full)),
-        safetensors_params(&last(&half)),
-        "final parameters differ"
-    );
+    assert_resume_matches_the_uninterrupted_run(&full, &tmp.path().join("half"), &[]);
 }

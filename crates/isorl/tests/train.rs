@@ -3,7 +3,10 @@
 
 mod common;
 
-use common::{checkpoints, metrics_without_timing, safetensors_params, tiny_config, train_args};
+use common::{
+    checkpoints, copy_as_crashed_after_first_checkpoint, metrics_without_timing,
+    safetensors_params, tiny_config, train_args,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -297,19 +300,7 @@ fn resuming_from_the_middle_ends_exactly_like_the_uninterrupted_run() {
         // The crash: a copy of the run that has lost everything after the checkpoint at
         // iteration 4 (its last checkpoint and the rows after it get rewritten).
         let half = tmp.path().join("half");
-        std::fs::create_dir_all(half.join("checkpoints")).unwrap();
-        for e in std::fs::read_dir(&full).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_file() && p.file_name().unwrap() != "summary.json" {
-                std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
-            }
-        }
-        let ckpts = checkpoints(&full);
-        std::fs::copy(
-            &ckpts[0],
-            half.join("checkpoints").join(ckpts[0].file_name().unwrap()),
-        )
-        .unwrap();
+        copy_as_crashed_after_first_checkpoint(&full, &half);
         ok(&isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]));
         assert_eq!(
             metrics_without_timing(&full),

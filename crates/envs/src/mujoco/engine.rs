@@ -97,13 +97,16 @@ fn report_once(message: &MjLogMessage) {
     }
 }
 
+/// The observation length a model gives (saturating, so a foreign model is refused by the
+/// length check instead of overflowing).
 fn observation_len(task: Task, nq: usize, nv: usize, nbody: usize) -> usize {
+    let bodies = nbody.saturating_sub(1);
     match task {
-        Task::HalfCheetah | Task::Hopper | Task::Walker2d => nq - 1 + nv,
+        Task::HalfCheetah | Task::Hopper | Task::Walker2d => nq.saturating_sub(1) + nv,
         // qpos[2:], qvel, clipped cfrc_ext of every body but the world.
-        Task::Ant => nq - 2 + nv + 6 * (nbody - 1),
+        Task::Ant => nq.saturating_sub(2) + nv + 6 * bodies,
         // qpos[2:], qvel, cinert, cvel, qfrc_actuator[6:], cfrc_ext.
-        Task::Humanoid => nq - 2 + nv + (10 + 6 + 6) * (nbody - 1) + (nv - 6),
+        Task::Humanoid => nq.saturating_sub(2) + nv + (10 + 6 + 6) * bodies + nv.saturating_sub(6),
     }
 }
 

@@ -1,7 +1,62 @@
-//! Helpers shared by the run-folder tests (`train.rs`, `atari.rs`).
+//! Helpers shared by the run-folder tests (`train.rs`, `atari.rs`, `mujoco.rs`).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs the isorl binary with `args` and the environment variables `vars`; panics with its
+/// output unless it succeeds.
+pub fn isorl_ok(args: &[&str], vars: &[(&str, &str)]) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_isorl"))
+        .args(args)
+        .envs(vars.iter().copied())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Copies `full` as a crash after its first checkpoint leaves it into `half`, resumes that with
+/// `isorl train --resume` (environment `vars`), and checks the metrics and final parameters
+/// equal the uninterrupted run's.
+pub fn assert_resume_matches_the_uninterrupted_run(
+    full: &Path,
+    half: &Path,
+    vars: &[(&str, &str)],
+) {
+    copy_as_crashed_after_first_checkpoint(full, half);
+    isorl_ok(&["train", "--resume", half.to_str().unwrap(), "-q"], vars);
+    assert_eq!(metrics_without_timing(full), metrics_without_timing(half));
+    let last = |d: &Path| std::fs::read(checkpoints(d).pop().unwrap()).unwrap();
+    assert_eq!(
+        safetensors_params(&last(full)),
+        safetensors_params(&last(half)),
+        "final parameters differ"
+    );
+}
+
+/// Writes into `half` the run folder `full` as a crash after its first checkpoint leaves it:
+/// every file but `summary.json`, and only the first checkpoint.
+pub fn copy_as_crashed_after_first_checkpoint(full: &Path, half: &Path) {
+    std::fs::create_dir_all(half.join("checkpoints")).unwrap();
+    for e in std::fs::read_dir(full).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_file() && p.file_name().unwrap() != "summary.json" {
+            std::fs::copy(&p, half.join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    let first = &checkpoints(full)[0];
+    std::fs::copy(
+        first,
+        half.join("checkpoints").join(first.file_name().unwrap()),
+    )
+    .unwrap();
+}
 
 /// A small run: 8 iterations of 8 envs × 32 steps, checkpoints every 4 iterations.
 pub fn tiny_config(dir: &Path, env: &str, engine: &str) -> PathBuf {
