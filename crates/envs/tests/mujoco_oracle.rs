@@ -199,7 +199,7 @@ fn walker2d_matches_gymnasium_through_terminations() {
 fn ant_matches_gymnasium_through_terminations() {
     // Even episodes start with the torso thrown upwards, so it leaves the healthy heights.
     fn throw_up(k: usize, qvel: &mut [f64]) {
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             qvel[2] += 6.0;
         }
     }

@@ -68,3 +68,43 @@ fn a_tiny_ppo_hopper_run_trains_and_resumes_exactly() {
     // A crash after the first checkpoint, then --resume.
     assert_resume_matches_the_uninterrupted_run(&full, &tmp.path().join("half"), &[]);
 }
+
+#[test]
+fn envs_play_draws_a_task_as_a_png_strip_and_envs_bench_steps_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let png = tmp.path().join("hopper.png");
+    let out = isorl_ok(
+        &[
+            "envs",
+            "play",
+            "Hopper-v5",
+            "--steps",
+            "9",
+            "--png",
+            png.to_str().unwrap(),
+        ],
+        &[],
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("9 frames"),
+        "{out:?}"
+    );
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    let out = isorl_ok(
+        &[
+            "envs",
+            "bench",
+            "Ant-v5",
+            "--num-envs",
+            "2",
+            "--steps",
+            "400",
+            "--json",
+        ],
+        &[],
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["steps"].as_u64(), Some(400), "{r}");
+    assert!(r["steps_per_second"].as_f64().unwrap() > 0.0, "{r}");
+}

@@ -22,7 +22,6 @@ enum Outline {
     Polygon(Vec<[f64; 2]>),
 }
 
-const PLANE: i32 = 0;
 const SPHERE: i32 = 2;
 const CAPSULE: i32 = 3;
 const ELLIPSOID: i32 = 4;
@@ -73,17 +72,17 @@ pub fn side_view(env: &MujocoEnv, width: usize, height: usize) -> Vec<u8> {
                     for i in 0..8 {
                         let sign = |bit: usize| if i >> bit & 1 == 1 { 1.0 } else { -1.0 };
                         let mut c = p;
-                        for k in 0..3 {
-                            let a = axis(k);
-                            for (ci, ai) in c.iter_mut().zip(a) {
-                                *ci += sign(k) * s[k] * ai;
+                        for (k, half) in s.iter().enumerate() {
+                            for (ci, ai) in c.iter_mut().zip(axis(k)) {
+                                *ci += sign(k) * half * ai;
                             }
                         }
                         corners.push(xz(c));
                     }
                     Outline::Polygon(convex_hull(corners))
                 }
-                PLANE | _ => return None,
+                // Planes are the floor, drawn below; height fields are not drawn.
+                _ => return None,
             };
             Some(Shape {
                 outline,
