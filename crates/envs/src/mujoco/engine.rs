@@ -13,8 +13,8 @@ use rand::rngs::Xoshiro256PlusPlus as SmallRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
+use super::assets;
 use super::task::{is_healthy, Task, TaskSpec, VelocityNoise, MAX_EPISODE_STEPS};
-use super::{assets, RewardParts};
 use crate::env::{Action, Env, Step};
 use crate::error::EnvError;
 use crate::space::Space;
@@ -110,6 +110,25 @@ fn observation_len(task: Task, nq: usize, nv: usize, nbody: usize) -> usize {
     }
 }
 
+/// The terms of the last step's reward, named as Gymnasium's `info` names them
+/// (`reward_forward`, `reward_ctrl`, `reward_contact`, `reward_survive`; costs negative), with
+/// the forward velocity and the x position; [`Env::step_info`] hands them out.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct RewardParts {
+    /// `forward_reward_weight × x_velocity`.
+    forward: f64,
+    /// `−ctrl_cost`.
+    ctrl: f64,
+    /// `−contact_cost` (0 for the planar tasks).
+    contact: f64,
+    /// The healthy reward (0 for HalfCheetah).
+    survive: f64,
+    /// Forward velocity of the tracked position.
+    x_velocity: f64,
+    /// `qpos[0]` after the step.
+    x_position: f64,
+}
+
 /// One task on the engine, with Gymnasium's 1000-step time limit.
 pub struct MujocoEnv {
     spec: &'static TaskSpec,
@@ -170,11 +189,6 @@ impl MujocoEnv {
     /// Joint velocities (`qvel`).
     pub fn qvel(&self) -> &[f64] {
         self.data.qvel()
-    }
-
-    /// The reward's terms of the last step, as Gymnasium's `info` names them.
-    pub fn reward_parts(&self) -> RewardParts {
-        self.parts
     }
 
     /// The current observation in `f64`, as Gymnasium returns it.
@@ -407,7 +421,8 @@ impl Env for MujocoEnv {
         };
         // Grouped as Gymnasium groups it: (rewards) − (costs).
         let reward = (forward + survive) - (ctrl + contact);
-        let terminated = self.spec.healthy_reward > 0.0 && !healthy;
+        // HalfCheetah is always healthy, so it never terminates.
+        let terminated = !healthy;
         self.elapsed += 1;
         let truncated = self.elapsed >= MAX_EPISODE_STEPS;
         self.needs_reset = terminated || truncated;

@@ -30,25 +30,6 @@ use crate::error::EnvError;
 /// Whether this build runs the engine (the `mujoco` cargo feature).
 pub const ENABLED: bool = cfg!(feature = "mujoco");
 
-/// The terms of the last step's reward, named as Gymnasium's `info` names them
-/// (`reward_forward`, `reward_ctrl`, `reward_contact`, `reward_survive`; costs negative), with
-/// the forward velocity and the x position.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RewardParts {
-    /// `forward_reward_weight × x_velocity`.
-    pub forward: f64,
-    /// `−ctrl_cost`.
-    pub ctrl: f64,
-    /// `−contact_cost` (0 for the planar tasks).
-    pub contact: f64,
-    /// The healthy reward (0 for HalfCheetah).
-    pub survive: f64,
-    /// Forward velocity of the tracked position.
-    pub x_velocity: f64,
-    /// `qpos[0]` after the step.
-    pub x_position: f64,
-}
-
 /// Makes the task `id` (one of [`TASKS`]); `None` when `id` is no MuJoCo task.
 pub fn make_env(id: &str) -> Option<Result<Box<dyn Env>, EnvError>> {
     let spec = task_of_id(id)?;
