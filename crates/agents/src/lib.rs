@@ -14,9 +14,10 @@
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`agent`]: the [`Agent`] trait the training runner drives, and what PQN and PPO share
 //!   (counters, the representation report).
+//! - [`trainable`]: the [`trainable::TrainableNet`] interface PQN and PPO train through, on the
+//!   fast path or on burn.
 //! - [`pqn`]: the PQN agent (docs/algorithms.md §4).
-//! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions, on the CPU
-//!   path.
+//! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions.
 
 pub mod agent;
 pub mod chunks;
@@ -37,6 +38,7 @@ pub mod params;
 pub mod ppo;
 pub mod pqn;
 pub mod torso;
+pub mod trainable;
 
 pub use agent::Agent;
 pub use error::AgentError;

@@ -35,7 +35,7 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
 
 use crate::agent::{
-    argmax, host_report, sample_rows, ActionBatch, Counters, LandscapeRequest, RepresentationReport,
+    argmax, sample_rows, ActionBatch, Counters, LandscapeRequest, RepresentationReport,
 };
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -45,6 +45,7 @@ use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::torso::{NetworkConfig, QNetwork};
+use crate::trainable::{Engine, NetPass, TrainableNet};
 
 /// PPO hyper-parameters. Defaults are CleanRL's `ppo.py` (CartPole).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -96,6 +97,10 @@ pub struct PpoConfig {
     /// Bootstrap truncated episodes from V(final observation); off treats truncation as
     /// termination, as gymnax-blines does.
     pub bootstrap_truncated: bool,
+    /// `auto` (the CPU fast path where the network allows it, burn otherwise), `burn` or
+    /// `host`. Left out of saved configs while `auto`.
+    #[serde(skip_serializing_if = "Engine::is_auto")]
+    pub engine: Engine,
 }
 
 impl Default for PpoConfig {
@@ -126,6 +131,7 @@ impl Default for PpoConfig {
             normalize_reward: false,
             separate_critic: false,
             bootstrap_truncated: true,
+            engine: Engine::Auto,
         }
     }
 }
@@ -444,12 +450,9 @@ struct PpoPass {
     actor: HostForward,
     /// The separate critic's network, likewise.
     critic: HostForward,
-    /// The actor's and the critic's passes per row chunk ([`crate::chunks`]): training and
-    /// acting.
-    actors: Vec<HostForward>,
-    critics: Vec<HostForward>,
-    /// Per-chunk gradient buffers.
-    chunk_grads: Vec<Vec<f32>>,
+    /// The actor's and the critic's passes: training and acting.
+    actors: NetPass,
+    critics: NetPass,
     /// `[batch, policy outputs + 1]`: the policy's outputs, then the value.
     out: Vec<f32>,
 }
@@ -460,9 +463,9 @@ pub struct Ppo {
     layout: InputLayout,
     policy: Policy,
     /// The policy network (with a shared trunk it also computes the value, its last output).
-    host: HostQNet,
+    actor: Box<dyn TrainableNet>,
     /// The separate critic network (one output), whose parameters follow the actor's.
-    critic: Option<HostQNet>,
+    critic: Option<Box<dyn TrainableNet>>,
     /// Network parameters (actor, then critic), then the log-std (continuous).
     params: Vec<f32>,
     /// Parameters of the actor's network (all the network's with a shared trunk).
@@ -492,8 +495,8 @@ pub struct Ppo {
 
 impl Ppo {
     /// A fresh agent for environments with `observation` and `action` spaces, with any
-    /// regularizer. `device` builds the initial network (burn's orthogonal init) and is not
-    /// used after.
+    /// regularizer. `device` builds the initial network (burn's orthogonal init) and, on the
+    /// burn engine, computes it (it must have autodiff on then).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         config: PpoConfig,
@@ -530,20 +533,18 @@ impl Ppo {
         let separate = config.separate_critic;
         let actor_outputs = policy.outputs() + usize::from(!separate);
         device.seed(seed);
-        let fast_path = |outputs| {
+        // The burn module fixes the initialisation and the layout, whichever engine trains it.
+        let module = |outputs| {
             let net = QNetwork::new(network, layout, outputs, device);
             let (params, param_layout) = params::flatten(&net);
-            let host = HostQNet::new(network, layout, outputs, &param_layout).ok_or_else(|| {
-                AgentError::Config(
-                    "PPO runs on the CPU path, which does not implement this network (its parameters do not match the MLP, MinAtar or Nature CNN layout)".into(),
-                )
-            })?;
-            Ok::<_, AgentError>((params, param_layout, host))
+            (net, params, param_layout)
         };
-        let (mut params, mut param_layout, host) = fast_path(actor_outputs)?;
+        let (actor_module, mut params, mut param_layout) = module(actor_outputs);
+        let actor_layout = param_layout.clone();
         let actor_len = params.len();
-        let critic = if separate {
-            let (critic_params, critic_layout, critic) = fast_path(1)?;
+        let critic_module = if separate {
+            let (critic_net, critic_params, critic_layout) = module(1);
+            let own_layout = critic_layout.clone();
             param_layout
                 .slots
                 .extend(critic_layout.slots.into_iter().map(|s| params::ParamSlot {
@@ -552,16 +553,25 @@ impl Ppo {
                     shape: s.shape,
                 }));
             params.extend(critic_params);
-            Some(critic)
+            Some((critic_net, own_layout))
         } else {
             None
         };
         let net_len = params.len();
         if let Some(bias_max) = network.lecun_init_bias_max() {
             let mut rng = stream(seed, 0, purpose::LECUN_INIT);
-            host.lecun_normal_init(&mut params[..actor_len], bias_max, &mut rng)?;
-            if let Some(c) = &critic {
-                c.lecun_normal_init(&mut params[actor_len..net_len], bias_max, &mut rng)?;
+            let refused = || {
+                AgentError::Config(
+                    "network.init = \"lecun_normal\" is implemented for the MLP and MinAtar networks".into(),
+                )
+            };
+            let actor =
+                HostQNet::new(network, layout, actor_outputs, &actor_layout).ok_or_else(refused)?;
+            actor.lecun_normal_init(&mut params[..actor_len], bias_max, &mut rng)?;
+            if let Some((_, critic_layout)) = &critic_module {
+                let critic =
+                    HostQNet::new(network, layout, 1, critic_layout).ok_or_else(refused)?;
+                critic.lecun_normal_init(&mut params[actor_len..net_len], bias_max, &mut rng)?;
             }
         } else {
             // The critic column: orthogonal init of a 1-output layer is a random unit vector
@@ -595,9 +605,25 @@ impl Ppo {
         let built = regularizer
             .build(network.width, reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
+        let trainable = |net, outputs, layout_of: &params::ParamLayout| {
+            crate::trainable::build(
+                config.engine,
+                "ppo.engine",
+                net,
+                network,
+                layout,
+                outputs,
+                layout_of,
+                &built,
+                device,
+            )
+        };
+        let actor = trainable(actor_module, actor_outputs, &actor_layout)?;
+        let critic = match critic_module {
+            Some((net, critic_layout)) => Some(trainable(net, 1, &critic_layout)?),
+            None => None,
+        };
         let host_reg = HostRegularizer::new(built);
-        let host = host.with_simplicial(host_reg.simplicial());
-        let critic = critic.map(|c| c.with_simplicial(host_reg.simplicial()));
         // Diagnostics always measure SIGReg, with the run's settings when it is SIGReg.
         let probe_cfg = match regularizer {
             Regularizer::SigReg(c) => c.clone(),
@@ -620,7 +646,7 @@ impl Ppo {
             config,
             layout,
             policy,
-            host,
+            actor,
             critic,
             params,
             actor_len,
@@ -642,9 +668,9 @@ impl Ppo {
         })
     }
 
-    /// The engine that computes the network: always `host`, the CPU fast path.
+    /// The engine that computes the networks: `host` (the CPU fast path) or `burn`.
     pub fn engine(&self) -> &'static str {
-        "host"
+        self.actor.engine()
     }
 
     pub fn config(&self) -> &PpoConfig {
@@ -703,40 +729,49 @@ impl Ppo {
         x
     }
 
-    /// Both heads' outputs for `batch` observations into `pass.out`, chunk by chunk on the
-    /// worker pool (`pass.actors`, `pass.critics`).
-    fn forward(&self, obs: &[f32], batch: usize, pass: &mut PpoPass) {
-        let obs_size = self.layout.obs_size();
+    /// Both heads' outputs for `batch` observations into `pass.out` (`pass.actors`,
+    /// `pass.critics`); with `train`, ready for the backward.
+    fn forward(&self, obs: &[f32], batch: usize, train: bool, pass: &mut PpoPass) {
         let actor = &self.params[..self.actor_len];
-        crate::chunks::forward(&self.host, actor, obs, obs_size, batch, &mut pass.actors);
+        self.actor
+            .forward(actor, obs, batch, train, &mut pass.actors);
         pass.out.clear();
         match &self.critic {
-            None => {
-                for f in &pass.actors {
-                    pass.out.extend_from_slice(&f.q);
-                }
-            }
+            None => pass.out.extend_from_slice(pass.actors.head()),
             Some(critic) => {
                 let params = &self.params[self.actor_len..self.net_len];
-                crate::chunks::forward(critic, params, obs, obs_size, batch, &mut pass.critics);
+                critic.forward(params, obs, batch, train, &mut pass.critics);
                 let k = self.policy.outputs();
-                for (fa, fc) in pass.actors.iter().zip(&pass.critics) {
-                    for (row, v) in fa.q.chunks_exact(k).zip(&fc.q) {
-                        pass.out.extend_from_slice(row);
-                        pass.out.push(*v);
-                    }
+                for (row, v) in pass.actors.head().chunks_exact(k).zip(pass.critics.head()) {
+                    pass.out.extend_from_slice(row);
+                    pass.out.push(*v);
                 }
             }
         }
     }
 
+    /// The actor's and the separate critic's fast paths, which the Hessian products need.
+    fn host_nets(&self) -> Result<(&HostQNet, Option<&HostQNet>), AgentError> {
+        let refused = || {
+            AgentError::Config(
+                "the Hessian diagnostics need the CPU fast path; this run's engine is burn".into(),
+            )
+        };
+        let actor = self.actor.host().ok_or_else(refused)?;
+        let critic = match &self.critic {
+            Some(c) => Some(c.host().ok_or_else(refused)?),
+            None => None,
+        };
+        Ok((actor, critic))
+    }
+
     /// [`Ppo::forward`] in one pass per network (`pass.actor`, `pass.critic`), as the
     /// landscape's Hessian-vector products take it.
     fn forward_whole(&self, obs: &[f32], batch: usize, pass: &mut PpoPass) {
-        self.host
-            .forward_into(&self.params[..self.actor_len], obs, batch, &mut pass.actor);
+        let (actor, critic) = self.host_nets().expect("checked by landscape_support");
+        actor.forward_into(&self.params[..self.actor_len], obs, batch, &mut pass.actor);
         pass.out.clear();
-        match &self.critic {
+        match critic {
             None => pass.out.extend_from_slice(&pass.actor.q),
             Some(critic) => {
                 critic.forward_into(
@@ -759,7 +794,7 @@ impl Ppo {
     pub fn greedy_actions(&self, raw_obs: &[f32], batch: usize) -> ActionBatch {
         let obs = self.prepare(raw_obs);
         let mut pass = PpoPass::default();
-        self.forward(&obs, batch, &mut pass);
+        self.forward(&obs, batch, false, &mut pass);
         let out = self.policy.outputs() + 1;
         match &self.policy {
             Policy::Categorical { actions } => ActionBatch::Discrete(
@@ -845,7 +880,7 @@ impl Ppo {
                 rms.update(env.observations(), n);
             }
             let obs = self.prepare(env.observations());
-            self.forward(&obs, n, &mut pass);
+            self.forward(&obs, n, false, &mut pass);
             r.obs.extend_from_slice(&obs);
             let env_actions = match &self.policy {
                 Policy::Categorical { actions } => {
@@ -922,7 +957,7 @@ impl Ppo {
                 }
                 let finals = self.prepare(&finals);
                 let mut fpass = PpoPass::default();
-                self.forward(&finals, cut.len(), &mut fpass);
+                self.forward(&finals, cut.len(), false, &mut fpass);
                 for (k, &i) in cut.iter().enumerate() {
                     rewards[i] += gamma * fpass.out[k * out + out - 1];
                 }
@@ -933,7 +968,7 @@ impl Ppo {
         }
         // V of the observations after the rollout.
         let obs = self.prepare(env.observations());
-        self.forward(&obs, n, &mut pass);
+        self.forward(&obs, n, false, &mut pass);
         let last_values: Vec<f32> = pass.out.chunks_exact(out).map(|row| row[out - 1]).collect();
         self.pass = pass;
         self.counters.env_steps += (n * t_len) as u64;
@@ -982,8 +1017,9 @@ impl Ppo {
                     .into(),
             ));
         }
-        self.host.hvp_support().map_err(AgentError::Config)?;
-        if let Some(c) = &self.critic {
+        let (actor, critic) = self.host_nets()?;
+        actor.hvp_support().map_err(AgentError::Config)?;
+        if let Some(c) = critic {
             c.hvp_support().map_err(AgentError::Config)?;
         }
         Ok(())
@@ -1028,7 +1064,8 @@ impl Ppo {
         let grad: Vec<f32> = rows.iter().flat_map(|r| r.grad.iter().copied()).collect();
         let (actor_len, net_len) = (self.actor_len, self.net_len);
         let params = &self.params;
-        match &self.critic {
+        let (actor, critic) = self.host_nets().expect("checked by landscape_support");
+        match critic {
             None => {
                 let mut curv = |qd: &[f32], o: &mut [f32]| {
                     for (r, (qd, o)) in rows
@@ -1038,7 +1075,7 @@ impl Ppo {
                         r.curvature(qd, o);
                     }
                 };
-                self.host.hvp(
+                actor.hvp(
                     &params[..actor_len],
                     &pass.actor,
                     &v[..actor_len],
@@ -1066,7 +1103,7 @@ impl Ppo {
                         o.copy_from_slice(&res[..k]);
                     }
                 };
-                self.host.hvp(
+                actor.hvp(
                     &params[..actor_len],
                     &pass.actor,
                     &v[..actor_len],
@@ -1194,14 +1231,14 @@ impl Ppo {
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         // The rollout's buffers, reused.
         let mut pass = std::mem::take(&mut self.pass);
-        self.forward(obs, batch, &mut pass);
+        self.forward(obs, batch, false, &mut pass);
         let out = self.policy.outputs() + 1;
         let policy = pass
             .out
             .chunks_exact(out)
             .flat_map(|row| row[..out - 1].iter().copied())
             .collect();
-        let embedding = crate::chunks::gather(&pass.actors, |f| f.embedding());
+        let embedding = pass.actors.embedding();
         self.pass = pass;
         (policy, embedding, self.log_std().to_vec())
     }
@@ -1370,7 +1407,7 @@ impl Ppo {
             grad_step: step,
             env_steps,
         };
-        self.forward(&m.obs, b, pass);
+        self.forward(&m.obs, b, true, pass);
         let adv = self.normalized_advantages(&m.advantages);
         let clip = self.config.clip_coef as f32;
         let inv_b = 1.0 / b as f32;
@@ -1465,9 +1502,9 @@ impl Ppo {
         let mut reg_terms = Vec::new();
         let mut regularizer = self.regularizer.borrow_mut();
         let regularised = self.reg_coef > 0.0;
-        let embeddings = |passes: &[HostForward]| {
+        let embeddings = |pass: &NetPass| {
             if regularised {
-                crate::chunks::gather(passes, |f| f.embedding())
+                pass.embedding()
             } else {
                 Vec::new()
             }
@@ -1479,7 +1516,7 @@ impl Ppo {
             let mut nets = vec![(
                 actor_embedding.as_slice(),
                 &self.params[..self.actor_len],
-                self.host.trunk_weights(),
+                self.actor.trunk_weights(),
             )];
             if let Some(critic) = &self.critic {
                 nets.push((
@@ -1526,27 +1563,20 @@ impl Ppo {
         };
         // ∂/∂parameters of both networks from head gradients `(actor, critic)` and the
         // regularizer's embedding gradients, into `into`.
-        let mut chunk_grads = std::mem::take(&mut pass.chunk_grads);
-        let mut both = |pass: &mut PpoPass, da: &[f32], dc: &[f32], into: &mut [f32]| {
-            crate::chunks::backward(
-                &self.host,
+        let both = |pass: &mut PpoPass, da: &[f32], dc: &[f32], into: &mut [f32]| {
+            self.actor.backward(
                 &self.params[..self.actor_len],
                 &mut pass.actors,
                 da,
                 dz_actor,
-                self.host.embedding_dim(),
-                &mut chunk_grads,
                 &mut into[..self.actor_len],
             );
             if let Some(critic) = &self.critic {
-                crate::chunks::backward(
-                    critic,
+                critic.backward(
                     &self.params[self.actor_len..self.net_len],
                     &mut pass.critics,
                     dc,
                     dz_critic,
-                    critic.embedding_dim(),
-                    &mut chunk_grads,
                     &mut into[self.actor_len..self.net_len],
                 );
             }
@@ -1568,7 +1598,6 @@ impl Ppo {
             regularizer.add_weight_grads(1, &mut g_reg[self.actor_len..self.net_len]);
             crate::agent::GradientSplit::of(g, &g_reg)
         });
-        pass.chunk_grads = chunk_grads;
         Ok(PpoStats {
             policy_loss,
             value_loss,
@@ -1593,15 +1622,15 @@ impl Ppo {
         }
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
         let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
-        host_report(
-            &self.host,
-            &self.params[..self.actor_len],
-            &obs,
-            take,
-            &self.probe,
-            self.counters.grad_steps,
-        )
-        .map(Some)
+        self.actor
+            .report(
+                &self.params[..self.actor_len],
+                &obs,
+                take,
+                &self.probe,
+                self.counters.grad_steps,
+            )
+            .map(Some)
     }
 
     /// The state a checkpoint holds.
@@ -1977,36 +2006,8 @@ mod tests {
         }
         let b = 6;
         let out = agent.policy.outputs() + 1;
-        let mut rng = stream(9, 0, 0);
-        let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
         let mut pass = PpoPass::default();
-        agent.forward(&obs, b, &mut pass);
-        let mut m = Minibatch::with_capacity(b, 3, agent.act_width());
-        m.obs = obs.clone();
-        for k in 0..b {
-            let row = &pass.out[k * out..(k + 1) * out];
-            let lp = match &agent.policy {
-                Policy::Categorical { actions } => {
-                    let a = k % actions;
-                    m.actions.push(a as f32);
-                    let mut l = vec![0.0; *actions];
-                    log_softmax(&row[..*actions], &mut l);
-                    l[a]
-                }
-                Policy::Gaussian { dim, .. } => {
-                    let a: Vec<f32> = (0..*dim)
-                        .map(|d| row[d] + 0.3 * (k as f32 - 2.5) + 0.1 * d as f32)
-                        .collect();
-                    m.actions.extend_from_slice(&a);
-                    gaussian_log_prob(&a, &row[..*dim], agent.log_std())
-                }
-            };
-            // Ratios within the clip range, values within the value clip.
-            m.old_log_probs.push(lp + 0.03 * (k as f32 - 2.5));
-            m.old_values.push(row[out - 1] + 0.02 * (k as f32 - 2.5));
-            m.advantages.push(rng.random_range(-1.0..1.0));
-            m.returns.push(rng.random_range(-1.0..1.0));
-        }
+        let m = test_minibatch(&agent, b, &mut pass);
         let total =
             |s: &PpoStats| s.policy_loss + vf * s.value_loss - ent * s.entropy + lam * s.reg_loss;
         let mut g = Vec::new();
@@ -2043,6 +2044,139 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 20);
+    }
+
+    /// A minibatch of `b` rows for `agent` (3 observation values each) whose ratios lie
+    /// within the clip range and whose values lie within the value clip.
+    fn test_minibatch(agent: &Ppo, b: usize, pass: &mut PpoPass) -> Minibatch {
+        let out = agent.policy.outputs() + 1;
+        let mut rng = stream(9, 0, 0);
+        let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        agent.forward(&obs, b, false, pass);
+        let mut m = Minibatch::with_capacity(b, 3, agent.act_width());
+        m.obs = obs.clone();
+        for k in 0..b {
+            let row = &pass.out[k * out..(k + 1) * out];
+            let lp = match &agent.policy {
+                Policy::Categorical { actions } => {
+                    let a = k % actions;
+                    m.actions.push(a as f32);
+                    let mut l = vec![0.0; *actions];
+                    log_softmax(&row[..*actions], &mut l);
+                    l[a]
+                }
+                Policy::Gaussian { dim, .. } => {
+                    let a: Vec<f32> = (0..*dim)
+                        .map(|d| row[d] + 0.3 * (k as f32 - 2.5) + 0.1 * d as f32)
+                        .collect();
+                    m.actions.extend_from_slice(&a);
+                    gaussian_log_prob(&a, &row[..*dim], agent.log_std())
+                }
+            };
+            m.old_log_probs.push(lp + 0.03 * (k as f32 - 2.5));
+            m.old_values.push(row[out - 1] + 0.02 * (k as f32 - 2.5));
+            m.advantages.push(rng.random_range(-1.0..1.0));
+            m.returns.push(rng.random_range(-1.0..1.0));
+        }
+        m
+    }
+
+    /// PPO's loss and gradient are the same through burn's autodiff as on the fast path:
+    /// shared and separate critic, discrete and continuous actions, with and without
+    /// regularizers (Parseval acts on the trunk weights, the simplicial embedding is a layer).
+    #[test]
+    fn ppo_trains_alike_on_both_engines() {
+        engines_agree(&Device::flex().autodiff(), 1e-5);
+    }
+
+    /// The same on burn's wgpu backend (a GPU, or Mesa's software Vulkan in CI) against the
+    /// CPU fast path.
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn ppo_trains_on_wgpu_as_on_the_cpu() {
+        let device = Device::wgpu(Default::default()).autodiff();
+        engines_agree(&device, 1e-4);
+    }
+
+    /// One minibatch's loss, statistics and gradient on the burn engine on `device` against
+    /// the fast path's, from the same parameters, to `tol` (relative).
+    fn engines_agree(device: &Device, tol: f64) {
+        use isorl_geometry::regularizers::{Parseval, SimplicialEmbedding};
+        let observation = Space::uniform_box(&[3], -1.0, 1.0);
+        let network = NetworkConfig {
+            layers: 2,
+            width: 16,
+            ..Default::default()
+        };
+        let cases = [
+            (Space::Discrete(3), false),
+            (Space::Discrete(3), true),
+            (Space::uniform_box(&[2], -1.0, 1.0), true),
+        ];
+        let regularizers = [
+            Regularizer::None,
+            sigreg(),
+            Regularizer::Parseval(Parseval::default()),
+            Regularizer::SimplicialEmbedding(SimplicialEmbedding::default()),
+        ];
+        for (action, separate_critic) in cases {
+            for reg in &regularizers {
+                let make = |engine, device: &Device| {
+                    let config = PpoConfig {
+                        separate_critic,
+                        engine,
+                        ..Default::default()
+                    };
+                    Ppo::new(
+                        config,
+                        &network,
+                        reg,
+                        0.5,
+                        &observation,
+                        &action,
+                        1000,
+                        3,
+                        device,
+                    )
+                    .unwrap()
+                };
+                let host = make(Engine::Host, &Device::flex());
+                let mut burn = make(Engine::Burn, device);
+                assert_eq!((host.engine(), burn.engine()), ("host", "burn"));
+                burn.params = host.params.iter().map(|v| v * 1.5).collect();
+                let mut host = host;
+                host.params = burn.params.clone();
+                let what = format!("{} {action:?} separate {separate_critic}", reg.name());
+                let (mut hp, mut bp) = (PpoPass::default(), PpoPass::default());
+                let m = test_minibatch(&host, 8, &mut hp);
+                let (mut hg, mut bg) = (Vec::new(), Vec::new());
+                let hs = host.loss_and_grad(&m, &mut hp, &mut hg, true).unwrap();
+                let bs = burn.loss_and_grad(&m, &mut bp, &mut bg, true).unwrap();
+                let close = |x: f64, y: f64| (x - y).abs() <= tol * (1.0 + x.abs());
+                for (name, x, y) in [
+                    ("policy", hs.policy_loss, bs.policy_loss),
+                    ("value", hs.value_loss, bs.value_loss),
+                    ("entropy", hs.entropy, bs.entropy),
+                    ("kl", hs.approx_kl, bs.approx_kl),
+                    ("reg", hs.reg_loss, bs.reg_loss),
+                ] {
+                    assert!(close(x, y), "{what}: {name} {x} vs {y}");
+                }
+                assert_eq!(hs.grad_split.is_some(), bs.grad_split.is_some(), "{what}");
+                if let (Some(a), Some(b)) = (hs.grad_split, bs.grad_split) {
+                    assert!(close(a.reg_norm, b.reg_norm), "{what}: {a:?} vs {b:?}");
+                    assert!(close(a.task_norm, b.task_norm), "{what}: {a:?} vs {b:?}");
+                }
+                let scale = hg.iter().fold(0f32, |m, v| m.max(v.abs()));
+                assert!(scale > 0.0, "{what}");
+                for (i, (x, y)) in hg.iter().zip(&bg).enumerate() {
+                    assert!(
+                        (x - y).abs() <= tol as f32 * scale,
+                        "{what}: parameter {i}: host {x} vs burn {y}"
+                    );
+                }
+            }
+        }
     }
 
     fn sigreg() -> Regularizer {
@@ -2088,7 +2222,7 @@ mod tests {
             let mut rng = stream(9, 0, 0);
             let obs: Vec<f32> = (0..b * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
             let mut pass = PpoPass::default();
-            agent.forward(&obs, b, &mut pass);
+            agent.forward(&obs, b, false, &mut pass);
             let mut m = Minibatch::with_capacity(b, 3, 1);
             m.obs = obs.clone();
             for k in 0..b {

@@ -11,24 +11,24 @@
 //! pure function of the state a checkpoint holds (parameters, optimizer, environments,
 //! counters): a resumed run continues exactly as the uninterrupted one.
 
-use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use isorl_envs::{Actions, Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
-use isorl_geometry::{BuiltRegularizer, Embeddings, Regularizer, SigReg, SigRegConfig};
+use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{argmax, host_report, sample_rows, summarize, LandscapeRequest};
+use crate::agent::{argmax, sample_rows, LandscapeRequest};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
-use crate::host_net::{ConvActivations, HostForward, HostQNet};
+use crate::host_net::HostQNet;
 use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
-use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
+use crate::torso::{NetworkConfig, QNetwork};
+use crate::trainable::{NetPass, TrainableNet};
 use std::cell::RefCell;
 
 /// PQN's hyper-parameters. Defaults are the paper's Atari values (docs/algorithms.md §4).
@@ -77,18 +77,7 @@ pub struct PqnConfig {
     pub engine: Engine,
 }
 
-/// Which implementation computes the network's forward and backward passes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Engine {
-    /// The fast path when available, else burn.
-    Auto,
-    /// burn's modules and autodiff (any backend, any network, any regularizer).
-    Burn,
-    /// [`crate::host_net`]: Linear / LayerNorm / ReLU networks (and the Nature CNN), with
-    /// any regularizer ([`crate::host_regularizer`]).
-    Host,
-}
+pub use crate::trainable::Engine;
 
 impl Default for PqnConfig {
     fn default() -> Self {
@@ -314,27 +303,22 @@ pub struct Pqn {
     config: PqnConfig,
     layout: InputLayout,
     actions: usize,
-    device: Device,
-    net: QNetwork,
     params: Vec<f32>,
     param_layout: ParamLayout,
     optimizer: OptimizerState,
-    regularizer: BuiltRegularizer,
     reg_coef: f64,
     probe: SigReg,
     seed: u64,
     total_steps: u64,
     counters: Counters,
     rollout: Rollout,
-    /// The CPU fast path, when it runs this network.
-    host: Option<HostQNet>,
-    /// Its reused buffers, one per row chunk ([`crate::chunks`]): for training steps, for
-    /// acting; each chunk's gradient.
-    train_passes: Vec<HostForward>,
-    act_passes: RefCell<Vec<HostForward>>,
-    chunk_grads: Vec<Vec<f32>>,
+    /// The network, on the fast path or on burn.
+    net: Box<dyn TrainableNet>,
+    /// Reused passes: for training steps, for acting.
+    train_pass: NetPass,
+    act_pass: RefCell<NetPass>,
     grad_buf: Vec<f32>,
-    /// The regularizer on the fast path, with its reused buffers.
+    /// The regularizer with its reused buffers.
     host_reg: HostRegularizer,
     /// Flat ranges of the parameter groups with parameters, for `grad_norm_<group>`.
     grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
@@ -411,19 +395,18 @@ impl Pqn {
         let probe = probe_cfg
             .build(reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
-        let host_reg = HostRegularizer::new(built.clone());
-        let host = match config.engine {
-            Engine::Burn => None,
-            Engine::Auto => HostQNet::new(network, layout, actions, &param_layout),
-            Engine::Host => {
-                Some(HostQNet::new(network, layout, actions, &param_layout).ok_or_else(|| {
-                    AgentError::Config(
-                        "pqn.engine = \"host\" has no fast path for this network (the Atari CNN); use auto or burn".into(),
-                    )
-                })?)
-            }
-        }
-        .map(|h| h.with_simplicial(host_reg.simplicial()));
+        let net = crate::trainable::build(
+            config.engine,
+            "pqn.engine",
+            net,
+            network,
+            layout,
+            actions,
+            &param_layout,
+            &built,
+            device,
+        )?;
+        let host_reg = HostRegularizer::new(built);
         let grad_groups = crate::agent::group_ranges(&param_layout);
         Ok(Self {
             optimizer: config
@@ -432,21 +415,17 @@ impl Pqn {
             config,
             layout,
             actions,
-            device: device.clone(),
-            net,
             params,
             param_layout,
-            regularizer: built,
             reg_coef,
             probe,
             seed,
             total_steps,
             counters: Counters::default(),
             rollout: Rollout::default(),
-            host,
-            train_passes: Vec::new(),
-            act_passes: RefCell::new(Vec::new()),
-            chunk_grads: Vec::new(),
+            net,
+            train_pass: NetPass::default(),
+            act_pass: RefCell::new(NetPass::default()),
             grad_buf: Vec::new(),
             host_reg,
             grad_groups,
@@ -457,11 +436,7 @@ impl Pqn {
 
     /// The engine that computes the network: `host` (the CPU fast path) or `burn`.
     pub fn engine(&self) -> &'static str {
-        if self.host.is_some() {
-            "host"
-        } else {
-            "burn"
-        }
+        self.net.engine()
     }
 
     /// The configuration.
@@ -514,54 +489,26 @@ impl Pqn {
 
     /// Whether the CPU fast path runs this agent.
     pub fn uses_fast_path(&self) -> bool {
-        self.host.is_some()
-    }
-
-    /// The burn network for acting (no autodiff), `None` on the fast path.
-    fn acting_net(&self) -> Option<QNetwork> {
-        self.host.is_none().then(|| self.net.valid())
+        self.net.host().is_some()
     }
 
     /// Q values of `batch` observations, without autodiff.
-    fn q_values(&self, net: Option<&QNetwork>, obs: &[f32], batch: usize) -> Vec<f32> {
-        let net = match (&self.host, net) {
-            (Some(host), _) => {
-                let mut passes = self.act_passes.borrow_mut();
-                let obs_size = self.layout.obs_size();
-                crate::chunks::forward(host, &self.params, obs, obs_size, batch, &mut passes);
-                return crate::chunks::gather(&passes, |f| &f.q);
-            }
-            (None, Some(net)) => net,
-            (None, None) => unreachable!("the burn path acts with a burn network"),
-        };
-        let device = self.device.clone().without_autodiff();
-        let input = self.layout.prepare(obs, batch, &device);
-        let out = net.forward(input, &self.regularizer);
-        out.q.into_data().try_to_vec::<f32>().expect("f32 Q values")
+    fn q_values(&self, obs: &[f32], batch: usize) -> Vec<f32> {
+        let mut pass = self.act_pass.borrow_mut();
+        self.net.forward(&self.params, obs, batch, false, &mut pass);
+        pass.head().to_vec()
     }
 
     /// Q values and embeddings of `batch` observations, without autodiff.
     fn q_and_embedding(&self, obs: &[f32], batch: usize) -> (Vec<f32>, Vec<f32>) {
-        if let Some(host) = &self.host {
-            let mut passes = self.act_passes.borrow_mut();
-            let obs_size = self.layout.obs_size();
-            crate::chunks::forward(host, &self.params, obs, obs_size, batch, &mut passes);
-            return (
-                crate::chunks::gather(&passes, |f| &f.q),
-                crate::chunks::gather(&passes, |f| f.embedding()),
-            );
-        }
-        let net = self.net.valid();
-        let device = self.device.clone().without_autodiff();
-        let out = net.forward(self.layout.prepare(obs, batch, &device), &self.regularizer);
-        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("f32 values");
-        (values(out.q), values(out.torso.embedding))
+        let mut pass = self.act_pass.borrow_mut();
+        self.net.forward(&self.params, obs, batch, false, &mut pass);
+        (pass.head().to_vec(), pass.embedding())
     }
 
     /// Greedy actions for `batch` observations (evaluation).
     pub fn greedy_actions(&self, obs: &[f32], batch: usize) -> Vec<u32> {
-        let net = self.acting_net();
-        let q = self.q_values(net.as_ref(), obs, batch);
+        let q = self.q_values(obs, batch);
         q.chunks(self.actions).map(argmax).collect()
     }
 
@@ -617,7 +564,6 @@ impl Pqn {
             self.schedule_horizon(),
         );
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
-        let net = self.acting_net();
         let r = &mut self.rollout;
         *r = Rollout {
             obs: Vec::with_capacity(n * t_len * obs_size),
@@ -628,7 +574,7 @@ impl Pqn {
             next_q: vec![0.0; n * t_len],
             final_q: vec![0.0; n * t_len],
         };
-        let mut q = self.q_values(net.as_ref(), env.observations(), n);
+        let mut q = self.q_values(env.observations(), n);
         let mut actions = vec![0u32; n];
         let mut truncated_obs = Vec::new();
         for t in 0..t_len {
@@ -675,7 +621,7 @@ impl Pqn {
                                 .expect("a finished episode keeps its final observation"),
                         );
                     }
-                    let fq = self.q_values(net.as_ref(), &truncated_obs, idx.len());
+                    let fq = self.q_values(&truncated_obs, idx.len());
                     for (k, &i) in idx.iter().enumerate() {
                         self.rollout.final_q[t * n + i] =
                             max(&fq[k * self.actions..(k + 1) * self.actions]);
@@ -683,7 +629,7 @@ impl Pqn {
                 }
             }
             let obs = env.observations();
-            q = self.q_values(net.as_ref(), obs, n);
+            q = self.q_values(obs, n);
             for i in 0..n {
                 self.rollout.next_q[t * n + i] = max(&q[i * self.actions..(i + 1) * self.actions]);
             }
@@ -721,7 +667,7 @@ impl Pqn {
 
     /// Whether the landscape can be measured on this agent's network.
     fn landscape_support(&self) -> Result<&HostQNet, AgentError> {
-        let host = self.host.as_ref().ok_or_else(|| {
+        let host = self.net.host().ok_or_else(|| {
             AgentError::Config(
                 "the Hessian diagnostics need the CPU fast path; this run's engine is burn".into(),
             )
@@ -838,8 +784,8 @@ impl Pqn {
         Ok(sums)
     }
 
-    /// One gradient step on a minibatch; with `split`, also the task/regularizer gradient
-    /// split (fast path only).
+    /// One gradient step on a minibatch (TD loss and regularizer, gradient by hand from the
+    /// network's head and embedding); with `split`, also the task/regularizer gradient split.
     fn train_step(
         &mut self,
         obs: &[f32],
@@ -847,112 +793,14 @@ impl Pqn {
         target: &[f32],
         split: bool,
     ) -> Result<IterationStats, AgentError> {
-        if self.host.is_some() {
-            return self.train_step_host(obs, onehot, target, split);
-        }
-        let mb = target.len();
-        let input = self.layout.prepare(obs, mb, &self.device);
-        let out = self.net.forward(input, &self.regularizer);
-        let mask = Tensor::<2>::from_data(
-            TensorData::new(onehot.to_vec(), [mb, self.actions]),
-            &self.device,
-        );
-        let target_t = Tensor::<1>::from_data(TensorData::new(target.to_vec(), [mb]), &self.device);
-        let q_sa = (out.q * mask).sum_dim(1).reshape([mb]);
-        let td = (q_sa.clone() - target_t).square().mean();
-        let mut loss = td.clone();
-        let mut reg_value = None;
-        let mut reg_terms = Vec::new();
-        if self.reg_coef > 0.0 {
-            let weights = self.net.trunk_weights();
-            let reg = self.regularizer.loss(
-                out.torso.embedding.clone(),
-                &weights,
-                self.counters.grad_steps,
-            );
-            loss = loss + reg.total.clone().mul_scalar(self.reg_coef);
-            reg_value = Some(reg.total.clone().detach());
-            reg_terms = reg.terms;
-        }
-        let td_loss: f64 = td.clone().detach().into_scalar::<f32>() as f64;
-        let reg_loss: f64 = reg_value
-            .map(|r| r.into_scalar::<f32>() as f64)
-            .unwrap_or(0.0);
-        let step = self.counters.grad_steps;
-        if !td_loss.is_finite() {
-            return Err(AgentError::NonFinite {
-                what: "TD loss",
-                value: td_loss,
-                grad_step: step,
-                env_steps: self.counters.env_steps,
-            });
-        }
-        if !reg_loss.is_finite() {
-            return Err(AgentError::NonFinite {
-                what: "regularizer loss",
-                value: reg_loss,
-                grad_step: step,
-                env_steps: self.counters.env_steps,
-            });
-        }
-        let q_mean = q_sa.detach().mean().into_scalar::<f32>() as f64;
-        let grads = loss.backward();
-        let mut g = params::flatten_grads(&self.net, &grads);
-        let grad_norm = clip_global_norm(
-            &mut g,
-            (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm),
-        );
-        if !grad_norm.is_finite() {
-            return Err(AgentError::NonFinite {
-                what: "gradient norm",
-                value: grad_norm,
-                grad_step: step,
-                env_steps: self.counters.env_steps,
-            });
-        }
-        let lr = self.lr();
-        self.config
-            .optimizer
-            .step(&mut self.optimizer, &mut self.params, &g, lr);
-        self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
-        self.counters.grad_steps += 1;
-        Ok(IterationStats {
-            td_loss,
-            reg_loss,
-            reg_terms: reg_terms
-                .into_iter()
-                .map(|(n, t)| (n, t.into_scalar::<f32>() as f64))
-                .collect(),
-            q_mean,
-            grad_norm,
-            grad_split: None,
-            churn: None,
-            grad_groups: Vec::new(),
-            grad_cosine: None,
-            hessian: None,
-            lr,
-            epsilon: 0.0,
-        })
-    }
-
-    /// [`Pqn::train_step`] on the CPU fast path: the same loss, by hand.
-    fn train_step_host(
-        &mut self,
-        obs: &[f32],
-        onehot: &[f32],
-        target: &[f32],
-        split: bool,
-    ) -> Result<IterationStats, AgentError> {
-        let host = self.host.as_ref().expect("the fast path");
         let mb = target.len();
         let a = self.actions;
-        let mut passes = std::mem::take(&mut self.train_passes);
-        let obs_size = self.layout.obs_size();
-        crate::chunks::forward(host, &self.params, obs, obs_size, mb, &mut passes);
-        let q = crate::chunks::gather(&passes, |f| &f.q);
+        let mut pass = std::mem::take(&mut self.train_pass);
+        self.net.forward(&self.params, obs, mb, true, &mut pass);
+        let q = pass.head();
         let regularised = self.reg_coef > 0.0;
         let embedding = if regularised {
-            crate::chunks::gather(&passes, |f| f.embedding())
+            pass.embedding()
         } else {
             Vec::new()
         };
@@ -992,7 +840,7 @@ impl Pqn {
                 &embedding,
                 mb,
                 &self.params,
-                host.trunk_weights(),
+                self.net.trunk_weights(),
                 self.reg_coef as f32,
                 step,
             );
@@ -1007,18 +855,7 @@ impl Pqn {
             .flatten();
         let mut g = std::mem::take(&mut self.grad_buf);
         g.resize(self.params.len(), 0.0);
-        let mut chunk_grads = std::mem::take(&mut self.chunk_grads);
-        let width = host.embedding_dim();
-        crate::chunks::backward(
-            host,
-            &self.params,
-            &mut passes,
-            &dq,
-            dz,
-            width,
-            &mut chunk_grads,
-            &mut g,
-        );
+        self.net.backward(&self.params, &mut pass, &dq, dz, &mut g);
         if regularised {
             self.host_reg.add_weight_grads(0, &mut g);
         }
@@ -1027,21 +864,12 @@ impl Pqn {
         let grad_split = (split && regularised).then(|| {
             let mut g_reg = vec![0.0f32; g.len()];
             dq.fill(0.0);
-            crate::chunks::backward(
-                host,
-                &self.params,
-                &mut passes,
-                &dq,
-                dz,
-                width,
-                &mut chunk_grads,
-                &mut g_reg,
-            );
+            self.net
+                .backward(&self.params, &mut pass, &dq, dz, &mut g_reg);
             self.host_reg.add_weight_grads(0, &mut g_reg);
             crate::agent::GradientSplit::of(&g, &g_reg)
         });
-        self.train_passes = passes;
-        self.chunk_grads = chunk_grads;
+        self.train_pass = pass;
         let grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
         let grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
@@ -1081,21 +909,15 @@ impl Pqn {
         }
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
         let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
-        if let Some(host) = &self.host {
-            return host_report(
-                host,
+        self.net
+            .report(
                 &self.params,
                 &obs,
                 take,
                 &self.probe,
                 self.counters.grad_steps,
             )
-            .map(Some);
-        }
-        let net = self.net.valid();
-        let device = self.device.clone().without_autodiff();
-        let out = net.forward(self.layout.prepare(&obs, take, &device), &self.regularizer);
-        report(&out.torso, &self.probe, self.counters.grad_steps).map(Some)
+            .map(Some)
     }
 
     /// The state a checkpoint holds.
@@ -1127,44 +949,8 @@ impl Pqn {
             .map_err(AgentError::Config)?;
         self.params = state.params;
         self.counters = state.counters;
-        if self.host.is_none() {
-            self.net = params::load(self.net.clone(), &self.params, &self.param_layout);
-        }
         Ok(())
     }
-}
-
-/// Embedding diagnostics and dormancy of one forward pass.
-fn report(
-    torso: &TorsoOutput,
-    probe: &SigReg,
-    step: u64,
-) -> Result<RepresentationReport, AgentError> {
-    let host = |t: &Tensor<2>| -> Result<Embeddings, AgentError> {
-        let [r, c] = t.dims();
-        let v: Vec<f32> = t.clone().into_data().try_to_vec().expect("f32 activations");
-        Embeddings::from_f32(r, c, &v).map_err(AgentError::Geometry)
-    };
-    let batch = torso.embedding.dims()[0];
-    let encoder: Vec<(Vec<f32>, usize)> = torso
-        .encoder_activations
-        .iter()
-        .map(|a| a.channels_last())
-        .collect();
-    let encoder: Vec<ConvActivations> = encoder
-        .iter()
-        .map(|(data, channels)| ConvActivations {
-            data,
-            batch,
-            channels: *channels,
-        })
-        .collect();
-    let trunk = torso
-        .trunk_activations
-        .iter()
-        .map(host)
-        .collect::<Result<Vec<_>, _>>()?;
-    summarize(&host(&torso.embedding)?, &encoder, &trunk, probe, step)
 }
 
 fn max(values: &[f32]) -> f32 {
@@ -1267,6 +1053,9 @@ impl crate::agent::Agent for Pqn {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::summarize;
+    use crate::host_net::ConvActivations;
+    use isorl_geometry::Embeddings;
 
     #[test]
     fn q_lambda_targets_match_hand_computed_values() {
@@ -1418,19 +1207,22 @@ mod tests {
             for j in 0..bias.len() {
                 flat[bias.offset + j] = if j % 2 == 0 { -100.0 } else { -0.3 };
             }
-            let net = params::load(net, &flat, &playout);
             let host = HostQNet::new(&config, layout, 3, &playout).unwrap();
+            let burn = crate::trainable::BurnNet::new(
+                net,
+                &config,
+                layout,
+                playout,
+                isorl_geometry::BuiltRegularizer::None,
+                &device,
+            );
             let batch = 6;
             let obs: Vec<f32> = (0..batch * layout.obs_size())
                 .map(|i| ((i * 37 % 11) as f32 / 11.0) * 255.0 * (i % 3) as f32 / 2.0)
                 .collect();
             let probe = SigRegConfig::default().build(1).unwrap();
-            let fast = host_report(&host, &flat, &obs, batch, &probe, 0).unwrap();
-            let out = net.forward(
-                layout.prepare(&obs, batch, &device),
-                &isorl_geometry::BuiltRegularizer::None,
-            );
-            let slow = report(&out.torso, &probe, 0).unwrap();
+            let fast = host.report(&flat, &obs, batch, &probe, 0).unwrap();
+            let slow = burn.report(&flat, &obs, batch, &probe, 0).unwrap();
             let (e, c) = (
                 fast.dormant_encoder_pct.unwrap(),
                 fast.dormant_encoder_channel_pct.unwrap(),
@@ -1595,6 +1387,22 @@ mod engine_tests {
         obs: &[usize],
         network: &NetworkConfig,
     ) -> Pqn {
+        agent_on(
+            engine,
+            regularizer,
+            obs,
+            network,
+            &Device::flex().autodiff(),
+        )
+    }
+
+    fn agent_on(
+        engine: Engine,
+        regularizer: &Regularizer,
+        obs: &[usize],
+        network: &NetworkConfig,
+        device: &Device,
+    ) -> Pqn {
         let config = PqnConfig {
             engine,
             ..Default::default()
@@ -1608,7 +1416,7 @@ mod engine_tests {
             &Space::Discrete(3),
             10_000,
             7,
-            &Device::flex().autodiff(),
+            device,
         )
         .unwrap()
     }
@@ -1666,6 +1474,22 @@ mod engine_tests {
     /// an MLP and on the MinAtar network.
     #[test]
     fn every_regularizer_trains_alike_on_both_engines() {
+        engines_agree(&Device::flex().autodiff(), 1e-4);
+    }
+
+    /// The same on burn's wgpu backend (a GPU, or Mesa's software Vulkan in CI) against the
+    /// CPU fast path: the GPU code path computes PQN's step.
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn pqn_trains_on_wgpu_as_on_the_cpu() {
+        let device = Device::wgpu(Default::default()).autodiff();
+        engines_agree(&device, 1e-4);
+    }
+
+    /// Three train steps on the burn engine on `device` against the fast path, from the
+    /// same parameters: losses, terms, gradient norm and parameters agree to `tol`
+    /// (relative).
+    fn engines_agree(device: &Device, tol: f64) {
         let regularizers = [
             Regularizer::SigReg(SigRegConfig::default()),
             Regularizer::CovarianceWhitening(CovarianceWhitening::default()),
@@ -1688,9 +1512,9 @@ mod engine_tests {
         };
         for (obs_shape, network) in [(vec![5usize], mlp), (vec![10, 10, 2], minatar)] {
             for regularizer in &regularizers {
-                let mut burn = agent(Engine::Burn, regularizer, &obs_shape, &network);
+                let mut burn = agent_on(Engine::Burn, regularizer, &obs_shape, &network, device);
                 let mut host = agent(Engine::Host, regularizer, &obs_shape, &network);
-                assert!(host.host.is_some() && burn.host.is_none());
+                assert!(host.uses_fast_path() && !burn.uses_fast_path());
                 // The same start (burn's init draws from a device generator that tests running
                 // in parallel share, so the two inits need not agree).
                 host.params = burn.params.clone();
@@ -1710,7 +1534,7 @@ mod engine_tests {
                     let a = burn.train_step(&obs, &onehot, &target, false).unwrap();
                     let b = host.train_step(&obs, &onehot, &target, false).unwrap();
                     let what = format!("{} on {obs_shape:?}, step {step}", regularizer.name());
-                    let close = |x: f64, y: f64| (x - y).abs() <= 1e-4 * (1.0 + x.abs());
+                    let close = |x: f64, y: f64| (x - y).abs() <= tol * (1.0 + x.abs());
                     assert!(
                         close(a.td_loss, b.td_loss),
                         "{what}: TD {} vs {}",
@@ -1744,7 +1568,7 @@ mod engine_tests {
                 let scale = burn.params.iter().fold(0f32, |m, p| m.max(p.abs()));
                 for (i, (x, y)) in burn.params.iter().zip(&host.params).enumerate() {
                     assert!(
-                        (x - y).abs() <= 1e-4 * scale,
+                        (x - y).abs() <= tol as f32 * scale,
                         "{} on {obs_shape:?}: parameter {i}: burn {x} vs host {y}",
                         regularizer.name()
                     );

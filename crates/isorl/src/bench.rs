@@ -93,9 +93,12 @@ pub struct TrainArgs {
     /// Environment steps per case (after a one-iteration warm-up inside the run).
     #[arg(long, default_value_t = 200_000)]
     steps: u64,
-    /// `auto` (the CPU fast path where it applies) or `burn` (autodiff everywhere).
+    /// `auto` (the CPU fast path where it applies), `burn` (autodiff everywhere) or `host`.
     #[arg(long, default_value = "auto")]
     engine: String,
+    /// Compute backend: flex, cuda or wgpu (those compiled in); the presets' own by default.
+    #[arg(long)]
+    backend: Option<BackendChoice>,
     /// Which agent's presets: pqn, ppo or all.
     #[arg(long, default_value = "pqn")]
     agent: String,
@@ -267,7 +270,14 @@ pub fn run(cmd: Command) -> Result<()> {
                     a.agent
                 ));
             }
-            let rows = isorl_lab::bench::train_speed(&cases, a.steps, &a.engine, a.repeats)
+            let mut set = vec![
+                format!("pqn.engine={}", a.engine),
+                format!("ppo.engine={}", a.engine),
+            ];
+            if let Some(b) = a.backend {
+                set.push(format!("backend={}", b.name()));
+            }
+            let rows = isorl_lab::bench::train_speed(&cases, a.steps, &set, a.repeats)
                 .map_err(|e| anyhow!(e))?;
             if a.json {
                 for r in &rows {

@@ -239,7 +239,8 @@ pub struct TrainBenchRow {
 }
 
 /// Trains each `(preset, env, λ_sig)` for `steps` with evaluation and checkpoints minimal,
-/// in a temporary folder, and reports the training throughput. `engine` is `auto` or `burn`.
+/// in a temporary folder, and reports the training throughput. `set` holds further config
+/// overrides (`KEY=VALUE`: the engine, the backend).
 ///
 /// With `repeats > 1` the cases run in interleaved rounds (all cases, then all again) and
 /// each row reports the median: this machine's throughput drifts by ±25 % over minutes, and
@@ -247,13 +248,13 @@ pub struct TrainBenchRow {
 pub fn train_speed(
     cases: &[(String, String, f64)],
     steps: u64,
-    engine: &str,
+    set: &[String],
     repeats: usize,
 ) -> Result<Vec<TrainBenchRow>, String> {
     let mut rows: Vec<Option<TrainBenchRow>> = vec![None; cases.len()];
     for round in 0..repeats.max(1) {
         for i in round_order(round, cases.len()) {
-            let row = train_speed_once(&cases[i], steps, engine, i)?;
+            let row = train_speed_once(&cases[i], steps, set, i)?;
             match &mut rows[i] {
                 Some(r) => r.train_sps_runs.push(row.train_sps),
                 slot => *slot = Some(row),
@@ -299,7 +300,7 @@ pub fn paired_overhead(base: &TrainBenchRow, with_sigreg: &TrainBenchRow) -> (f6
 fn train_speed_once(
     case: &(String, String, f64),
     steps: u64,
-    engine: &str,
+    set: &[String],
     i: usize,
 ) -> Result<TrainBenchRow, String> {
     use crate::train::{self, ConfigSource, Overrides, Verbosity};
@@ -309,12 +310,15 @@ fn train_speed_once(
             env: Some(env.clone()),
             steps: Some(steps),
             sigreg: Some(*coef),
-            set: vec![
-                "log.eval_episodes=0".into(),
-                "log.final_eval_episodes=0".into(),
-                "log.points=2".into(),
-                format!("pqn.engine={engine}"),
-            ],
+            set: [
+                "log.eval_episodes=0",
+                "log.final_eval_episodes=0",
+                "log.points=2",
+            ]
+            .into_iter()
+            .map(String::from)
+            .chain(set.iter().cloned())
+            .collect(),
             ..Default::default()
         };
         let config = train::resolve(ConfigSource::Preset(preset), &overrides)?;

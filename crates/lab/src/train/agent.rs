@@ -22,25 +22,17 @@ pub fn is_last_value(column: &str) -> bool {
         || isorl_agents::landscape::COLUMNS.contains(&column)
 }
 
-/// The PQN engine a run uses: the CPU fast path only on the CPU backend, so on a GPU backend
-/// `auto` is burn and `host` an error; PPO, which has only the fast path, is refused on a GPU
-/// backend rather than trained on the CPU without a word.
-fn engine_for(backend: BackendChoice, agent: AgentKind, engine: Engine) -> Result<Engine, String> {
+/// The engine an agent's network runs on: the CPU fast path only on the CPU backend, so on
+/// a GPU backend `auto` is burn and `host` an error naming the config `key`.
+fn engine_for(backend: BackendChoice, key: &str, engine: Engine) -> Result<Engine, String> {
     if backend == BackendChoice::Flex {
         return Ok(engine);
-    }
-    if agent == AgentKind::Ppo {
-        return Err(format!(
-            "PPO trains on the CPU fast path only; backend = \"{}\" cannot train it (use \
-             backend = \"flex\")",
-            backend.name()
-        ));
     }
     match engine {
         Engine::Auto | Engine::Burn => Ok(Engine::Burn),
         Engine::Host => Err(format!(
-            "pqn.engine = \"host\" is the CPU fast path, but backend = \"{}\": set \
-             pqn.engine = \"auto\" (or \"burn\") to train on it, or backend = \"flex\"",
+            "{key} = \"host\" is the CPU fast path, but backend = \"{}\": set \
+             {key} = \"auto\" (or \"burn\") to train on it, or backend = \"flex\"",
             backend.name()
         )),
     }
@@ -58,7 +50,11 @@ pub fn build_agent(
         .parse()
         .map_err(|e| format!("backend: {e}"))?;
     let mut pqn = config.pqn.clone();
-    pqn.engine = engine_for(backend, config.agent, pqn.engine)?;
+    let mut ppo = config.ppo.clone();
+    match config.agent {
+        AgentKind::Pqn => pqn.engine = engine_for(backend, "pqn.engine", pqn.engine)?,
+        AgentKind::Ppo => ppo.engine = engine_for(backend, "ppo.engine", ppo.engine)?,
+    }
     match config.agent {
         AgentKind::Pqn => Pqn::new(
             pqn,
@@ -73,7 +69,7 @@ pub fn build_agent(
         )
         .map(|a| Box::new(a) as Box<dyn Agent>),
         AgentKind::Ppo => Ppo::new(
-            config.ppo.clone(),
+            ppo,
             &config.network,
             &config.regularizer,
             config.reg_coef,
@@ -94,22 +90,17 @@ mod tests {
 
     #[test]
     fn the_engine_follows_the_backend() {
-        use AgentKind::{Ppo, Pqn};
         use BackendChoice::{Cuda, Flex, Wgpu};
-        for e in [Engine::Auto, Engine::Burn, Engine::Host] {
-            assert_eq!(engine_for(Flex, Pqn, e), Ok(e));
-            assert_eq!(engine_for(Flex, Ppo, e), Ok(e));
-        }
-        for gpu in [Cuda, Wgpu] {
-            assert_eq!(engine_for(gpu, Pqn, Engine::Auto), Ok(Engine::Burn));
-            assert_eq!(engine_for(gpu, Pqn, Engine::Burn), Ok(Engine::Burn));
-            let err = engine_for(gpu, Pqn, Engine::Host).unwrap_err();
-            assert!(
-                err.contains("pqn.engine") && err.contains(gpu.name()),
-                "{err}"
-            );
-            let err = engine_for(gpu, Ppo, Engine::Auto).unwrap_err();
-            assert!(err.contains("PPO") && err.contains(gpu.name()), "{err}");
+        for key in ["pqn.engine", "ppo.engine"] {
+            for e in [Engine::Auto, Engine::Burn, Engine::Host] {
+                assert_eq!(engine_for(Flex, key, e), Ok(e));
+            }
+            for gpu in [Cuda, Wgpu] {
+                assert_eq!(engine_for(gpu, key, Engine::Auto), Ok(Engine::Burn));
+                assert_eq!(engine_for(gpu, key, Engine::Burn), Ok(Engine::Burn));
+                let err = engine_for(gpu, key, Engine::Host).unwrap_err();
+                assert!(err.contains(key) && err.contains(gpu.name()), "{err}");
+            }
         }
     }
 }

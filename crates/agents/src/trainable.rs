@@ -1,0 +1,500 @@
+//! One interface for the networks the agents train, whichever engine computes them.
+//!
+//! A [`TrainableNet`] maps a batch of observations to head outputs (Q values, or a policy's
+//! outputs and a value) and the embedding the regularizers act on, and maps gradients of
+//! both back to a gradient in the flat parameter vector. PQN's and PPO's train steps are
+//! written once against it: the loss, the regularizer ([`crate::host_regularizer`], on host
+//! buffers for every engine), clipping and the optimizer do not know which engine ran.
+//!
+//! Two engines implement it:
+//! - [`HostQNet`], the CPU fast path ([`crate::host_net`]), chunked over the thread pool
+//!   ([`crate::chunks`]);
+//! - [`BurnNet`], burn's modules and autodiff on any backend (the GPU backends, and networks
+//!   the fast path does not compute).
+//!
+//! Both read the same flat parameter vector (same layout, same initialisation), so
+//! checkpoints and optimizers are shared, and a test holds their gradients equal.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use isorl_geometry::{BuiltRegularizer, Embeddings, SigReg};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{host_report, summarize, RepresentationReport};
+use crate::encoders::InputLayout;
+use crate::error::AgentError;
+use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
+use crate::host_regularizer::WeightSlot;
+use crate::params::{self, ParamLayout};
+use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
+
+/// Which implementation computes a network's forward and backward passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// The fast path when the network allows it, else burn.
+    #[default]
+    Auto,
+    /// burn's modules and autodiff (any backend, any network).
+    Burn,
+    /// [`crate::host_net`]: Linear / LayerNorm / ReLU networks, the MinAtar conv and the
+    /// Nature CNN; an error for other networks.
+    Host,
+}
+
+impl Engine {
+    /// Whether this is [`Engine::Auto`] (configs leave it out then).
+    pub fn is_auto(&self) -> bool {
+        *self == Engine::Auto
+    }
+}
+
+/// A network an agent trains. `params` is always the flat vector of the burn module's
+/// layout ([`params::flatten`]).
+pub trait TrainableNet: Send + Sync {
+    /// `host` or `burn`: the engine that computes it.
+    fn engine(&self) -> &'static str;
+
+    /// Width of the embedding.
+    fn embedding_dim(&self) -> usize;
+
+    /// The trunk's weight matrices in the flat vector (what Parseval acts on).
+    fn trunk_weights(&self) -> &[WeightSlot];
+
+    /// Forward of `rows` observations into `pass`. With `train`, the pass keeps what
+    /// [`TrainableNet::backward`] needs; without, it may not (acting, evaluation).
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass);
+
+    /// `grads = ∂/∂params (Σ d_head · head + Σ d_embedding · embedding)` of the last training
+    /// forward in `pass` (`grads` is overwritten, `params.len()` long). `d_head` is
+    /// `rows × outputs`; `d_embedding`, a regularizer's gradient, is `rows × width`.
+    fn backward(
+        &self,
+        params: &[f32],
+        pass: &mut NetPass,
+        d_head: &[f32],
+        d_embedding: Option<EmbeddingGrad<'_>>,
+        grads: &mut [f32],
+    );
+
+    /// Embedding diagnostics and dormancy on `rows` observations (docs/algorithms.md §3).
+    fn report(
+        &self,
+        params: &[f32],
+        obs: &[f32],
+        rows: usize,
+        probe: &SigReg,
+        step: u64,
+    ) -> Result<RepresentationReport, AgentError>;
+
+    /// The fast path, for what only it implements (the Hessian products).
+    fn host(&self) -> Option<&HostQNet>;
+}
+
+/// A forward pass's outputs and what its backward needs. Keep one per use (training,
+/// acting) and pass it again: its buffers are reused.
+#[derive(Debug, Default)]
+pub struct NetPass {
+    /// The fast path's passes, one per row chunk.
+    chunks: Vec<HostForward>,
+    /// Their gradients, summed in chunk order.
+    chunk_grads: Vec<Vec<f32>>,
+    /// `rows × outputs`.
+    head: Vec<f32>,
+    /// burn's pass.
+    tape: Option<Tape>,
+}
+
+/// A burn forward pass: the module it ran with and, for training, its outputs in the graph.
+#[derive(Debug)]
+struct Tape {
+    net: QNetwork,
+    obs: Vec<f32>,
+    rows: usize,
+    /// `(head, embedding)`, taken by the first backward.
+    outputs: Option<(Tensor<2>, Tensor<2>)>,
+    embedding: Vec<f32>,
+}
+
+impl NetPass {
+    /// The head outputs of the last forward, `rows × outputs`.
+    pub fn head(&self) -> &[f32] {
+        &self.head
+    }
+
+    /// The embedding of the last forward, `rows × width`.
+    pub fn embedding(&self) -> Vec<f32> {
+        match &self.tape {
+            Some(t) => t.embedding.clone(),
+            None => crate::chunks::gather(&self.chunks, |f| f.embedding()),
+        }
+    }
+
+    /// The fast path's per-chunk passes (empty after a burn forward).
+    pub fn host_chunks(&self) -> &[HostForward] {
+        &self.chunks
+    }
+}
+
+impl TrainableNet for HostQNet {
+    fn engine(&self) -> &'static str {
+        "host"
+    }
+
+    fn embedding_dim(&self) -> usize {
+        HostQNet::embedding_dim(self)
+    }
+
+    fn trunk_weights(&self) -> &[WeightSlot] {
+        HostQNet::trunk_weights(self)
+    }
+
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, _train: bool, pass: &mut NetPass) {
+        let obs_size = if rows == 0 { 0 } else { obs.len() / rows };
+        pass.tape = None;
+        crate::chunks::forward(self, params, obs, obs_size, rows, &mut pass.chunks);
+        pass.head.clear();
+        for f in &pass.chunks {
+            pass.head.extend_from_slice(&f.q);
+        }
+    }
+
+    fn backward(
+        &self,
+        params: &[f32],
+        pass: &mut NetPass,
+        d_head: &[f32],
+        d_embedding: Option<EmbeddingGrad<'_>>,
+        grads: &mut [f32],
+    ) {
+        crate::chunks::backward(
+            self,
+            params,
+            &mut pass.chunks,
+            d_head,
+            d_embedding,
+            HostQNet::embedding_dim(self),
+            &mut pass.chunk_grads,
+            grads,
+        );
+    }
+
+    fn report(
+        &self,
+        params: &[f32],
+        obs: &[f32],
+        rows: usize,
+        probe: &SigReg,
+        step: u64,
+    ) -> Result<RepresentationReport, AgentError> {
+        host_report(self, params, obs, rows, probe, step)
+    }
+
+    fn host(&self) -> Option<&HostQNet> {
+        Some(self)
+    }
+}
+
+/// A network on burn: the module of `config`, loaded with the flat parameters at every
+/// forward, differentiated by autodiff.
+pub struct BurnNet {
+    /// The module (on the autodiff device); its values are replaced at each forward.
+    template: QNetwork,
+    layout: InputLayout,
+    param_layout: ParamLayout,
+    /// Applies the simplicial layer, when the run's regularizer is one.
+    regularizer: BuiltRegularizer,
+    device: Device,
+    trunk_weights: Vec<WeightSlot>,
+    width: usize,
+}
+
+impl BurnNet {
+    /// The burn network for `config` on `layout` with `outputs` head outputs, whose
+    /// parameters are laid out as `param_layout` (the flattened `net`). `device` must have
+    /// autodiff on.
+    pub fn new(
+        net: QNetwork,
+        config: &NetworkConfig,
+        layout: InputLayout,
+        param_layout: ParamLayout,
+        regularizer: BuiltRegularizer,
+        device: &Device,
+    ) -> Self {
+        let trunk_weights = trunk_weight_slots(&param_layout);
+        Self {
+            template: net,
+            layout,
+            param_layout,
+            regularizer,
+            device: device.clone(),
+            trunk_weights,
+            width: config.width,
+        }
+    }
+
+    fn run(
+        &self,
+        net: &QNetwork,
+        obs: &[f32],
+        rows: usize,
+        device: &Device,
+    ) -> crate::torso::QOutput {
+        net.forward(self.layout.prepare(obs, rows, device), &self.regularizer)
+    }
+}
+
+/// The trunk's weight matrices of a [`QNetwork`]'s layout (names `path#index`): the 2-D
+/// weights of the MLP trunk's layers or of the residual trunk, in the module's order.
+fn trunk_weight_slots(layout: &ParamLayout) -> Vec<WeightSlot> {
+    layout
+        .slots
+        .iter()
+        .filter(|s| {
+            let path = s.name.split('#').next().unwrap_or_default();
+            s.shape.len() == 2
+                && path.ends_with(".weight")
+                && (path.starts_with("torso.trunk.") || path.starts_with("torso.residual."))
+        })
+        .map(|s| WeightSlot {
+            offset: s.offset,
+            d_in: s.shape[0],
+            d_out: s.shape[1],
+        })
+        .collect()
+}
+
+fn to_host(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().expect("f32 values")
+}
+
+impl TrainableNet for BurnNet {
+    fn engine(&self) -> &'static str {
+        "burn"
+    }
+
+    fn embedding_dim(&self) -> usize {
+        self.width
+    }
+
+    fn trunk_weights(&self) -> &[WeightSlot] {
+        &self.trunk_weights
+    }
+
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass) {
+        pass.chunks.clear();
+        let net = params::load(self.template.clone(), params, &self.param_layout);
+        if train {
+            let out = self.run(&net, obs, rows, &self.device);
+            let embedding = out.torso.embedding;
+            pass.head = to_host(out.q.clone().detach());
+            pass.tape = Some(Tape {
+                net,
+                obs: obs.to_vec(),
+                rows,
+                embedding: to_host(embedding.clone().detach()),
+                outputs: Some((out.q, embedding)),
+            });
+        } else {
+            let device = self.device.clone().without_autodiff();
+            let out = self.run(&net.valid(), obs, rows, &device);
+            pass.head = to_host(out.q);
+            pass.tape = Some(Tape {
+                net,
+                obs: Vec::new(),
+                rows,
+                embedding: to_host(out.torso.embedding),
+                outputs: None,
+            });
+        }
+    }
+
+    fn backward(
+        &self,
+        _params: &[f32],
+        pass: &mut NetPass,
+        d_head: &[f32],
+        d_embedding: Option<EmbeddingGrad<'_>>,
+        grads: &mut [f32],
+    ) {
+        let tape = pass
+            .tape
+            .as_mut()
+            .expect("a training forward before backward");
+        let rows = tape.rows;
+        // A second backward of the same pass (the regularizer's share) runs forward again:
+        // the first consumed the graph.
+        let (head, embedding) = match tape.outputs.take() {
+            Some(o) => o,
+            None => {
+                let out = self.run(&tape.net, &tape.obs, rows, &self.device);
+                (out.q, out.torso.embedding)
+            }
+        };
+        let outputs = d_head.len() / rows.max(1);
+        let dh = Tensor::<2>::from_data(
+            TensorData::new(d_head.to_vec(), [rows, outputs]),
+            &self.device,
+        );
+        let mut surrogate = (head * dh).sum();
+        if let Some(dz) = d_embedding {
+            let dz = crate::chunks::dense_embedding_grad(dz, rows * self.width);
+            let dz = Tensor::<2>::from_data(TensorData::new(dz, [rows, self.width]), &self.device);
+            surrogate = surrogate + (embedding * dz).sum();
+        }
+        let g = surrogate.backward();
+        grads.copy_from_slice(&params::flatten_grads(&tape.net, &g));
+    }
+
+    fn report(
+        &self,
+        params: &[f32],
+        obs: &[f32],
+        rows: usize,
+        probe: &SigReg,
+        step: u64,
+    ) -> Result<RepresentationReport, AgentError> {
+        let net = params::load(self.template.clone(), params, &self.param_layout).valid();
+        let device = self.device.clone().without_autodiff();
+        let out = self.run(&net, obs, rows, &device);
+        torso_report(&out.torso, probe, step)
+    }
+
+    fn host(&self) -> Option<&HostQNet> {
+        None
+    }
+}
+
+/// Embedding diagnostics and dormancy of one burn forward pass.
+fn torso_report(
+    torso: &TorsoOutput,
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let host = |t: &Tensor<2>| -> Result<Embeddings, AgentError> {
+        let [r, c] = t.dims();
+        let v: Vec<f32> = t.clone().into_data().try_to_vec().expect("f32 activations");
+        Embeddings::from_f32(r, c, &v).map_err(AgentError::Geometry)
+    };
+    let batch = torso.embedding.dims()[0];
+    let encoder: Vec<(Vec<f32>, usize)> = torso
+        .encoder_activations
+        .iter()
+        .map(|a| a.channels_last())
+        .collect();
+    let encoder: Vec<ConvActivations> = encoder
+        .iter()
+        .map(|(data, channels)| ConvActivations {
+            data,
+            batch,
+            channels: *channels,
+        })
+        .collect();
+    let trunk = torso
+        .trunk_activations
+        .iter()
+        .map(host)
+        .collect::<Result<Vec<_>, _>>()?;
+    summarize(&host(&torso.embedding)?, &encoder, &trunk, probe, step)
+}
+
+/// The network of `config` for an agent: the fast path or burn, as `engine` (the config key
+/// `key`) asks. `net` is the burn module (built first: it fixes the initialisation and the
+/// layout).
+#[allow(clippy::too_many_arguments)]
+pub fn build(
+    engine: Engine,
+    key: &str,
+    net: QNetwork,
+    config: &NetworkConfig,
+    layout: InputLayout,
+    outputs: usize,
+    param_layout: &ParamLayout,
+    regularizer: &BuiltRegularizer,
+    device: &Device,
+) -> Result<Box<dyn TrainableNet>, AgentError> {
+    let host = || {
+        HostQNet::new(config, layout, outputs, param_layout).map(|h| {
+            let simplicial = match regularizer {
+                BuiltRegularizer::SimplicialEmbedding(layer) => Some(layer.clone()),
+                _ => None,
+            };
+            h.with_simplicial(simplicial)
+        })
+    };
+    let burn = || -> Box<dyn TrainableNet> {
+        Box::new(BurnNet::new(
+            net.clone(),
+            config,
+            layout,
+            param_layout.clone(),
+            regularizer.clone(),
+            device,
+        ))
+    };
+    Ok(match engine {
+        Engine::Burn => burn(),
+        Engine::Auto => match host() {
+            Some(h) => Box::new(h),
+            None => burn(),
+        },
+        Engine::Host => Box::new(host().ok_or_else(|| {
+            AgentError::Config(format!(
+                "{key} = \"host\": the CPU fast path does not compute this network (the Atari CNN with LayerNorm, or a network of other parts); use auto or burn"
+            ))
+        })?),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encoders::{EncoderKind, GridPadding};
+    use crate::torso::TrunkKind;
+
+    /// burn's trunk weights (read from the layout's names) are the fast path's, in the same
+    /// order, for every trunk and encoder: Parseval acts on the same matrices on both engines.
+    #[test]
+    fn both_engines_see_the_same_trunk_weights() {
+        let grid = InputLayout::new(EncoderKind::Minatar, &[6, 5, 3])
+            .unwrap()
+            .with_grid(GridPadding::Valid, 1.0);
+        let flat = InputLayout::Flat { size: 5 };
+        let device = Device::flex();
+        for layout in [flat, grid] {
+            for trunk in [TrunkKind::Mlp, TrunkKind::Residual, TrunkKind::Multiskip] {
+                let config = NetworkConfig {
+                    encoder: if layout == flat {
+                        EncoderKind::Flat
+                    } else {
+                        EncoderKind::Minatar
+                    },
+                    conv_channels: 4,
+                    layers: 3,
+                    blocks: 2,
+                    width: 8,
+                    trunk,
+                    ..Default::default()
+                };
+                let net = QNetwork::new(&config, layout, 3, &device);
+                let (_, playout) = params::flatten(&net);
+                let host = HostQNet::new(&config, layout, 3, &playout).unwrap();
+                let burn = BurnNet::new(
+                    net,
+                    &config,
+                    layout,
+                    playout,
+                    BuiltRegularizer::None,
+                    &device,
+                );
+                let want = HostQNet::trunk_weights(&host);
+                assert!(want.len() >= 3, "{trunk:?} {layout:?}");
+                assert_eq!(
+                    TrainableNet::trunk_weights(&burn),
+                    want,
+                    "{trunk:?} {layout:?}"
+                );
+            }
+        }
+    }
+}
