@@ -32,7 +32,8 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use crate::encoders::unfold_3x3_into;
-use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
+use crate::host_net::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 
 /// The classifier's sizes.
 ///
@@ -205,29 +206,14 @@ struct GroupNorm {
     groups: usize,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Dense {
-    /// `[d_in, d_out]`.
-    w: usize,
-    b: usize,
-    d_in: usize,
-    d_out: usize,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct TrunkLayer {
-    dense: Dense,
-    gamma: usize,
-    beta: usize,
-}
-
 /// The network's structure: offsets into the flat parameter vector and the sizes of every
 /// stage. It holds no parameters itself.
 #[derive(Debug, Clone)]
 pub struct ClassifierNet {
     shape: ImageShape,
     convs: Vec<Conv>,
-    trunk: Vec<TrunkLayer>,
+    /// Linear → LayerNorm → ReLU layers ([`crate::host_net`]'s blocks).
+    trunk: Vec<Block>,
     head: Dense,
     classes: usize,
     dropout: f32,
@@ -271,14 +257,6 @@ impl ConvCache {
     }
 }
 
-#[derive(Debug, Clone, Default)]
-struct TrunkCache {
-    xhat: Vec<f32>,
-    inv_std: Vec<f32>,
-    /// Post-ReLU output.
-    out: Vec<f32>,
-}
-
 /// One forward pass and what backward needs of it. Keep one and pass it again: its buffers
 /// are reused.
 #[derive(Debug, Clone, Default)]
@@ -289,7 +267,7 @@ pub struct ClassifierForward {
     convs: Vec<ConvCache>,
     /// The trunk's input: the flattened last stage output.
     flat: Vec<f32>,
-    trunk: Vec<TrunkCache>,
+    trunk: Vec<BlockCache>,
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
 }
@@ -441,10 +419,11 @@ impl ClassifierNet {
             let b = add(format!("trunk.{i}.bias"), &[d_out], d_in, bias_init);
             let gamma = add(format!("trunk.{i}.gamma"), &[d_out], 0, Init::One);
             let beta = add(format!("trunk.{i}.beta"), &[d_out], 0, Init::Zero);
-            trunk.push(TrunkLayer {
+            trunk.push(Block {
                 dense: Dense { w, b, d_in, d_out },
-                gamma,
-                beta,
+                norm: Some(Norm { gamma, beta }),
+                relu: true,
+                merge: 1,
             });
             d_in = d_out;
         }
@@ -586,7 +565,7 @@ impl ClassifierNet {
         f.batch = batch;
         f.convs
             .resize_with(self.convs.len(), ClassifierForward::default_conv);
-        f.trunk.resize_with(self.trunk.len(), TrunkCache::default);
+        f.trunk.resize_with(self.trunk.len(), BlockCache::default);
         for (i, conv) in self.convs.iter().enumerate() {
             let (before, rest) = f.convs.split_at_mut(i);
             let cache = &mut rest[0];
@@ -658,7 +637,7 @@ impl ClassifierNet {
             let (before, rest) = f.trunk.split_at_mut(i);
             let cache = &mut rest[0];
             let x: &[f32] = before.last().map(|p| p.out.as_slice()).unwrap_or(&f.flat);
-            layer_norm_relu_forward(params, layer, x, batch, cache);
+            block_forward(params, x, batch, layer, cache);
         }
         let z = &f.trunk.last().expect("at least one trunk layer").out;
         let hd = self.head;
@@ -718,20 +697,12 @@ impl ClassifierNet {
         }
         for (i, layer) in self.trunk.iter().enumerate().rev() {
             let x: &[f32] = if i == 0 { &f.flat } else { &f.trunk[i - 1].out };
-            layer_norm_relu_backward(params, layer, x, batch, &f.trunk[i], &mut dx, grads);
-            if i == 0 && self.convs.is_empty() {
+            let last = i == 0 && self.convs.is_empty();
+            let below = (!last).then_some(&mut spare);
+            block_backward(params, grads, layer, &f.trunk[i], x, &mut dx, below);
+            if last {
                 break;
             }
-            let d = layer.dense;
-            sized(&mut spare, batch * d.d_in);
-            mm_a_bt(
-                &mut spare,
-                &dx,
-                &params[d.w..d.w + d.d_in * d.d_out],
-                batch,
-                d.d_out,
-                d.d_in,
-            );
             std::mem::swap(&mut dx, &mut spare);
         }
         if self.convs.is_empty() {
@@ -930,79 +901,6 @@ fn add_row_sums(out: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(out.len()) {
         out.iter_mut().zip(row).for_each(|(o, v)| *o += v);
     }
-}
-
-/// Linear → LayerNorm → ReLU of `batch` rows of `x`.
-fn layer_norm_relu_forward(
-    params: &[f32],
-    layer: &TrunkLayer,
-    x: &[f32],
-    batch: usize,
-    c: &mut TrunkCache,
-) {
-    let d = layer.dense;
-    sized(&mut c.xhat, batch * d.d_out);
-    sized(&mut c.out, batch * d.d_out);
-    sized(&mut c.inv_std, batch);
-    mm(
-        &mut c.xhat,
-        x,
-        &params[d.w..d.w + d.d_in * d.d_out],
-        batch,
-        d.d_in,
-        d.d_out,
-    );
-    let bias = &params[d.b..d.b + d.d_out];
-    let gamma = &params[layer.gamma..layer.gamma + d.d_out];
-    let beta = &params[layer.beta..layer.beta + d.d_out];
-    for ((y, o), is_out) in c
-        .xhat
-        .chunks_exact_mut(d.d_out)
-        .zip(c.out.chunks_exact_mut(d.d_out))
-        .zip(c.inv_std.iter_mut())
-    {
-        y.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-        let (mean, is) = layer_norm_stats(y);
-        *is_out = is;
-        for ((v, o), (g, b)) in y.iter_mut().zip(o.iter_mut()).zip(gamma.iter().zip(beta)) {
-            *v = (*v - mean) * is;
-            *o = (g * *v + b).max(0.0);
-        }
-    }
-}
-
-/// Backward of [`layer_norm_relu_forward`]: `dy` is ∂L/∂out on entry and ∂L/∂(pre-norm) on
-/// exit; the layer's weight, bias, γ and β gradients are added to `grads`.
-fn layer_norm_relu_backward(
-    params: &[f32],
-    layer: &TrunkLayer,
-    x: &[f32],
-    batch: usize,
-    c: &TrunkCache,
-    dy: &mut [f32],
-    grads: &mut [f32],
-) {
-    let d = layer.dense;
-    let n = d.d_out;
-    let gamma = &params[layer.gamma..layer.gamma + n];
-    for (((drow, orow), xh), &is) in dy
-        .chunks_exact_mut(n)
-        .zip(c.out.chunks_exact(n))
-        .zip(c.xhat.chunks_exact(n))
-        .zip(&c.inv_std)
-    {
-        for j in 0..n {
-            if orow[j] <= 0.0 {
-                drow[j] = 0.0;
-            }
-            grads[layer.gamma + j] += drow[j] * xh[j];
-            grads[layer.beta + j] += drow[j];
-            drow[j] *= gamma[j];
-        }
-        layer_norm_input_grad(drow, xh, is);
-    }
-    mm_at_b(&mut grads[d.w..d.w + d.d_in * n], x, dy, batch, d.d_in, n);
-    add_row_sums(&mut grads[d.b..d.b + n], dy);
 }
 
 /// 2×2 max-pool with stride 2 of HWC maps (odd edges dropped, as PyTorch's floor mode),

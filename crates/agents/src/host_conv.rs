@@ -16,7 +16,7 @@
 use rayon::prelude::*;
 
 use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
-use crate::params::ParamLayout;
+use crate::params::{ParamLayout, ParamSlot};
 
 /// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
 const LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
@@ -81,8 +81,7 @@ pub struct CnnPass {
 impl HostNatureCnn {
     /// The CNN for `channels × height × width` frames whose parameters are the next slots
     /// of `params` from `*slot` (the three convs' weights and biases, then with `layer_norm`
-    /// the three norms' γ and β; `*slot` is advanced past them), or `None` if they do not
-    /// match.
+    /// the three norms' γ and β; `*slot` is advanced past them), or which does not match.
     pub(crate) fn new(
         channels: usize,
         height: usize,
@@ -91,17 +90,31 @@ impl HostNatureCnn {
         layer_norm: bool,
         params: &ParamLayout,
         slot: &mut usize,
-    ) -> Option<Self> {
+    ) -> Result<Self, String> {
         let (mut c, mut h, mut w) = (channels, height, width);
         let mut layers = Vec::new();
+        let pair = |at: usize| -> Result<(&ParamSlot, &ParamSlot), String> {
+            match (params.slots.get(at), params.slots.get(at + 1)) {
+                (Some(a), Some(b)) => Ok((a, b)),
+                _ => Err(format!(
+                    "the CNN expects parameters {at} and {} in a layout of {}",
+                    at + 1,
+                    params.slots.len()
+                )),
+            }
+        };
         for (out, k, s) in LAYERS {
             if h < k || w < k {
-                return None;
+                return Err(format!(
+                    "a {h} × {w} map is smaller than the Nature CNN's {k} × {k} kernel"
+                ));
             }
-            let weight = params.slots.get(*slot)?;
-            let bias = params.slots.get(*slot + 1)?;
+            let (weight, bias) = pair(*slot)?;
             if weight.shape != [out, c, k, k] || bias.shape != [out] {
-                return None;
+                return Err(format!(
+                    "`{}` {:?} and `{}` {:?} are not the Nature CNN's [{out}, {c}, {k}, {k}] and [{out}]",
+                    weight.name, weight.shape, bias.name, bias.shape
+                ));
             }
             *slot += 2;
             let (h_out, w_out) = ((h - k) / s + 1, (w - k) / s + 1);
@@ -123,16 +136,18 @@ impl HostNatureCnn {
         if layer_norm {
             for l in layers.iter_mut() {
                 let n = l.c_out * l.positions();
-                let gamma = params.slots.get(*slot)?;
-                let beta = params.slots.get(*slot + 1)?;
+                let (gamma, beta) = pair(*slot)?;
                 if gamma.shape != [n] || beta.shape != [n] {
-                    return None;
+                    return Err(format!(
+                        "`{}` {:?} and `{}` {:?} are not the CNN LayerNorm's [{n}]",
+                        gamma.name, gamma.shape, beta.name, beta.shape
+                    ));
                 }
                 *slot += 2;
                 l.norm = Some((gamma.offset, beta.offset));
             }
         }
-        Some(Self {
+        Ok(Self {
             layers: [layers[0], layers[1], layers[2]],
             scale: scale as f32,
         })

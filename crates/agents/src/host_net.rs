@@ -214,14 +214,16 @@ impl HostForward {
 }
 
 impl HostQNet {
-    /// The fast path for `config` on `layout`, or `None` when the network has parts it does
-    /// not implement. `params` must be the burn network's layout.
+    /// The fast path for `config` on `layout`, or why it cannot compute it (a parameter of
+    /// the burn network's layout `params` that is not where or what the structure `config`
+    /// describes expects). The structure comes from `config`; the layout only gives offsets
+    /// and is checked against it.
     pub fn new(
         config: &NetworkConfig,
         layout: InputLayout,
         actions: usize,
         params: &ParamLayout,
-    ) -> Option<Self> {
+    ) -> Result<Self, String> {
         let mut slot = 0usize;
         let cnn = match layout {
             InputLayout::Image {
@@ -239,19 +241,29 @@ impl HostQNet {
             )?),
             _ => None,
         };
-        let mut take = |shape: &[usize]| -> Option<usize> {
-            let s = params.slots.get(slot)?;
+        let mut take = |shape: &[usize]| -> Result<usize, String> {
+            let s = params.slots.get(slot).ok_or_else(|| {
+                format!(
+                    "the network has {} parameters, the fast path expects one more of shape {shape:?}",
+                    params.slots.len()
+                )
+            })?;
             if s.shape != shape {
-                return None;
+                return Err(format!(
+                    "parameter {slot} (`{}`) has shape {:?}, the fast path expects {shape:?} there",
+                    s.name, s.shape
+                ));
             }
             slot += 1;
-            Some(s.offset)
+            Ok(s.offset)
         };
         let mut blocks = Vec::new();
         let (d_in, merge) = match layout {
             InputLayout::Flat { size } => (size, 0),
             InputLayout::Grid { channels, .. } => {
-                let positions = layout.grid_positions()?;
+                let positions = layout
+                    .grid_positions()
+                    .ok_or("the grid is smaller than the 3×3 convolution")?;
                 let c = config.conv_channels;
                 let dense = Dense {
                     w: take(&[9 * channels, c])?,
@@ -275,11 +287,16 @@ impl HostQNet {
                 });
                 (positions * c, positions)
             }
-            InputLayout::Image { .. } => (cnn.as_ref()?.output_size(), 1),
+            InputLayout::Image { .. } => (
+                cnn.as_ref()
+                    .ok_or("an image input without the CNN")?
+                    .output_size(),
+                1,
+            ),
         };
         let _ = merge;
         let w = config.width;
-        let mut take_block = |d_in: usize, relu: bool| -> Option<Block> {
+        let mut take_block = |d_in: usize, relu: bool| -> Result<Block, String> {
             let dense = Dense {
                 w: take(&[d_in, w])?,
                 b: take(&[w])?,
@@ -294,7 +311,7 @@ impl HostQNet {
             } else {
                 None
             };
-            Some(Block {
+            Ok(Block {
                 dense,
                 norm,
                 relu,
@@ -358,7 +375,11 @@ impl HostQNet {
             d_out: actions,
         };
         if slot != params.slots.len() {
-            return None;
+            return Err(format!(
+                "the network has {} parameters after the {slot} the fast path computes (from `{}` on)",
+                params.slots.len() - slot,
+                params.slots[slot].name
+            ));
         }
         let trunk_denses: Vec<Dense> = blocks[trunk_start(layout)..]
             .iter()
@@ -385,7 +406,7 @@ impl HostQNet {
                 d_out: d.d_out,
             })
             .collect();
-        Some(Self {
+        Ok(Self {
             layout,
             cnn,
             blocks,
@@ -846,6 +867,53 @@ mod tests {
     use crate::torso::QNetwork;
     use burn::tensor::{Device, Tensor, TensorData};
     use isorl_geometry::BuiltRegularizer;
+
+    /// The fast path computes the structure its config describes and refuses, naming the
+    /// parameter, a layout of another network, even one with the same parameter count or a
+    /// different wiring of the same kinds of layers.
+    #[test]
+    fn a_network_the_config_does_not_describe_is_refused_by_name() {
+        let device = Device::flex();
+        let layout = InputLayout::Flat { size: 5 };
+        let base = NetworkConfig {
+            layers: 2,
+            width: 8,
+            ..Default::default()
+        };
+        let refusal = |built: &NetworkConfig, claimed: &NetworkConfig| {
+            let net = QNetwork::new(built, layout, 3, &device);
+            let (_, playout) = params::flatten(&net);
+            assert!(HostQNet::new(built, layout, 3, &playout).is_ok());
+            HostQNet::new(claimed, layout, 3, &playout).unwrap_err()
+        };
+        let deeper = NetworkConfig {
+            layers: 3,
+            ..base.clone()
+        };
+        let err = refusal(&base, &deeper);
+        assert!(
+            err.contains("torso.trunk.norms.0.gamma") && err.contains("[8, 8]"),
+            "{err}"
+        );
+        let no_norm = NetworkConfig {
+            layer_norm: false,
+            ..base.clone()
+        };
+        let err = refusal(&base, &no_norm);
+        assert!(
+            err.contains("torso.trunk.norms.0.gamma") && err.contains("[8, 3]"),
+            "{err}"
+        );
+        let residual = NetworkConfig {
+            trunk: TrunkKind::Residual,
+            blocks: 1,
+            ..base.clone()
+        };
+        let err = refusal(&residual, &base);
+        assert!(err.contains("torso.residual.input_norm.gamma"), "{err}");
+        let err = refusal(&base, &residual);
+        assert!(err.contains("torso.trunk.layers.1.weight"), "{err}");
+    }
 
     /// Host forward and backward equal burn's autodiff on the same (perturbed) parameters.
     fn agree(config: NetworkConfig, layout: InputLayout, actions: usize, batch: usize) {

@@ -560,17 +560,16 @@ impl Ppo {
         let net_len = params.len();
         if let Some(bias_max) = network.lecun_init_bias_max() {
             let mut rng = stream(seed, 0, purpose::LECUN_INIT);
-            let refused = || {
-                AgentError::Config(
-                    "network.init = \"lecun_normal\" is implemented for the MLP and MinAtar networks".into(),
-                )
+            let refused = |why: String| {
+                AgentError::Config(format!(
+                    "network.init = \"lecun_normal\" is implemented on the fast path's networks: {why}"
+                ))
             };
             let actor =
-                HostQNet::new(network, layout, actor_outputs, &actor_layout).ok_or_else(refused)?;
+                HostQNet::new(network, layout, actor_outputs, &actor_layout).map_err(refused)?;
             actor.lecun_normal_init(&mut params[..actor_len], bias_max, &mut rng)?;
             if let Some((_, critic_layout)) = &critic_module {
-                let critic =
-                    HostQNet::new(network, layout, 1, critic_layout).ok_or_else(refused)?;
+                let critic = HostQNet::new(network, layout, 1, critic_layout).map_err(refused)?;
                 critic.lecun_normal_init(&mut params[actor_len..net_len], bias_max, &mut rng)?;
             }
         } else {

@@ -435,12 +435,12 @@ pub fn build(
     Ok(match engine {
         Engine::Burn => burn(),
         Engine::Auto => match host() {
-            Some(h) => Box::new(h),
-            None => burn(),
+            Ok(h) => Box::new(h),
+            Err(_) => burn(),
         },
-        Engine::Host => Box::new(host().ok_or_else(|| {
+        Engine::Host => Box::new(host().map_err(|why| {
             AgentError::Config(format!(
-                "{key} = \"host\": the CPU fast path does not compute this network (the Atari CNN with LayerNorm, or a network of other parts); use auto or burn"
+                "{key} = \"host\": the CPU fast path does not compute this network ({why}); use auto or burn"
             ))
         })?),
     })
