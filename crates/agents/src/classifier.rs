@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::encoders::unfold_3x3_into;
 use crate::host_net::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_regularizer::WeightSlot;
 
 /// The classifier's sizes.
 ///
@@ -214,6 +215,8 @@ pub struct ClassifierNet {
     convs: Vec<Conv>,
     /// Linear → LayerNorm → ReLU layers ([`crate::host_net`]'s blocks).
     trunk: Vec<Block>,
+    /// Their weights, as [`crate::trainable::TrainableNet::trunk_weights`] gives them.
+    trunk_weights: Vec<WeightSlot>,
     head: Dense,
     classes: usize,
     dropout: f32,
@@ -435,10 +438,19 @@ impl ClassifierNet {
             d_in,
             d_out: classes,
         };
+        let trunk_weights = trunk
+            .iter()
+            .map(|b| WeightSlot {
+                offset: b.dense.w,
+                d_in: b.dense.d_in,
+                d_out: b.dense.d_out,
+            })
+            .collect();
         Ok(Self {
             shape,
             convs,
             trunk,
+            trunk_weights,
             head,
             classes,
             dropout: config.dropout as f32,
@@ -491,6 +503,11 @@ impl ClassifierNet {
     /// Width of each trunk layer.
     pub fn trunk_widths(&self) -> Vec<usize> {
         self.trunk.iter().map(|t| t.dense.d_out).collect()
+    }
+
+    /// The trunk's weight matrices in the flat vector (what Parseval would act on).
+    pub fn trunk_weights(&self) -> &[WeightSlot] {
+        &self.trunk_weights
     }
 
     /// The input image shape.

@@ -6,11 +6,14 @@
 //! written once against it: the loss, the regularizer ([`crate::host_regularizer`], on host
 //! buffers for every engine), clipping and the optimizer do not know which engine ran.
 //!
-//! Two engines implement it:
+//! Implemented by:
 //! - [`HostQNet`], the CPU fast path ([`crate::host_net`]), chunked over the thread pool
 //!   ([`crate::chunks`]);
 //! - [`BurnNet`], burn's modules and autodiff on any backend (the GPU backends, and networks
-//!   the fast path does not compute).
+//!   the fast path does not compute);
+//! - [`ClassifierNet`], the shuffled-label study's image classifier on the fast path (its
+//!   head outputs are the class logits; Dropout2d's multipliers come with the pass,
+//!   [`NetPass::set_dropout`]).
 //!
 //! Both read the same flat parameter vector (same layout, same initialisation), so
 //! checkpoints and optimizers are shared, and a test holds their gradients equal.
@@ -21,6 +24,7 @@ use isorl_geometry::{BuiltRegularizer, Embeddings, SigReg};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{host_report, summarize, RepresentationReport};
+use crate::classifier::{ClassifierForward, ClassifierNet};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
@@ -103,6 +107,21 @@ pub struct NetPass {
     head: Vec<f32>,
     /// burn's pass.
     tape: Option<Tape>,
+    /// The classifier's pass.
+    classifier: ClassifierForward,
+    /// Dropout multipliers for the next training forward (empty: no dropout).
+    dropout: Vec<f32>,
+    /// Which engine filled the pass last.
+    last: Filled,
+}
+
+/// Which part of a [`NetPass`] holds the last forward.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+enum Filled {
+    #[default]
+    Host,
+    Burn,
+    Classifier,
 }
 
 /// A burn forward pass: the module it ran with and, for training, its outputs in the graph.
@@ -124,10 +143,18 @@ impl NetPass {
 
     /// The embedding of the last forward, `rows × width`.
     pub fn embedding(&self) -> Vec<f32> {
-        match &self.tape {
-            Some(t) => t.embedding.clone(),
-            None => crate::chunks::gather(&self.chunks, |f| f.embedding()),
+        match (self.last, &self.tape) {
+            (Filled::Burn, Some(t)) => t.embedding.clone(),
+            (Filled::Classifier, _) => self.classifier.embedding().to_vec(),
+            _ => crate::chunks::gather(&self.chunks, |f| f.embedding()),
         }
+    }
+
+    /// Sets the dropout multipliers (one per image and dropout channel, as
+    /// [`ClassifierNet::dropout_mask`] draws them) the next training forward applies;
+    /// networks without dropout ignore them.
+    pub fn set_dropout(&mut self, mask: Vec<f32>) {
+        self.dropout = mask;
     }
 
     /// The fast path's per-chunk passes (empty after a burn forward).
@@ -152,6 +179,7 @@ impl TrainableNet for HostQNet {
     fn forward(&self, params: &[f32], obs: &[f32], rows: usize, _train: bool, pass: &mut NetPass) {
         let obs_size = if rows == 0 { 0 } else { obs.len() / rows };
         pass.tape = None;
+        pass.last = Filled::Host;
         crate::chunks::forward(self, params, obs, obs_size, rows, &mut pass.chunks);
         pass.head.clear();
         for f in &pass.chunks {
@@ -283,6 +311,7 @@ impl TrainableNet for BurnNet {
 
     fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass) {
         pass.chunks.clear();
+        pass.last = Filled::Burn;
         let net = params::load(self.template.clone(), params, &self.param_layout);
         if train {
             let out = self.run(&net, obs, rows, &self.device);
@@ -358,6 +387,88 @@ impl TrainableNet for BurnNet {
         let device = self.device.clone().without_autodiff();
         let out = self.run(&net, obs, rows, &device);
         torso_report(&out.torso, probe, step)
+    }
+
+    fn host(&self) -> Option<&HostQNet> {
+        None
+    }
+}
+
+impl TrainableNet for ClassifierNet {
+    fn engine(&self) -> &'static str {
+        "host"
+    }
+
+    fn embedding_dim(&self) -> usize {
+        ClassifierNet::embedding_dim(self)
+    }
+
+    fn trunk_weights(&self) -> &[WeightSlot] {
+        ClassifierNet::trunk_weights(self)
+    }
+
+    /// With `train`, the pass's dropout multipliers are applied ([`NetPass::set_dropout`]).
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass) {
+        pass.last = Filled::Classifier;
+        let mask: &[f32] = if train { &pass.dropout } else { &[] };
+        self.forward_into(params, obs, rows, mask, &mut pass.classifier);
+        pass.head.clear();
+        pass.head.extend_from_slice(&pass.classifier.logits);
+    }
+
+    fn backward(
+        &self,
+        params: &[f32],
+        pass: &mut NetPass,
+        d_head: &[f32],
+        d_embedding: Option<EmbeddingGrad<'_>>,
+        grads: &mut [f32],
+    ) {
+        let rows = d_head.len() / self.classes().max(1);
+        let width = ClassifierNet::embedding_dim(self);
+        let dense;
+        let dz = match d_embedding {
+            Some(EmbeddingGrad::Dense(d)) => Some(d),
+            Some(other) => {
+                dense = crate::chunks::dense_embedding_grad(other, rows * width);
+                Some(dense.as_slice())
+            }
+            None => None,
+        };
+        ClassifierNet::backward(self, params, &mut pass.classifier, d_head, dz, grads);
+    }
+
+    fn report(
+        &self,
+        params: &[f32],
+        obs: &[f32],
+        rows: usize,
+        probe: &SigReg,
+        step: u64,
+    ) -> Result<RepresentationReport, AgentError> {
+        let mut f = ClassifierForward::default();
+        self.forward_into(params, obs, rows, &[], &mut f);
+        let embedding =
+            Embeddings::from_f32(rows, ClassifierNet::embedding_dim(self), f.embedding())
+                .map_err(AgentError::Geometry)?;
+        let encoder: Vec<ConvActivations> = self
+            .conv_maps()
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, _, channels))| ConvActivations {
+                data: f.conv_activations(i),
+                batch: rows,
+                channels,
+            })
+            .collect();
+        let trunk = self
+            .trunk_widths()
+            .iter()
+            .enumerate()
+            .map(|(i, &w)| Embeddings::from_f32(rows, w, f.trunk_activations(i)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(AgentError::Geometry)?;
+        summarize(&embedding, &encoder, &trunk, probe, step)
     }
 
     fn host(&self) -> Option<&HostQNet> {

@@ -33,7 +33,9 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use isorl_agents::classifier::{ClassifierConfig, ClassifierForward, ClassifierNet};
+use isorl_agents::host_net::EmbeddingGrad;
 use isorl_agents::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
+use isorl_agents::trainable::{NetPass, TrainableNet};
 use isorl_geometry::diagnostics::{Diagnostics, Embeddings};
 use isorl_geometry::rng::stream;
 use isorl_geometry::SigRegConfig;
@@ -662,7 +664,9 @@ pub fn run(
     let elapsed = move || before + started.elapsed().as_secs_f64();
     let mut last_save = Instant::now();
     let mut grads = vec![0.0f32; params.len()];
-    let mut fwd = ClassifierForward::default();
+    // The train step sees the network through the agents' training interface.
+    let trainable: &dyn TrainableNet = &net;
+    let mut pass = NetPass::default();
     let mut eval = Evaluator {
         net: &net,
         chunk: 256,
@@ -696,15 +700,15 @@ pub fn run(
                 batch_y.push(labels[i]);
             }
             let b = idx.len();
-            let mask = net.dropout_mask(b, &mut stream(seed, step, purpose::DROPOUT));
-            net.forward_into(&params, &batch_x, b, &mask, &mut fwd);
-            let (loss, right) = cross_entropy(&fwd.logits, &batch_y, net.classes(), &mut dlogits);
+            pass.set_dropout(net.dropout_mask(b, &mut stream(seed, step, purpose::DROPOUT)));
+            trainable.forward(&params, &batch_x, b, true, &mut pass);
+            let (loss, right) = cross_entropy(pass.head(), &batch_y, net.classes(), &mut dlogits);
             let mut total = loss;
             // Evaluated on every minibatch (the baseline's too, for `sigreg_train`); its
             // gradient is used only with λ_sig > 0.
             sigreg.directions_into(dim, step, &mut sigreg_dirs);
             let s = sigreg.evaluate_fast_into(
-                fwd.embedding(),
+                &pass.embedding(),
                 b,
                 &sigreg_dirs,
                 sigreg_coef as f32,
@@ -713,7 +717,7 @@ pub fn run(
             sigreg_sum += s.total;
             let dz = if sigreg_coef > 0.0 {
                 total += sigreg_coef * s.total;
-                Some(sigreg_scratch.grad.as_slice())
+                Some(EmbeddingGrad::Dense(sigreg_scratch.grad.as_slice()))
             } else {
                 None
             };
@@ -727,7 +731,7 @@ pub fn run(
                     value: format!("{total}"),
                 });
             }
-            net.backward(&params, &mut fwd, &dlogits, dz, &mut grads);
+            trainable.backward(&params, &mut pass, &dlogits, dz, &mut grads);
             config
                 .optimizer
                 .step(&mut opt, &mut params, &grads, config.lr);
