@@ -156,11 +156,6 @@ impl NetPass {
     pub fn set_dropout(&mut self, mask: Vec<f32>) {
         self.dropout = mask;
     }
-
-    /// The fast path's per-chunk passes (empty after a burn forward).
-    pub fn host_chunks(&self) -> &[HostForward] {
-        &self.chunks
-    }
 }
 
 impl TrainableNet for HostQNet {
