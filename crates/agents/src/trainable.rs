@@ -15,8 +15,9 @@
 //!   head outputs are the class logits; Dropout2d's multipliers come with the pass,
 //!   [`NetPass::set_dropout`]).
 //!
-//! Both read the same flat parameter vector (same layout, same initialisation), so
-//! checkpoints and optimizers are shared, and a test holds their gradients equal.
+//! The Q-network engines read the same flat parameter vector (same layout, same
+//! initialisation), so checkpoints and optimizers do not depend on the engine, and tests hold
+//! their gradients equal.
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
