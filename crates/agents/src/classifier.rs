@@ -31,10 +31,13 @@
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
-use crate::encoders::unfold_3x3_into;
-use crate::host_net::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::host_regularizer::WeightSlot;
+use crate::layers::conv::{col2im, im2col, ConvGeometry};
+use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
+use crate::layers::dropout::dropout2d;
+use crate::layers::norm::{group_norm_backward, group_norm_forward};
+use crate::layers::pool::{max_pool_2x2, max_pool_2x2_backward};
 
 /// The classifier's sizes.
 ///
@@ -183,16 +186,12 @@ enum Init {
     Orthogonal,
 }
 
+/// A 3×3 SAME convolution with ReLU: a Dense block over the patches, its weight
+/// `[9·c_in, c_out]` with rows ordered (row offset, column offset, input channel).
 #[derive(Debug, Clone, Copy)]
 struct Conv {
-    /// `[9·c_in, c_out]`, rows ordered (row offset, column offset, input channel).
-    w: usize,
-    b: usize,
-    c_in: usize,
-    c_out: usize,
-    /// Input (= output) spatial size.
-    h: usize,
-    wd: usize,
+    geometry: ConvGeometry,
+    block: Block,
     pool: bool,
     /// GroupNorm after the pool.
     norm: Option<GroupNorm>,
@@ -234,8 +233,8 @@ pub struct ClassifierError(pub String);
 struct ConvCache {
     /// 3×3 patches of the input, `[B·H·W, 9·c_in]`.
     patches: Vec<f32>,
-    /// Post-ReLU output, `[B, H, W, c_out]`.
-    act: Vec<f32>,
+    /// The convolution's block; its output is the post-ReLU map `[B, H, W, c_out]`.
+    conv: BlockCache,
     /// After the max-pool (empty without one), `[B, H/2, W/2, c_out]`.
     pooled: Vec<f32>,
     /// Index into `act` of each pooled value.
@@ -256,7 +255,7 @@ impl ConvCache {
         [&self.dropped, &self.normed, &self.pooled]
             .into_iter()
             .find(|v| !v.is_empty())
-            .unwrap_or(&self.act)
+            .unwrap_or(&self.conv.out)
     }
 }
 
@@ -283,7 +282,7 @@ impl ClassifierForward {
 
     /// Post-ReLU activations of conv layer `i`, `[batch·H·W, channels]`.
     pub fn conv_activations(&self, i: usize) -> &[f32] {
-        &self.convs[i].act
+        &self.convs[i].conv.out
     }
 
     /// Post-ReLU activations of trunk layer `i`, `[batch, width]`.
@@ -387,12 +386,18 @@ impl ClassifierNet {
                 mask_per_image - c_out
             });
             convs.push(Conv {
-                w,
-                b,
-                c_in: c,
-                c_out,
-                h,
-                wd,
+                geometry: ConvGeometry::new([h, wd, c], 3, 1, 1).map_err(ClassifierError)?,
+                block: Block {
+                    dense: Dense {
+                        w,
+                        b,
+                        d_in: fan_in,
+                        d_out: c_out,
+                    },
+                    norm: None,
+                    relu: true,
+                    merge: 1,
+                },
                 pool,
                 norm,
                 dropout,
@@ -497,7 +502,10 @@ impl ClassifierNet {
 
     /// Height, width and channels of each conv layer's (post-ReLU, pre-pool) output.
     pub fn conv_maps(&self) -> Vec<(usize, usize, usize)> {
-        self.convs.iter().map(|c| (c.h, c.wd, c.c_out)).collect()
+        self.convs
+            .iter()
+            .map(|c| (c.geometry.h_in, c.geometry.w_in, c.block.dense.d_out))
+            .collect()
     }
 
     /// Width of each trunk layer.
@@ -587,31 +595,19 @@ impl ClassifierNet {
             let (before, rest) = f.convs.split_at_mut(i);
             let cache = &mut rest[0];
             let input: &[f32] = before.last().map(ConvCache::output).unwrap_or(images);
-            let rows = batch * conv.h * conv.wd;
-            sized(&mut cache.patches, rows * 9 * conv.c_in);
-            unfold_3x3_into(input, batch, conv.h, conv.wd, conv.c_in, &mut cache.patches);
-            sized(&mut cache.act, rows * conv.c_out);
-            mm(
-                &mut cache.act,
-                &cache.patches,
-                &params[conv.w..conv.w + 9 * conv.c_in * conv.c_out],
-                rows,
-                9 * conv.c_in,
-                conv.c_out,
-            );
-            let bias = &params[conv.b..conv.b + conv.c_out];
-            for row in cache.act.chunks_exact_mut(conv.c_out) {
-                row.iter_mut()
-                    .zip(bias)
-                    .for_each(|(v, b)| *v = (*v + b).max(0.0));
-            }
+            let g = conv.geometry;
+            let c_out = conv.block.dense.d_out;
+            let rows = batch * g.positions();
+            sized(&mut cache.patches, rows * g.patch());
+            im2col(input, batch, &g, 1.0, &mut cache.patches);
+            block_forward(params, &cache.patches, rows, &conv.block, &mut cache.conv);
             if conv.pool {
                 max_pool_2x2(
-                    &cache.act,
+                    &cache.conv.out,
                     batch,
-                    conv.h,
-                    conv.wd,
-                    conv.c_out,
+                    g.h_in,
+                    g.w_in,
+                    c_out,
                     &mut cache.pooled,
                     &mut cache.argmax,
                 );
@@ -624,10 +620,10 @@ impl ClassifierNet {
                 group_norm_forward(
                     &cache.pooled,
                     batch,
-                    conv.c_out,
+                    c_out,
                     gn.groups,
-                    &params[gn.gamma..gn.gamma + conv.c_out],
-                    &params[gn.beta..gn.beta + conv.c_out],
+                    &params[gn.gamma..gn.gamma + c_out],
+                    &params[gn.beta..gn.beta + c_out],
                     &mut cache.xhat,
                     &mut cache.inv_std,
                     &mut cache.normed,
@@ -636,13 +632,13 @@ impl ClassifierNet {
             cache.dropped.clear();
             cache.mask.clear();
             if let (Some(at), false) = (conv.dropout, mask.is_empty()) {
-                let c = conv.c_out;
+                let c = c_out;
                 for m in mask.chunks_exact(self.mask_per_image) {
                     cache.mask.extend_from_slice(&m[at..at + c]);
                 }
                 let mut dropped = std::mem::take(&mut cache.dropped);
                 dropped.extend_from_slice(cache.output());
-                scale_channels(&mut dropped, &cache.mask, batch, c);
+                dropout2d(&mut dropped, &cache.mask, batch, c);
                 cache.dropped = dropped;
             }
         }
@@ -730,62 +726,46 @@ impl ClassifierNet {
         // dx is now ∂L/∂flat = ∂L/∂(the last stage's output).
         for (i, conv) in self.convs.iter().enumerate().rev() {
             let cache = &f.convs[i];
-            let rows = batch * conv.h * conv.wd;
+            let g = conv.geometry;
+            let c_out = conv.block.dense.d_out;
             // dx is ∂L/∂(this stage's output). Undo the dropout, the norm and the pool.
             if !cache.mask.is_empty() {
-                scale_channels(&mut dx, &cache.mask, batch, conv.c_out);
+                dropout2d(&mut dx, &cache.mask, batch, c_out);
             }
             if let Some(gn) = conv.norm {
                 group_norm_backward(
                     &cache.xhat,
                     &cache.inv_std,
                     batch,
-                    conv.c_out,
+                    c_out,
                     gn.groups,
-                    &params[gn.gamma..gn.gamma + conv.c_out],
+                    &params[gn.gamma..gn.gamma + c_out],
                     &mut dx,
                     grads,
                     (gn.gamma, gn.beta),
                 );
             }
             if conv.pool {
-                sized(&mut spare, rows * conv.c_out);
-                spare.iter_mut().for_each(|v| *v = 0.0);
-                for (&g, &at) in dx.iter().zip(&cache.argmax) {
-                    spare[at as usize] += g;
-                }
+                max_pool_2x2_backward(&dx, &cache.argmax, cache.conv.out.len(), &mut spare);
                 std::mem::swap(&mut dx, &mut spare);
             }
-            for (g, a) in dx.iter_mut().zip(&cache.act) {
-                if *a <= 0.0 {
-                    *g = 0.0;
-                }
-            }
-            let k = 9 * conv.c_in;
-            mm_at_b(
-                &mut grads[conv.w..conv.w + k * conv.c_out],
+            // Through the ReLU and the Dense over the patches; ∂L/∂patches into `spare`,
+            // folded back onto the input map.
+            let down = (i > 0).then_some(&mut spare);
+            block_backward(
+                params,
+                grads,
+                &conv.block,
+                &cache.conv,
                 &cache.patches,
-                &dx,
-                rows,
-                k,
-                conv.c_out,
+                &mut dx,
+                down,
             );
-            add_row_sums(&mut grads[conv.b..conv.b + conv.c_out], &dx);
             if i == 0 {
                 break;
             }
-            // ∂L/∂patches, then fold the patches back onto the input map.
-            sized(&mut spare, rows * k);
-            mm_a_bt(
-                &mut spare,
-                &dx,
-                &params[conv.w..conv.w + k * conv.c_out],
-                rows,
-                conv.c_out,
-                k,
-            );
-            sized(&mut dx, rows * conv.c_in);
-            fold_3x3(&spare, batch, conv.h, conv.wd, conv.c_in, &mut dx);
+            sized(&mut dx, batch * g.h_in * g.w_in * g.c_in);
+            col2im(&spare, batch, &g, &mut dx);
         }
         f.grad_a = dx;
         f.grad_b = spare;
@@ -798,121 +778,6 @@ impl ClassifierForward {
     }
 }
 
-/// Multiplies each channel of each image of HWC maps `x` by `mask[image, channel]`.
-fn scale_channels(x: &mut [f32], mask: &[f32], batch: usize, c: usize) {
-    let per_image = x.len() / batch;
-    for (img, m) in x.chunks_exact_mut(per_image).zip(mask.chunks_exact(c)) {
-        for px in img.chunks_exact_mut(c) {
-            px.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
-        }
-    }
-}
-
-/// GroupNorm of HWC maps, PyTorch's `nn.GroupNorm(groups, c)`: per image and group of
-/// `c / groups` consecutive channels, the values over all positions are normalised by their
-/// mean and biased variance (ε = 1e-5), then scaled by γ and shifted by β per channel.
-/// Writes x̂, 1/σ per (image, group) and the output.
-#[allow(clippy::too_many_arguments)]
-fn group_norm_forward(
-    x: &[f32],
-    batch: usize,
-    c: usize,
-    groups: usize,
-    gamma: &[f32],
-    beta: &[f32],
-    xhat: &mut Vec<f32>,
-    inv_std: &mut Vec<f32>,
-    out: &mut Vec<f32>,
-) {
-    let cg = c / groups;
-    let per_image = x.len() / batch;
-    let n = (per_image / c * cg) as f64;
-    sized(xhat, x.len());
-    sized(out, x.len());
-    sized(inv_std, batch * groups);
-    for b in 0..batch {
-        let img = &x[b * per_image..(b + 1) * per_image];
-        let (mut sum, mut sq) = (vec![0.0f64; groups], vec![0.0f64; groups]);
-        for px in img.chunks_exact(c) {
-            for (ch, &v) in px.iter().enumerate() {
-                sum[ch / cg] += v as f64;
-            }
-        }
-        let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
-        for px in img.chunks_exact(c) {
-            for (ch, &v) in px.iter().enumerate() {
-                let d = v as f64 - mean[ch / cg];
-                sq[ch / cg] += d * d;
-            }
-        }
-        let is: Vec<f32> = sq
-            .iter()
-            .map(|s| (1.0 / (s / n + GN_EPS).sqrt()) as f32)
-            .collect();
-        inv_std[b * groups..(b + 1) * groups].copy_from_slice(&is);
-        let xh = &mut xhat[b * per_image..(b + 1) * per_image];
-        let o = &mut out[b * per_image..(b + 1) * per_image];
-        for ((px, xr), or) in img
-            .chunks_exact(c)
-            .zip(xh.chunks_exact_mut(c))
-            .zip(o.chunks_exact_mut(c))
-        {
-            for ch in 0..c {
-                let g = ch / cg;
-                let v = ((px[ch] as f64 - mean[g]) as f32) * is[g];
-                xr[ch] = v;
-                or[ch] = gamma[ch] * v + beta[ch];
-            }
-        }
-    }
-}
-
-/// PyTorch's GroupNorm ε.
-const GN_EPS: f64 = 1e-5;
-
-/// Backward of [`group_norm_forward`]: `dy` is ∂L/∂out on entry and ∂L/∂x on exit; γ's and
-/// β's gradients are added to `grads` at `slots = (γ offset, β offset)`. Per (image, group)
-/// of n values: ∂x = (1/σ)(g − mean(g) − x̂ · mean(g x̂)) with g = γ ∂out.
-#[allow(clippy::too_many_arguments)]
-fn group_norm_backward(
-    xhat: &[f32],
-    inv_std: &[f32],
-    batch: usize,
-    c: usize,
-    groups: usize,
-    gamma: &[f32],
-    dy: &mut [f32],
-    grads: &mut [f32],
-    slots: (usize, usize),
-) {
-    let cg = c / groups;
-    let per_image = xhat.len() / batch;
-    let n = (per_image / c * cg) as f64;
-    for b in 0..batch {
-        let xh = &xhat[b * per_image..(b + 1) * per_image];
-        let d = &mut dy[b * per_image..(b + 1) * per_image];
-        let (mut sum_g, mut sum_gx) = (vec![0.0f64; groups], vec![0.0f64; groups]);
-        for (dr, xr) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)) {
-            for ch in 0..c {
-                grads[slots.0 + ch] += dr[ch] * xr[ch];
-                grads[slots.1 + ch] += dr[ch];
-                let g = dr[ch] * gamma[ch];
-                dr[ch] = g;
-                sum_g[ch / cg] += g as f64;
-                sum_gx[ch / cg] += (g * xr[ch]) as f64;
-            }
-        }
-        let is = &inv_std[b * groups..(b + 1) * groups];
-        for (dr, xr) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)) {
-            for ch in 0..c {
-                let k = ch / cg;
-                let v = dr[ch] as f64 - sum_g[k] / n - xr[ch] as f64 * sum_gx[k] / n;
-                dr[ch] = (v * is[k] as f64) as f32;
-            }
-        }
-    }
-}
-
 /// `out[j] += Σ_rows m[row, j]`.
 fn add_row_sums(out: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(out.len()) {
@@ -920,118 +785,14 @@ fn add_row_sums(out: &mut [f32], m: &[f32]) {
     }
 }
 
-/// 2×2 max-pool with stride 2 of HWC maps (odd edges dropped, as PyTorch's floor mode),
-/// recording where each maximum came from (the first of equal values).
-fn max_pool_2x2(
-    x: &[f32],
-    batch: usize,
-    h: usize,
-    w: usize,
-    c: usize,
-    out: &mut Vec<f32>,
-    argmax: &mut Vec<u32>,
-) {
-    let (ho, wo) = (h / 2, w / 2);
-    out.clear();
-    argmax.clear();
-    out.reserve(batch * ho * wo * c);
-    argmax.reserve(batch * ho * wo * c);
-    for b in 0..batch {
-        for y in 0..ho {
-            for xx in 0..wo {
-                for ch in 0..c {
-                    let mut best = f32::NEG_INFINITY;
-                    let mut at = 0usize;
-                    for (dy, dx) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                        let i = ((b * h + 2 * y + dy) * w + 2 * xx + dx) * c + ch;
-                        if x[i] > best {
-                            best = x[i];
-                            at = i;
-                        }
-                    }
-                    out.push(best);
-                    argmax.push(at as u32);
-                }
-            }
-        }
-    }
-}
-
-/// The adjoint of [`unfold_3x3_into`]: adds each patch value back onto the input cell it was
-/// cut from (values that fell on the zero padding are dropped). `out` is overwritten.
-pub fn fold_3x3(patches: &[f32], batch: usize, h: usize, w: usize, c: usize, out: &mut [f32]) {
-    assert_eq!(patches.len(), batch * h * w * 9 * c, "patch buffer size");
-    assert_eq!(out.len(), batch * h * w * c, "map size");
-    out.iter_mut().for_each(|v| *v = 0.0);
-    let row = 9 * c;
-    for b in 0..batch {
-        let src = &patches[b * h * w * row..(b + 1) * h * w * row];
-        let dst = &mut out[b * h * w * c..(b + 1) * h * w * c];
-        for y in 0..h {
-            for x in 0..w {
-                let patch = &src[(y * w + x) * row..(y * w + x + 1) * row];
-                for dy in 0..3 {
-                    let sy = y + dy;
-                    if sy == 0 || sy > h {
-                        continue;
-                    }
-                    for dx in 0..3 {
-                        let sx = x + dx;
-                        if sx == 0 || sx > w {
-                            continue;
-                        }
-                        let cell = ((sy - 1) * w + (sx - 1)) * c;
-                        let p = &patch[(dy * 3 + dx) * c..(dy * 3 + dx + 1) * c];
-                        dst[cell..cell + c]
-                            .iter_mut()
-                            .zip(p)
-                            .for_each(|(o, v)| *o += v);
-                    }
-                }
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::encoders::unfold_3x3;
     use burn::tensor::module::{conv2d, max_pool2d};
     use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
     use burn::tensor::{Device, Tensor, TensorData};
     use rand::rngs::ChaCha12Rng;
     use rand::SeedableRng;
-
-    #[test]
-    fn fold_is_the_adjoint_of_unfold() {
-        let (b, h, w, c) = (2, 4, 3, 2);
-        let x: Vec<f32> = (0..b * h * w * c)
-            .map(|i| (i as f32 * 0.37).sin())
-            .collect();
-        let p: Vec<f32> = (0..b * h * w * 9 * c)
-            .map(|i| (i as f32 * 0.11).cos())
-            .collect();
-        let ux = unfold_3x3(&x, b, h, w, c);
-        let mut fp = vec![0.0; x.len()];
-        fold_3x3(&p, b, h, w, c, &mut fp);
-        let lhs: f64 = ux.iter().zip(&p).map(|(a, b)| (a * b) as f64).sum();
-        let rhs: f64 = x.iter().zip(&fp).map(|(a, b)| (a * b) as f64).sum();
-        assert!(
-            (lhs - rhs).abs() < 1e-4 * lhs.abs().max(1.0),
-            "{lhs} vs {rhs}"
-        );
-    }
-
-    #[test]
-    fn max_pool_takes_the_largest_of_each_window_and_drops_odd_edges() {
-        // One 3×3 single-channel map: only the top-left 2×2 window fits.
-        let x = [1.0, 5.0, 9.0, 3.0, 2.0, 9.0, 9.0, 9.0, 9.0];
-        let (mut out, mut at) = (Vec::new(), Vec::new());
-        max_pool_2x2(&x, 1, 3, 3, 1, &mut out, &mut at);
-        assert_eq!(out, vec![5.0]);
-        assert_eq!(at, vec![1]);
-    }
 
     fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
         Tensor::from_data(TensorData::new(v, shape), device).require_grad()
@@ -1208,7 +969,8 @@ mod tests {
                 let mean = grouped.clone().mean_dim(2);
                 let centred = grouped - mean;
                 let var = centred.clone().square().mean_dim(2);
-                let xhat = (centred / (var + GN_EPS as f32).sqrt()).reshape([batch, c_out, h, w]);
+                let xhat = (centred / (var + crate::layers::norm::GN_EPS as f32).sqrt())
+                    .reshape([batch, c_out, h, w]);
                 x = xhat * g.clone().reshape([1, c_out, 1, 1])
                     + be.clone().reshape([1, c_out, 1, 1]);
                 vecs.push((gs, g));
@@ -1248,7 +1010,7 @@ mod tests {
             let mean = y.clone().mean_dim(1);
             let centred = y - mean;
             let var = centred.clone().square().mean_dim(1);
-            let xhat = centred / (var + crate::host_ops::LN_EPS).sqrt();
+            let xhat = centred / (var + crate::layers::norm::LN_EPS).sqrt();
             z = (xhat * g.unsqueeze() + be.unsqueeze()).clamp_min(0.0);
             mats.push((ws, wt));
             d_in = d_out;

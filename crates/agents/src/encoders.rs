@@ -12,6 +12,7 @@
 //!   followed by LayerNorm over (C, H, W) when it is on; the division by 255 is on the network
 //!   side.
 
+use crate::layers::conv::{im2col, ConvGeometry};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, PaddingConfig2d};
@@ -268,36 +269,10 @@ pub fn unfold_grid_into(
     scale: f32,
     out: &mut [f32],
 ) {
-    let p = padding.cells();
-    // Pad each grid, so a patch is three contiguous runs of 3·C values (one per row offset):
-    // 3 copies per position instead of 9 bounds-checked ones.
-    let (ph, pw) = (h + 2 * p, w + 2 * p);
-    let (oh, ow) = (ph.saturating_sub(2), pw.saturating_sub(2));
-    assert_eq!(out.len(), batch * oh * ow * 9 * c, "patch buffer size");
-    let mut padded = vec![0.0f32; ph * pw * c];
-    let row = 9 * c;
-    let run = 3 * c;
-    for b in 0..batch {
-        let grid = &obs[b * h * w * c..(b + 1) * h * w * c];
-        for y in 0..h {
-            let dst = &mut padded[((y + p) * pw + p) * c..((y + p) * pw + p + w) * c];
-            let src = &grid[y * w * c..(y + 1) * w * c];
-            if scale == 1.0 {
-                dst.copy_from_slice(src);
-            } else {
-                dst.iter_mut().zip(src).for_each(|(d, s)| *d = s * scale);
-            }
-        }
-        let dst = &mut out[b * oh * ow * row..(b + 1) * oh * ow * row];
-        for y in 0..oh {
-            for x in 0..ow {
-                let patch = &mut dst[(y * ow + x) * row..(y * ow + x + 1) * row];
-                for dy in 0..3 {
-                    let src = ((y + dy) * pw + x) * c;
-                    patch[dy * run..(dy + 1) * run].copy_from_slice(&padded[src..src + run]);
-                }
-            }
-        }
+    match ConvGeometry::new([h, w, c], 3, 1, padding.cells()) {
+        Ok(geometry) => im2col(obs, batch, &geometry, scale, out),
+        // No positions: nothing to write.
+        Err(_) => assert!(out.is_empty(), "patch buffer size"),
     }
 }
 

@@ -15,7 +15,11 @@
 
 use rayon::prelude::*;
 
-use crate::host_ops::{layer_norm_input_grad, layer_norm_stats, mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::layers::conv::{
+    add_from_patch_order, im2col_chw, par_col2im, par_im2col, permute_to_patch_order, ConvGeometry,
+};
+use crate::layers::norm::{map_layer_norm_backward, map_layer_norm_relu};
 use crate::params::{ParamLayout, ParamSlot};
 
 /// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
@@ -26,14 +30,8 @@ struct ConvLayer {
     /// Offsets of the weight `[out, in, k, k]` and bias `[out]` in the flat vector.
     w: usize,
     b: usize,
-    c_in: usize,
+    geometry: ConvGeometry,
     c_out: usize,
-    k: usize,
-    s: usize,
-    h_in: usize,
-    w_in: usize,
-    h_out: usize,
-    w_out: usize,
     /// Offsets of LayerNorm's γ and β (`[C·H·W]`, CHW order) when the layer has one.
     norm: Option<(usize, usize)>,
 }
@@ -41,12 +39,12 @@ struct ConvLayer {
 impl ConvLayer {
     /// Values per patch.
     fn patch(&self) -> usize {
-        self.c_in * self.k * self.k
+        self.geometry.patch()
     }
 
     /// Output positions per sample.
     fn positions(&self) -> usize {
-        self.h_out * self.w_out
+        self.geometry.positions()
     }
 }
 
@@ -104,11 +102,8 @@ impl HostNatureCnn {
             }
         };
         for (out, k, s) in LAYERS {
-            if h < k || w < k {
-                return Err(format!(
-                    "a {h} × {w} map is smaller than the Nature CNN's {k} × {k} kernel"
-                ));
-            }
+            let geometry = ConvGeometry::new([h, w, c], k, s, 0)
+                .map_err(|e| format!("the Nature CNN: {e}"))?;
             let (weight, bias) = pair(*slot)?;
             if weight.shape != [out, c, k, k] || bias.shape != [out] {
                 return Err(format!(
@@ -117,21 +112,14 @@ impl HostNatureCnn {
                 ));
             }
             *slot += 2;
-            let (h_out, w_out) = ((h - k) / s + 1, (w - k) / s + 1);
             layers.push(ConvLayer {
                 w: weight.offset,
                 b: bias.offset,
-                c_in: c,
+                geometry,
                 c_out: out,
-                k,
-                s,
-                h_in: h,
-                w_in: w,
-                h_out,
-                w_out,
                 norm: None,
             });
-            (c, h, w) = (out, h_out, w_out);
+            (c, h, w) = (out, geometry.h_out(), geometry.w_out());
         }
         if layer_norm {
             for l in layers.iter_mut() {
@@ -182,12 +170,12 @@ impl HostNatureCnn {
             let mut patches = std::mem::take(&mut pass.patches[li]);
             sized(&mut patches, rows * l.patch());
             if li == 0 {
-                im2col_chw(obs, l, self.scale, &mut patches);
+                im2col_chw(obs, &l.geometry, self.scale, &mut patches);
             } else {
-                im2col_hwc(&pass.outs[li - 1], l, &mut patches);
+                par_im2col(&pass.outs[li - 1], batch, &l.geometry, &mut patches);
                 permute_to_patch_order(
                     &params[l.w..l.w + l.c_out * l.patch()],
-                    l,
+                    &l.geometry,
                     &mut pass.permuted[li],
                 );
             }
@@ -219,7 +207,15 @@ impl HostNatureCnn {
                         .zip(xhat.par_chunks_mut(n))
                         .zip(inv_std.par_iter_mut())
                         .for_each(|((o, xh), is)| {
-                            *is = layer_norm_relu(o, xh, bias, gamma, beta, l.c_out, l.positions());
+                            *is = map_layer_norm_relu(
+                                o,
+                                xh,
+                                bias,
+                                gamma,
+                                beta,
+                                l.c_out,
+                                l.positions(),
+                            );
                         });
                 }
             }
@@ -285,7 +281,16 @@ impl HostNatureCnn {
                     .zip(pass.xhat[li].chunks_exact(n))
                     .zip(&pass.inv_std[li])
                 {
-                    layer_norm_backward(d, xh, is, gamma, g_gamma, g_beta, l.c_out, l.positions());
+                    map_layer_norm_backward(
+                        d,
+                        xh,
+                        is,
+                        gamma,
+                        g_gamma,
+                        g_beta,
+                        l.c_out,
+                        l.positions(),
+                    );
                 }
             }
             let gb = &mut grads[l.b..l.b + l.c_out];
@@ -308,7 +313,7 @@ impl HostNatureCnn {
                 gw.iter_mut().zip(&dweight).for_each(|(g, d)| *g += d);
                 break;
             }
-            add_from_patch_order(&dweight, &l, gw);
+            add_from_patch_order(&dweight, &l.geometry, gw);
             // ∂patches = dY · W: [rows, patch], then scattered back onto the input grid and
             // through the ReLU of the layer below.
             sized(&mut dpatch, rows * l.patch());
@@ -322,7 +327,7 @@ impl HostNatureCnn {
             );
             let below = &pass.outs[li - 1];
             sized(&mut dy, below.len());
-            col2im_hwc(&dpatch, &l, &mut dy);
+            par_col2im(&dpatch, batch, &l.geometry, &mut dy);
             dy.iter_mut().zip(below).for_each(|(d, &o)| {
                 if o <= 0.0 {
                     *d = 0.0;
@@ -332,156 +337,5 @@ impl HostNatureCnn {
         pass.dy = dy;
         pass.dpatch = dpatch;
         pass.dweight = dweight;
-    }
-}
-
-/// One sample's conv output `o` (`[P, C]`, before bias) → `relu(γ x̂ + β)` in place, x̂ into
-/// `xh`; γ and β are indexed in CHW order (`c·P + p`). Returns 1/σ.
-#[allow(clippy::too_many_arguments)]
-fn layer_norm_relu(
-    o: &mut [f32],
-    xh: &mut [f32],
-    bias: &[f32],
-    gamma: &[f32],
-    beta: &[f32],
-    c: usize,
-    p: usize,
-) -> f32 {
-    for row in o.chunks_exact_mut(c) {
-        row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
-    }
-    let (mean, is) = layer_norm_stats(o);
-    for (pos, (orow, xrow)) in o
-        .chunks_exact_mut(c)
-        .zip(xh.chunks_exact_mut(c))
-        .enumerate()
-    {
-        for (ch, (v, x)) in orow.iter_mut().zip(xrow.iter_mut()).enumerate() {
-            let at = ch * p + pos;
-            *x = (*v - mean) * is;
-            *v = (gamma[at] * *x + beta[at]).max(0.0);
-        }
-    }
-    is
-}
-
-/// LayerNorm's backward for one sample: `d` (`[P, C]`) goes from ∂L/∂(γ x̂ + β) to
-/// ∂L/∂(pre-norm), adding into ∂γ and ∂β (CHW order).
-#[allow(clippy::too_many_arguments)]
-fn layer_norm_backward(
-    d: &mut [f32],
-    xh: &[f32],
-    is: f32,
-    gamma: &[f32],
-    g_gamma: &mut [f32],
-    g_beta: &mut [f32],
-    c: usize,
-    p: usize,
-) {
-    for (pos, (drow, xrow)) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)).enumerate() {
-        for (ch, (dv, &x)) in drow.iter_mut().zip(xrow).enumerate() {
-            let at = ch * p + pos;
-            g_gamma[at] += *dv * x;
-            g_beta[at] += *dv;
-            *dv *= gamma[at];
-        }
-    }
-    layer_norm_input_grad(d, xh, is);
-}
-
-/// Patches of CHW frames in burn's weight order `(in, kh, kw)`, times `scale`.
-fn im2col_chw(obs: &[f32], l: &ConvLayer, scale: f32, patches: &mut [f32]) {
-    let frame = l.c_in * l.h_in * l.w_in;
-    let per_sample = l.positions() * l.patch();
-    patches
-        .par_chunks_mut(per_sample)
-        .zip(obs.par_chunks(frame))
-        .for_each(|(dst, src)| {
-            for (pos, patch) in dst.chunks_exact_mut(l.patch()).enumerate() {
-                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
-                let mut at = 0;
-                for ic in 0..l.c_in {
-                    for kh in 0..l.k {
-                        let start = (ic * l.h_in + oh * l.s + kh) * l.w_in + ow * l.s;
-                        for (d, &v) in patch[at..at + l.k].iter_mut().zip(&src[start..start + l.k])
-                        {
-                            *d = v * scale;
-                        }
-                        at += l.k;
-                    }
-                }
-            }
-        });
-}
-
-/// Patches of a `[B·H·W, C]` activation in order `(kh, kw, in)`.
-fn im2col_hwc(x: &[f32], l: &ConvLayer, patches: &mut [f32]) {
-    let grid = l.h_in * l.w_in * l.c_in;
-    let per_sample = l.positions() * l.patch();
-    let run = l.k * l.c_in;
-    patches
-        .par_chunks_mut(per_sample)
-        .zip(x.par_chunks(grid))
-        .for_each(|(dst, src)| {
-            for (pos, patch) in dst.chunks_exact_mut(l.patch()).enumerate() {
-                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
-                for kh in 0..l.k {
-                    let start = ((oh * l.s + kh) * l.w_in + ow * l.s) * l.c_in;
-                    patch[kh * run..(kh + 1) * run].copy_from_slice(&src[start..start + run]);
-                }
-            }
-        });
-}
-
-/// The transpose of [`im2col_hwc`]: every patch value added back onto its grid cell.
-fn col2im_hwc(dpatch: &[f32], l: &ConvLayer, dx: &mut [f32]) {
-    let grid = l.h_in * l.w_in * l.c_in;
-    let per_sample = l.positions() * l.patch();
-    let run = l.k * l.c_in;
-    dx.par_chunks_mut(grid)
-        .zip(dpatch.par_chunks(per_sample))
-        .for_each(|(dst, src)| {
-            dst.iter_mut().for_each(|v| *v = 0.0);
-            for (pos, patch) in src.chunks_exact(l.patch()).enumerate() {
-                let (oh, ow) = (pos / l.w_out, pos % l.w_out);
-                for kh in 0..l.k {
-                    let start = ((oh * l.s + kh) * l.w_in + ow * l.s) * l.c_in;
-                    dst[start..start + run]
-                        .iter_mut()
-                        .zip(&patch[kh * run..(kh + 1) * run])
-                        .for_each(|(d, v)| *d += v);
-                }
-            }
-        });
-}
-
-/// burn's `[out, in, kh, kw]` weight → `[out, kh, kw, in]`.
-fn permute_to_patch_order(w: &[f32], l: &ConvLayer, out: &mut Vec<f32>) {
-    sized(out, w.len());
-    let kk = l.k * l.k;
-    for (src, dst) in w
-        .chunks_exact(l.patch())
-        .zip(out.chunks_exact_mut(l.patch()))
-    {
-        for ic in 0..l.c_in {
-            for t in 0..kk {
-                dst[t * l.c_in + ic] = src[ic * kk + t];
-            }
-        }
-    }
-}
-
-/// Adds a `[out, kh, kw, in]` gradient into burn's `[out, in, kh, kw]` layout.
-fn add_from_patch_order(dw: &[f32], l: &ConvLayer, grads: &mut [f32]) {
-    let kk = l.k * l.k;
-    for (src, dst) in dw
-        .chunks_exact(l.patch())
-        .zip(grads.chunks_exact_mut(l.patch()))
-    {
-        for ic in 0..l.c_in {
-            for t in 0..kk {
-                dst[ic * kk + t] += src[t * l.c_in + ic];
-            }
-        }
     }
 }

@@ -13,8 +13,10 @@
 //! convolution), the residual and multi-skip trunks and the head. The Nature CNN and the
 //! simplicial embedding are refused by [`HostQNet::hvp_support`].
 
-use crate::host_net::{Block, BlockCache, HostForward, HostQNet};
-use crate::host_ops::{layer_norm_input_grad, mm, mm_a_bt, mm_a_bt_add, mm_add, mm_at_b};
+use crate::host_net::{HostForward, HostQNet};
+use crate::host_ops::{mm, mm_a_bt, mm_a_bt_add, mm_add, mm_at_b};
+use crate::layers::dense::{Block, BlockCache};
+use crate::layers::norm::layer_norm_input_grad;
 
 /// The tangent of one block's forward pass.
 #[derive(Debug, Clone, Default)]

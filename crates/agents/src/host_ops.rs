@@ -1,33 +1,8 @@
-//! Row-major matmul helpers over faer, shared by the hand-written CPU networks
-//! ([`crate::host_net`], [`crate::classifier`]).
+//! Row-major matmul helpers over faer, on which the layers of [`crate::layers`] and the
+//! hand-written networks compute.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
-use isorl_geometry::lanes;
-
-/// LayerNorm's ε (burn's default, as the burn networks use).
-pub(crate) const LN_EPS: f32 = 1e-5;
-
-/// LayerNorm statistics of one row (one sample's values): `(mean, 1/σ)`.
-#[inline(always)]
-pub(crate) fn layer_norm_stats(y: &[f32]) -> (f32, f32) {
-    let inv_n = 1.0 / y.len() as f32;
-    let mean = lanes::sum(y) * inv_n;
-    let var = lanes::sum_sq_dev(y, mean) * inv_n;
-    (mean, 1.0 / (var + LN_EPS).sqrt())
-}
-
-/// LayerNorm's input gradient for one row, in place: `d` is ∂L/∂x̂ on entry and
-/// ∂L/∂(pre-norm) = (1/σ)(d − mean(d) − x̂·mean(d ⊙ x̂)) on exit.
-#[inline(always)]
-pub(crate) fn layer_norm_input_grad(d: &mut [f32], xh: &[f32], inv_std: f32) {
-    let inv_n = 1.0 / d.len() as f32;
-    let mean_d = lanes::sum(d) * inv_n;
-    let mean_dx = lanes::dot(d, xh) * inv_n;
-    for (dv, &x) in d.iter_mut().zip(xh) {
-        *dv = inv_std * (*dv - mean_d - x * mean_dx);
-    }
-}
 
 /// Resizes without caring about the old contents (every caller overwrites all of it).
 pub(crate) fn sized(v: &mut Vec<f32>, n: usize) {

@@ -4,8 +4,8 @@
 //! output block `LN(Linear(x))`, the embedding. Built from the same [`Block`] forward and
 //! backward as the rest of the fast path.
 
-use crate::host_net::{block_backward, block_forward, Block, BlockCache};
 use crate::host_ops::sized;
+use crate::layers::dense::{block_backward, block_forward, Block, BlockCache};
 
 /// A residual block: `first` (W₀, LN₀, ReLU) on `relu(x)`, `second` (W₁, LN₁) after it.
 #[derive(Debug, Clone, Copy)]

@@ -32,6 +32,7 @@ mod host_ops;
 pub mod host_regularizer;
 mod host_residual;
 pub mod landscape;
+mod layers;
 pub mod nets;
 pub mod optim;
 pub mod params;
