@@ -38,6 +38,7 @@ use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Den
 use crate::layers::dropout::dropout2d;
 use crate::layers::norm::{group_norm_backward, group_norm_forward};
 use crate::layers::pool::{max_pool_2x2, max_pool_2x2_backward};
+use crate::params::{ParamLayout, ParamSlot};
 
 /// The classifier's sizes.
 ///
@@ -159,21 +160,11 @@ impl ImageShape {
     }
 }
 
-/// One parameter tensor's place in the flat vector.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Slot {
-    /// E.g. `conv.2.weight`, `trunk.0.gamma`, `head.bias`.
-    pub name: String,
-    /// Index of its first value.
-    pub offset: usize,
-    /// Number of values.
-    pub len: usize,
-    /// Its shape as stored: `[9 · c_in, c_out]` for a conv weight (patch-major, as the
-    /// im2col product reads it), `[d_in, d_out]` for a dense one, `[n]` otherwise.
-    pub shape: Vec<usize>,
+/// How one parameter tensor starts (beside its [`ParamSlot`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SlotInit {
     /// Inputs of the layer it belongs to (for the initialisation bound); 0 for the norms.
     fan_in: usize,
-    /// What it starts at.
     init: Init,
 }
 
@@ -221,7 +212,12 @@ pub struct ClassifierNet {
     dropout: f32,
     /// Values of a whole dropout mask per image (Σ channels of the dropout sites).
     mask_per_image: usize,
-    slots: Vec<Slot>,
+    /// Every parameter tensor: names like `conv.2.weight`, `trunk.0.gamma`, `head.bias`;
+    /// shapes as stored, `[9 · c_in, c_out]` for a conv weight (patch-major, as the im2col
+    /// product reads it), `[d_in, d_out]` for a dense one, `[n]` otherwise.
+    layout: ParamLayout,
+    /// How each of them starts, in the same order.
+    inits: Vec<SlotInit>,
 }
 
 /// Why a configuration cannot be built.
@@ -326,20 +322,17 @@ impl ClassifierNet {
                 config.pools()
             ));
         }
-        let mut slots = Vec::new();
-        let mut next = 0usize;
+        let mut layout = ParamLayout::default();
+        let mut inits = Vec::new();
         let mut add = |name: String, shape: &[usize], fan_in: usize, init: Init| {
-            let len = shape.iter().product();
-            slots.push(Slot {
+            let offset = layout.len();
+            layout.slots.push(ParamSlot {
                 name,
-                offset: next,
-                len,
                 shape: shape.to_vec(),
-                fan_in,
-                init,
+                offset,
             });
-            next += len;
-            next - len
+            inits.push(SlotInit { fan_in, init });
+            offset
         };
         let (mut h, mut wd, mut c) = (shape.height, shape.width, shape.channels);
         let mut convs = Vec::new();
@@ -460,34 +453,24 @@ impl ClassifierNet {
             classes,
             dropout: config.dropout as f32,
             mask_per_image,
-            slots,
+            layout,
+            inits,
         })
     }
 
     /// Every parameter tensor's name and place in the flat vector.
-    pub fn slots(&self) -> &[Slot] {
-        &self.slots
+    pub fn slots(&self) -> &[ParamSlot] {
+        &self.layout.slots
     }
 
-    /// The parameters as a [`crate::params::ParamLayout`] (each slot one flat tensor), what
-    /// optimizers and checkpoints name state by.
-    pub fn param_layout(&self) -> crate::params::ParamLayout {
-        crate::params::ParamLayout {
-            slots: self
-                .slots
-                .iter()
-                .map(|s| crate::params::ParamSlot {
-                    name: s.name.clone(),
-                    shape: s.shape.clone(),
-                    offset: s.offset,
-                })
-                .collect(),
-        }
+    /// The parameters' layout, what optimizers and checkpoints name state by.
+    pub fn param_layout(&self) -> ParamLayout {
+        self.layout.clone()
     }
 
     /// Number of parameters.
     pub fn param_count(&self) -> usize {
-        self.slots.last().map(|s| s.offset + s.len).unwrap_or(0)
+        self.layout.len()
     }
 
     /// Number of classes.
@@ -526,11 +509,11 @@ impl ClassifierNet {
     /// Fresh parameters from `rng`, tensor by tensor in slot order.
     pub fn init(&self, rng: &mut impl Rng) -> Vec<f32> {
         let mut p = vec![0.0f32; self.param_count()];
-        for s in &self.slots {
-            let dst = &mut p[s.offset..s.offset + s.len];
-            match s.init {
+        for (s, &SlotInit { fan_in, init }) in self.layout.slots.iter().zip(&self.inits) {
+            let dst = &mut p[s.offset..s.offset + s.len()];
+            match init {
                 Init::Uniform => {
-                    let bound = 1.0 / (s.fan_in as f32).sqrt();
+                    let bound = 1.0 / (fan_in as f32).sqrt();
                     dst.iter_mut()
                         .for_each(|v| *v = rng.random_range(-bound..bound));
                 }
@@ -538,8 +521,9 @@ impl ClassifierNet {
                 Init::Zero => dst.fill(0.0),
                 Init::Orthogonal => {
                     use rand_distr::{Distribution, StandardNormal};
-                    let normal: Vec<f32> = (0..s.len).map(|_| StandardNormal.sample(rng)).collect();
-                    let (rows, cols) = (s.fan_in, s.len / s.fan_in);
+                    let normal: Vec<f32> =
+                        (0..s.len()).map(|_| StandardNormal.sample(rng)).collect();
+                    let (rows, cols) = (fan_in, s.len() / fan_in);
                     dst.copy_from_slice(&crate::nets::orthogonal_values(
                         rows,
                         cols,
@@ -846,7 +830,7 @@ mod tests {
         let p = net.init(&mut ChaCha12Rng::seed_from_u64(1));
         let get = |name: &str| {
             let s = net.slots().iter().find(|s| s.name == name).unwrap();
-            p[s.offset..s.offset + s.len].to_vec()
+            p[s.offset..s.offset + s.len()].to_vec()
         };
         // trunk.0 is [8, 6] (tall: orthonormal columns), trunk.1 [6, 4] (tall too).
         for (name, rows, cols) in [("trunk.0.weight", 8, 6), ("trunk.1.weight", 6, 4)] {
@@ -922,10 +906,10 @@ mod tests {
         // The same network in burn.
         let device = Device::flex().autodiff();
         let slot = |name: &str| net.slots().iter().find(|s| s.name == name).unwrap().clone();
-        let values = |s: &Slot| params[s.offset..s.offset + s.len].to_vec();
-        let mut vecs: Vec<(Slot, Tensor<1>)> = Vec::new();
-        let mut mats: Vec<(Slot, Tensor<2>)> = Vec::new();
-        let mut conv_ws: Vec<(Slot, Tensor<4>, usize, usize)> = Vec::new();
+        let values = |s: &ParamSlot| params[s.offset..s.offset + s.len()].to_vec();
+        let mut vecs: Vec<(ParamSlot, Tensor<1>)> = Vec::new();
+        let mut mats: Vec<(ParamSlot, Tensor<2>)> = Vec::new();
+        let mut conv_ws: Vec<(ParamSlot, Tensor<4>, usize, usize)> = Vec::new();
         let mut x =
             Tensor::<4>::from_data(TensorData::new(images.clone(), [batch, 5, 4, 2]), &device)
                 .permute([0, 3, 1, 2]);
@@ -1041,7 +1025,7 @@ mod tests {
         let scale = g_host.iter().fold(0.0f32, |m, g| m.max(g.abs()));
         let read =
             |g: Option<Tensor<1>>| -> Vec<f32> { g.unwrap().into_data().try_to_vec().unwrap() };
-        let mut compared: Vec<(Slot, Vec<f32>)> = Vec::new();
+        let mut compared: Vec<(ParamSlot, Vec<f32>)> = Vec::new();
         for (s, t) in &vecs {
             compared.push((s.clone(), read(t.grad(&grads).map(|g| g.reshape([-1])))));
         }

@@ -314,7 +314,7 @@ fn the_paper_preset_is_the_reference_network() {
         .iter()
         .find(|s| s.name == "trunk.0.weight")
         .unwrap();
-    assert_eq!(first.len, 2048 * 1536);
+    assert_eq!(first.len(), 2048 * 1536);
     assert_eq!(net.embedding_dim(), 512);
 }
 

@@ -591,7 +591,7 @@ fn save_progress(
         layout: net
             .slots()
             .iter()
-            .map(|s| (s.name.clone(), vec![s.len]))
+            .map(|s| (s.name.clone(), vec![s.len()]))
             .collect(),
         env: serde_json::Value::Null,
         runner: serde_json::Value::Null,
