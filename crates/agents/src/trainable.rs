@@ -13,9 +13,9 @@
 //!   the fast path does not compute);
 //! - [`ClassifierNet`], the shuffled-label study's image classifier on the fast path (its
 //!   head outputs are the class logits; Dropout2d's multipliers come with the pass,
-//!   [`NetPass::set_dropout`]).
+//!   [`NetPass::set_dropout`]), and [`BurnClassifier`], the same network on burn.
 //!
-//! The Q-network engines read the same flat parameter vector (same layout, same
+//! The two engines of a network read the same flat parameter vector (same layout, same
 //! initialisation), so checkpoints and optimizers do not depend on the engine, and tests hold
 //! their gradients equal.
 
@@ -25,7 +25,7 @@ use isorl_geometry::{BuiltRegularizer, Embeddings, SigReg};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{host_report, summarize, RepresentationReport};
-use crate::classifier::{ClassifierForward, ClassifierNet};
+use crate::classifier::{BurnClassifier, ClassifierForward, ClassifierNet};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
@@ -108,8 +108,10 @@ pub struct NetPass {
     head: Vec<f32>,
     /// burn's pass.
     tape: Option<Tape>,
-    /// The classifier's pass.
+    /// The classifier's pass (after an evaluation forward, whichever engine ran).
     classifier: ClassifierForward,
+    /// The burn classifier's training pass.
+    classifier_tape: Option<ClassifierTape>,
     /// Dropout multipliers for the next training forward (empty: no dropout).
     dropout: Vec<f32>,
     /// Which engine filled the pass last.
@@ -123,6 +125,7 @@ enum Filled {
     Host,
     Burn,
     Classifier,
+    BurnClassifier,
 }
 
 /// A burn forward pass: the module it ran with and, for training, its outputs in the graph.
@@ -132,6 +135,19 @@ struct Tape {
     obs: Vec<f32>,
     rows: usize,
     /// `(head, embedding)`, taken by the first backward.
+    outputs: Option<(Tensor<2>, Tensor<2>)>,
+    embedding: Vec<f32>,
+}
+
+/// A burn classifier's training forward: its inputs (to run it again for a second backward)
+/// and its outputs in the graph.
+#[derive(Debug)]
+struct ClassifierTape {
+    params: Tensor<1>,
+    images: Vec<f32>,
+    mask: Vec<f32>,
+    rows: usize,
+    /// `(logits, embedding)`, taken by the first backward.
     outputs: Option<(Tensor<2>, Tensor<2>)>,
     embedding: Vec<f32>,
 }
@@ -147,6 +163,10 @@ impl NetPass {
         match (self.last, &self.tape) {
             (Filled::Burn, Some(t)) => t.embedding.clone(),
             (Filled::Classifier, _) => self.classifier.embedding().to_vec(),
+            (Filled::BurnClassifier, _) => match &self.classifier_tape {
+                Some(t) => t.embedding.clone(),
+                None => self.classifier.embedding().to_vec(),
+            },
             _ => crate::chunks::gather(&self.chunks, |f| f.embedding()),
         }
     }
@@ -156,6 +176,12 @@ impl NetPass {
     /// networks without dropout ignore them.
     pub fn set_dropout(&mut self, mask: Vec<f32>) {
         self.dropout = mask;
+    }
+
+    /// The classifier's activations (logits, each conv's post-ReLU map, each trunk layer's
+    /// output) after an evaluation forward (`train = false`) of either classifier engine.
+    pub fn classifier(&self) -> &ClassifierForward {
+        &self.classifier
     }
 }
 
@@ -444,32 +470,146 @@ impl TrainableNet for ClassifierNet {
     ) -> Result<RepresentationReport, AgentError> {
         let mut f = ClassifierForward::default();
         self.forward_into(params, obs, rows, &[], &mut f);
-        let embedding =
-            Embeddings::from_f32(rows, ClassifierNet::embedding_dim(self), f.embedding())
-                .map_err(AgentError::Geometry)?;
-        let encoder: Vec<ConvActivations> = self
-            .conv_maps()
-            .iter()
-            .enumerate()
-            .map(|(i, &(_, _, channels))| ConvActivations {
-                data: f.conv_activations(i),
-                batch: rows,
-                channels,
-            })
-            .collect();
-        let trunk = self
-            .trunk_widths()
-            .iter()
-            .enumerate()
-            .map(|(i, &w)| Embeddings::from_f32(rows, w, f.trunk_activations(i)))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(AgentError::Geometry)?;
-        summarize(&embedding, &encoder, &trunk, probe, step)
+        classifier_report(self, &f, rows, probe, step)
     }
 
     fn host(&self) -> Option<&HostQNet> {
         None
     }
+}
+
+impl TrainableNet for BurnClassifier {
+    fn engine(&self) -> &'static str {
+        "burn"
+    }
+
+    fn embedding_dim(&self) -> usize {
+        self.net().embedding_dim()
+    }
+
+    fn trunk_weights(&self) -> &[WeightSlot] {
+        self.net().trunk_weights()
+    }
+
+    /// As [`ClassifierNet`]'s: with `train`, the pass's dropout multipliers are applied.
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass) {
+        pass.last = Filled::BurnClassifier;
+        if train {
+            let p = self.params_tensor(params, self.device());
+            let out = self.run(&p, obs, rows, &pass.dropout, self.device());
+            pass.head = to_host(out.logits.clone().detach());
+            pass.classifier_tape = Some(ClassifierTape {
+                params: p,
+                images: obs.to_vec(),
+                mask: pass.dropout.clone(),
+                rows,
+                embedding: to_host(out.embedding.clone().detach()),
+                outputs: Some((out.logits, out.embedding)),
+            });
+        } else {
+            let device = self.device().clone().without_autodiff();
+            let p = self.params_tensor(params, &device);
+            let out = self.run(&p, obs, rows, &[], &device);
+            pass.head = to_host(out.logits);
+            pass.classifier_tape = None;
+            pass.classifier.fill(
+                rows,
+                pass.head.clone(),
+                out.conv.into_iter().map(to_host).collect(),
+                out.trunk.into_iter().map(to_host).collect(),
+            );
+        }
+    }
+
+    fn backward(
+        &self,
+        _params: &[f32],
+        pass: &mut NetPass,
+        d_head: &[f32],
+        d_embedding: Option<EmbeddingGrad<'_>>,
+        grads: &mut [f32],
+    ) {
+        let tape = pass
+            .classifier_tape
+            .as_mut()
+            .expect("a training forward before backward");
+        let rows = tape.rows;
+        let (logits, embedding) = match tape.outputs.take() {
+            Some(o) => o,
+            None => {
+                let out = self.run(&tape.params, &tape.images, rows, &tape.mask, self.device());
+                (out.logits, out.embedding)
+            }
+        };
+        let classes = self.net().classes();
+        let width = self.net().embedding_dim();
+        let dl = Tensor::<2>::from_data(
+            TensorData::new(d_head.to_vec(), [rows, classes]),
+            self.device(),
+        );
+        let mut surrogate = (logits * dl).sum();
+        if let Some(dz) = d_embedding {
+            let dz = crate::chunks::dense_embedding_grad(dz, rows * width);
+            let dz = Tensor::<2>::from_data(TensorData::new(dz, [rows, width]), self.device());
+            surrogate = surrogate + (embedding * dz).sum();
+        }
+        let g = surrogate.backward();
+        let flat: Vec<f32> = tape
+            .params
+            .grad(&g)
+            .expect("the parameters are tracked")
+            .into_data()
+            .try_to_vec()
+            .expect("f32 gradients");
+        grads.copy_from_slice(&flat);
+    }
+
+    fn report(
+        &self,
+        params: &[f32],
+        obs: &[f32],
+        rows: usize,
+        probe: &SigReg,
+        step: u64,
+    ) -> Result<RepresentationReport, AgentError> {
+        let mut pass = NetPass::default();
+        self.forward(params, obs, rows, false, &mut pass);
+        classifier_report(self.net(), &pass.classifier, rows, probe, step)
+    }
+
+    fn host(&self) -> Option<&HostQNet> {
+        None
+    }
+}
+
+/// Embedding diagnostics and dormancy of a classifier's evaluation pass `f`.
+fn classifier_report(
+    net: &ClassifierNet,
+    f: &ClassifierForward,
+    rows: usize,
+    probe: &SigReg,
+    step: u64,
+) -> Result<RepresentationReport, AgentError> {
+    let embedding = Embeddings::from_f32(rows, net.embedding_dim(), f.embedding())
+        .map_err(AgentError::Geometry)?;
+    let encoder: Vec<ConvActivations> = net
+        .conv_maps()
+        .iter()
+        .enumerate()
+        .map(|(i, &(_, _, channels))| ConvActivations {
+            data: f.conv_activations(i),
+            batch: rows,
+            channels,
+        })
+        .collect();
+    let trunk = net
+        .trunk_widths()
+        .iter()
+        .enumerate()
+        .map(|(i, &w)| Embeddings::from_f32(rows, w, f.trunk_activations(i)))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(AgentError::Geometry)?;
+    summarize(&embedding, &encoder, &trunk, probe, step)
 }
 
 /// Embedding diagnostics and dormancy of one burn forward pass.

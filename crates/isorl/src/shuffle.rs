@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{anyhow, Result};
 use isorl_agents::optim::OptimizerKind;
+use isorl_agents::trainable::Engine;
 use isorl_lab::data::{self, DatasetKind};
 use isorl_lab::shuffle::study::{run_study, Method, StudyPlan};
 use isorl_lab::shuffle::ShuffleConfig;
@@ -57,12 +58,29 @@ pub struct Args {
     /// Minibatch size.
     #[arg(long)]
     batch_size: Option<usize>,
+    /// Compute backend: flex (CPU), cuda or wgpu, those compiled in [default: the config's,
+    /// flex].
+    #[arg(long)]
+    backend: Option<String>,
+    /// Engine: auto (the CPU fast path on flex, burn on a GPU backend), host or burn
+    /// [default: the config's, auto].
+    #[arg(long, value_parser = parse_engine)]
+    engine: Option<Engine>,
     /// Skip the PNG figure.
     #[arg(long)]
     no_plots: bool,
     /// No progress bar or lines.
     #[arg(long, short)]
     quiet: bool,
+}
+
+fn parse_engine(s: &str) -> Result<Engine, String> {
+    match s.to_ascii_lowercase().as_str() {
+        "auto" => Ok(Engine::Auto),
+        "host" => Ok(Engine::Host),
+        "burn" => Ok(Engine::Burn),
+        _ => Err(format!("unknown engine '{s}'; expected auto, host or burn")),
+    }
 }
 
 fn parse_optimizer(s: &str) -> Result<OptimizerKind, String> {
@@ -113,6 +131,12 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(v) = args.batch_size {
         config.batch_size = v;
+    }
+    if let Some(v) = &args.backend {
+        config.backend = v.clone();
+    }
+    if let Some(v) = args.engine {
+        config.engine = v;
     }
     // The config written with the study says the λ_sig that ran: --sigreg's, else the
     // preset's for --compare and 0 (the baseline) for a single method.

@@ -341,3 +341,42 @@ fn a_diverging_run_stops_naming_where() {
         other => panic!("expected divergence, got {other:?}"),
     }
 }
+
+/// The burn engine trains the same network as the fast path: from the same initialisation,
+/// the first epoch's loss, SIGReg and accuracies agree to float rounding (later epochs drift
+/// apart as rounding compounds), and `auto` is the fast path on the CPU.
+#[test]
+fn the_burn_engine_trains_as_the_fast_path() {
+    use isorl_agents::trainable::Engine;
+    let data = dataset(120);
+    let cfg = ShuffleConfig {
+        phases: 1,
+        epochs_per_phase: 1,
+        ..config()
+    };
+    let host = run(&cfg, &data, "sigreg", 1.0, 3, None, |_| {}).unwrap();
+    let burn_cfg = ShuffleConfig {
+        engine: Engine::Burn,
+        ..cfg.clone()
+    };
+    let burn = run(&burn_cfg, &data, "sigreg", 1.0, 3, None, |_| {}).unwrap();
+    let (h, b) = (&host.rows[0], &burn.rows[0]);
+    let near = |what: &str, x: f64, y: f64, tol: f64| {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + x.abs()),
+            "{what}: host {x}, burn {y}"
+        );
+    };
+    near("loss", h.loss, b.loss, 1e-3);
+    near("sigreg_train", h.sigreg_train, b.sigreg_train, 1e-3);
+    near("sigreg", h.sigreg, b.sigreg, 1e-2);
+    near("feature_rank", h.feature_rank, b.feature_rank, 1e-2);
+    // 40 test images: one flipped prediction is 2.5 points.
+    near("test_accuracy", h.test_accuracy, b.test_accuracy, 0.03);
+    assert_eq!(cfg.engine().unwrap().1, Engine::Host);
+    let refused = ShuffleConfig {
+        backend: "no-such".into(),
+        ..cfg
+    };
+    assert!(refused.validate().unwrap_err().contains("backend"));
+}

@@ -32,15 +32,16 @@ use std::time::Instant;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
-use isorl_agents::classifier::{ClassifierConfig, ClassifierForward, ClassifierNet};
+use isorl_agents::classifier::{BurnClassifier, ClassifierConfig, ClassifierNet};
 use isorl_agents::host_net::EmbeddingGrad;
 use isorl_agents::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
-use isorl_agents::trainable::{NetPass, TrainableNet};
+use isorl_agents::trainable::{Engine, NetPass, TrainableNet};
 use isorl_geometry::diagnostics::{Diagnostics, Embeddings};
 use isorl_geometry::rng::stream;
 use isorl_geometry::SigRegConfig;
 
 use crate::data::{Dataset, DatasetKind, ImageSet};
+use crate::device::BackendChoice;
 
 /// Stream purposes of the study's draws.
 mod purpose {
@@ -82,6 +83,18 @@ pub struct ShuffleConfig {
     pub model: ClassifierConfig,
     /// Training images the per-epoch diagnostics are computed on (the first ones).
     pub diagnostic_samples: usize,
+    /// `flex` (the CPU), `cuda` or `wgpu`: the backends compiled in. Left out of a saved
+    /// config while `flex`.
+    #[serde(skip_serializing_if = "is_flex")]
+    pub backend: String,
+    /// `auto` (the fast path on the CPU, burn on a GPU backend), `host` or `burn`. Left out of
+    /// a saved config while `auto`.
+    #[serde(skip_serializing_if = "Engine::is_auto")]
+    pub engine: Engine,
+}
+
+fn is_flex(backend: &String) -> bool {
+    backend == "flex"
 }
 
 impl Default for ShuffleConfig {
@@ -119,6 +132,8 @@ impl ShuffleConfig {
             sigreg: SigRegConfig::default(),
             model: ClassifierConfig::paper(),
             diagnostic_samples: 1024,
+            backend: "flex".into(),
+            engine: Engine::Auto,
         }
     }
 
@@ -172,8 +187,27 @@ impl ShuffleConfig {
         self.phases * self.epochs_per_phase
     }
 
+    /// The backend and the engine that computes the network on it (`auto` resolved: the
+    /// fast path on the CPU, burn on a GPU), or why the pair cannot run.
+    pub fn engine(&self) -> Result<(BackendChoice, Engine), String> {
+        let backend: BackendChoice = self.backend.parse().map_err(|e| format!("backend: {e}"))?;
+        if !backend.compiled() {
+            return Err(format!(
+                "backend '{}' is not compiled into this build; rebuild with `--features {}`",
+                backend.name(),
+                backend.name()
+            ));
+        }
+        let engine = match crate::train::agent::engine_for(backend, "engine", self.engine)? {
+            Engine::Auto => Engine::Host,
+            e => e,
+        };
+        Ok((backend, engine))
+    }
+
     /// Checks the values that the types do not.
     pub fn validate(&self) -> Result<(), String> {
+        self.engine()?;
         let positive = |v: usize, name: &str| {
             if v == 0 {
                 Err(format!("{name} must be at least 1"))
@@ -386,8 +420,10 @@ fn argmax(row: &[f32]) -> (usize, f32) {
 /// Evaluation-mode passes over a set: test accuracy, or the diagnostics of a sample.
 struct Evaluator<'a> {
     net: &'a ClassifierNet,
+    /// The engine that computes it.
+    trainable: &'a dyn TrainableNet,
     chunk: usize,
-    fwd: ClassifierForward,
+    pass: NetPass,
 }
 
 impl Evaluator<'_> {
@@ -399,12 +435,12 @@ impl Evaluator<'_> {
             .chunks(self.chunk * per)
             .zip(labels.chunks(self.chunk))
         {
-            self.net
-                .forward_into(params, imgs, labs.len(), &[], &mut self.fwd);
+            self.trainable
+                .forward(params, imgs, labs.len(), false, &mut self.pass);
             let c = self.net.classes();
             correct += self
-                .fwd
-                .logits
+                .pass
+                .head()
                 .chunks_exact(c)
                 .zip(labs)
                 .filter(|(row, &y)| argmax(row).0 == y as usize)
@@ -425,13 +461,15 @@ impl Evaluator<'_> {
         let mut embeddings = Vec::with_capacity(count * self.net.embedding_dim());
         for imgs in images[..count * per].chunks(self.chunk * per) {
             let b = imgs.len() / per;
-            self.net.forward_into(params, imgs, b, &[], &mut self.fwd);
-            embeddings.extend_from_slice(self.fwd.embedding());
+            self.trainable
+                .forward(params, imgs, b, false, &mut self.pass);
+            let f = self.pass.classifier();
+            embeddings.extend_from_slice(f.embedding());
             for (i, sums) in conv_sums.iter_mut().enumerate() {
-                accumulate_columns(sums, self.fwd.conv_activations(i));
+                accumulate_columns(sums, f.conv_activations(i));
             }
             for (i, sums) in trunk_sums.iter_mut().enumerate() {
-                accumulate_columns(sums, self.fwd.trunk_activations(i));
+                accumulate_columns(sums, f.trunk_activations(i));
             }
         }
         let dead = |sums: &[Vec<f64>]| -> (usize, usize) {
@@ -664,13 +702,26 @@ pub fn run(
     let elapsed = move || before + started.elapsed().as_secs_f64();
     let mut last_save = Instant::now();
     let mut grads = vec![0.0f32; params.len()];
-    // The train step sees the network through the agents' training interface.
-    let trainable: &dyn TrainableNet = &net;
+    // The train step and the evaluation see the network through the agents' training
+    // interface, on the engine the config picks.
+    let (backend, engine) = config.engine().map_err(StudyError::Config)?;
+    let on_burn;
+    let trainable: &dyn TrainableNet = match engine {
+        Engine::Burn => {
+            on_burn = BurnClassifier::new(
+                net.clone(),
+                &backend.device(true).map_err(StudyError::Config)?,
+            );
+            &on_burn
+        }
+        _ => &net,
+    };
     let mut pass = NetPass::default();
     let mut eval = Evaluator {
         net: &net,
+        trainable,
         chunk: 256,
-        fwd: ClassifierForward::default(),
+        pass: NetPass::default(),
     };
     let mut batch_x = Vec::with_capacity(config.batch_size * per);
     let mut batch_y = Vec::with_capacity(config.batch_size);

@@ -117,6 +117,10 @@ pub struct StudySummary {
     pub preset: String,
     pub epochs: usize,
     pub epochs_per_phase: usize,
+    /// The engine that computed the network (`host`: the CPU fast path, or `burn`) and the
+    /// backend it ran on.
+    pub engine: String,
+    pub backend: String,
 }
 
 fn auc(rows: &[EpochRow], f: impl Fn(&EpochRow) -> f64) -> f64 {

@@ -112,6 +112,14 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
         let p = out.join(name);
         write_atomic(&p, bytes).map_err(|e| format!("cannot write '{}': {e}", p.display()))
     };
+    let (backend, engine) = plan.config.engine()?;
+    let engine = match engine {
+        isorl_agents::trainable::Engine::Burn => "burn",
+        _ => "host",
+    };
+    if !plan.quiet {
+        eprintln!("engine: {engine} (backend {})", backend.name());
+    }
     clear_runs_of_another_config(out, &plan.config, plan.quiet)?;
     let toml = toml::to_string_pretty(&plan.config).map_err(|e| e.to_string())?;
     write(
@@ -248,6 +256,8 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
         preset: plan.preset.clone(),
         epochs,
         epochs_per_phase: plan.config.epochs_per_phase,
+        engine: engine.into(),
+        backend: backend.name().into(),
     };
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
     write("summary.json", json.as_bytes())?;

@@ -24,7 +24,11 @@ pub fn is_last_value(column: &str) -> bool {
 
 /// The engine an agent's network runs on: the CPU fast path only on the CPU backend, so on
 /// a GPU backend `auto` is burn and `host` an error naming the config `key`.
-fn engine_for(backend: BackendChoice, key: &str, engine: Engine) -> Result<Engine, String> {
+pub(crate) fn engine_for(
+    backend: BackendChoice,
+    key: &str,
+    engine: Engine,
+) -> Result<Engine, String> {
     if backend == BackendChoice::Flex {
         return Ok(engine);
     }

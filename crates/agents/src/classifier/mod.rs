@@ -28,6 +28,10 @@
 //! ±1/√fan_in), LayerNorm's and GroupNorm's (γ = 1, β = 0), and for the trunk either the same
 //! default or the reference MLP's orthogonal init ([`TrunkInit`]).
 
+mod on_burn;
+
+pub use on_burn::BurnClassifier;
+
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
@@ -760,6 +764,37 @@ impl ClassifierForward {
     fn default_conv() -> ConvCache {
         ConvCache::default()
     }
+
+    /// An evaluation pass computed elsewhere (burn): the logits, each conv's post-ReLU map
+    /// and each trunk layer's output, as [`ClassifierNet::forward_into`] would leave them.
+    pub(crate) fn fill(
+        &mut self,
+        batch: usize,
+        logits: Vec<f32>,
+        convs: Vec<Vec<f32>>,
+        trunk: Vec<Vec<f32>>,
+    ) {
+        self.batch = batch;
+        self.logits = logits;
+        self.convs = convs
+            .into_iter()
+            .map(|out| ConvCache {
+                conv: BlockCache {
+                    out,
+                    ..Default::default()
+                },
+                ..Default::default()
+            })
+            .collect();
+        self.trunk = trunk
+            .into_iter()
+            .map(|out| BlockCache {
+                rows: batch,
+                out,
+                ..Default::default()
+            })
+            .collect();
+    }
 }
 
 /// `out[j] += Σ_rows m[row, j]`.
@@ -772,18 +807,13 @@ fn add_row_sums(out: &mut [f32], m: &[f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::module::{conv2d, max_pool2d};
-    use burn::tensor::ops::{ConvOptions, MaxPoolOptions};
-    use burn::tensor::{Device, Tensor, TensorData};
+    use burn::tensor::Device;
     use rand::rngs::ChaCha12Rng;
     use rand::SeedableRng;
 
-    fn tensor<const D: usize>(v: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
-        Tensor::from_data(TensorData::new(v, shape), device).require_grad()
-    }
-
-    /// Host logits and gradients equal burn's autodiff of the same network built from burn's
-    /// `conv2d`, `max_pool2d` and tensor ops, on the same parameters, input and dropout mask.
+    /// The fast path's logits, embedding, gradients and evaluation activations equal the burn
+    /// engine's ([`BurnClassifier`]: burn's `conv2d`, `max_pool2d`, tensor ops and autodiff) on
+    /// the same parameters, input and dropout mask.
     #[test]
     fn forward_and_backward_match_burn_autodiff() {
         check_against_burn(&ClassifierConfig {
@@ -793,6 +823,25 @@ mod tests {
             dropout: 0.3,
             ..Default::default()
         });
+    }
+
+    /// The same on burn's wgpu backend (a GPU, or Mesa's software Vulkan in CI): the GPU code
+    /// path computes the shuffled-label classifier's step.
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn classifier_trains_on_wgpu_as_on_the_cpu() {
+        check_on(
+            &ClassifierConfig {
+                conv_channels: vec![3, 4, 4, 6],
+                trunk_layers: 2,
+                trunk_width: 6,
+                group_norm: vec![2, 3],
+                dropout: 0.3,
+                dropout_at: DropoutAt::EveryPool,
+                ..Default::default()
+            },
+            &Device::wgpu(Default::default()).autodiff(),
+        );
     }
 
     /// The same with the paper's structure: GroupNorm and Dropout2d after every pool, a trunk
@@ -872,6 +921,12 @@ mod tests {
     }
 
     fn check_against_burn(config: &ClassifierConfig) {
+        check_on(config, &Device::flex().autodiff());
+    }
+
+    /// [`check_against_burn`] with the burn engine on `device` (autodiff on).
+    fn check_on(config: &ClassifierConfig, device: &Device) {
+        use crate::trainable::{NetPass, TrainableNet};
         let shape = ImageShape {
             height: 5,
             width: 4,
@@ -897,168 +952,75 @@ mod tests {
         let ce: Vec<f32> = (0..batch * d)
             .map(|i| (i % 3) as f32 * 0.05 - 0.05)
             .collect();
-
-        let mut fwd = ClassifierForward::default();
-        net.forward_into(&params, &images, batch, &mask, &mut fwd);
-        let mut g_host = vec![0.0; params.len()];
-        net.backward(&params, &mut fwd, &cl, Some(&ce), &mut g_host);
-
-        // The same network in burn.
-        let device = Device::flex().autodiff();
-        let slot = |name: &str| net.slots().iter().find(|s| s.name == name).unwrap().clone();
-        let values = |s: &ParamSlot| params[s.offset..s.offset + s.len()].to_vec();
-        let mut vecs: Vec<(ParamSlot, Tensor<1>)> = Vec::new();
-        let mut mats: Vec<(ParamSlot, Tensor<2>)> = Vec::new();
-        let mut conv_ws: Vec<(ParamSlot, Tensor<4>, usize, usize)> = Vec::new();
-        let mut x =
-            Tensor::<4>::from_data(TensorData::new(images.clone(), [batch, 5, 4, 2]), &device)
-                .permute([0, 3, 1, 2]);
-        let mut c_in = 2;
-        for (i, &c_out) in config.conv_channels.iter().enumerate() {
-            let ws = slot(&format!("conv.{i}.weight"));
-            let host_w = values(&ws);
-            // Host rows are (dy, dx, c_in); burn's weight is [c_out, c_in, 3, 3].
-            let mut bw = vec![0.0f32; host_w.len()];
-            for dy in 0..3 {
-                for dx in 0..3 {
-                    for ci in 0..c_in {
-                        for co in 0..c_out {
-                            bw[((co * c_in + ci) * 3 + dy) * 3 + dx] =
-                                host_w[((dy * 3 + dx) * c_in + ci) * c_out + co];
-                        }
-                    }
-                }
-            }
-            let w = tensor(bw, [c_out, c_in, 3, 3], &device);
-            let bs = slot(&format!("conv.{i}.bias"));
-            let b = tensor(values(&bs), [c_out], &device);
-            x = conv2d(
-                x,
-                w.clone(),
-                Some(b.clone()),
-                ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
-            )
-            .clamp_min(0.0);
-            let pool = i % 2 == 1;
-            if pool {
-                x = max_pool2d(x, MaxPoolOptions::new([2, 2]));
-            }
-            if let (true, Some(&groups)) = (pool, config.group_norm.get(i / 2)) {
-                let [_, _, h, w] = x.dims();
-                let gs = slot(&format!("conv.{i}.norm.gamma"));
-                let bs = slot(&format!("conv.{i}.norm.beta"));
-                let g = tensor(values(&gs), [c_out], &device);
-                let be = tensor(values(&bs), [c_out], &device);
-                let grouped = x.reshape([batch, groups, c_out / groups * h * w]);
-                let mean = grouped.clone().mean_dim(2);
-                let centred = grouped - mean;
-                let var = centred.clone().square().mean_dim(2);
-                let xhat = (centred / (var + crate::layers::norm::GN_EPS as f32).sqrt())
-                    .reshape([batch, c_out, h, w]);
-                x = xhat * g.clone().reshape([1, c_out, 1, 1])
-                    + be.clone().reshape([1, c_out, 1, 1]);
-                vecs.push((gs, g));
-                vecs.push((bs, be));
-            }
-            if let Some(at) = net.convs[i].dropout {
-                let per_image = mask.len() / batch;
-                let site: Vec<f32> = mask
-                    .chunks_exact(per_image)
-                    .flat_map(|m| m[at..at + c_out].to_vec())
-                    .collect();
-                x = x * Tensor::<4>::from_data(
-                    TensorData::new(site, [batch, c_out, 1, 1]),
-                    &device,
+        let close = |what: &str, a: &[f32], b: &[f32], tol: f32| {
+            assert_eq!(a.len(), b.len(), "{what}: lengths");
+            for (k, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!(
+                    (x - y).abs() <= tol * (1.0 + y.abs()),
+                    "{what} [{k}]: {x} vs {y}"
                 );
             }
-            conv_ws.push((ws, w, c_in, c_out));
-            vecs.push((bs, b));
-            c_in = c_out;
-        }
-        let [_, c, h, w] = x.dims();
-        let mut z = x.permute([0, 2, 3, 1]).reshape([batch, h * w * c]);
-        let mut d_in = h * w * c;
-        for (i, d_out) in config.trunk_widths().into_iter().enumerate() {
-            let ws = slot(&format!("trunk.{i}.weight"));
-            let wt = tensor(values(&ws), [d_in, d_out], &device);
-            let mut leaf = |name: String| {
-                let s = slot(&name);
-                let t = tensor(values(&s), [d_out], &device);
-                vecs.push((s, t.clone()));
-                t
-            };
-            let b = leaf(format!("trunk.{i}.bias"));
-            let g = leaf(format!("trunk.{i}.gamma"));
-            let be = leaf(format!("trunk.{i}.beta"));
-            let y = z.matmul(wt.clone()) + b.unsqueeze();
-            let mean = y.clone().mean_dim(1);
-            let centred = y - mean;
-            let var = centred.clone().square().mean_dim(1);
-            let xhat = centred / (var + crate::layers::norm::LN_EPS).sqrt();
-            z = (xhat * g.unsqueeze() + be.unsqueeze()).clamp_min(0.0);
-            mats.push((ws, wt));
-            d_in = d_out;
-        }
-        let hw = slot("head.weight");
-        let hwt = tensor(values(&hw), [d, classes], &device);
-        let hb = slot("head.bias");
-        let hbt = tensor(values(&hb), [classes], &device);
-        let logits = z.clone().matmul(hwt.clone()) + hbt.clone().unsqueeze();
-        mats.push((hw, hwt));
-        vecs.push((hb, hbt));
+        };
 
-        let burn_logits: Vec<f32> = logits.clone().into_data().try_to_vec().unwrap();
-        for (a, b) in fwd.logits.iter().zip(&burn_logits) {
-            assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "logit {a} vs {b}");
+        // Both engines through the training interface, the regularizer's term included.
+        let burn = BurnClassifier::new(net.clone(), device);
+        let engines: [&dyn TrainableNet; 2] = [&net, &burn];
+        let mut out = Vec::new();
+        for engine in engines {
+            let mut pass = NetPass::default();
+            pass.set_dropout(mask.clone());
+            engine.forward(&params, &images, batch, true, &mut pass);
+            let (logits, embedding) = (pass.head().to_vec(), pass.embedding());
+            let mut grads = vec![f32::NAN; params.len()];
+            let dz = crate::host_net::EmbeddingGrad::Dense(&ce);
+            engine.backward(&params, &mut pass, &cl, Some(dz), &mut grads);
+            // Evaluation: no dropout, every activation the diagnostics read.
+            engine.forward(&params, &images, batch, false, &mut pass);
+            out.push((logits, embedding, grads, pass.classifier().clone()));
         }
-        let burn_z: Vec<f32> = z.clone().into_data().try_to_vec().unwrap();
-        for (a, b) in fwd.embedding().iter().zip(&burn_z) {
-            assert!(
-                (a - b).abs() < 1e-4 * (1.0 + b.abs()),
-                "embedding {a} vs {b}"
-            );
-        }
-        let loss =
-            (logits * Tensor::<2>::from_data(TensorData::new(cl, [batch, classes]), &device)).sum()
-                + (z * Tensor::<2>::from_data(TensorData::new(ce, [batch, d]), &device)).sum();
-        let grads = loss.backward();
-        let scale = g_host.iter().fold(0.0f32, |m, g| m.max(g.abs()));
-        let read =
-            |g: Option<Tensor<1>>| -> Vec<f32> { g.unwrap().into_data().try_to_vec().unwrap() };
-        let mut compared: Vec<(ParamSlot, Vec<f32>)> = Vec::new();
-        for (s, t) in &vecs {
-            compared.push((s.clone(), read(t.grad(&grads).map(|g| g.reshape([-1])))));
-        }
-        for (s, t) in &mats {
-            compared.push((s.clone(), read(t.grad(&grads).map(|g| g.reshape([-1])))));
-        }
-        for (s, t, c_in, c_out) in &conv_ws {
-            let g = read(t.grad(&grads).map(|g| g.reshape([-1])));
-            let mut host_order = vec![0.0f32; g.len()];
-            for dy in 0..3 {
-                for dx in 0..3 {
-                    for ci in 0..*c_in {
-                        for co in 0..*c_out {
-                            host_order[((dy * 3 + dx) * c_in + ci) * c_out + co] =
-                                g[((co * c_in + ci) * 3 + dy) * 3 + dx];
-                        }
-                    }
-                }
-            }
-            compared.push((s.clone(), host_order));
-        }
-        let checked = compared.len();
-        assert_eq!(checked, net.slots().len(), "every parameter compared");
-        for (s, g) in compared {
-            for (k, gb) in g.iter().enumerate() {
-                let gh = g_host[s.offset + k];
+        let (host, theirs) = (&out[0], &out[1]);
+        close("logits", &host.0, &theirs.0, 1e-4);
+        close("embedding", &host.1, &theirs.1, 1e-4);
+        let scale = host.2.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+        for s in net.slots() {
+            for k in s.offset..s.offset + s.len() {
+                let (gh, gb) = (host.2[k], theirs.2[k]);
                 assert!(
                     (gh - gb).abs() <= 2e-3 * scale + 1e-5,
-                    "{} [{k}]: host {gh} burn {gb}",
-                    s.name
+                    "{} [{}]: host {gh} burn {gb}",
+                    s.name,
+                    k - s.offset
                 );
             }
         }
-        assert!(checked >= 8, "only {checked} gradients compared");
+        assert!(
+            net.slots().len() >= 8,
+            "only {} parameters",
+            net.slots().len()
+        );
+        let (fh, fb) = (&host.3, &theirs.3);
+        close("evaluation logits", &fh.logits, &fb.logits, 1e-4);
+        for i in 0..net.conv_maps().len() {
+            close(
+                "conv map",
+                fh.conv_activations(i),
+                fb.conv_activations(i),
+                1e-4,
+            );
+        }
+        for i in 0..net.trunk_widths().len() {
+            close(
+                "trunk layer",
+                fh.trunk_activations(i),
+                fb.trunk_activations(i),
+                1e-4,
+            );
+        }
+        // The evaluation pass drops nothing: it differs from the training pass.
+        assert!(host
+            .0
+            .iter()
+            .zip(&fh.logits)
+            .any(|(a, b)| (a - b).abs() > 1e-4));
     }
 }
