@@ -1,7 +1,8 @@
-//! A CPU fast path for Q-networks built only of Linear, LayerNorm and ReLU: the classic
-//! control MLP and the MinAtar network (whose 3×3 convolution is a Linear over host-cut
-//! patches, see [`crate::encoders`]), plus the Nature CNN without LayerNorm in front of the
-//! trunk ([`crate::host_conv`]).
+//! A CPU fast path for Q-networks built of the layer library's Dense blocks (Linear →
+//! optional LayerNorm → optional ReLU, `crate::layers`): the classic control MLP, the residual
+//! trunks (`crate::host_residual`) and the MinAtar network (whose 3×3 convolution is a Dense block
+//! over host-cut patches, see [`crate::encoders`]), plus the Nature CNN in front of the trunk
+//! ([`crate::host_conv`]).
 //!
 //! Why: on these small networks burn-flex spends most of a training step outside the
 //! arithmetic (LayerNorm through autodiff costs about a hundred times the hand-written one;

@@ -5,17 +5,21 @@
 //! - [`encoders`]: observation encoders (MinAtar conv, Atari CNN) and input preparation.
 //! - [`torso`]: encoder → trunk, whose output is the embedding the regularizers act on, and
 //!   the Q-network on top of it.
-//! - [`host_net`]: a hand-written CPU forward/backward for the Linear/LayerNorm/ReLU
-//!   networks (classic control, MinAtar), several times faster than autodiff on them.
+//! - `layers` (crate-private): the CPU fast path's layer library, each layer's forward and
+//!   backward once (Dense block, convolution patches, LayerNorm, GroupNorm, max-pool,
+//!   Dropout2d).
+//! - [`host_net`]: the fast path's Q-networks built from those layers (classic control,
+//!   MinAtar, the Nature CNN of [`host_conv`]), several times faster than autodiff on them.
 //! - [`host_regularizer`]: every regularizer on that path, with its analytic gradient.
 //! - [`classifier`]: the image classifier of the shuffled-label study (conv stack, LayerNorm
-//!   MLP trunk, linear head), forward and backward by hand on a flat parameter vector.
+//!   MLP trunk, linear head) on a flat parameter vector, on the fast path or on burn
+//!   ([`classifier::BurnClassifier`]).
 //! - [`params`]: a module's parameters as one flat host vector, and back.
 //! - [`optim`]: Adam, RAdam (PyTorch semantics) and global-norm clipping on flat vectors.
 //! - [`agent`]: the [`Agent`] trait the training runner drives, and what PQN and PPO share
 //!   (counters, the representation report).
-//! - [`trainable`]: the [`trainable::TrainableNet`] interface PQN and PPO train through, on the
-//!   fast path or on burn.
+//! - [`trainable`]: the [`trainable::TrainableNet`] interface PQN, PPO and the classifier train
+//!   through, on the fast path or on burn.
 //! - [`pqn`]: the PQN agent (docs/algorithms.md §4).
 //! - [`ppo`]: the PPO agent (docs/algorithms.md §4), discrete and continuous actions.
 

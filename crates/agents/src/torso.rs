@@ -63,7 +63,7 @@ fn is_one(v: &usize) -> bool {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TrunkKind {
-    /// Linear → [LayerNorm] → ReLU, `layers` times, the last without its ReLU.
+    /// Linear → LayerNorm (when on) → ReLU, `layers` times, the last without its ReLU.
     #[default]
     Mlp,
     /// Residual blocks, `x ← x + F(x)`.
