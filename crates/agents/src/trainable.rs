@@ -314,6 +314,27 @@ fn trunk_weight_slots(layout: &ParamLayout) -> Vec<WeightSlot> {
         .collect()
 }
 
+/// Σ d_head · head + Σ d_embedding · embedding: the scalar whose autodiff backward is the
+/// parameter gradient of a burn engine's pass (`d_head` and `d_embedding` on the host).
+fn surrogate(
+    head: Tensor<2>,
+    embedding: Tensor<2>,
+    d_head: &[f32],
+    d_embedding: Option<EmbeddingGrad<'_>>,
+    device: &Device,
+) -> Tensor<1> {
+    let [rows, outputs] = head.dims();
+    let dh = Tensor::<2>::from_data(TensorData::new(d_head.to_vec(), [rows, outputs]), device);
+    let mut total = (head * dh).sum();
+    if let Some(dz) = d_embedding {
+        let [_, width] = embedding.dims();
+        let dz = crate::chunks::dense_embedding_grad(dz, rows * width);
+        let dz = Tensor::<2>::from_data(TensorData::new(dz, [rows, width]), device);
+        total = total + (embedding * dz).sum();
+    }
+    total
+}
+
 fn to_host(t: Tensor<2>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("f32 values")
 }
@@ -382,18 +403,7 @@ impl TrainableNet for BurnNet {
                 (out.q, out.torso.embedding)
             }
         };
-        let outputs = d_head.len() / rows.max(1);
-        let dh = Tensor::<2>::from_data(
-            TensorData::new(d_head.to_vec(), [rows, outputs]),
-            &self.device,
-        );
-        let mut surrogate = (head * dh).sum();
-        if let Some(dz) = d_embedding {
-            let dz = crate::chunks::dense_embedding_grad(dz, rows * self.width);
-            let dz = Tensor::<2>::from_data(TensorData::new(dz, [rows, self.width]), &self.device);
-            surrogate = surrogate + (embedding * dz).sum();
-        }
-        let g = surrogate.backward();
+        let g = surrogate(head, embedding, d_head, d_embedding, &self.device).backward();
         grads.copy_from_slice(&params::flatten_grads(&tape.net, &g));
     }
 
@@ -541,19 +551,7 @@ impl TrainableNet for BurnClassifier {
                 (out.logits, out.embedding)
             }
         };
-        let classes = self.net().classes();
-        let width = self.net().embedding_dim();
-        let dl = Tensor::<2>::from_data(
-            TensorData::new(d_head.to_vec(), [rows, classes]),
-            self.device(),
-        );
-        let mut surrogate = (logits * dl).sum();
-        if let Some(dz) = d_embedding {
-            let dz = crate::chunks::dense_embedding_grad(dz, rows * width);
-            let dz = Tensor::<2>::from_data(TensorData::new(dz, [rows, width]), self.device());
-            surrogate = surrogate + (embedding * dz).sum();
-        }
-        let g = surrogate.backward();
+        let g = surrogate(logits, embedding, d_head, d_embedding, self.device()).backward();
         let flat: Vec<f32> = tape
             .params
             .grad(&g)
