@@ -1,6 +1,6 @@
 //! A CPU fast path for Q-networks built of the layer library's Dense blocks (Linear →
 //! optional LayerNorm → optional ReLU, `crate::layers`): the classic control MLP, the residual
-//! trunks (`crate::host_residual`) and the MinAtar network (whose 3×3 convolution is a Dense block
+//! trunks (`crate::layers`' residual blocks) and the MinAtar network (whose 3×3 convolution is a Dense block
 //! over host-cut patches, see [`crate::encoders`]), plus the Nature CNN in front of the trunk
 //! ([`crate::host_conv`]).
 //!
@@ -21,8 +21,8 @@ use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_head;
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
 use crate::host_regularizer::WeightSlot;
-use crate::host_residual::{Residual, ResidualBlock, ResidualCache};
 use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
+use crate::layers::residual::{Residual, ResidualBlock, ResidualCache};
 use crate::params::ParamLayout;
 use crate::torso::{NetworkConfig, TrunkKind};
 use isorl_geometry::regularizers::SimplicialEmbedding;

@@ -34,7 +34,6 @@ mod host_hvp;
 pub mod host_net;
 mod host_ops;
 pub mod host_regularizer;
-mod host_residual;
 pub mod landscape;
 mod layers;
 pub mod nets;

@@ -1,4 +1,4 @@
-//! The residual and multi-skip trunks on the CPU fast path ([`crate::nets::ResidualTrunk`] on
+//! The residual and multi-skip blocks of the CPU fast path's trunks ([`crate::nets::ResidualTrunk`] on
 //! burn): after the input block `g = LN(Linear(x))` (an ordinary [`Block`] of the chain),
 //! `x ← x + LN(W₁ relu(LN(W₀ relu(x))))` (+ `g` with the global skip) per block, then the
 //! output block `LN(Linear(x))`, the embedding. Built from the same [`Block`] forward and
