@@ -2,7 +2,7 @@
 //! step counters, the representation report (docs/algorithms.md §3) and the sampling it uses.
 
 use isorl_envs::{Actions, VecEnv};
-use isorl_geometry::{Diagnostics, Embeddings, SigReg};
+use isorl_geometry::{lanes, Diagnostics, Embeddings, SigReg};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
@@ -153,30 +153,37 @@ pub fn group_norms(
     groups: &[(&'static str, Vec<(usize, usize)>)],
     g: &[f32],
 ) -> Vec<(&'static str, f64)> {
-    groups
-        .iter()
-        .map(|(column, ranges)| {
-            let sq: f64 = ranges
+    lanes::vectorized(
+        #[inline(always)]
+        || {
+            groups
                 .iter()
-                .flat_map(|&(a, b)| &g[a..b])
-                .map(|v| (*v as f64) * (*v as f64))
-                .sum();
-            (*column, sq.sqrt())
-        })
-        .collect()
+                .map(|(column, ranges)| {
+                    let sq: f64 = ranges
+                        .iter()
+                        .map(|&(a, b)| lanes::sum_sq_f64(&g[a..b]))
+                        .sum();
+                    (*column, sq.sqrt())
+                })
+                .collect()
+        },
+    )
 }
 
 /// The cosine between `g` and the gradient kept in `previous` (`None` when it is empty or
 /// either is 0); `g` is kept for the next call.
 pub fn cosine_with_previous(previous: &mut Vec<f32>, g: &[f32]) -> Option<f64> {
     let cosine = (previous.len() == g.len()).then(|| {
-        let (mut dot, mut na, mut nb) = (0.0f64, 0.0f64, 0.0f64);
-        for (a, b) in previous.iter().zip(g) {
-            let (a, b) = (*a as f64, *b as f64);
-            dot += a * b;
-            na += a * a;
-            nb += b * b;
-        }
+        let (dot, na, nb) = lanes::vectorized(
+            #[inline(always)]
+            || {
+                (
+                    lanes::dot_f64(previous, g),
+                    lanes::sum_sq_f64(previous),
+                    lanes::sum_sq_f64(g),
+                )
+            },
+        );
         if na > 0.0 && nb > 0.0 {
             dot / (na * nb).sqrt()
         } else {

@@ -105,6 +105,28 @@ pub fn sum_sq_f64(x: &[f32]) -> f64 {
     acc.iter().sum::<f64>() + tail
 }
 
+/// `Σ a·b` accumulated in f64, 8 partial sums (a cosine between two gradients).
+#[inline(always)]
+pub fn dot_f64(a: &[f32], b: &[f32]) -> f64 {
+    const W: usize = 8;
+    assert_eq!(a.len(), b.len(), "dot of unequal lengths");
+    let mut acc = [0f64; W];
+    let ca = a.chunks_exact(W);
+    let cb = b.chunks_exact(W);
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&x, &y)| x as f64 * y as f64)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..W {
+            acc[l] += x[l] as f64 * y[l] as f64;
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -130,6 +152,7 @@ mod tests {
             assert!(close(sum_sq_dev(&x, m) as f64, v), "sum_sq_dev n={n}");
             let q: f64 = x.iter().map(|&a| (a as f64) * (a as f64)).sum();
             assert!(close(sum_sq_f64(&x), q), "sum_sq_f64 n={n}");
+            assert!(close(vectorized(|| dot_f64(&x, &y)), d), "dot_f64 n={n}");
         }
     }
 }

@@ -3,6 +3,7 @@
 //! shaped like the parameter.
 
 use isorl_geometry::lanes;
+use rayon::prelude::*;
 
 use super::{flush_subnormal, Optimizer, OptimizerState, StateTensor};
 use crate::params::ParamLayout;
@@ -36,30 +37,74 @@ impl Optimizer for Adam {
     }
 
     fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
-        lanes::vectorized(
-            #[inline(always)]
-            || self.step_impl(state, params, grads, lr),
-        )
-    }
-}
-
-impl Adam {
-    #[inline(always)]
-    fn step_impl(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
         assert_eq!(params.len(), grads.len(), "one gradient per parameter");
         let covered: usize = state.tensors.iter().step_by(2).map(|t| t.data.len()).sum();
         assert_eq!(params.len(), covered, "optimizer state of another size");
         state.step += 1;
-        let t = state.step as f64;
+        let rule = self.rule(state.step, lr);
+        // Each value's update reads only its own gradient and moments, so blocks of values can
+        // run on any thread in any order and give the same numbers.
+        let mut blocks = Vec::new();
+        let mut rest = &mut *params;
+        let mut grads = grads;
+        for pair in state.tensors.chunks_exact_mut(2) {
+            let (m_t, v_t) = pair.split_at_mut(1);
+            let n = m_t[0].data.len();
+            let (ps, p_rest) = std::mem::take(&mut rest).split_at_mut(n);
+            let (gs, g_rest) = grads.split_at(n);
+            (rest, grads) = (p_rest, g_rest);
+            let ms = m_t[0].data.chunks_mut(BLOCK);
+            let vs = v_t[0].data.chunks_mut(BLOCK);
+            blocks.extend(
+                ps.chunks_mut(BLOCK)
+                    .zip(gs.chunks(BLOCK))
+                    .zip(ms.zip(vs))
+                    .map(|((p, g), (m, v))| (p, g, m, v)),
+            );
+        }
+        let update = |(p, g, m, v): &mut Block<'_>| {
+            lanes::vectorized(
+                #[inline(always)]
+                || rule.apply(p, g, m, v),
+            )
+        };
+        if blocks.len() > 1 {
+            blocks.par_iter_mut().for_each(update);
+        } else {
+            blocks.iter_mut().for_each(update);
+        }
+    }
+}
+
+/// Parameter values per block of a parallel step: enough to outweigh handing the block to
+/// another thread.
+const BLOCK: usize = 1 << 14;
+
+/// One block's parameters, gradients and first and second moments.
+type Block<'a> = (&'a mut [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
+
+/// One step's scalars, shared by every parameter value.
+#[derive(Clone, Copy)]
+struct StepRule {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    bc2_sqrt: f32,
+    /// Adam's step size, lr / (1 − β₁ᵗ).
+    adam_step: f32,
+    /// RAdam only: whether the rectified step is on (ρ_t > 5), and its size.
+    rectified: Option<(bool, f32)>,
+}
+
+impl Adam {
+    /// The scalars of step `t` (counted from 1) at learning rate `lr`.
+    fn rule(&self, t: u64, lr: f64) -> StepRule {
+        let t = t as f64;
         let (b1, b2) = (self.beta1, self.beta2);
         let bc1 = 1.0 - b1.powf(t);
         let bc2 = 1.0 - b2.powf(t);
-        let (b1f, b2f) = (b1 as f32, b2 as f32);
-        let eps = self.eps as f32;
-        let bc2_sqrt = bc2.sqrt() as f32;
-        // Adam: one step size; RAdam: momentum SGD (`lr_m`) or the rectified step.
-        let adam_step = (lr / bc1) as f32;
-        let (rectified, rect_scale) = if self.rectified {
+        // RAdam: momentum SGD while ρ_t ≤ 5, the rectified step after.
+        let rectified = self.rectified.then(|| {
             let rho_inf = 2.0 / (1.0 - b2) - 1.0;
             let rho_t = rho_inf - 2.0 * t * b2.powf(t) / bc2;
             let on = rho_t > 5.0;
@@ -71,24 +116,35 @@ impl Adam {
                 0.0
             };
             (on, (lr / bc1 * rect) as f32)
-        } else {
-            (false, 0.0)
-        };
-        let mut at = 0;
-        for pair in state.tensors.chunks_exact_mut(2) {
-            let (m_t, v_t) = pair.split_at_mut(1);
-            let (ms, vs) = (&mut m_t[0].data, &mut v_t[0].data);
-            let n = ms.len();
-            let (ps, gs) = (&mut params[at..at + n], &grads[at..at + n]);
-            at += n;
-            let moments = ms.iter_mut().zip(vs.iter_mut());
-            if !self.rectified {
+        });
+        StepRule {
+            b1: b1 as f32,
+            b2: b2 as f32,
+            eps: self.eps as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+            adam_step: (lr / bc1) as f32,
+            rectified,
+        }
+    }
+}
+
+impl StepRule {
+    /// The update of one block of values.
+    #[inline(always)]
+    fn apply(&self, ps: &mut [f32], gs: &[f32], ms: &mut [f32], vs: &mut [f32]) {
+        let (b1f, b2f, eps, bc2_sqrt) = (self.b1, self.b2, self.eps, self.bc2_sqrt);
+        let moments = ms.iter_mut().zip(vs.iter_mut());
+        match self.rectified {
+            None => {
+                let adam_step = self.adam_step;
                 for ((p, &g), (m, v)) in ps.iter_mut().zip(gs).zip(moments) {
                     *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
                     *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);
                     *p -= adam_step * *m / (v.sqrt() / bc2_sqrt + eps);
                 }
-            } else {
+            }
+            Some((rectified, rect_scale)) => {
+                let adam_step = self.adam_step;
                 for ((p, &g), (m, v)) in ps.iter_mut().zip(gs).zip(moments) {
                     *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
                     *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);

@@ -304,6 +304,70 @@ mod tests {
         out
     }
 
+    /// A step over several blocks of values (two tensors of 50 000 and 7 values) gives the
+    /// same parameters and moments on pools of 1, 2 and 3 threads, and each value follows
+    /// RAdam's rule by hand as a lone parameter would.
+    #[test]
+    fn a_blocked_step_is_the_same_on_any_pool() {
+        let layout = ParamLayout {
+            slots: vec![
+                ParamSlot {
+                    name: "w".into(),
+                    shape: vec![50_000],
+                    offset: 0,
+                },
+                ParamSlot {
+                    name: "b".into(),
+                    shape: vec![7],
+                    offset: 50_000,
+                },
+            ],
+        };
+        let cfg = OptimizerConfig::default();
+        let n = layout.len();
+        let grads: Vec<Vec<f32>> = (0..7)
+            .map(|s| {
+                (0..n)
+                    .map(|i| (((i * 31 + s * 7) % 23) as f32 - 11.0) * 1e-2)
+                    .collect()
+            })
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut state = cfg.init(&layout, 0);
+                let mut p: Vec<f32> = (0..n).map(|i| (i % 13) as f32 * 0.1).collect();
+                for g in &grads {
+                    cfg.step(&mut state, &mut p, g, 3e-3);
+                }
+                (
+                    p,
+                    state
+                        .tensors
+                        .into_iter()
+                        .map(|t| t.data)
+                        .collect::<Vec<_>>(),
+                )
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(3));
+        for i in [0, 16_383, 16_384, 49_999, 50_003] {
+            let g: Vec<f64> = grads.iter().map(|g| g[i] as f64).collect();
+            let want = radam_by_hand(&g, 3e-3, (i % 13) as f64 * 0.1);
+            let got = one.0[i] as f64;
+            let last = *want.last().unwrap();
+            assert!(
+                (got - last).abs() <= 1e-6 * (1.0 + last.abs()),
+                "value {i}: {got} vs {last}"
+            );
+        }
+    }
+
     #[test]
     fn radam_follows_its_published_rule_through_the_warm_up_switch() {
         // ρ_t first exceeds 5 at t = 6 for β₂ = 0.999: the sequence covers both branches.
