@@ -34,6 +34,15 @@ impl ActionBatch {
     }
 }
 
+/// An agent's greedy (evaluation) policy at one moment. It owns a copy of the parameters (and
+/// of PPO's observation statistics) and shares the agent's network structure, so it can act on
+/// another thread while the agent trains on: evaluation episodes run beside training.
+pub trait GreedyPolicy: Send {
+    /// The greedy actions of `batch` observations: argmax Q (PQN), argmax logits or the
+    /// Gaussian mean clipped to the action box (PPO).
+    fn greedy_actions(&mut self, obs: &[f32], batch: usize) -> ActionBatch;
+}
+
 /// Everything of an agent a checkpoint stores.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AgentSnapshot {
@@ -71,8 +80,8 @@ pub trait Agent {
     /// Diagnostics on `samples` transitions of the last rollout; `None` before the first.
     fn diagnose(&self, samples: usize) -> Result<Option<RepresentationReport>, AgentError>;
 
-    /// The greedy (evaluation) actions of `batch` observations.
-    fn greedy_actions(&self, obs: &[f32], batch: usize) -> ActionBatch;
+    /// The greedy (evaluation) policy at the current parameters, detached from the agent.
+    fn greedy_policy(&self) -> Box<dyn GreedyPolicy>;
 
     /// Names, shapes and offsets of the flat parameters.
     fn param_layout(&self) -> &ParamLayout;

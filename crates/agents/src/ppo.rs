@@ -33,9 +33,11 @@ use isorl_envs::{Space, VecEnv};
 use isorl_geometry::rng::{mix64, stream};
 use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use std::cell::RefCell;
+use std::sync::Arc;
 
 use crate::agent::{
-    argmax, sample_rows, ActionBatch, Counters, LandscapeRequest, RepresentationReport,
+    argmax, sample_rows, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
+    RepresentationReport,
 };
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -417,6 +419,51 @@ impl Policy {
             Policy::Gaussian { dim, .. } => *dim,
         }
     }
+
+    /// The deterministic actions of the actor's output rows (`width` values each, the
+    /// policy's outputs first): argmax of the logits, or the mean clipped to the box.
+    fn greedy(&self, out: &[f32], width: usize) -> ActionBatch {
+        match self {
+            Policy::Categorical { actions } => ActionBatch::Discrete(
+                out.chunks_exact(width)
+                    .map(|row| argmax(&row[..*actions]))
+                    .collect(),
+            ),
+            Policy::Gaussian { dim, low, high } => {
+                let mut a = Vec::with_capacity(out.len() / width * dim);
+                for row in out.chunks_exact(width) {
+                    for d in 0..*dim {
+                        a.push(row[d].clamp(low[d], high[d]));
+                    }
+                }
+                ActionBatch::Continuous(a)
+            }
+        }
+    }
+}
+
+/// PPO's evaluation policy at one moment: the actor under a copy of its parameters, on
+/// observations normalised with a copy of the statistics.
+struct PpoPolicy {
+    actor: Arc<dyn TrainableNet>,
+    params: Vec<f32>,
+    /// Outputs per row of the actor (the value too, with a shared trunk).
+    width: usize,
+    policy: Policy,
+    obs_rms: Option<RunningMeanStd>,
+    pass: NetPass,
+}
+
+impl GreedyPolicy for PpoPolicy {
+    fn greedy_actions(&mut self, raw_obs: &[f32], batch: usize) -> ActionBatch {
+        let mut obs = raw_obs.to_vec();
+        if let Some(rms) = &self.obs_rms {
+            rms.normalize(&mut obs);
+        }
+        self.actor
+            .forward(&self.params, &obs, batch, false, &mut self.pass);
+        self.policy.greedy(self.pass.head(), self.width)
+    }
 }
 
 #[derive(Debug, Default, Clone)]
@@ -463,9 +510,9 @@ pub struct Ppo {
     layout: InputLayout,
     policy: Policy,
     /// The policy network (with a shared trunk it also computes the value, its last output).
-    actor: Box<dyn TrainableNet>,
+    actor: Arc<dyn TrainableNet>,
     /// The separate critic network (one output), whose parameters follow the actor's.
-    critic: Option<Box<dyn TrainableNet>>,
+    critic: Option<Arc<dyn TrainableNet>>,
     /// Network parameters (actor, then critic), then the log-std (continuous).
     params: Vec<f32>,
     /// Parameters of the actor's network (all the network's with a shared trunk).
@@ -617,9 +664,9 @@ impl Ppo {
                 device,
             )
         };
-        let actor = trainable(actor_module, actor_outputs, &actor_layout)?;
+        let actor = trainable(actor_module, actor_outputs, &actor_layout)?.into();
         let critic = match critic_module {
-            Some((net, critic_layout)) => Some(trainable(net, 1, &critic_layout)?),
+            Some((net, critic_layout)) => Some(trainable(net, 1, &critic_layout)?.into()),
             None => None,
         };
         let host_reg = HostRegularizer::new(built);
@@ -788,29 +835,17 @@ impl Ppo {
         }
     }
 
-    /// Deterministic actions (argmax logits, or the Gaussian mean clipped to the box) for
-    /// `batch` raw observations: the evaluation policy.
-    pub fn greedy_actions(&self, raw_obs: &[f32], batch: usize) -> ActionBatch {
-        let obs = self.prepare(raw_obs);
-        let mut pass = PpoPass::default();
-        self.forward(&obs, batch, false, &mut pass);
-        let out = self.policy.outputs() + 1;
-        match &self.policy {
-            Policy::Categorical { actions } => ActionBatch::Discrete(
-                pass.out
-                    .chunks_exact(out)
-                    .map(|row| argmax(&row[..*actions]))
-                    .collect(),
-            ),
-            Policy::Gaussian { dim, low, high } => {
-                let mut a = Vec::with_capacity(batch * dim);
-                for row in pass.out.chunks_exact(out) {
-                    for d in 0..*dim {
-                        a.push(row[d].clamp(low[d], high[d]));
-                    }
-                }
-                ActionBatch::Continuous(a)
-            }
+    /// The evaluation policy at the current parameters and observation statistics:
+    /// deterministic actions (argmax logits, or the Gaussian mean clipped to the box) from
+    /// the actor alone.
+    fn greedy_policy(&self) -> PpoPolicy {
+        PpoPolicy {
+            actor: Arc::clone(&self.actor),
+            params: self.params[..self.actor_len].to_vec(),
+            width: self.policy.outputs() + usize::from(self.critic.is_none()),
+            policy: self.policy.clone(),
+            obs_rms: self.normalizers.obs.clone(),
+            pass: NetPass::default(),
         }
     }
 
@@ -1831,8 +1866,8 @@ impl crate::agent::Agent for Ppo {
     }
 
     /// The argmax action, or the Gaussian's mean.
-    fn greedy_actions(&self, obs: &[f32], batch: usize) -> ActionBatch {
-        Ppo::greedy_actions(self, obs, batch)
+    fn greedy_policy(&self) -> Box<dyn GreedyPolicy> {
+        Box::new(Ppo::greedy_policy(self))
     }
 
     fn param_layout(&self) -> &params::ParamLayout {

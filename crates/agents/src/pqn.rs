@@ -18,7 +18,7 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{argmax, sample_rows, LandscapeRequest};
+use crate::agent::{argmax, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -30,6 +30,7 @@ use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{NetPass, TrainableNet};
 use std::cell::RefCell;
+use std::sync::Arc;
 
 /// PQN's hyper-parameters. Defaults are the paper's Atari values (docs/algorithms.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -312,8 +313,8 @@ pub struct Pqn {
     total_steps: u64,
     counters: Counters,
     rollout: Rollout,
-    /// The network, on the fast path or on burn.
-    net: Box<dyn TrainableNet>,
+    /// The network, on the fast path or on burn (shared with the greedy policies).
+    net: Arc<dyn TrainableNet>,
     /// Reused passes: for training steps, for acting.
     train_pass: NetPass,
     act_pass: RefCell<NetPass>,
@@ -405,7 +406,8 @@ impl Pqn {
             &param_layout,
             &built,
             device,
-        )?;
+        )?
+        .into();
         let host_reg = HostRegularizer::new(built);
         let grad_groups = crate::agent::group_ranges(&param_layout);
         Ok(Self {
@@ -504,12 +506,6 @@ impl Pqn {
         let mut pass = self.act_pass.borrow_mut();
         self.net.forward(&self.params, obs, batch, false, &mut pass);
         (pass.head().to_vec(), pass.embedding())
-    }
-
-    /// Greedy actions for `batch` observations (evaluation).
-    pub fn greedy_actions(&self, obs: &[f32], batch: usize) -> Vec<u32> {
-        let q = self.q_values(obs, batch);
-        q.chunks(self.actions).map(argmax).collect()
     }
 
     /// One rollout and its updates on `env`, which must already be reset and hold
@@ -953,6 +949,22 @@ impl Pqn {
     }
 }
 
+/// PQN's greedy policy at one moment: argmax Q under a copy of the parameters.
+struct PqnPolicy {
+    net: Arc<dyn TrainableNet>,
+    params: Vec<f32>,
+    actions: usize,
+    pass: NetPass,
+}
+
+impl GreedyPolicy for PqnPolicy {
+    fn greedy_actions(&mut self, obs: &[f32], batch: usize) -> ActionBatch {
+        self.net
+            .forward(&self.params, obs, batch, false, &mut self.pass);
+        ActionBatch::Discrete(self.pass.head().chunks(self.actions).map(argmax).collect())
+    }
+}
+
 fn max(values: &[f32]) -> f32 {
     values.iter().copied().fold(f32::NEG_INFINITY, f32::max)
 }
@@ -1022,9 +1034,13 @@ impl crate::agent::Agent for Pqn {
         Pqn::diagnose(self, samples)
     }
 
-    /// Greedy Q actions.
-    fn greedy_actions(&self, obs: &[f32], batch: usize) -> crate::agent::ActionBatch {
-        crate::agent::ActionBatch::Discrete(Pqn::greedy_actions(self, obs, batch))
+    fn greedy_policy(&self) -> Box<dyn GreedyPolicy> {
+        Box::new(PqnPolicy {
+            net: Arc::clone(&self.net),
+            params: self.params.clone(),
+            actions: self.actions,
+            pass: NetPass::default(),
+        })
     }
 
     fn param_layout(&self) -> &ParamLayout {

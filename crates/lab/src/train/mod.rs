@@ -4,6 +4,7 @@
 pub mod agent;
 pub mod checkpoint;
 pub mod config;
+pub mod evaluation;
 pub mod metrics;
 pub mod plots;
 pub mod run_folder;
@@ -11,4 +12,5 @@ pub mod runner;
 pub mod tensorboard;
 
 pub use config::{resolve, ConfigSource, Overrides, RunConfig};
-pub use runner::{greedy_returns, load_agent, resume, train, Summary, Verbosity};
+pub use evaluation::greedy_returns;
+pub use runner::{load_agent, resume, train, Summary, Verbosity};

@@ -28,6 +28,7 @@ use super::agent::{
 };
 use super::checkpoint::{self, Checkpoint, CheckpointState};
 use super::config::RunConfig;
+use super::evaluation::{greedy_returns, EvalEnv, Evaluator, PendingEval};
 use super::metrics::{FileLengths, MetricsSink, Row};
 use super::run_folder::{self, RunFolder};
 use crate::device::BackendChoice;
@@ -161,6 +162,18 @@ struct Session {
     sink: MetricsSink,
     state: RunnerState,
     verbosity: Verbosity,
+    /// Runs the log points' evaluation episodes beside training.
+    evaluator: Evaluator,
+    /// The last log point's row, waiting for its evaluation episodes.
+    pending: Option<PendingRow>,
+    /// The training and evaluation returns of the last row written, for the progress bar.
+    shown: (f64, f64),
+}
+
+/// A log point's row whose `eval_return` is still being measured.
+struct PendingRow {
+    row: Row,
+    eval: PendingEval,
 }
 
 fn device(config: &RunConfig) -> Result<burn::tensor::Device, String> {
@@ -239,6 +252,9 @@ fn start(
         sink,
         state: RunnerState::default(),
         verbosity,
+        evaluator: Evaluator::new()?,
+        pending: None,
+        shown: (f64::NAN, f64::NAN),
     };
     session.run()
 }
@@ -305,6 +321,9 @@ pub fn resume(dir: &Path, verbosity: Verbosity) -> Result<(PathBuf, Summary), St
                     sink,
                     state,
                     verbosity,
+                    evaluator: Evaluator::new()?,
+                    pending: None,
+                    shown: (f64::NAN, f64::NAN),
                 };
                 let summary = session.run()?;
                 return Ok((dir.to_path_buf(), summary));
@@ -448,43 +467,6 @@ pub fn landscape_of_checkpoint(
     Ok((config, path, report))
 }
 
-/// Greedy returns of `episodes` episodes, one per environment, on fresh environments of the
-/// run's env seeded from `seed`; an episode longer than `max_steps` is cut and counts with
-/// its partial return. Atari games are evaluated as scores are reported: whole games (no
-/// episodic life), raw rewards.
-pub fn greedy_returns(
-    agent: &dyn Agent,
-    config: &RunConfig,
-    episodes: usize,
-    seed: u64,
-    max_steps: usize,
-) -> Result<Vec<f64>, String> {
-    if episodes == 0 {
-        return Ok(vec![]);
-    }
-    let mut env = isorl_envs::make_vec(&config.env, episodes, &config.atari.for_evaluation())
-        .map_err(|e| format!("env: {e}"))?;
-    env.reset(seed);
-    let mut returns = vec![0.0f64; episodes];
-    let mut done = vec![false; episodes];
-    for _ in 0..max_steps {
-        let actions = agent.greedy_actions(env.observations(), episodes);
-        env.step(actions.as_actions()).map_err(|e| e.to_string())?;
-        for i in 0..episodes {
-            if !done[i] {
-                returns[i] += env.rewards()[i] as f64;
-                if env.terminated()[i] || env.truncated()[i] {
-                    done[i] = true;
-                }
-            }
-        }
-        if done.iter().all(|&d| d) {
-            break;
-        }
-    }
-    Ok(returns)
-}
-
 fn mean_std(v: &[f64]) -> (f64, f64) {
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
@@ -526,8 +508,6 @@ impl Session {
         }
         let bar = self.progress_bar(total * batch);
         let mut interval_train = 0.0f64;
-        let mut last_eval = f64::NAN;
-        let mut last_return = f64::NAN;
         let landscape = self.config.log.landscape_request()?;
         let hessian_every = self.config.log.hessian_every as u64;
         if hessian_every > 0 {
@@ -543,13 +523,13 @@ impl Session {
                 && (self.state.log_points_written as u64 + 1).is_multiple_of(hessian_every)
             {
                 if let Err(e) = self.agent.request_landscape(landscape) {
-                    return Err(self.fail(e, started));
+                    return Err(self.fail(e, started, total * batch));
                 }
             }
             let t0 = Instant::now();
             let stats = match self.agent.iterate(self.env.as_mut()) {
                 Ok(s) => s,
-                Err(e) => return Err(self.fail(e, started)),
+                Err(e) => return Err(self.fail(e, started, total * batch)),
             };
             // The landscape measurement is a diagnostic, not training time.
             let measuring = stats
@@ -573,30 +553,45 @@ impl Session {
             s.iterations_since_log += 1;
             let done = self.agent.counters().iterations;
             if is_log_point(done, total, self.config.log.points as u64) {
-                let row = self.log_row(&stats, interval_train, started)?;
-                last_eval = row.get("eval_return");
-                last_return = row.get("episodic_return");
-                self.sink
-                    .write(&row)
-                    .map_err(|e| format!("cannot write metrics in {}: {e}", self.dir.display()))?;
-                if self.verbosity == Verbosity::Normal && bar.is_hidden() {
-                    eprintln!("{}", log_line(&row, total * batch));
-                }
+                self.write_pending(total * batch, bar.is_hidden())?;
+                self.log_row(&stats, interval_train, started)?;
                 interval_train = 0.0;
             }
             if done.is_multiple_of(self.checkpoint_every()) || done == total {
+                self.write_pending(total * batch, bar.is_hidden())?;
                 self.save_checkpoint(started)?;
             }
             bar.set_position(done * batch);
             bar.set_message(format!(
                 "SPS {:.0} | return {} | eval {}",
                 self.state_sps(),
-                fmt_num(last_return),
-                fmt_num(last_eval)
+                fmt_num(self.shown.0),
+                fmt_num(self.shown.1)
             ));
         }
+        self.write_pending(total * batch, bar.is_hidden())?;
         bar.finish_and_clear();
         self.finish(started)
+    }
+
+    /// Waits for the pending row's evaluation episodes, then writes the row (and its line,
+    /// when there is no progress bar).
+    fn write_pending(&mut self, total_steps: u64, no_bar: bool) -> Result<(), String> {
+        let Some(PendingRow { mut row, eval }) = self.pending.take() else {
+            return Ok(());
+        };
+        let eval_mean = mean_std(&eval.wait()?).0;
+        row.set("eval_return", eval_mean);
+        let episodic = row.get("episodic_return");
+        self.state.curve.push((episodic, eval_mean));
+        self.shown = (episodic, eval_mean);
+        self.sink
+            .write(&row)
+            .map_err(|e| format!("cannot write metrics in {}: {e}", self.dir.display()))?;
+        if self.verbosity == Verbosity::Normal && no_bar {
+            eprintln!("{}", log_line(&row, total_steps));
+        }
+        Ok(())
     }
 
     fn state_sps(&self) -> f64 {
@@ -623,13 +618,14 @@ impl Session {
         bar
     }
 
-    /// One log point: accumulated training stats, evaluation and diagnostics.
+    /// One log point: accumulated training stats and diagnostics, and its evaluation
+    /// episodes started; the row waits in `pending` for their returns.
     fn log_row(
         &mut self,
         last: &IterationMetrics,
         train_seconds: f64,
         started: Instant,
-    ) -> Result<Row, String> {
+    ) -> Result<(), String> {
         let c: Counters = self.agent.counters();
         let s = &mut self.state;
         let k = s.iterations_since_log.max(1) as f64;
@@ -672,15 +668,13 @@ impl Session {
         };
         let log_index = self.state.log_points_written as u64;
         let eval_seed = mix64(self.config.seed ^ mix64(log_index ^ 0x4556_414c));
-        let eval = greedy_returns(
-            self.agent.as_ref(),
-            &self.config,
+        let eval = self.evaluator.start(
+            self.agent.greedy_policy(),
+            EvalEnv::of(&self.config),
             self.config.log.eval_episodes,
             eval_seed,
             self.config.log.eval_max_steps,
-        )?;
-        let eval_mean = mean_std(&eval).0;
-        row.set("eval_return", eval_mean);
+        );
         if let Some(rep) = self
             .agent
             .diagnose(self.config.log.diagnostic_samples)
@@ -707,12 +701,12 @@ impl Session {
             );
             row.set("dormant_trunk_pct", rep.dormant_trunk_pct);
         }
-        self.state.curve.push((episodic, eval_mean));
         row.set(
             "wall_seconds",
             self.state.wall_seconds + started.elapsed().as_secs_f64(),
         );
-        Ok(row)
+        self.pending = Some(PendingRow { row, eval });
+        Ok(())
     }
 
     fn save_checkpoint(&mut self, started: Instant) -> Result<(), String> {
@@ -759,7 +753,12 @@ impl Session {
     }
 
     /// The error for a failed iteration; a divergence also leaves a `summary.json` saying so.
-    fn fail(&self, error: AgentError, started: Instant) -> String {
+    /// The last log point's row is written first (its evaluation episodes played the
+    /// parameters from before the failure).
+    fn fail(&mut self, error: AgentError, started: Instant, total_steps: u64) -> String {
+        if let Err(e) = self.write_pending(total_steps, false) {
+            eprintln!("warning: the last log point's row was not written: {e}");
+        }
         let last = checkpoint::list(&self.dir.join("checkpoints")).pop();
         let keep = match &last {
             Some(p) => format!("the last good checkpoint is {}", p.display()),
