@@ -101,8 +101,8 @@ impl AreaResize {
         assert_eq!(src.len(), self.in_height * self.in_width);
         assert_eq!(dst.len(), self.out_height * self.out_width);
         let (iw, ow) = (self.in_width, self.out_width);
-        let mut row = [0f32; 512 + MAX_TAPS];
-        assert!(iw <= 512, "rows up to 512 pixels");
+        assert!(iw <= MAX_WIDTH, "rows up to {MAX_WIDTH} pixels");
+        let mut row = [0f32; MAX_WIDTH + MAX_TAPS];
         for (src_row, out) in src.chunks_exact(iw).zip(self.scratch.chunks_exact_mut(ow)) {
             for (r, &v) in row.iter_mut().zip(src_row) {
                 *r = v as f32;
@@ -127,10 +127,23 @@ impl AreaResize {
                 }
             }
             for (o, &a) in out.iter_mut().zip(&self.acc) {
-                *o = a.round_ties_even().clamp(0.0, 255.0) as u8;
+                *o = round_ties_even(a).clamp(0.0, 255.0) as u8;
             }
         }
     }
+}
+
+/// Widest source row [`AreaResize::apply`] takes.
+const MAX_WIDTH: usize = 512;
+
+/// `x` rounded to the nearest integer, ties to even, for `0 ≤ x < 2²³`: adding 2²³ leaves no
+/// fraction bits, so the addition itself rounds (in the default rounding mode), and the
+/// subtraction is exact. `f32::round_ties_even` is a library call on baseline x86-64, this
+/// is two additions the compiler can vectorise.
+#[inline(always)]
+fn round_ties_even(x: f32) -> f32 {
+    const SHIFT: f32 = 8_388_608.0;
+    (x + SHIFT) - SHIFT
 }
 
 /// The last `depth` frames, oldest first when read out (envpool's channel order).
@@ -278,6 +291,18 @@ mod tests {
         // Rounding is to nearest: (0 + 1/2) / 1.5 = 0.33 → 0, (1/2 + 1) / 1.5 = 1.
         r.apply(&[0, 1, 1], &mut dst);
         assert_eq!(dst, [0, 1]);
+    }
+
+    /// The two-addition rounding is `f32::round_ties_even` on the resize's whole range,
+    /// halves included.
+    #[test]
+    fn rounding_by_addition_is_ties_to_even() {
+        for k in 0..=(256 * 64) {
+            let x = k as f32 / 64.0;
+            assert_eq!(round_ties_even(x), x.round_ties_even(), "{x}");
+            let y = f32::from_bits(x.to_bits() + 1);
+            assert_eq!(round_ties_even(y), y.round_ties_even(), "{y}");
+        }
     }
 
     #[test]
