@@ -7,12 +7,15 @@ Three measurements per game, random actions:
   max-pool, 84 x 84, stack 4, no-op starts, episodic life) with 1 and 8 environments;
 - `isorl envs bench <Game>-v5` with 1 and 8 environments (the same preprocessing).
 Usage (isorl built with `--features atari`):
-    .venv/bin/python scripts/bench_atari_vs_ale_py.py [--steps N] [--isorl target/release/isorl]
-Prints a Markdown table of frames per second (agent steps x 4).
+    .venv/bin/python scripts/bench_atari_vs_ale_py.py [--steps N] [--repeats R] [--isorl target/release/isorl]
+Prints a Markdown table of frames per second (agent steps x 4): with `--repeats R`, each cell
+is the median of R rounds, the rounds interleaved so that a slow spell of a shared machine
+falls on both sides, and each ratio is the median of the rounds' own ratios.
 """
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -70,16 +73,31 @@ def isorl(binary, game, num_envs, steps):
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=20_000, help="agent steps per measurement")
+    p.add_argument("--repeats", type=int, default=1, help="interleaved rounds per cell (median)")
     p.add_argument("--isorl", default="target/release/isorl")
     a = p.parse_args()
-    print(f"cores: {os.cpu_count()}, agent steps per measurement: {a.steps}\n")
+    if a.repeats < 1:
+        p.error("--repeats must be at least 1")
+    print(f"cores: {os.cpu_count()}, agent steps per measurement: {a.steps}, rounds: {a.repeats}\n")
     print("| game | raw ALE (ale-py, 1 core) | ale-py vector 1 env | isorl 1 env | ale-py vector 8 envs | isorl 8 envs |")
     print("|---|---|---|---|---|---|")
+    med = statistics.median
     for g in GAMES:
-        raw = raw_ale(g, a.steps * 4)
-        v1, v8 = ale_vector(g, 1, a.steps), ale_vector(g, 8, a.steps * 2)
-        i1, i8 = isorl(a.isorl, g, 1, a.steps), isorl(a.isorl, g, 8, a.steps * 2)
-        print(f"| {g} | {raw:,.0f} | {v1:,.0f} | {i1:,.0f} ({i1 / v1:.2f}x) | {v8:,.0f} | {i8:,.0f} ({i8 / v8:.2f}x) |")
+        rounds = []
+        for r in range(a.repeats):
+            # Alternate which side goes first.
+            if r % 2 == 0:
+                v1, i1 = ale_vector(g, 1, a.steps), isorl(a.isorl, g, 1, a.steps)
+                v8, i8 = ale_vector(g, 8, a.steps * 2), isorl(a.isorl, g, 8, a.steps * 2)
+            else:
+                i1, v1 = isorl(a.isorl, g, 1, a.steps), ale_vector(g, 1, a.steps)
+                i8, v8 = isorl(a.isorl, g, 8, a.steps * 2), ale_vector(g, 8, a.steps * 2)
+            rounds.append((raw_ale(g, a.steps * 4), v1, i1, v8, i8))
+        raw, v1, i1, v8, i8 = (med(c) for c in zip(*rounds))
+        r1 = med(x[2] / x[1] for x in rounds)
+        r8 = med(x[4] / x[3] for x in rounds)
+        print(f"| {g} | {raw:,.0f} | {v1:,.0f} | {i1:,.0f} ({r1:.2f}x) | {v8:,.0f} | {i8:,.0f} ({r8:.2f}x) |",
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -101,6 +101,7 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
         self.envs
             .par_iter_mut()
             .zip(self.frames.par_chunks_mut(len))
+            .with_max_len(1)
             .enumerate()
             .for_each(|(i, (env, f))| env.reset_frames(Some(seed.wrapping_add(i as u64)), f));
         self.has_final.fill(false);
@@ -127,13 +128,18 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
             }
         };
         let len = self.obs_len;
+        // One task per game (games differ in cost: resets, no-op starts), each writing and
+        // widening its own observation, so a thread that finishes early takes the next game.
         let results: Vec<Result<Outcome, EnvError>> = self
             .envs
             .par_iter_mut()
             .zip(self.frames.par_chunks_mut(len))
             .zip(self.final_frames.par_chunks_mut(len))
+            .zip(self.obs.par_chunks_mut(len))
+            .zip(self.final_obs.par_chunks_mut(len))
+            .with_max_len(1)
             .enumerate()
-            .map(|(i, ((env, f), final_f))| {
+            .map(|(i, ((((env, f), final_f), obs), final_obs))| {
                 let step = env
                     .step_frames(actions[i] as usize, f)
                     .map_err(|e| e.in_env(i))?;
@@ -143,8 +149,10 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
                         game = Some((env.game_return(), env.game_steps()));
                     }
                     final_f.copy_from_slice(f);
+                    widen(final_f, final_obs);
                     env.reset_frames(None, f);
                 }
+                widen(f, obs);
                 Ok(Outcome { step, game })
             })
             .collect();
@@ -167,15 +175,6 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
                 Err(e) => {
                     first_error.get_or_insert(e);
                 }
-            }
-        }
-        self.widen_all();
-        for i in 0..n {
-            if self.has_final[i] {
-                widen(
-                    &self.final_frames[i * len..(i + 1) * len],
-                    &mut self.final_obs[i * len..(i + 1) * len],
-                );
             }
         }
         match first_error {
