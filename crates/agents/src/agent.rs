@@ -179,29 +179,43 @@ pub fn group_norms(
     )
 }
 
-/// The cosine between `g` and the gradient kept in `previous` (`None` when it is empty or
-/// either is 0); `g` is kept for the next call.
-pub fn cosine_with_previous(previous: &mut Vec<f32>, g: &[f32]) -> Option<f64> {
-    let cosine = (previous.len() == g.len()).then(|| {
-        let (dot, na, nb) = lanes::vectorized(
+/// The previous minibatch gradient of an iteration, for the consecutive-gradient cosine
+/// (`grad_cosine`), with its squared norm kept so that each step sums only the new gradient.
+#[derive(Debug, Clone, Default)]
+pub struct PreviousGradient {
+    g: Vec<f32>,
+    sum_sq: f64,
+}
+
+impl PreviousGradient {
+    /// Forgets the kept gradient (a new iteration starts).
+    pub fn clear(&mut self) {
+        self.g.clear();
+    }
+
+    /// The cosine between `g` and the kept gradient (`None` when none is kept, 0 when either
+    /// is 0); `g` is kept for the next call.
+    pub fn cosine(&mut self, g: &[f32]) -> Option<f64> {
+        let (dot, sum_sq) = lanes::vectorized(
             #[inline(always)]
             || {
-                (
-                    lanes::dot_f64(previous, g),
-                    lanes::sum_sq_f64(previous),
-                    lanes::sum_sq_f64(g),
-                )
+                let dot = (self.g.len() == g.len()).then(|| lanes::dot_f64(&self.g, g));
+                (dot, lanes::sum_sq_f64(g))
             },
         );
-        if na > 0.0 && nb > 0.0 {
-            dot / (na * nb).sqrt()
-        } else {
-            0.0
-        }
-    });
-    previous.clear();
-    previous.extend_from_slice(g);
-    cosine
+        let cosine = dot.map(|dot| {
+            let (na, nb) = (self.sum_sq, sum_sq);
+            if na > 0.0 && nb > 0.0 {
+                dot / (na * nb).sqrt()
+            } else {
+                0.0
+            }
+        });
+        self.g.clear();
+        self.g.extend_from_slice(g);
+        self.sum_sq = sum_sq;
+        cosine
+    }
 }
 
 /// Means over an iteration's gradient steps of the per-step values every agent logs: the

@@ -535,7 +535,7 @@ pub struct Ppo {
     /// Flat ranges of the parameter groups with parameters, for `grad_norm_<group>`.
     grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
     /// The previous minibatch gradient of this iteration (for `grad_cosine`).
-    prev_grad: Vec<f32>,
+    prev_grad: crate::agent::PreviousGradient,
     /// The landscape measurement asked of the next iteration.
     landscape: Option<LandscapeRequest>,
 }
@@ -709,7 +709,7 @@ impl Ppo {
             regularizer: RefCell::new(host_reg),
             grads: Vec::new(),
             grad_groups,
-            prev_grad: Vec::new(),
+            prev_grad: Default::default(),
             landscape: None,
         })
     }
@@ -1401,7 +1401,7 @@ impl Ppo {
             }
         };
         stats.grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
-        stats.grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
+        stats.grad_cosine = self.prev_grad.cosine(&g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
         if !grad_norm.is_finite() {

@@ -324,7 +324,7 @@ pub struct Pqn {
     /// Flat ranges of the parameter groups with parameters, for `grad_norm_<group>`.
     grad_groups: Vec<(&'static str, Vec<(usize, usize)>)>,
     /// The previous minibatch gradient of this iteration (for `grad_cosine`).
-    prev_grad: Vec<f32>,
+    prev_grad: crate::agent::PreviousGradient,
     /// The landscape measurement asked of the next iteration.
     landscape: Option<LandscapeRequest>,
 }
@@ -431,7 +431,7 @@ impl Pqn {
             grad_buf: Vec::new(),
             host_reg,
             grad_groups,
-            prev_grad: Vec::new(),
+            prev_grad: Default::default(),
             landscape: None,
         })
     }
@@ -867,7 +867,7 @@ impl Pqn {
         });
         self.train_pass = pass;
         let grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
-        let grad_cosine = crate::agent::cosine_with_previous(&mut self.prev_grad, &g);
+        let grad_cosine = self.prev_grad.cosine(&g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
         let grad_norm = clip_global_norm(&mut g, max_norm);
         if !grad_norm.is_finite() {
