@@ -11,6 +11,7 @@
 use rayon::prelude::*;
 
 use crate::host_net::{EmbeddingGrad, HostForward, HostQNet};
+use crate::host_ops::with_idle_pool;
 
 /// Below this many row × parameter products a batch is one chunk: splitting costs more
 /// than it saves (the CartPole presets' 128-row minibatches of ≈ 68k-parameter networks stay
@@ -71,8 +72,8 @@ fn forward_in(
     let spans = spans(rows, chunk);
     passes.resize_with(spans.len(), HostForward::default);
     if let ([pass], [(_, n)]) = (passes.as_mut_slice(), spans.as_slice()) {
-        // One chunk: no hand-off to the pool.
-        net.forward_into(params, obs, *n, pass);
+        // One chunk: on this thread, its larger products split over the pool.
+        with_idle_pool(|| net.forward_into(params, obs, *n, pass));
         return;
     }
     passes
@@ -142,7 +143,7 @@ pub fn backward(
     chunk_grads.resize_with(spans.len(), Vec::new);
     if let ([pass], [_]) = (&mut *passes, spans.as_slice()) {
         // One chunk: its gradient is the gradient, computed in place.
-        net.backward(params, pass, dq, dz, grads);
+        with_idle_pool(|| net.backward(params, pass, dq, dz, grads));
         return;
     }
     let dz = dz.map(|d| dense_embedding_grad(d, rows * width));

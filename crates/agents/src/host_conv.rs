@@ -15,11 +15,11 @@
 
 use rayon::prelude::*;
 
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, par_add_row_sums, sized};
 use crate::layers::conv::{
     add_from_patch_order, im2col_chw, par_col2im, par_im2col, permute_to_patch_order, ConvGeometry,
 };
-use crate::layers::norm::{map_layer_norm_backward, map_layer_norm_relu};
+use crate::layers::norm::{chw_to_hwc, map_layer_norm_relu, par_map_layer_norm_backward};
 use crate::params::{ParamLayout, ParamSlot};
 
 /// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
@@ -65,6 +65,9 @@ pub struct CnnPass {
     /// With LayerNorm: the normalised pre-activations x̂ and 1/σ per sample.
     xhat: [Vec<f32>; 3],
     inv_std: [Vec<f32>; 3],
+    /// With LayerNorm: γ and β in the maps' HWC order, as this pass read them.
+    gamma_hwc: [Vec<f32>; 3],
+    beta_hwc: [Vec<f32>; 3],
     /// Layers 2 and 3's weights in patch order `[out, kh, kw, in]` (index 0 unused).
     permuted: [Vec<f32>; 3],
     /// `[B, C·H·W]` features (post-ReLU, channel-major): the trunk's input.
@@ -74,6 +77,7 @@ pub struct CnnPass {
     dy: Vec<f32>,
     dpatch: Vec<f32>,
     dweight: Vec<f32>,
+    norm_scratch: Vec<f32>,
 }
 
 impl HostNatureCnn {
@@ -198,7 +202,12 @@ impl HostNatureCnn {
                 }),
                 Some((g, bt)) => {
                     let n = l.positions() * l.c_out;
-                    let (gamma, beta) = (&params[g..g + n], &params[bt..bt + n]);
+                    let (gamma, beta) = (&mut pass.gamma_hwc[li], &mut pass.beta_hwc[li]);
+                    sized(gamma, n);
+                    sized(beta, n);
+                    chw_to_hwc(&params[g..g + n], l.c_out, l.positions(), gamma);
+                    chw_to_hwc(&params[bt..bt + n], l.c_out, l.positions(), beta);
+                    let (gamma, beta) = (&pass.gamma_hwc[li], &pass.beta_hwc[li]);
                     let xhat = &mut pass.xhat[li];
                     sized(xhat, rows * l.c_out);
                     let inv_std = &mut pass.inv_std[li];
@@ -207,15 +216,7 @@ impl HostNatureCnn {
                         .zip(xhat.par_chunks_mut(n))
                         .zip(inv_std.par_iter_mut())
                         .for_each(|((o, xh), is)| {
-                            *is = map_layer_norm_relu(
-                                o,
-                                xh,
-                                bias,
-                                gamma,
-                                beta,
-                                l.c_out,
-                                l.positions(),
-                            );
+                            *is = map_layer_norm_relu(o, xh, bias, gamma, beta);
                         });
                 }
             }
@@ -239,32 +240,27 @@ impl HostNatureCnn {
     }
 
     /// Gradients of the CNN's parameters from `dfeatures = ∂L/∂features` (`[B, C·H·W]`),
-    /// added into `grads`. `pass` is the forward pass of the same batch.
-    pub fn backward(
-        &self,
-        params: &[f32],
-        pass: &mut CnnPass,
-        dfeatures: &[f32],
-        grads: &mut [f32],
-    ) {
+    /// added into `grads`. `pass` is the forward pass of the same batch, which holds the
+    /// parameters the backward reads (the permuted weights, γ in HWC order).
+    pub fn backward(&self, pass: &mut CnnPass, dfeatures: &[f32], grads: &mut [f32]) {
         let batch = pass.batch;
         let last = self.layers[2];
         let (p, c) = (last.positions(), last.c_out);
         // [B, C·P] → [B·P, C], through the last ReLU.
         let mut dy = std::mem::take(&mut pass.dy);
         sized(&mut dy, batch * p * c);
-        for ((dst, src), out) in dy
-            .chunks_exact_mut(p * c)
-            .zip(dfeatures.chunks_exact(p * c))
-            .zip(pass.outs[2].chunks_exact(p * c))
-        {
-            for (pos, (drow, orow)) in dst.chunks_exact_mut(c).zip(out.chunks_exact(c)).enumerate()
-            {
-                for (ch, (d, &o)) in drow.iter_mut().zip(orow).enumerate() {
-                    *d = if o > 0.0 { src[ch * p + pos] } else { 0.0 };
+        dy.par_chunks_exact_mut(p * c)
+            .zip(dfeatures.par_chunks_exact(p * c))
+            .zip(pass.outs[2].par_chunks_exact(p * c))
+            .for_each(|((dst, src), out)| {
+                for (pos, (drow, orow)) in
+                    dst.chunks_exact_mut(c).zip(out.chunks_exact(c)).enumerate()
+                {
+                    for (ch, (d, &o)) in drow.iter_mut().zip(orow).enumerate() {
+                        *d = if o > 0.0 { src[ch * p + pos] } else { 0.0 };
+                    }
                 }
-            }
-        }
+            });
         let mut dpatch = std::mem::take(&mut pass.dpatch);
         let mut dweight = std::mem::take(&mut pass.dweight);
         for li in (0..3).rev() {
@@ -273,30 +269,21 @@ impl HostNatureCnn {
             if let Some((g, bt)) = l.norm {
                 // dy is ∂L/∂(γ x̂ + β): into ∂γ, ∂β and ∂L/∂(pre-norm).
                 let n = l.positions() * l.c_out;
-                let gamma = &params[g..g + n];
                 let (head, tail) = grads.split_at_mut(bt);
                 let (g_gamma, g_beta) = (&mut head[g..g + n], &mut tail[..n]);
-                for ((d, xh), &is) in dy
-                    .chunks_exact_mut(n)
-                    .zip(pass.xhat[li].chunks_exact(n))
-                    .zip(&pass.inv_std[li])
-                {
-                    map_layer_norm_backward(
-                        d,
-                        xh,
-                        is,
-                        gamma,
-                        g_gamma,
-                        g_beta,
-                        l.c_out,
-                        l.positions(),
-                    );
-                }
+                par_map_layer_norm_backward(
+                    &mut dy,
+                    &pass.xhat[li],
+                    &pass.inv_std[li],
+                    &pass.gamma_hwc[li],
+                    g_gamma,
+                    g_beta,
+                    l.c_out,
+                    l.positions(),
+                    &mut pass.norm_scratch,
+                );
             }
-            let gb = &mut grads[l.b..l.b + l.c_out];
-            for row in dy.chunks_exact(l.c_out) {
-                gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
-            }
+            par_add_row_sums(&mut grads[l.b..l.b + l.c_out], &dy);
             // ∂W (patch order) = dYᵀ · patches: [out, patch].
             sized(&mut dweight, l.c_out * l.patch());
             dweight.iter_mut().for_each(|v| *v = 0.0);
@@ -328,11 +315,15 @@ impl HostNatureCnn {
             let below = &pass.outs[li - 1];
             sized(&mut dy, below.len());
             par_col2im(&dpatch, batch, &l.geometry, &mut dy);
-            dy.iter_mut().zip(below).for_each(|(d, &o)| {
-                if o <= 0.0 {
-                    *d = 0.0;
-                }
-            });
+            dy.par_chunks_mut(1 << 14)
+                .zip(below.par_chunks(1 << 14))
+                .for_each(|(d, o)| {
+                    d.iter_mut().zip(o).for_each(|(d, &o)| {
+                        if o <= 0.0 {
+                            *d = 0.0;
+                        }
+                    })
+                });
         }
         pass.dy = dy;
         pass.dpatch = dpatch;

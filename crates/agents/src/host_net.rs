@@ -672,7 +672,7 @@ impl HostQNet {
             if bi == 0 {
                 // ∂L/∂features into the CNN.
                 let cnn = self.cnn.as_ref().expect("checked above");
-                cnn.backward(params, &mut fwd.cnn, &spare, grads);
+                cnn.backward(&mut fwd.cnn, &spare, grads);
                 break;
             }
             std::mem::swap(&mut dx, &mut spare);

@@ -10,8 +10,9 @@ pub enum Command {
     /// SIGReg forward + backward against the paper's trunk (8 × Linear 512 + LayerNorm).
     Sigreg(SigRegArgs),
     /// Training throughput of the PQN presets (pqn-cartpole; pqn-minatar on Breakout and
-    /// SpaceInvaders) or the PPO presets (ppo-cartpole; ppo-minatar on Breakout), with and
-    /// without SIGReg, and SIGReg's overhead.
+    /// SpaceInvaders; pqn-atari on Breakout-v5 when asked for with `--env Breakout-v5`) or the
+    /// PPO presets (ppo-cartpole; ppo-minatar on Breakout), with and without SIGReg, and
+    /// SIGReg's overhead.
     Train(TrainArgs),
     /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
     /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
@@ -102,7 +103,9 @@ pub struct TrainArgs {
     /// Which agent's presets: pqn, ppo or all.
     #[arg(long, default_value = "pqn")]
     agent: String,
-    /// Only the cases on this environment id (e.g. CartPole-v1).
+    /// Only the cases on this environment id (e.g. CartPole-v1). `Breakout-v5` selects
+    /// pqn-atari, which runs only when named: it needs the `atari` feature, and on a CPU it
+    /// trains at hundreds of steps per second, so give it `--steps` in the tens of thousands.
     #[arg(long)]
     env: Option<String>,
     /// Interleaved rounds over all cases; each row reports the median (and the range).
@@ -244,6 +247,7 @@ pub fn run(cmd: Command) -> Result<()> {
                 ("pqn-cartpole", "CartPole-v1", 1.0),
                 ("pqn-minatar", "Breakout-MinAtar", 1.0),
                 ("pqn-minatar", "SpaceInvaders-MinAtar", 1.0),
+                ("pqn-atari", "Breakout-v5", 1.0),
             ];
             let ppo = [
                 ("ppo-cartpole", "CartPole-v1", 0.2),
@@ -256,7 +260,8 @@ pub fn run(cmd: Command) -> Result<()> {
                 other => return Err(anyhow!("--agent {other}: expected pqn, ppo or all")),
             };
             for (preset, env, coef) in chosen {
-                if a.env.as_deref().is_some_and(|want| want != env) {
+                let named = a.env.as_deref() == Some(env);
+                if a.env.is_some() && !named || preset == "pqn-atari" && !named {
                     continue;
                 }
                 for coef in [0.0, coef] {

@@ -35,7 +35,7 @@ pub use on_burn::BurnClassifier;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{add_row_sums, mm, mm_a_bt, mm_at_b, sized};
 use crate::host_regularizer::WeightSlot;
 use crate::layers::conv::{col2im, im2col, ConvGeometry};
 use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
@@ -798,12 +798,6 @@ impl ClassifierForward {
 }
 
 /// `out[j] += Σ_rows m[row, j]`.
-fn add_row_sums(out: &mut [f32], m: &[f32]) {
-    for row in m.chunks_exact(out.len()) {
-        out.iter_mut().zip(row).for_each(|(o, v)| *o += v);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

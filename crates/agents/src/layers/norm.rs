@@ -2,6 +2,7 @@
 //! per-value γ and β (the Nature CNN's), and GroupNorm over HWC maps (the classifier's).
 
 use isorl_geometry::lanes;
+use rayon::prelude::*;
 
 use crate::host_ops::sized;
 
@@ -29,58 +30,94 @@ pub(crate) fn layer_norm_input_grad(d: &mut [f32], xh: &[f32], inv_std: f32) {
     }
 }
 
+/// A map's per-value parameters (γ, β or their gradients) from CHW order (`c·P + p`, the
+/// order of burn's `[C, H, W]` tensors) into the maps' own HWC order (`p·C + c`).
+pub(crate) fn chw_to_hwc(chw: &[f32], c: usize, p: usize, hwc: &mut [f32]) {
+    for (pos, row) in hwc.chunks_exact_mut(c).enumerate() {
+        for (ch, v) in row.iter_mut().enumerate() {
+            *v = chw[ch * p + pos];
+        }
+    }
+}
+
+/// The inverse of [`chw_to_hwc`].
+pub(crate) fn hwc_to_chw(hwc: &[f32], c: usize, p: usize, chw: &mut [f32]) {
+    for (pos, row) in hwc.chunks_exact(c).enumerate() {
+        for (ch, &v) in row.iter().enumerate() {
+            chw[ch * p + pos] = v;
+        }
+    }
+}
+
 /// One sample's conv output `o` (`[P, C]`, before bias) → `relu(γ x̂ + β)` in place, x̂ into
-/// `xh`; γ and β are indexed in CHW order (`c·P + p`). Returns 1/σ.
-#[allow(clippy::too_many_arguments)]
+/// `xh`; γ and β in the map's HWC order (see [`chw_to_hwc`]). Returns 1/σ.
 pub(crate) fn map_layer_norm_relu(
     o: &mut [f32],
     xh: &mut [f32],
     bias: &[f32],
     gamma: &[f32],
     beta: &[f32],
-    c: usize,
-    p: usize,
 ) -> f32 {
-    for row in o.chunks_exact_mut(c) {
+    for row in o.chunks_exact_mut(bias.len()) {
         row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
     }
     let (mean, is) = layer_norm_stats(o);
-    for (pos, (orow, xrow)) in o
-        .chunks_exact_mut(c)
-        .zip(xh.chunks_exact_mut(c))
-        .enumerate()
-    {
-        for (ch, (v, x)) in orow.iter_mut().zip(xrow.iter_mut()).enumerate() {
-            let at = ch * p + pos;
-            *x = (*v - mean) * is;
-            *v = (gamma[at] * *x + beta[at]).max(0.0);
-        }
+    for (((v, x), &g), &b) in o.iter_mut().zip(xh.iter_mut()).zip(gamma).zip(beta) {
+        *x = (*v - mean) * is;
+        *v = (g * *x + b).max(0.0);
     }
     is
 }
 
-/// LayerNorm's backward for one sample: `d` (`[P, C]`) goes from ∂L/∂(γ x̂ + β) to
-/// ∂L/∂(pre-norm), adding into ∂γ and ∂β (CHW order).
+/// LayerNorm's backward over a batch of maps (`d`, `xh`: `[B, P, C]`, `inv_std`: `[B]`):
+/// `d` goes from ∂L/∂(γ x̂ + β) to ∂L/∂(pre-norm) in place, adding into ∂γ and ∂β, which are
+/// in CHW order (the parameters' own); γ is in HWC order, as the forward reads it. On the
+/// pool, with values independent of the thread count: ∂γ and ∂β are summed per value over
+/// the samples in their order (the pool splits the values, never the samples), then each
+/// sample goes through γ and the input gradient on its own task. `acc` is scratch.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn map_layer_norm_backward(
+pub(crate) fn par_map_layer_norm_backward(
     d: &mut [f32],
     xh: &[f32],
-    is: f32,
+    inv_std: &[f32],
     gamma: &[f32],
     g_gamma: &mut [f32],
     g_beta: &mut [f32],
     c: usize,
     p: usize,
+    acc: &mut Vec<f32>,
 ) {
-    for (pos, (drow, xrow)) in d.chunks_exact_mut(c).zip(xh.chunks_exact(c)).enumerate() {
-        for (ch, (dv, &x)) in drow.iter_mut().zip(xrow).enumerate() {
-            let at = ch * p + pos;
-            g_gamma[at] += *dv * x;
-            g_beta[at] += *dv;
-            *dv *= gamma[at];
-        }
-    }
-    layer_norm_input_grad(d, xh, is);
+    let n = c * p;
+    assert_eq!(d.len(), inv_std.len() * n, "one 1/σ per map");
+    // ∂γ, ∂β gathered into HWC order, so each task owns a contiguous run of values.
+    sized(acc, 2 * n);
+    let (acc_gamma, acc_beta) = acc.split_at_mut(n);
+    chw_to_hwc(g_gamma, c, p, acc_gamma);
+    chw_to_hwc(g_beta, c, p, acc_beta);
+    const RUN: usize = 1024;
+    acc_gamma
+        .par_chunks_mut(RUN)
+        .zip(acc_beta.par_chunks_mut(RUN))
+        .enumerate()
+        .for_each(|(r, (gg, gb))| {
+            let (start, len) = (r * RUN, gg.len());
+            for (ds, xs) in d.chunks_exact(n).zip(xh.chunks_exact(n)) {
+                let (ds, xs) = (&ds[start..start + len], &xs[start..start + len]);
+                for (((g, b), &dv), &x) in gg.iter_mut().zip(gb.iter_mut()).zip(ds).zip(xs) {
+                    *g += dv * x;
+                    *b += dv;
+                }
+            }
+        });
+    hwc_to_chw(acc_gamma, c, p, g_gamma);
+    hwc_to_chw(acc_beta, c, p, g_beta);
+    d.par_chunks_exact_mut(n)
+        .zip(xh.par_chunks_exact(n))
+        .zip(inv_std.par_iter())
+        .for_each(|((ds, xs), &is)| {
+            ds.iter_mut().zip(gamma).for_each(|(dv, &g)| *dv *= g);
+            layer_norm_input_grad(ds, xs, is);
+        });
 }
 
 /// GroupNorm of HWC maps, PyTorch's `nn.GroupNorm(groups, c)`: per image and group of
@@ -271,33 +308,96 @@ mod tests {
         let (p, c) = (4, 3);
         let x = values(p * c, 0.9);
         let bias = values(c, 0.5);
-        let gamma = values(p * c, 1.7);
-        let beta = values(p * c, 0.3);
+        let gamma_chw = values(p * c, 1.7);
+        let (mut gamma, mut beta) = (vec![0.0; p * c], vec![0.0; p * c]);
+        chw_to_hwc(&gamma_chw, c, p, &mut gamma);
+        chw_to_hwc(&values(p * c, 0.3), c, p, &mut beta);
         let weights = values(p * c, 0.33);
         let loss = |x: &[f32]| -> f64 {
             let (mut o, mut xh) = (x.to_vec(), vec![0.0; x.len()]);
-            map_layer_norm_relu(&mut o, &mut xh, &bias, &gamma, &beta, c, p);
+            map_layer_norm_relu(&mut o, &mut xh, &bias, &gamma, &beta);
             o.iter()
                 .zip(&weights)
                 .map(|(o, w)| *o as f64 * *w as f64)
                 .sum()
         };
         let (mut o, mut xh) = (x.clone(), vec![0.0; x.len()]);
-        let is = map_layer_norm_relu(&mut o, &mut xh, &bias, &gamma, &beta, c, p);
+        let is = map_layer_norm_relu(&mut o, &mut xh, &bias, &gamma, &beta);
         let mut d: Vec<f32> = weights
             .iter()
             .zip(&o)
             .map(|(w, o)| if *o > 0.0 { *w } else { 0.0 })
             .collect();
         let (mut gg, mut gb) = (vec![0.0; p * c], vec![0.0; p * c]);
-        map_layer_norm_backward(&mut d, &xh, is, &gamma, &mut gg, &mut gb, c, p);
+        let mut acc = Vec::new();
+        par_map_layer_norm_backward(&mut d, &xh, &[is], &gamma, &mut gg, &mut gb, c, p, &mut acc);
         let eps = 1e-2f32;
+        let central = |f: &dyn Fn(f32) -> f64| (f(eps) - f(-eps)) / (2.0 * eps as f64);
         for i in 0..x.len() {
-            let (mut up, mut down) = (x.clone(), x.clone());
-            up[i] += eps;
-            down[i] -= eps;
-            let fd = (loss(&up) - loss(&down)) / (2.0 * eps as f64);
+            let fd = central(&|e| {
+                let mut y = x.clone();
+                y[i] += e;
+                loss(&y)
+            });
             assert!((fd - d[i] as f64).abs() < 2e-3, "x[{i}]: {fd} vs {}", d[i]);
+        }
+        // ∂γ and ∂β: Σ w·relu(γ x̂ + β) is piecewise linear in them.
+        let relu_grad = |at: usize| if o[at] > 0.0 { weights[at] as f64 } else { 0.0 };
+        for pos in 0..p {
+            for ch in 0..c {
+                let (hwc, chw) = (pos * c + ch, ch * p + pos);
+                let dg = relu_grad(hwc) * xh[hwc] as f64;
+                assert!(
+                    (dg - gg[chw] as f64).abs() < 1e-5,
+                    "γ[{chw}]: {dg} vs {}",
+                    gg[chw]
+                );
+                assert!((relu_grad(hwc) - gb[chw] as f64).abs() < 1e-6, "β[{chw}]");
+            }
+        }
+    }
+
+    /// The batch backward computes what one sample at a time computes, bit for bit, on any
+    /// pool (maps longer than one of its runs, γ and β gradients that already hold values).
+    #[test]
+    fn map_layer_norm_backward_of_a_batch_is_the_same_on_any_pool() {
+        let (p, c, batch) = (100, 12, 5);
+        let n = p * c;
+        let d = values(batch * n, 0.7);
+        let xh = values(batch * n, 1.3);
+        let inv_std: Vec<f32> = (0..batch).map(|b| 0.5 + b as f32 * 0.25).collect();
+        let gamma = values(n, 1.1);
+        let (g0, b0) = (values(n, 0.2), values(n, 0.4));
+        let mut acc = Vec::new();
+        let (mut one_d, mut one_g, mut one_b) = (d.clone(), g0.clone(), b0.clone());
+        for s in 0..batch {
+            par_map_layer_norm_backward(
+                &mut one_d[s * n..(s + 1) * n],
+                &xh[s * n..(s + 1) * n],
+                &inv_std[s..s + 1],
+                &gamma,
+                &mut one_g,
+                &mut one_b,
+                c,
+                p,
+                &mut acc,
+            );
+        }
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let (mut bd, mut bg, mut bb) = (d.clone(), g0.clone(), b0.clone());
+            pool.install(|| {
+                par_map_layer_norm_backward(
+                    &mut bd, &xh, &inv_std, &gamma, &mut bg, &mut bb, c, p, &mut acc,
+                )
+            });
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&bd), bits(&one_d), "input gradient, {threads} threads");
+            assert_eq!(bits(&bg), bits(&one_g), "∂γ, {threads} threads");
+            assert_eq!(bits(&bb), bits(&one_b), "∂β, {threads} threads");
         }
     }
 }
