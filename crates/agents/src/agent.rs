@@ -446,6 +446,21 @@ pub struct RepresentationReport {
     pub dormant_trunk_pct: f64,
 }
 
+/// Rows `rows` of `src` (`row_len` values each) into `dst`, in that order: a minibatch's
+/// observations. Large gathers (Atari frames, 14 MB for 128 rows) copy on the pool.
+pub(crate) fn gather_rows(dst: &mut [f32], src: &[f32], row_len: usize, rows: &[usize]) {
+    use rayon::prelude::*;
+    let copy = |(d, &i): (&mut [f32], &usize)| {
+        d.copy_from_slice(&src[i * row_len..(i + 1) * row_len]);
+    };
+    let dst = &mut dst[..rows.len() * row_len];
+    if dst.len() < 1 << 18 {
+        dst.chunks_exact_mut(row_len).zip(rows).for_each(copy);
+    } else {
+        dst.par_chunks_exact_mut(row_len).zip(rows).for_each(copy);
+    }
+}
+
 /// `samples` distinct rows (at most all) of a `[rows, obs_size]` buffer, drawn from `rng`: the
 /// observations and their count.
 pub(crate) fn sample_rows(

@@ -18,7 +18,9 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{argmax, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest};
+use crate::agent::{
+    argmax, gather_rows, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest,
+};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -753,9 +755,8 @@ impl Pqn {
             }
             for chunk in order.chunks(mb) {
                 onehot.fill(0.0);
+                gather_rows(&mut obs, &self.rollout.obs, obs_size, chunk);
                 for (k, &i) in chunk.iter().enumerate() {
-                    obs[k * obs_size..(k + 1) * obs_size]
-                        .copy_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
                     onehot[k * self.actions + self.rollout.actions[i] as usize] = 1.0;
                     target[k] = targets[i];
                 }
