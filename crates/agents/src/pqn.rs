@@ -18,9 +18,7 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{
-    argmax, gather_rows, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest,
-};
+use crate::agent::{argmax, gather_rows, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;

@@ -261,7 +261,7 @@ pub fn run(cmd: Command) -> Result<()> {
             };
             for (preset, env, coef) in chosen {
                 let named = a.env.as_deref() == Some(env);
-                if a.env.is_some() && !named || preset == "pqn-atari" && !named {
+                if !named && (a.env.is_some() || preset == "pqn-atari") {
                     continue;
                 }
                 for coef in [0.0, coef] {
