@@ -167,7 +167,7 @@ mod tests {
     /// A product split over the pool computes every value as one thread does, bit for bit,
     /// on pools of 1, 2 and 3 threads: plain, transposed and accumulating forms, at the
     /// shapes of the Atari trunk (128 × 512 × 512) and of a MinAtar chunk (64 × 1024 × 512),
-    /// and at a shape that fits no block size (100 × 700 × 320).
+    /// and at an irregular one (100 × 700 × 320).
     #[test]
     fn a_split_product_computes_what_one_thread_computes() {
         for (m, k, n) in [(128, 512, 512), (64, 1024, 512), (100, 700, 320)] {

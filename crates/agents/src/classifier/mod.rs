@@ -797,7 +797,6 @@ impl ClassifierForward {
     }
 }
 
-/// `out[j] += Σ_rows m[row, j]`.
 #[cfg(test)]
 mod tests {
     use super::*;
