@@ -43,6 +43,23 @@ impl BackendChoice {
         }
     }
 
+    /// This backend if it is compiled into this build, else the error that says how to get it.
+    pub fn ensure_compiled(self) -> Result<Self, String> {
+        if self.compiled() {
+            Ok(self)
+        } else {
+            Err(self.not_compiled())
+        }
+    }
+
+    fn not_compiled(self) -> String {
+        format!(
+            "backend '{}' is not compiled into this build; rebuild with `--features {}`",
+            self.name(),
+            self.name()
+        )
+    }
+
     /// The first compiled-in backend, GPUs first.
     pub fn preferred() -> Option<BackendChoice> {
         [
@@ -64,13 +81,7 @@ impl BackendChoice {
             #[cfg(feature = "wgpu")]
             BackendChoice::Wgpu => Device::wgpu(Default::default()),
             #[allow(unreachable_patterns)]
-            other => {
-                return Err(format!(
-                    "backend '{}' is not compiled into this build; rebuild with `--features {}`",
-                    other.name(),
-                    other.name()
-                ))
-            }
+            other => return Err(other.not_compiled()),
         };
         Ok(if autodiff { device.autodiff() } else { device })
     }

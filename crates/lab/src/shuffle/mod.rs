@@ -190,14 +190,11 @@ impl ShuffleConfig {
     /// The backend and the engine that computes the network on it (`auto` resolved: the
     /// fast path on the CPU, burn on a GPU), or why the pair cannot run.
     pub fn engine(&self) -> Result<(BackendChoice, Engine), String> {
-        let backend: BackendChoice = self.backend.parse().map_err(|e| format!("backend: {e}"))?;
-        if !backend.compiled() {
-            return Err(format!(
-                "backend '{}' is not compiled into this build; rebuild with `--features {}`",
-                backend.name(),
-                backend.name()
-            ));
-        }
+        let backend = self
+            .backend
+            .parse::<BackendChoice>()
+            .map_err(|e| format!("backend: {e}"))?
+            .ensure_compiled()?;
         let engine = match crate::train::agent::engine_for(backend, "engine", self.engine)? {
             Engine::Auto => Engine::Host,
             e => e,
