@@ -454,6 +454,9 @@ pub(crate) fn gather_rows(dst: &mut [f32], src: &[f32], row_len: usize, rows: &[
         d.copy_from_slice(&src[i * row_len..(i + 1) * row_len]);
     };
     let dst = &mut dst[..rows.len() * row_len];
+    if row_len == 0 {
+        return;
+    }
     if dst.len() < 1 << 18 {
         dst.chunks_exact_mut(row_len).zip(rows).for_each(copy);
     } else {
@@ -477,10 +480,8 @@ pub(crate) fn sample_rows(
         let j = rng.random_range(k..available);
         idx.swap(k, j);
     }
-    let mut obs = Vec::with_capacity(take * obs_size);
-    for &i in &idx[..take] {
-        obs.extend_from_slice(&buffer[i * obs_size..(i + 1) * obs_size]);
-    }
+    let mut obs = vec![0.0; take * obs_size];
+    gather_rows(&mut obs, buffer, obs_size, &idx[..take]);
     (obs, take)
 }
 
