@@ -194,8 +194,8 @@ impl PreviousGradient {
     }
 
     /// The cosine between `g` and the kept gradient (`None` when none is kept, 0 when either
-    /// is 0); `g` is kept for the next call.
-    pub fn cosine(&mut self, g: &[f32]) -> Option<f64> {
+    /// is 0), and `Σ g²`, which it sums anyway; `g` is kept for the next call.
+    pub fn cosine(&mut self, g: &[f32]) -> (Option<f64>, f64) {
         let (dot, sum_sq) = lanes::vectorized(
             #[inline(always)]
             || {
@@ -214,7 +214,48 @@ impl PreviousGradient {
         self.g.clear();
         self.g.extend_from_slice(g);
         self.sum_sq = sum_sq;
-        cosine
+        (cosine, sum_sq)
+    }
+}
+
+/// What a minibatch gradient step logs about its gradient, measured before clipping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GradientMeasures {
+    /// The norm over each parameter group ([`group_norms`]).
+    pub groups: Vec<(&'static str, f64)>,
+    /// The cosine with the previous step's gradient ([`PreviousGradient::cosine`]).
+    pub cosine: Option<f64>,
+    /// The global L2 norm.
+    pub norm: f64,
+}
+
+/// Below this many gradient values the measures run one after another: handing half of them
+/// to another thread costs more than it saves.
+const PARALLEL_MEASURES: usize = 1 << 18;
+
+/// Measures `g` (per-group norms, cosine with `prev`, which then keeps `g`; global norm), then
+/// clips it to `max_norm` as [`crate::optim::clip_global_norm`] does. The group norms and the
+/// cosine read `g` independently, so large gradients compute them side by side on the pool;
+/// each is the same sum in the same order on any thread, and the global norm is the cosine's
+/// own sum of squares, so the numbers are those of measuring one after another.
+pub fn measure_and_clip(
+    groups: &[(&'static str, Vec<(usize, usize)>)],
+    prev: &mut PreviousGradient,
+    g: &mut [f32],
+    max_norm: Option<f64>,
+) -> GradientMeasures {
+    let view = &*g;
+    let (groups, (cosine, sum_sq)) = if view.len() >= PARALLEL_MEASURES {
+        rayon::join(|| group_norms(groups, view), || prev.cosine(view))
+    } else {
+        (group_norms(groups, view), prev.cosine(view))
+    };
+    let norm = sum_sq.sqrt();
+    crate::optim::clip_to_norm(g, norm, max_norm);
+    GradientMeasures {
+        groups,
+        cosine,
+        norm,
     }
 }
 
@@ -565,4 +606,53 @@ pub(crate) fn argmax(values: &[f32]) -> u32 {
         }
     }
     best as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The group norms and the cosine side by side on the pool, and the clip from the cosine's
+    /// sum of squares, give the numbers of `group_norms`, `cosine` and `clip_global_norm` in
+    /// turn, bit for bit, on any pool.
+    #[test]
+    fn measuring_side_by_side_gives_the_numbers_of_measuring_in_turn() {
+        let n = PARALLEL_MEASURES + 37;
+        let g: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919) % 1001) as f32 * 1e-3 - 0.5)
+            .collect();
+        let prev: Vec<f32> = (0..n).map(|i| ((i * 31) % 17) as f32 - 8.0).collect();
+        let groups = vec![
+            ("grad_norm_a", vec![(0, 1000), (5000, 70_000)]),
+            ("grad_norm_b", vec![(70_000, n)]),
+        ];
+        let mut kept = PreviousGradient::default();
+        kept.cosine(&prev);
+        let mut clipped = g.clone();
+        let want_groups = group_norms(&groups, &clipped);
+        let (want_cosine, _) = kept.cosine(&clipped);
+        let want_norm = crate::optim::clip_global_norm(&mut clipped, Some(1.0));
+        assert!(want_norm > 1.0, "the test gradient must be clipped");
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut p = PreviousGradient::default();
+            p.cosine(&prev);
+            let mut h = g.clone();
+            let m = pool.install(|| measure_and_clip(&groups, &mut p, &mut h, Some(1.0)));
+            assert_eq!(m.groups, want_groups, "{threads} threads");
+            assert_eq!(m.cosine, want_cosine, "{threads} threads");
+            assert_eq!(m.norm.to_bits(), want_norm.to_bits(), "{threads} threads");
+            assert!(
+                h.iter()
+                    .zip(&clipped)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{threads} threads: the clipped gradient differs"
+            );
+            // The unclipped gradient is kept for the next step's cosine.
+            assert_eq!(p.cosine(&prev).0, kept.clone().cosine(&prev).0);
+        }
+    }
 }

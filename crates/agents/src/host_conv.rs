@@ -73,9 +73,12 @@ pub struct CnnPass {
     /// `[B, C·H·W]` features (post-ReLU, channel-major): the trunk's input.
     pub features: Vec<f32>,
     batch: usize,
-    // Backward scratch.
-    dy: Vec<f32>,
-    dpatch: Vec<f32>,
+    // Backward scratch, one buffer per layer: a buffer that changed size would be cleared
+    // and zero-filled on every pass.
+    /// ∂L/∂(each layer's output), `[B·positions, out]`.
+    dy: [Vec<f32>; 3],
+    /// ∂L/∂(each layer's patches), `[B·positions, patch]` (index 0 unused).
+    dpatch: [Vec<f32>; 3],
     dweight: Vec<f32>,
     norm_scratch: Vec<f32>,
 }
@@ -226,17 +229,16 @@ impl HostNatureCnn {
         let last = self.layers[2];
         let (p, c) = (last.positions(), last.c_out);
         sized(&mut pass.features, batch * p * c);
-        for (dst, src) in pass
-            .features
-            .chunks_exact_mut(p * c)
-            .zip(pass.outs[2].chunks_exact(p * c))
-        {
-            for (pos, row) in src.chunks_exact(c).enumerate() {
-                for (ch, &v) in row.iter().enumerate() {
-                    dst[ch * p + pos] = v;
+        pass.features
+            .par_chunks_exact_mut(p * c)
+            .zip(pass.outs[2].par_chunks_exact(p * c))
+            .for_each(|(dst, src)| {
+                for (pos, row) in src.chunks_exact(c).enumerate() {
+                    for (ch, &v) in row.iter().enumerate() {
+                        dst[ch * p + pos] = v;
+                    }
                 }
-            }
-        }
+            });
     }
 
     /// Gradients of the CNN's parameters from `dfeatures = ∂L/∂features` (`[B, C·H·W]`),
@@ -247,8 +249,10 @@ impl HostNatureCnn {
         let last = self.layers[2];
         let (p, c) = (last.positions(), last.c_out);
         // [B, C·P] → [B·P, C], through the last ReLU.
-        let mut dy = std::mem::take(&mut pass.dy);
-        sized(&mut dy, batch * p * c);
+        let mut dys = std::mem::take(&mut pass.dy);
+        let mut dpatches = std::mem::take(&mut pass.dpatch);
+        let dy = &mut dys[2];
+        sized(dy, batch * p * c);
         dy.par_chunks_exact_mut(p * c)
             .zip(dfeatures.par_chunks_exact(p * c))
             .zip(pass.outs[2].par_chunks_exact(p * c))
@@ -261,18 +265,19 @@ impl HostNatureCnn {
                     }
                 }
             });
-        let mut dpatch = std::mem::take(&mut pass.dpatch);
         let mut dweight = std::mem::take(&mut pass.dweight);
         for li in (0..3).rev() {
             let l = self.layers[li];
             let rows = batch * l.positions();
+            let (below, here) = dys.split_at_mut(li);
+            let dy = &mut here[0];
             if let Some((g, bt)) = l.norm {
                 // dy is ∂L/∂(γ x̂ + β): into ∂γ, ∂β and ∂L/∂(pre-norm).
                 let n = l.positions() * l.c_out;
                 let (head, tail) = grads.split_at_mut(bt);
                 let (g_gamma, g_beta) = (&mut head[g..g + n], &mut tail[..n]);
                 par_map_layer_norm_backward(
-                    &mut dy,
+                    dy,
                     &pass.xhat[li],
                     &pass.inv_std[li],
                     &pass.gamma_hwc[li],
@@ -283,13 +288,13 @@ impl HostNatureCnn {
                     &mut pass.norm_scratch,
                 );
             }
-            par_add_row_sums(&mut grads[l.b..l.b + l.c_out], &dy);
+            par_add_row_sums(&mut grads[l.b..l.b + l.c_out], dy);
             // ∂W (patch order) = dYᵀ · patches: [out, patch].
             sized(&mut dweight, l.c_out * l.patch());
             dweight.iter_mut().for_each(|v| *v = 0.0);
             mm_at_b(
                 &mut dweight,
-                &dy,
+                dy,
                 &pass.patches[li],
                 rows,
                 l.c_out,
@@ -303,20 +308,15 @@ impl HostNatureCnn {
             add_from_patch_order(&dweight, &l.geometry, gw);
             // ∂patches = dY · W: [rows, patch], then scattered back onto the input grid and
             // through the ReLU of the layer below.
-            sized(&mut dpatch, rows * l.patch());
-            mm(
-                &mut dpatch,
-                &dy,
-                &pass.permuted[li],
-                rows,
-                l.c_out,
-                l.patch(),
-            );
-            let below = &pass.outs[li - 1];
-            sized(&mut dy, below.len());
-            par_col2im(&dpatch, batch, &l.geometry, &mut dy);
+            let dpatch = &mut dpatches[li];
+            sized(dpatch, rows * l.patch());
+            mm(dpatch, dy, &pass.permuted[li], rows, l.c_out, l.patch());
+            let out_below = &pass.outs[li - 1];
+            let dy = &mut below[li - 1];
+            sized(dy, out_below.len());
+            par_col2im(dpatch, batch, &l.geometry, dy);
             dy.par_chunks_mut(1 << 14)
-                .zip(below.par_chunks(1 << 14))
+                .zip(out_below.par_chunks(1 << 14))
                 .for_each(|(d, o)| {
                     d.iter_mut().zip(o).for_each(|(d, &o)| {
                         if o <= 0.0 {
@@ -325,8 +325,8 @@ impl HostNatureCnn {
                     })
                 });
         }
-        pass.dy = dy;
-        pass.dpatch = dpatch;
+        pass.dy = dys;
+        pass.dpatch = dpatches;
         pass.dweight = dweight;
     }
 }

@@ -19,7 +19,7 @@
 use crate::encoders::{unfold_grid_into, InputLayout};
 use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_head;
-use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized};
+use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized, zero};
 use crate::host_regularizer::WeightSlot;
 use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
 use crate::layers::residual::{Residual, ResidualBlock, ResidualCache};
@@ -592,10 +592,10 @@ impl HostQNet {
     ) {
         let mut from = 0;
         for &(lo, hi) in &self.overwritten {
-            grads[from..lo].fill(0.0);
+            zero(&mut grads[from..lo]);
             from = hi;
         }
-        grads[from..].fill(0.0);
+        zero(&mut grads[from..]);
         let batch = fwd.batch;
         let hd = self.head;
         if host_head::fits(hd.d_in) && hd.d_out <= host_head::FEW_ACTIONS {
@@ -796,6 +796,32 @@ mod tests {
             &cq,
             Some(EmbeddingGrad::Dense(&ce)),
             &mut g_host,
+        );
+        // The pass's buffers, reused after a batch of another size, hold nothing over: the
+        // same batch again gives the same gradient bit for bit.
+        let larger = batch + 2;
+        let more: Vec<f32> = (0..larger * layout.obs_size())
+            .map(|i| obs[i % obs.len()])
+            .collect();
+        host.forward_into(&flat, &more, larger, &mut fwd);
+        let dq_more: Vec<f32> = (0..larger * actions).map(|i| cq[i % cq.len()]).collect();
+        let mut g_more = vec![f32::NAN; flat.len()];
+        host.backward(&flat, &mut fwd, &dq_more, None, &mut g_more);
+        host.forward_into(&flat, &obs, batch, &mut fwd);
+        let mut g_again = vec![f32::NAN; flat.len()];
+        host.backward(
+            &flat,
+            &mut fwd,
+            &cq,
+            Some(EmbeddingGrad::Dense(&ce)),
+            &mut g_again,
+        );
+        assert!(
+            g_again
+                .iter()
+                .zip(&g_host)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "a reused pass changed the gradient"
         );
         let scale = g_burn.iter().fold(0.0f32, |m, g| m.max(g.abs()));
         for (slot, s) in playout.slots.iter().enumerate() {

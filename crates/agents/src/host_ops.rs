@@ -13,6 +13,16 @@ pub(crate) fn sized(v: &mut Vec<f32>, n: usize) {
     }
 }
 
+/// Sets `v` to zero, on the pool when it is large (the whole gradient of an Atari network,
+/// 6.8 MB, at every step).
+pub(crate) fn zero(v: &mut [f32]) {
+    if v.len() < 1 << 18 {
+        v.fill(0.0);
+    } else {
+        v.par_chunks_mut(1 << 14).for_each(|b| b.fill(0.0));
+    }
+}
+
 /// `out[j] += Σᵢ m[i, j]` over the rows of `m` (`[rows, out.len()]`) in order: a bias gradient.
 pub(crate) fn add_row_sums(out: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(out.len()) {

@@ -36,7 +36,7 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use crate::agent::{
-    argmax, sample_rows, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
+    argmax, measure_and_clip, sample_rows, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
     RepresentationReport,
 };
 use crate::encoders::InputLayout;
@@ -44,7 +44,7 @@ use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
 use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
-use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerKind, OptimizerState};
+use crate::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{Engine, NetPass, TrainableNet};
@@ -1400,10 +1400,11 @@ impl Ppo {
                 return Err(e);
             }
         };
-        stats.grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
-        stats.grad_cosine = self.prev_grad.cosine(&g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
-        let grad_norm = clip_global_norm(&mut g, max_norm);
+        let measures = measure_and_clip(&self.grad_groups, &mut self.prev_grad, &mut g, max_norm);
+        stats.grad_groups = measures.groups;
+        stats.grad_cosine = measures.cosine;
+        let grad_norm = measures.norm;
         if !grad_norm.is_finite() {
             self.grads = g;
             return Err(AgentError::NonFinite {

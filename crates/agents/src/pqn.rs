@@ -18,14 +18,17 @@ use isorl_geometry::{Regularizer, SigReg, SigRegConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{argmax, gather_rows, sample_rows, ActionBatch, GreedyPolicy, LandscapeRequest};
+use crate::agent::{
+    argmax, gather_rows, measure_and_clip, sample_rows, ActionBatch, GradientMeasures,
+    GreedyPolicy, LandscapeRequest,
+};
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::HostQNet;
 use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
-use crate::optim::{clip_global_norm, OptimizerConfig, OptimizerState};
+use crate::optim::{OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{NetPass, TrainableNet};
@@ -289,6 +292,24 @@ struct Rollout {
     truncated: Vec<bool>,
     next_q: Vec<f32>,
     final_q: Vec<f32>,
+}
+
+impl Rollout {
+    /// Empties the buffers for a rollout of `transitions` transitions, keeping their memory:
+    /// an Atari rollout's observations are 462 MB, and fresh pages cost a fault each on first
+    /// write.
+    fn start(&mut self, transitions: usize, obs_size: usize) {
+        self.obs.clear();
+        self.obs.reserve(transitions * obs_size);
+        for v in [&mut self.rewards, &mut self.next_q, &mut self.final_q] {
+            v.clear();
+        }
+        self.actions.clear();
+        self.terminated.clear();
+        self.truncated.clear();
+        self.next_q.resize(transitions, 0.0);
+        self.final_q.resize(transitions, 0.0);
+    }
 }
 
 /// The transitions the landscape is measured on.
@@ -560,16 +581,7 @@ impl Pqn {
             self.schedule_horizon(),
         );
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
-        let r = &mut self.rollout;
-        *r = Rollout {
-            obs: Vec::with_capacity(n * t_len * obs_size),
-            actions: Vec::with_capacity(n * t_len),
-            rewards: Vec::with_capacity(n * t_len),
-            terminated: Vec::with_capacity(n * t_len),
-            truncated: Vec::with_capacity(n * t_len),
-            next_q: vec![0.0; n * t_len],
-            final_q: vec![0.0; n * t_len],
-        };
+        self.rollout.start(n * t_len, obs_size);
         let mut q = self.q_values(env.observations(), n);
         let mut actions = vec![0u32; n];
         let mut truncated_obs = Vec::new();
@@ -865,10 +877,12 @@ impl Pqn {
             crate::agent::GradientSplit::of(&g, &g_reg)
         });
         self.train_pass = pass;
-        let grad_groups = crate::agent::group_norms(&self.grad_groups, &g);
-        let grad_cosine = self.prev_grad.cosine(&g);
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
-        let grad_norm = clip_global_norm(&mut g, max_norm);
+        let GradientMeasures {
+            groups: grad_groups,
+            cosine: grad_cosine,
+            norm: grad_norm,
+        } = measure_and_clip(&self.grad_groups, &mut self.prev_grad, &mut g, max_norm);
         if !grad_norm.is_finite() {
             return Err(nonfinite("gradient norm", grad_norm));
         }

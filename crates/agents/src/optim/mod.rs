@@ -248,14 +248,26 @@ pub fn clip_global_norm(grads: &mut [f32], max_norm: Option<f64>) -> f64 {
         || lanes::sum_sq_f64(grads),
     )
     .sqrt();
-    if let Some(max_norm) = max_norm {
-        let coef = max_norm / (norm + 1e-6);
-        if coef < 1.0 {
-            let c = coef as f32;
+    clip_to_norm(grads, norm, max_norm);
+    norm
+}
+
+/// The clip of [`clip_global_norm`] for gradients whose joint norm `norm` is already known.
+/// Each value is scaled alone, so large gradients scale on the pool.
+pub fn clip_to_norm(grads: &mut [f32], norm: f64, max_norm: Option<f64>) {
+    use rayon::prelude::*;
+    let Some(max_norm) = max_norm else { return };
+    let coef = max_norm / (norm + 1e-6);
+    if coef < 1.0 {
+        let c = coef as f32;
+        if grads.len() < 1 << 18 {
             grads.iter_mut().for_each(|g| *g *= c);
+        } else {
+            grads
+                .par_chunks_mut(1 << 14)
+                .for_each(|block| block.iter_mut().for_each(|g| *g *= c));
         }
     }
-    norm
 }
 
 #[cfg(test)]
