@@ -14,6 +14,10 @@ pub enum Command {
     /// PPO presets (ppo-cartpole; ppo-minatar on Breakout), with and without SIGReg, and
     /// SIGReg's overhead.
     Train(TrainArgs),
+    /// Thread scaling: the same presets (with SIGReg, as they train) at each thread count of
+    /// `--counts`, back to back in each round, and the speed-up over the first count paired by
+    /// round. Results do not depend on the thread count, so every count trains the same run.
+    Threads(ThreadsArgs),
     /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
     /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
     Learning(LearningArgs),
@@ -114,6 +118,67 @@ pub struct TrainArgs {
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ThreadsArgs {
+    /// Thread counts to compare; the speed-up is over the first.
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1usize, 2])]
+    counts: Vec<usize>,
+    /// Environment steps per run (after a one-iteration warm-up inside the run).
+    #[arg(long, default_value_t = 200_000)]
+    steps: u64,
+    /// Which agent's presets: pqn, ppo or all.
+    #[arg(long, default_value = "all")]
+    agent: String,
+    /// Only the cases on this environment id; `Breakout-v5` selects pqn-atari (see `bench
+    /// train --env`).
+    #[arg(long)]
+    env: Option<String>,
+    /// Rounds; in each, every case runs at every count back to back (the order of the counts
+    /// alternates between rounds).
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The `(preset, env, λ_sig)` cases of `bench train` and `bench threads` for `--agent` and
+/// `--env`: each preset on its benchmark envs at its own λ_sig. `pqn-atari` only when its env
+/// is named.
+fn train_cases(agent: &str, env: Option<&str>) -> Result<Vec<(String, String, f64)>> {
+    let pqn = [
+        ("pqn-cartpole", "CartPole-v1", 1.0),
+        ("pqn-minatar", "Breakout-MinAtar", 1.0),
+        ("pqn-minatar", "SpaceInvaders-MinAtar", 1.0),
+        ("pqn-atari", "Breakout-v5", 1.0),
+    ];
+    let ppo = [
+        ("ppo-cartpole", "CartPole-v1", 0.2),
+        ("ppo-minatar", "Breakout-MinAtar", 0.2),
+    ];
+    let chosen: Vec<_> = match agent {
+        "pqn" => pqn.to_vec(),
+        "ppo" => ppo.to_vec(),
+        "all" => pqn.iter().chain(&ppo).copied().collect(),
+        other => return Err(anyhow!("--agent {other}: expected pqn, ppo or all")),
+    };
+    let cases: Vec<_> = chosen
+        .into_iter()
+        .filter(|&(preset, case_env, _)| match env {
+            Some(e) => e == case_env,
+            None => preset != "pqn-atari",
+        })
+        .map(|(p, e, c)| (p.to_string(), e.to_string(), c))
+        .collect();
+    if cases.is_empty() {
+        return Err(anyhow!(
+            "--env {}: no {agent} benchmark case runs on it",
+            env.unwrap_or("")
+        ));
+    }
+    Ok(cases)
 }
 
 #[derive(clap::Args)]
@@ -242,39 +307,10 @@ pub fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Train(a) => {
-            let mut cases = Vec::new();
-            let pqn = [
-                ("pqn-cartpole", "CartPole-v1", 1.0),
-                ("pqn-minatar", "Breakout-MinAtar", 1.0),
-                ("pqn-minatar", "SpaceInvaders-MinAtar", 1.0),
-                ("pqn-atari", "Breakout-v5", 1.0),
-            ];
-            let ppo = [
-                ("ppo-cartpole", "CartPole-v1", 0.2),
-                ("ppo-minatar", "Breakout-MinAtar", 0.2),
-            ];
-            let chosen: Vec<_> = match a.agent.as_str() {
-                "pqn" => pqn.to_vec(),
-                "ppo" => ppo.to_vec(),
-                "all" => pqn.iter().chain(&ppo).copied().collect(),
-                other => return Err(anyhow!("--agent {other}: expected pqn, ppo or all")),
-            };
-            for (preset, env, coef) in chosen {
-                let named = a.env.as_deref() == Some(env);
-                if !named && (a.env.is_some() || preset == "pqn-atari") {
-                    continue;
-                }
-                for coef in [0.0, coef] {
-                    cases.push((preset.to_string(), env.to_string(), coef));
-                }
-            }
-            if cases.is_empty() {
-                return Err(anyhow!(
-                    "--env {}: no {} benchmark case runs on it",
-                    a.env.as_deref().unwrap_or(""),
-                    a.agent
-                ));
-            }
+            let cases: Vec<_> = train_cases(&a.agent, a.env.as_deref())?
+                .into_iter()
+                .flat_map(|(p, e, c)| [(p.clone(), e.clone(), 0.0), (p, e, c)])
+                .collect();
             let mut set = vec![
                 format!("pqn.engine={}", a.engine),
                 format!("ppo.engine={}", a.engine),
@@ -319,6 +355,51 @@ pub fn run(cmd: Command) -> Result<()> {
                     100.0 * lo,
                     100.0 * hi
                 );
+            }
+            Ok(())
+        }
+        Command::Threads(a) => {
+            if let Some(&bad) = a.counts.iter().find(|&&c| c == 0 || c > 1024) {
+                return Err(anyhow!(
+                    "--counts {bad}: each thread count must be 1 to 1024"
+                ));
+            }
+            let cases = train_cases(&a.agent, a.env.as_deref())?;
+            let rows = isorl_lab::bench::thread_scaling(&cases, &a.counts, a.steps, a.repeats)
+                .map_err(|e| anyhow!(e))?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            let counts: Vec<String> = a.counts.iter().map(|c| c.to_string()).collect();
+            print!("| preset | env | engine |");
+            for c in &counts {
+                print!(" steps/s, {c} thread(s) (median, range) |");
+            }
+            for c in &counts[1..] {
+                print!(
+                    " {c} / {} threads (paired by round: median, range) |",
+                    counts[0]
+                );
+            }
+            println!();
+            println!("|{}", "---|".repeat(3 + 2 * counts.len() - 1));
+            for r in &rows {
+                print!("| {} | {} | {} |", r.preset, r.env, r.engine);
+                for runs in &r.train_sps_runs {
+                    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
+                    let hi = runs.iter().copied().fold(0.0, f64::max);
+                    print!(
+                        " {:.0} ({lo:.0}–{hi:.0}) |",
+                        isorl_lab::bench::median_of(runs)
+                    );
+                }
+                for (mid, lo, hi) in &r.speedups[1..] {
+                    print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
+                }
+                println!();
             }
             Ok(())
         }

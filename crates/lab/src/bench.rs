@@ -35,6 +35,15 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The median of `v` (the upper one of an even count); NaN when empty.
+pub fn median_of(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        median(v.to_vec())
+    }
+}
+
 fn time_ms(f: impl FnOnce()) -> f64 {
     let start = Instant::now();
     f();
@@ -286,15 +295,87 @@ pub fn round_order(round: usize, cases: usize) -> Vec<usize> {
 /// machine's speed drifts between rounds by more than the overhead being measured, and a
 /// pair from one round shares its drift.
 pub fn paired_overhead(base: &TrainBenchRow, with_sigreg: &TrainBenchRow) -> (f64, f64, f64) {
-    let ratios: Vec<f64> = base
-        .train_sps_runs
-        .iter()
-        .zip(&with_sigreg.train_sps_runs)
-        .map(|(b, s)| b / s - 1.0)
-        .collect();
+    let (mid, lo, hi) = paired_ratio(&base.train_sps_runs, &with_sigreg.train_sps_runs);
+    (mid - 1.0, lo - 1.0, hi - 1.0)
+}
+
+/// `a[r] / b[r]` for each round `r` both ran: (median, lowest, highest).
+pub fn paired_ratio(a: &[f64], b: &[f64]) -> (f64, f64, f64) {
+    let ratios: Vec<f64> = a.iter().zip(b).map(|(x, y)| x / y).collect();
     let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    (median(ratios), lo, hi)
+    (median_of(&ratios), lo, hi)
+}
+
+/// One case of the thread-scaling benchmark.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ThreadScalingRow {
+    /// Preset.
+    pub preset: String,
+    /// Environment.
+    pub env: String,
+    /// λ_sig.
+    pub reg_coef: f64,
+    /// The engine that ran.
+    pub engine: String,
+    /// Environment steps timed per run.
+    pub steps: u64,
+    /// The thread counts, in the order given.
+    pub threads: Vec<usize>,
+    /// Per thread count, every round's steps per second.
+    pub train_sps_runs: Vec<Vec<f64>>,
+    /// Per thread count, the speed over the first count's from the same round: (median,
+    /// lowest, highest) over the rounds. The first is (1, 1, 1).
+    pub speedups: Vec<(f64, f64, f64)>,
+}
+
+/// Trains each `(preset, env, λ_sig)` at every thread count of `counts`, each run in a pool of
+/// that many workers, for `repeats` rounds. Within a round a case's counts run back to back
+/// (in reversed order every other round), and the speed-up is taken within the round: the
+/// machine's speed drifts between rounds by more than the difference between neighbouring
+/// counts' runs.
+pub fn thread_scaling(
+    cases: &[(String, String, f64)],
+    counts: &[usize],
+    steps: u64,
+    repeats: usize,
+) -> Result<Vec<ThreadScalingRow>, String> {
+    if counts.is_empty() {
+        return Err("no thread counts to compare".into());
+    }
+    let pools = counts
+        .iter()
+        .map(|&n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| format!("cannot start {n} worker threads: {e}"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut rows = Vec::with_capacity(cases.len());
+    for (i, case) in cases.iter().enumerate() {
+        let mut runs = vec![Vec::new(); counts.len()];
+        let mut engine = String::new();
+        for round in 0..repeats.max(1) {
+            for k in round_order(round, counts.len()) {
+                let row = pools[k].install(|| train_speed_once(case, steps, &[], i))?;
+                engine = row.engine;
+                runs[k].push(row.train_sps);
+            }
+        }
+        let speedups = runs.iter().map(|r| paired_ratio(r, &runs[0])).collect();
+        rows.push(ThreadScalingRow {
+            preset: case.0.clone(),
+            env: case.1.clone(),
+            reg_coef: case.2,
+            engine,
+            steps,
+            threads: counts.to_vec(),
+            train_sps_runs: runs,
+            speedups,
+        });
+    }
+    Ok(rows)
 }
 
 fn train_speed_once(
@@ -437,6 +518,22 @@ mod paired_tests {
             (lo - 0.0).abs() < 1e-12 && (hi - 0.1).abs() < 1e-12,
             "{lo} {hi}"
         );
+    }
+
+    #[test]
+    fn thread_scaling_trains_every_count_in_every_round() {
+        let cases = [("pqn-cartpole".to_string(), "CartPole-v1".to_string(), 1.0)];
+        let rows = thread_scaling(&cases, &[1, 2], 2 * 32 * 64, 3).unwrap();
+        assert_eq!(rows.len(), 1);
+        let r = &rows[0];
+        assert_eq!(r.threads, vec![1, 2]);
+        assert_eq!(r.engine, "host");
+        assert!(r.train_sps_runs.iter().all(|runs| runs.len() == 3));
+        assert!(r.train_sps_runs.iter().flatten().all(|&s| s > 0.0));
+        assert_eq!(r.speedups[0], (1.0, 1.0, 1.0));
+        let (mid, lo, hi) = r.speedups[1];
+        assert!(lo <= mid && mid <= hi && lo > 0.0, "{:?}", r.speedups);
+        assert!(thread_scaling(&cases, &[], 512, 1).is_err());
     }
 
     #[test]
