@@ -36,12 +36,13 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use crate::agent::{
-    argmax, measure_and_clip, sample_rows, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
-    RepresentationReport,
+    argmax, gather_rows, measure_and_clip, sample_rows, ActionBatch, Counters, GreedyPolicy,
+    LandscapeRequest, RepresentationReport,
 };
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
 use crate::host_net::{HostForward, HostQNet};
+use crate::host_ops::sized;
 use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
@@ -1340,11 +1341,10 @@ impl Ppo {
             }
             for chunk in order.chunks(mb) {
                 mb_data.clear();
+                let ro = &self.rollout;
+                sized(&mut mb_data.obs, chunk.len() * obs_size);
+                gather_rows(&mut mb_data.obs, &ro.obs, obs_size, chunk);
                 for &i in chunk {
-                    let ro = &self.rollout;
-                    mb_data
-                        .obs
-                        .extend_from_slice(&ro.obs[i * obs_size..(i + 1) * obs_size]);
                     mb_data
                         .actions
                         .extend_from_slice(&ro.actions[i * aw..(i + 1) * aw]);
@@ -1768,8 +1768,9 @@ impl Minibatch {
         }
     }
 
+    /// Empties the per-row columns for the next minibatch; `obs` keeps its length, since the
+    /// gather overwrites all of it.
     fn clear(&mut self) {
-        self.obs.clear();
         self.actions.clear();
         self.old_log_probs.clear();
         self.old_values.clear();
