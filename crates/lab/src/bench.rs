@@ -32,10 +32,15 @@ pub struct SigRegBenchRow {
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
 
-/// The median of `v` (the upper one of an even count); NaN when empty.
+/// The median of `v` (the mean of the middle two of an even count); NaN when empty.
 pub fn median_of(v: &[f64]) -> f64 {
     if v.is_empty() {
         f64::NAN
@@ -518,6 +523,13 @@ mod paired_tests {
             (lo - 0.0).abs() < 1e-12 && (hi - 0.1).abs() < 1e-12,
             "{lo} {hi}"
         );
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
+        assert_eq!(median_of(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median_of(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median_of(&[]).is_nan());
     }
 
     #[test]
