@@ -13,8 +13,8 @@ pub(crate) fn sized(v: &mut Vec<f32>, n: usize) {
     }
 }
 
-/// Sets `v` to zero, on the pool when it is large (the whole gradient of an Atari network,
-/// 6.8 MB, at every step).
+/// Sets `v` to zero, on the pool when it is large (the whole gradient of the Atari network,
+/// 14 MB, at every step).
 pub(crate) fn zero(v: &mut [f32]) {
     if v.len() < 1 << 18 {
         v.fill(0.0);
