@@ -301,14 +301,14 @@ impl Rollout {
     fn start(&mut self, transitions: usize, obs_size: usize) {
         self.obs.clear();
         self.obs.reserve(transitions * obs_size);
-        for v in [&mut self.rewards, &mut self.next_q, &mut self.final_q] {
-            v.clear();
-        }
         self.actions.clear();
+        self.rewards.clear();
         self.terminated.clear();
         self.truncated.clear();
-        self.next_q.resize(transitions, 0.0);
-        self.final_q.resize(transitions, 0.0);
+        for q in [&mut self.next_q, &mut self.final_q] {
+            q.clear();
+            q.resize(transitions, 0.0);
+        }
     }
 }
 

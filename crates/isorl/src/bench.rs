@@ -144,6 +144,13 @@ pub struct ThreadsArgs {
     json: bool,
 }
 
+/// `median (lowest–highest)` of steps-per-second runs, as the tables print them.
+fn median_and_range(runs: &[f64]) -> String {
+    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = runs.iter().copied().fold(0.0, f64::max);
+    format!("{:.0} ({lo:.0}–{hi:.0})", isorl_lab::bench::median_of(runs))
+}
+
 /// The `(preset, env, λ_sig)` cases of `bench train` and `bench threads` for `--agent` and
 /// `--env`: each preset on its benchmark envs at its own λ_sig. `pqn-atari` only when its env
 /// is named.
@@ -330,15 +337,7 @@ pub fn run(cmd: Command) -> Result<()> {
                 "| preset | env | engine | steps/s λ_sig=0 (median, range) | λ_sig | steps/s with SIGReg (median, range) | SIGReg overhead (of medians) | SIGReg overhead (paired by round: median, range) |"
             );
             println!("|---|---|---|---|---|---|---|---|");
-            let range = |r: &isorl_lab::bench::TrainBenchRow| {
-                let lo = r
-                    .train_sps_runs
-                    .iter()
-                    .copied()
-                    .fold(f64::INFINITY, f64::min);
-                let hi = r.train_sps_runs.iter().copied().fold(0.0, f64::max);
-                format!("{:.0} ({lo:.0}–{hi:.0})", r.train_sps)
-            };
+            let range = |r: &isorl_lab::bench::TrainBenchRow| median_and_range(&r.train_sps_runs);
             for pair in rows.chunks(2) {
                 let (base, sig) = (&pair[0], &pair[1]);
                 let (mid, lo, hi) = isorl_lab::bench::paired_overhead(base, sig);
@@ -389,12 +388,7 @@ pub fn run(cmd: Command) -> Result<()> {
             for r in &rows {
                 print!("| {} | {} | {} |", r.preset, r.env, r.engine);
                 for runs in &r.train_sps_runs {
-                    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
-                    let hi = runs.iter().copied().fold(0.0, f64::max);
-                    print!(
-                        " {:.0} ({lo:.0}–{hi:.0}) |",
-                        isorl_lab::bench::median_of(runs)
-                    );
+                    print!(" {} |", median_and_range(runs));
                 }
                 for (mid, lo, hi) in &r.speedups[1..] {
                     print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
