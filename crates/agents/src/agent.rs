@@ -487,12 +487,33 @@ pub struct RepresentationReport {
     pub dormant_trunk_pct: f64,
 }
 
-/// Rows `rows` of `src` (`row_len` values each) into `dst`, in that order: a minibatch's
-/// observations. Large gathers (Atari frames, 14 MB for 128 rows) copy on the pool.
-pub(crate) fn gather_rows(dst: &mut [f32], src: &[f32], row_len: usize, rows: &[usize]) {
+/// A value an observation buffer holds: `f32`, or `u8` where the environment makes bytes
+/// (Atari frames). Either widens to `f32` exactly.
+pub(crate) trait ObsValue: Copy + Send + Sync {
+    /// `src` into `dst` (of the same length) as `f32`.
+    fn widen(src: &[Self], dst: &mut [f32]);
+}
+
+impl ObsValue for f32 {
+    fn widen(src: &[f32], dst: &mut [f32]) {
+        dst.copy_from_slice(src);
+    }
+}
+
+impl ObsValue for u8 {
+    fn widen(src: &[u8], dst: &mut [f32]) {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = f32::from(s);
+        }
+    }
+}
+
+/// Rows `rows` of `src` (`row_len` values each) into `dst` as `f32`, in that order: a
+/// minibatch's observations. Large gathers (Atari frames, 14 MB for 128 rows) run on the pool.
+pub(crate) fn gather_rows<T: ObsValue>(dst: &mut [f32], src: &[T], row_len: usize, rows: &[usize]) {
     use rayon::prelude::*;
     let copy = |(d, &i): (&mut [f32], &usize)| {
-        d.copy_from_slice(&src[i * row_len..(i + 1) * row_len]);
+        T::widen(&src[i * row_len..(i + 1) * row_len], d);
     };
     let dst = &mut dst[..rows.len() * row_len];
     if row_len == 0 {
@@ -506,9 +527,9 @@ pub(crate) fn gather_rows(dst: &mut [f32], src: &[f32], row_len: usize, rows: &[
 }
 
 /// `samples` distinct rows (at most all) of a `[rows, obs_size]` buffer, drawn from `rng`: the
-/// observations and their count.
-pub(crate) fn sample_rows(
-    buffer: &[f32],
+/// observations (as `f32`) and their count.
+pub(crate) fn sample_rows<T: ObsValue>(
+    buffer: &[T],
     obs_size: usize,
     samples: usize,
     rng: &mut impl rand::Rng,

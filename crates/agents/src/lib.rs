@@ -41,6 +41,7 @@ pub mod optim;
 pub mod params;
 pub mod ppo;
 pub mod pqn;
+mod rollout_obs;
 pub mod torso;
 pub mod trainable;
 

@@ -19,8 +19,7 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{
-    argmax, gather_rows, measure_and_clip, sample_rows, ActionBatch, GradientMeasures,
-    GreedyPolicy, LandscapeRequest,
+    argmax, measure_and_clip, ActionBatch, GradientMeasures, GreedyPolicy, LandscapeRequest,
 };
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
@@ -30,6 +29,7 @@ use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
+use crate::rollout_obs::RolloutObs;
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{NetPass, TrainableNet};
 use std::cell::RefCell;
@@ -285,7 +285,7 @@ const CHURN_PROBE: usize = 128;
 /// One rollout's buffers, `[step][env]`.
 #[derive(Debug, Default, Clone)]
 struct Rollout {
-    obs: Vec<f32>,
+    obs: RolloutObs,
     actions: Vec<u32>,
     rewards: Vec<f32>,
     terminated: Vec<bool>,
@@ -295,12 +295,11 @@ struct Rollout {
 }
 
 impl Rollout {
-    /// Empties the buffers for a rollout of `transitions` transitions, keeping their memory:
-    /// an Atari rollout's observations are 462 MB, and fresh pages cost a fault each on first
-    /// write.
-    fn start(&mut self, transitions: usize, obs_size: usize) {
-        self.obs.clear();
-        self.obs.reserve(transitions * obs_size);
+    /// Empties the buffers for a rollout of `transitions` transitions on `env`, keeping their
+    /// memory: an Atari rollout's observations are 115 MB of bytes, and fresh pages cost a
+    /// fault each on first write.
+    fn start(&mut self, transitions: usize, obs_size: usize, env: &dyn VecEnv) {
+        self.obs.start(transitions * obs_size, env);
         self.actions.clear();
         self.rewards.clear();
         self.terminated.clear();
@@ -548,7 +547,10 @@ impl Pqn {
         let mut landscape_seconds = started.elapsed().as_secs_f64();
         // Churn across this iteration's update, on the rollout's first observations.
         let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let probe_obs = self
+            .rollout
+            .obs
+            .rows(obs_size, &(0..probe_rows).collect::<Vec<_>>());
         let before = self.q_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&targets)?;
         let after = self.q_and_embedding(&probe_obs, probe_rows);
@@ -581,12 +583,12 @@ impl Pqn {
             self.schedule_horizon(),
         );
         let mut rng = stream(self.seed, self.counters.iterations, purpose::EXPLORE);
-        self.rollout.start(n * t_len, obs_size);
+        self.rollout.start(n * t_len, obs_size, env);
         let mut q = self.q_values(env.observations(), n);
         let mut actions = vec![0u32; n];
         let mut truncated_obs = Vec::new();
         for t in 0..t_len {
-            self.rollout.obs.extend_from_slice(env.observations());
+            self.rollout.obs.push(env);
             for (i, a) in actions.iter_mut().enumerate() {
                 *a = if rng.random::<f64>() < eps {
                     rng.random_range(0..self.actions as u32)
@@ -663,14 +665,15 @@ impl Pqn {
         let mb = batch / self.config.num_minibatches;
         let obs_size = self.layout.obs_size();
         let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
-        let mut b = LandscapeBatch::default();
-        for i in crate::agent::draw_without_replacement(batch, mb, &mut rng) {
-            b.obs
-                .extend_from_slice(&self.rollout.obs[i * obs_size..(i + 1) * obs_size]);
-            b.actions.push(self.rollout.actions[i] as usize);
-            b.targets.push(targets[i]);
+        let rows = crate::agent::draw_without_replacement(batch, mb, &mut rng);
+        LandscapeBatch {
+            obs: self.rollout.obs.rows(obs_size, &rows),
+            actions: rows
+                .iter()
+                .map(|&i| self.rollout.actions[i] as usize)
+                .collect(),
+            targets: rows.iter().map(|&i| targets[i]).collect(),
         }
-        b
     }
 
     /// Whether the landscape can be measured on this agent's network.
@@ -765,7 +768,7 @@ impl Pqn {
             }
             for chunk in order.chunks(mb) {
                 onehot.fill(0.0);
-                gather_rows(&mut obs, &self.rollout.obs, obs_size, chunk);
+                self.rollout.obs.gather(&mut obs, obs_size, chunk);
                 for (k, &i) in chunk.iter().enumerate() {
                     onehot[k * self.actions + self.rollout.actions[i] as usize] = 1.0;
                     target[k] = targets[i];
@@ -917,7 +920,7 @@ impl Pqn {
             return Ok(None);
         }
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
-        let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
+        let (obs, take) = self.rollout.obs.sample(obs_size, samples, &mut rng);
         self.net
             .report(
                 &self.params,

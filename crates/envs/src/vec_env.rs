@@ -56,6 +56,12 @@ pub trait VecEnv {
     fn step(&mut self, actions: Actions<'_>) -> Result<(), EnvError>;
     /// Current observations, `num_envs × obs_size`, row-major.
     fn observations(&self) -> &[f32];
+    /// The current observations as bytes, where the environments make bytes (Atari frames):
+    /// `observations()[k] == observation_bytes()[k] as f32` for every `k`. A rollout can keep
+    /// these instead, at a quarter of the memory. `None` elsewhere.
+    fn observation_bytes(&self) -> Option<&[u8]> {
+        None
+    }
     /// Rewards of the last step.
     fn rewards(&self) -> &[f32];
     /// `terminated` flags of the last step.

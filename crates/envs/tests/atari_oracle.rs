@@ -163,6 +163,41 @@ fn a_checkpointed_real_game_continues_identically() {
     assert!(pong.restore(&a.state()).is_err());
 }
 
+/// Games loaded and dropped on four threads at once (as two runs trained side by side in one
+/// process load theirs) play frame for frame like one loaded alone: loading touches Stella's
+/// process-wide state, which `Ale` serialises.
+#[test]
+fn games_loaded_on_several_threads_at_once_play_like_one_loaded_alone() {
+    let py = oracle::python_with("ale_py");
+    let o = options(&py);
+    let play = |o: &AtariOptions| {
+        let mut env = atari::make_env("SpaceInvaders-v5", o).unwrap();
+        let mut obs = vec![0u8; env.observation_len()];
+        env.reset_frames(Some(9), &mut obs);
+        let mut rng = SmallRng::seed_from_u64(4);
+        let mut seen = Vec::new();
+        for _ in 0..60 {
+            let step = env.step_frames(rng.random_range(0..6), &mut obs).unwrap();
+            seen.push((step.reward, obs.iter().map(|&v| v as u64).sum::<u64>()));
+        }
+        seen
+    };
+    let alone = play(&o);
+    let together: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..4)
+            .map(|_| scope.spawn(|| (0..3).map(|_| play(&o)).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    assert_eq!(together.len(), 12);
+    for (k, run) in together.iter().enumerate() {
+        assert_eq!(run, &alone, "game {k} loaded beside others");
+    }
+}
+
 #[test]
 fn the_vector_env_plays_whole_games_of_breakout() {
     let py = oracle::python_with("ale_py");

@@ -139,6 +139,13 @@ pub struct ThreadsArgs {
     /// alternates between rounds).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
+    /// Also train, in each round and for each count N above 1, N one-thread copies of the run
+    /// at once, and report their summed speed over one thread's: what this machine gives N
+    /// independent copies of the work, the ceiling of the N-thread speed-up (virtual CPUs on a
+    /// busy host, SMT siblings and a shared memory bus keep it below N). The first count must
+    /// be 1; the copies need N times the memory of one run.
+    #[arg(long)]
+    side_by_side: bool,
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
@@ -364,8 +371,14 @@ pub fn run(cmd: Command) -> Result<()> {
                 ));
             }
             let cases = train_cases(&a.agent, a.env.as_deref())?;
-            let rows = isorl_lab::bench::thread_scaling(&cases, &a.counts, a.steps, a.repeats)
-                .map_err(|e| anyhow!(e))?;
+            let rows = isorl_lab::bench::thread_scaling(
+                &cases,
+                &a.counts,
+                a.steps,
+                a.repeats,
+                a.side_by_side,
+            )
+            .map_err(|e| anyhow!(e))?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);
@@ -383,8 +396,15 @@ pub fn run(cmd: Command) -> Result<()> {
                     counts[0]
                 );
             }
+            let beside = a.side_by_side && counts.len() > 1;
+            if beside {
+                for c in &counts[1..] {
+                    print!(" {c} one-thread copies at once / 1 thread (ceiling) |");
+                }
+            }
             println!();
-            println!("|{}", "---|".repeat(3 + 2 * counts.len() - 1));
+            let columns = 3 + 2 * counts.len() - 1 + if beside { counts.len() - 1 } else { 0 };
+            println!("|{}", "---|".repeat(columns));
             for r in &rows {
                 print!("| {} | {} | {} |", r.preset, r.env, r.engine);
                 for runs in &r.train_sps_runs {
@@ -392,6 +412,11 @@ pub fn run(cmd: Command) -> Result<()> {
                 }
                 for (mid, lo, hi) in &r.speedups[1..] {
                     print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
+                }
+                if beside {
+                    for (mid, lo, hi) in r.side_by_side[1..].iter().flatten() {
+                        print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
+                    }
                 }
                 println!();
             }

@@ -268,7 +268,7 @@ pub fn train_speed(
     let mut rows: Vec<Option<TrainBenchRow>> = vec![None; cases.len()];
     for round in 0..repeats.max(1) {
         for i in round_order(round, cases.len()) {
-            let row = train_speed_once(&cases[i], steps, set, i)?;
+            let row = train_speed_once(&cases[i], steps, set)?;
             match &mut rows[i] {
                 Some(r) => r.train_sps_runs.push(row.train_sps),
                 slot => *slot = Some(row),
@@ -332,6 +332,14 @@ pub struct ThreadScalingRow {
     /// Per thread count, the speed over the first count's from the same round: (median,
     /// lowest, highest) over the rounds. The first is (1, 1, 1).
     pub speedups: Vec<(f64, f64, f64)>,
+    /// With side-by-side runs asked for, per thread count `N`, every round's summed steps per
+    /// second of `N` one-thread copies of the run trained at once (empty for a count of 1 and
+    /// without them).
+    pub side_by_side_sps_runs: Vec<Vec<f64>>,
+    /// Per thread count `N`, the side-by-side copies' summed speed over the one-thread run of
+    /// the same round, paired like `speedups`: what the machine gives `N` independent copies
+    /// of this work, so the ceiling of its `N`-thread speed-up. `None` where not measured.
+    pub side_by_side: Vec<Option<(f64, f64, f64)>>,
 }
 
 /// Trains each `(preset, env, λ_sig)` at every thread count of `counts`, each run in a pool of
@@ -339,14 +347,26 @@ pub struct ThreadScalingRow {
 /// (in reversed order every other round), and the speed-up is taken within the round: the
 /// machine's speed drifts between rounds by more than the difference between neighbouring
 /// counts' runs.
+///
+/// With `side_by_side`, each round also trains, for every count `N > 1`, `N` one-thread
+/// copies of the run at once (see [`side_by_side_speed`]). A shared or oversubscribed machine
+/// (virtual CPUs on busy hosts, SMT siblings, a shared memory bus) gives independent work less
+/// than `N` times one thread's speed; that is the most the `N`-thread run can reach.
 pub fn thread_scaling(
     cases: &[(String, String, f64)],
     counts: &[usize],
     steps: u64,
     repeats: usize,
+    side_by_side: bool,
 ) -> Result<Vec<ThreadScalingRow>, String> {
     if counts.is_empty() {
         return Err("no thread counts to compare".into());
+    }
+    if side_by_side && counts[0] != 1 {
+        return Err(format!(
+            "side-by-side runs are compared with one thread: the first count must be 1, not {}",
+            counts[0]
+        ));
     }
     let pools = counts
         .iter()
@@ -358,17 +378,25 @@ pub fn thread_scaling(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut rows = Vec::with_capacity(cases.len());
-    for (i, case) in cases.iter().enumerate() {
+    for case in cases {
         let mut runs = vec![Vec::new(); counts.len()];
+        let mut beside = vec![Vec::new(); counts.len()];
         let mut engine = String::new();
         for round in 0..repeats.max(1) {
             for k in round_order(round, counts.len()) {
-                let row = pools[k].install(|| train_speed_once(case, steps, &[], i))?;
+                let row = pools[k].install(|| train_speed_once(case, steps, &[]))?;
                 engine = row.engine;
                 runs[k].push(row.train_sps);
+                if side_by_side && counts[k] > 1 {
+                    beside[k].push(side_by_side_speed(case, steps, counts[k])?);
+                }
             }
         }
         let speedups = runs.iter().map(|r| paired_ratio(r, &runs[0])).collect();
+        let side_by_side = beside
+            .iter()
+            .map(|b| (!b.is_empty()).then(|| paired_ratio(b, &runs[0])))
+            .collect();
         rows.push(ThreadScalingRow {
             preset: case.0.clone(),
             env: case.1.clone(),
@@ -378,16 +406,49 @@ pub fn thread_scaling(
             threads: counts.to_vec(),
             train_sps_runs: runs,
             speedups,
+            side_by_side_sps_runs: beside,
+            side_by_side,
         });
     }
     Ok(rows)
+}
+
+/// The summed steps per second of `copies` one-thread copies of the run of `case`, each on a
+/// thread and a one-thread pool of its own, all started at once. The copies train the same
+/// run, so their training windows overlap but for their start-up's jitter.
+pub fn side_by_side_speed(
+    case: &(String, String, f64),
+    steps: u64,
+    copies: usize,
+) -> Result<f64, String> {
+    let speeds: Vec<Result<f64, String>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..copies)
+            .map(|_| {
+                scope.spawn(move || {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(1)
+                        .build()
+                        .map_err(|e| format!("cannot start a worker thread: {e}"))?;
+                    pool.install(|| train_speed_once(case, steps, &[]))
+                        .map(|row| row.train_sps)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("a side-by-side copy panicked".into()))
+            })
+            .collect()
+    });
+    speeds.into_iter().sum()
 }
 
 fn train_speed_once(
     case: &(String, String, f64),
     steps: u64,
     set: &[String],
-    i: usize,
 ) -> Result<TrainBenchRow, String> {
     use crate::train::{self, ConfigSource, Overrides, Verbosity};
     let (preset, env, coef) = case;
@@ -408,8 +469,12 @@ fn train_speed_once(
             ..Default::default()
         };
         let config = train::resolve(ConfigSource::Preset(preset), &overrides)?;
+        // A folder of its own per run: runs of one process may train at once (side-by-side
+        // copies, tests on several threads).
+        static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let dir =
-            std::env::temp_dir().join(format!("isorl-bench-train-{}-{i}", std::process::id()));
+            std::env::temp_dir().join(format!("isorl-bench-train-{}-{run}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let result = train::train(config, Some(&dir), Verbosity::Quiet);
         let _ = std::fs::remove_dir_all(&dir);
@@ -535,7 +600,7 @@ mod paired_tests {
     #[test]
     fn thread_scaling_trains_every_count_in_every_round() {
         let cases = [("pqn-cartpole".to_string(), "CartPole-v1".to_string(), 1.0)];
-        let rows = thread_scaling(&cases, &[1, 2], 2 * 32 * 64, 3).unwrap();
+        let rows = thread_scaling(&cases, &[1, 2], 2 * 32 * 64, 3, false).unwrap();
         assert_eq!(rows.len(), 1);
         let r = &rows[0];
         assert_eq!(r.threads, vec![1, 2]);
@@ -545,7 +610,29 @@ mod paired_tests {
         assert_eq!(r.speedups[0], (1.0, 1.0, 1.0));
         let (mid, lo, hi) = r.speedups[1];
         assert!(lo <= mid && mid <= hi && lo > 0.0, "{:?}", r.speedups);
-        assert!(thread_scaling(&cases, &[], 512, 1).is_err());
+        assert!(r.side_by_side.iter().all(Option::is_none));
+        assert!(thread_scaling(&cases, &[], 512, 1, false).is_err());
+    }
+
+    #[test]
+    fn side_by_side_copies_are_measured_for_each_count_above_one() {
+        let cases = [("pqn-cartpole".to_string(), "CartPole-v1".to_string(), 0.0)];
+        let rows = thread_scaling(&cases, &[1, 3, 2], 32 * 64, 2, true).unwrap();
+        let r = &rows[0];
+        assert!(r.side_by_side_sps_runs[0].is_empty() && r.side_by_side[0].is_none());
+        for k in 1..3 {
+            assert_eq!(
+                r.side_by_side_sps_runs[k].len(),
+                2,
+                "count {}",
+                r.threads[k]
+            );
+            assert!(r.side_by_side_sps_runs[k].iter().all(|&s| s > 0.0));
+            let (mid, lo, hi) = r.side_by_side[k].expect("measured");
+            assert!(lo <= mid && mid <= hi && lo > 0.0, "{:?}", r.side_by_side);
+        }
+        let err = thread_scaling(&cases, &[2, 1], 512, 1, true).unwrap_err();
+        assert!(err.contains("first count must be 1"), "{err}");
     }
 
     #[test]

@@ -9,7 +9,7 @@
 
 use std::ffi::CString;
 use std::path::Path;
-use std::sync::Once;
+use std::sync::{Mutex, Once};
 
 use atari_env_sys as sys;
 
@@ -30,8 +30,22 @@ pub struct Ale {
 // long as one thread uses it at a time, which `&mut self` ensures.
 unsafe impl Send for Ale {}
 
+/// Held while an instance is made or freed. Stella's loading writes process-wide state (the
+/// cartridge's static description strings, the static generator that fills cartridge RAM), so
+/// two loads on two threads at once — two vector envs built side by side, an evaluation env
+/// built beside training — would race on it.
+static LIFECYCLE: Mutex<()> = Mutex::new(());
+
+fn lifecycle() -> std::sync::MutexGuard<'static, ()> {
+    // The guarded data is `()`: a panic elsewhere while holding it leaves nothing to repair.
+    LIFECYCLE
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 impl Drop for Ale {
     fn drop(&mut self) {
+        let _guard = lifecycle();
         unsafe { sys::ALE_del(self.ptr) }
     }
 }
@@ -62,12 +76,14 @@ impl Ale {
                 reason: format!("ROM path {} holds a NUL byte", rom.display()),
             })?;
         let key = |k: &str| CString::new(k).expect("static key");
+        let guard = lifecycle();
         unsafe {
             let ptr = sys::ALE_new();
             sys::setFloat(ptr, key("repeat_action_probability").as_ptr(), 0.0);
             sys::setInt(ptr, key("frame_skip").as_ptr(), 1);
             sys::setInt(ptr, key("random_seed").as_ptr(), seed);
             sys::loadROM(ptr, path.as_ptr());
+            drop(guard);
             let ale = Ale { ptr };
             if sys::getScreenWidth(ptr) as usize != SCREEN_WIDTH
                 || sys::getScreenHeight(ptr) as usize != SCREEN_HEIGHT

@@ -187,6 +187,10 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
         &self.obs
     }
 
+    fn observation_bytes(&self) -> Option<&[u8]> {
+        Some(&self.frames)
+    }
+
     fn rewards(&self) -> &[f32] {
         &self.rewards
     }
