@@ -36,8 +36,8 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use crate::agent::{
-    argmax, gather_rows, measure_and_clip, sample_rows, ActionBatch, Counters, GreedyPolicy,
-    LandscapeRequest, RepresentationReport,
+    argmax, measure_and_clip, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
+    RepresentationReport,
 };
 use crate::encoders::InputLayout;
 use crate::error::AgentError;
@@ -47,6 +47,7 @@ use crate::host_regularizer::HostRegularizer;
 use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
+use crate::rollout_obs::RolloutObs;
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{Engine, NetPass, TrainableNet};
 
@@ -469,14 +470,46 @@ impl GreedyPolicy for PpoPolicy {
 
 #[derive(Debug, Default, Clone)]
 struct Rollout {
-    /// Normalised observations, as the network saw them.
-    obs: Vec<f32>,
+    /// Observations as the network saw them: normalised floats with `ppo.normalize_obs`,
+    /// else as the env made them (bytes where it makes bytes, see [`RolloutObs`]).
+    obs: RolloutObs,
     /// Discrete indices as f32, or continuous actions (unclipped), `batch × act_width`.
     actions: Vec<f32>,
     log_probs: Vec<f32>,
     values: Vec<f32>,
     rewards: Vec<f32>,
     done: Vec<bool>,
+}
+
+impl Rollout {
+    /// Empties the buffers for `transitions` transitions of `obs_size` observations and
+    /// `act_width` actions, keeping their memory. With `raw_obs` (no normalisation) the
+    /// observations are kept as `env` makes them.
+    fn start(
+        &mut self,
+        transitions: usize,
+        obs_size: usize,
+        act_width: usize,
+        raw_obs: bool,
+        env: &dyn VecEnv,
+    ) {
+        let bytes = raw_obs && env.observation_bytes().is_some();
+        self.obs.start(transitions * obs_size, bytes);
+        for v in [
+            &mut self.actions,
+            &mut self.log_probs,
+            &mut self.values,
+            &mut self.rewards,
+        ] {
+            v.clear();
+        }
+        self.actions.reserve(transitions * act_width);
+        self.log_probs.reserve(transitions);
+        self.values.reserve(transitions);
+        self.rewards.reserve(transitions);
+        self.done.clear();
+        self.done.reserve(transitions);
+    }
 }
 
 mod purpose {
@@ -867,7 +900,10 @@ impl Ppo {
         let mut landscape_seconds = started.elapsed().as_secs_f64();
         let obs_size = self.layout.obs_size();
         let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self.rollout.obs[..probe_rows * obs_size].to_vec();
+        let probe_obs = self
+            .rollout
+            .obs
+            .rows(obs_size, &(0..probe_rows).collect::<Vec<_>>());
         let before = self.policy_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&adv, &returns)?;
         let after = self.policy_and_embedding(&probe_obs, probe_rows);
@@ -900,14 +936,8 @@ impl Ppo {
         let aw = self.act_width();
         let gamma = self.config.gamma as f32;
         let mut rng = stream(self.seed, self.counters.iterations, purpose::ACT);
-        let mut r = Rollout {
-            obs: Vec::with_capacity(n * t_len * obs_size),
-            actions: Vec::with_capacity(n * t_len * aw),
-            log_probs: Vec::with_capacity(n * t_len),
-            values: Vec::with_capacity(n * t_len),
-            rewards: Vec::with_capacity(n * t_len),
-            done: Vec::with_capacity(n * t_len),
-        };
+        let mut r = std::mem::take(&mut self.rollout);
+        r.start(n * t_len, obs_size, aw, self.normalizers.obs.is_none(), env);
         let mut pass = std::mem::take(&mut self.pass);
         let mut lp = vec![0.0f32; out];
         for _ in 0..t_len {
@@ -916,7 +946,10 @@ impl Ppo {
             }
             let obs = self.prepare(env.observations());
             self.forward(&obs, n, false, &mut pass);
-            r.obs.extend_from_slice(&obs);
+            match self.normalizers.obs {
+                Some(_) => r.obs.push_floats(&obs),
+                None => r.obs.push(env),
+            }
             let env_actions = match &self.policy {
                 Policy::Categorical { actions } => {
                     let mut chosen = Vec::with_capacity(n);
@@ -1029,9 +1062,9 @@ impl Ppo {
         let mut rng = stream(self.seed, self.counters.iterations, purpose::LANDSCAPE ^ 1);
         let mut m = Minibatch::with_capacity(mb, obs_size, aw);
         let ro = &self.rollout;
-        for i in crate::agent::draw_without_replacement(batch, mb, &mut rng) {
-            m.obs
-                .extend_from_slice(&ro.obs[i * obs_size..(i + 1) * obs_size]);
+        let rows = crate::agent::draw_without_replacement(batch, mb, &mut rng);
+        m.obs = ro.obs.rows(obs_size, &rows);
+        for i in rows {
             m.actions
                 .extend_from_slice(&ro.actions[i * aw..(i + 1) * aw]);
             m.old_log_probs.push(ro.log_probs[i]);
@@ -1343,7 +1376,7 @@ impl Ppo {
                 mb_data.clear();
                 let ro = &self.rollout;
                 sized(&mut mb_data.obs, chunk.len() * obs_size);
-                gather_rows(&mut mb_data.obs, &ro.obs, obs_size, chunk);
+                ro.obs.gather(&mut mb_data.obs, obs_size, chunk);
                 for &i in chunk {
                     mb_data
                         .actions
@@ -1656,7 +1689,7 @@ impl Ppo {
             return Ok(None);
         }
         let mut rng = stream(self.seed, self.counters.iterations, purpose::SAMPLE);
-        let (obs, take) = sample_rows(&self.rollout.obs, obs_size, samples, &mut rng);
+        let (obs, take) = self.rollout.obs.sample(obs_size, samples, &mut rng);
         self.actor
             .report(
                 &self.params[..self.actor_len],
@@ -2372,6 +2405,68 @@ mod tests {
             for separate in [false, true] {
                 gradient_matches_finite_differences(Space::Discrete(3), separate, reg.clone());
             }
+        }
+    }
+
+    /// An env that offers its observations as bytes trains PPO exactly as one that gives only
+    /// floats; the rollout keeps the bytes unless observations are normalised.
+    #[test]
+    fn byte_observations_train_ppo_exactly_as_their_floats() {
+        use crate::rollout_obs::test_env::Bytes;
+        let network = NetworkConfig {
+            layers: 2,
+            width: 8,
+            layer_norm: false,
+            ..Default::default()
+        };
+        let run = |with_bytes: bool, normalize_obs: bool| {
+            let config = PpoConfig {
+                num_envs: 2,
+                num_steps: 8,
+                num_minibatches: 2,
+                update_epochs: 2,
+                normalize_obs,
+                ..Default::default()
+            };
+            let mut env = Bytes::new(with_bytes);
+            let mut agent = Ppo::new(
+                config,
+                &network,
+                &sigreg(),
+                0.5,
+                &env.observation_space(),
+                &env.action_space(),
+                1000,
+                3,
+                &Device::flex(),
+            )
+            .unwrap();
+            let stats: Vec<_> = (0..3)
+                .map(|_| agent.iterate(&mut env).unwrap().policy_loss)
+                .collect();
+            let report = agent.diagnose(16).unwrap().unwrap();
+            let kind = match agent.rollout.obs {
+                RolloutObs::U8(_) => "bytes",
+                RolloutObs::F32(_) => "floats",
+            };
+            (
+                agent.params.clone(),
+                stats,
+                report.embedding.sigreg.to_bits(),
+                kind,
+            )
+        };
+        for normalize in [false, true] {
+            let (floats, bytes) = (run(false, normalize), run(true, normalize));
+            assert_eq!(floats.3, "floats");
+            assert_eq!(bytes.3, if normalize { "floats" } else { "bytes" });
+            assert_eq!(floats.0, bytes.0, "parameters, normalize_obs {normalize}");
+            assert_eq!(
+                floats.1, bytes.1,
+                "policy losses, normalize_obs {normalize}"
+            );
+            assert_eq!(floats.2, bytes.2, "diagnostics, normalize_obs {normalize}");
+            assert!(floats.1.iter().all(|l| l.is_finite()));
         }
     }
 

@@ -299,7 +299,7 @@ impl Rollout {
     /// memory: an Atari rollout's observations are 115 MB of bytes, and fresh pages cost a
     /// fault each on first write.
     fn start(&mut self, transitions: usize, obs_size: usize, env: &dyn VecEnv) {
-        self.obs.start(transitions * obs_size, env);
+        self.obs.start_for(transitions * obs_size, env);
         self.actions.clear();
         self.rewards.clear();
         self.terminated.clear();

@@ -23,11 +23,10 @@ impl Default for RolloutObs {
 }
 
 impl RolloutObs {
-    /// Empties the buffer for `values` values from `env`, keeping its memory where the kind
-    /// of values stays the same (fresh pages of a large buffer cost a fault each on first
-    /// write).
-    pub fn start(&mut self, values: usize, env: &dyn VecEnv) {
-        let bytes = env.observation_bytes().is_some();
+    /// Empties the buffer for `values` values, of bytes with `bytes` and of floats otherwise,
+    /// keeping its memory where the kind of values stays the same (fresh pages of a large
+    /// buffer cost a fault each on first write).
+    pub fn start(&mut self, values: usize, bytes: bool) {
         match self {
             RolloutObs::U8(v) if bytes => v.clear(),
             RolloutObs::F32(v) if !bytes => v.clear(),
@@ -40,7 +39,13 @@ impl RolloutObs {
         }
     }
 
-    /// Appends `env`'s current observations (the env [`RolloutObs::start`] saw).
+    /// Empties the buffer for `values` values from `env`: bytes where it makes bytes.
+    pub fn start_for(&mut self, values: usize, env: &dyn VecEnv) {
+        self.start(values, env.observation_bytes().is_some());
+    }
+
+    /// Appends `env`'s current observations: its bytes to a byte buffer (the env must make
+    /// bytes, as the one [`RolloutObs::start_for`] saw), its floats to a float buffer.
     pub fn push(&mut self, env: &dyn VecEnv) {
         match self {
             RolloutObs::U8(v) => v.extend_from_slice(
@@ -48,6 +53,15 @@ impl RolloutObs {
                     .expect("the rollout's env made bytes at its start"),
             ),
             RolloutObs::F32(v) => v.extend_from_slice(env.observations()),
+        }
+    }
+
+    /// Appends floats the env did not make as such (normalised observations) to a float
+    /// buffer.
+    pub fn push_floats(&mut self, values: &[f32]) {
+        match self {
+            RolloutObs::F32(v) => v.extend_from_slice(values),
+            RolloutObs::U8(_) => unreachable!("floats pushed to a byte rollout"),
         }
     }
 
@@ -88,24 +102,30 @@ impl RolloutObs {
     }
 }
 
+/// A vector env of byte observations for tests.
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use isorl_envs::{Actions, AutoresetMode, EnvError, EpisodeStats, Space};
-    use rand::SeedableRng;
+pub(crate) mod test_env {
+    use isorl_envs::{Actions, AutoresetMode, EnvError, EpisodeStats, Space, VecEnv};
 
-    /// A vector env of two byte observations of 3 values that count up each step.
-    struct Bytes {
+    /// Two envs, each observing 3 bytes. A step adds `1 + 3 · action` to each of an env's
+    /// bytes (wrapping), pays 1 when the action equals its first byte's parity, and ends the
+    /// episode when its second byte is a multiple of 11. With `with_bytes` it offers its
+    /// observations as bytes too.
+    pub struct Bytes {
         frames: Vec<u8>,
         floats: Vec<f32>,
+        rewards: Vec<f32>,
+        terminated: Vec<bool>,
         with_bytes: bool,
     }
 
     impl Bytes {
-        fn new(with_bytes: bool) -> Self {
+        pub fn new(with_bytes: bool) -> Self {
             let mut env = Bytes {
                 frames: vec![0, 1, 2, 250, 251, 252],
                 floats: Vec::new(),
+                rewards: vec![0.0; 2],
+                terminated: vec![false; 2],
                 with_bytes,
             };
             env.widen();
@@ -121,7 +141,7 @@ mod tests {
             2
         }
         fn observation_space(&self) -> Space {
-            Space::Discrete(3)
+            Space::uniform_box(&[3], 0.0, 255.0)
         }
         fn action_space(&self) -> Space {
             Space::Discrete(2)
@@ -130,8 +150,17 @@ mod tests {
             AutoresetMode::SameStep
         }
         fn reset(&mut self, _seed: u64) {}
-        fn step(&mut self, _actions: Actions<'_>) -> Result<(), EnvError> {
-            self.frames.iter_mut().for_each(|b| *b = b.wrapping_add(1));
+        fn step(&mut self, actions: Actions<'_>) -> Result<(), EnvError> {
+            let Actions::Discrete(actions) = actions else {
+                panic!("discrete actions only");
+            };
+            for (i, &a) in actions.iter().enumerate() {
+                let row = &mut self.frames[3 * i..3 * i + 3];
+                row.iter_mut()
+                    .for_each(|b| *b = b.wrapping_add(1 + 3 * a as u8));
+                self.rewards[i] = f32::from(u32::from(row[0] % 2) == a);
+                self.terminated[i] = row[1] % 11 == 0;
+            }
             self.widen();
             Ok(())
         }
@@ -142,10 +171,10 @@ mod tests {
             self.with_bytes.then_some(&self.frames[..])
         }
         fn rewards(&self) -> &[f32] {
-            &[0.0, 0.0]
+            &self.rewards
         }
         fn terminated(&self) -> &[bool] {
-            &[false, false]
+            &self.terminated
         }
         fn truncated(&self) -> &[bool] {
             &[false, false]
@@ -163,9 +192,17 @@ mod tests {
             Ok(())
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_env::Bytes;
+    use super::*;
+    use isorl_envs::Actions;
+    use rand::SeedableRng;
 
     fn rollout(env: &mut Bytes, obs: &mut RolloutObs) {
-        obs.start(3 * 6, env);
+        obs.start_for(3 * 6, env);
         for _ in 0..3 {
             obs.push(env);
             env.step(Actions::Discrete(&[0, 0])).unwrap();
@@ -186,7 +223,7 @@ mod tests {
         // Row 5 is step 2's second env (250 + 2, …), row 1 step 0's second env.
         assert_eq!(&got[..3], &[252.0, 253.0, 254.0]);
         assert_eq!(&got[9..], &[250.0, 251.0, 252.0]);
-        let mut rng = || rand::rngs::SmallRng::seed_from_u64(3);
+        let rng = || rand::rngs::SmallRng::seed_from_u64(3);
         assert_eq!(
             bytes.sample(3, 4, &mut rng()),
             floats.sample(3, 4, &mut rng())
