@@ -1,6 +1,7 @@
 //! A rollout's observations as the vector env made them: bytes where it makes bytes (Atari
 //! frames: a quarter of the memory, 115 MB instead of 462 MB for `pqn-atari`'s 128 × 32
-//! stacks, and of the copies), floats otherwise. Rows are read back as `f32`; a byte widens to
+//! stacks, and of the copies), floats otherwise. PQN's and PPO's rollouts keep them (PPO's
+//! only without observation normalisation). Rows are read back as `f32`; a byte widens to
 //! its float exactly, so training computes the same numbers from either.
 
 use isorl_envs::VecEnv;
