@@ -495,18 +495,15 @@ impl Rollout {
     ) {
         let bytes = raw_obs && env.observation_bytes().is_some();
         self.obs.start(transitions * obs_size, bytes);
-        for v in [
-            &mut self.actions,
-            &mut self.log_probs,
-            &mut self.values,
-            &mut self.rewards,
+        for (v, per_transition) in [
+            (&mut self.actions, act_width),
+            (&mut self.log_probs, 1),
+            (&mut self.values, 1),
+            (&mut self.rewards, 1),
         ] {
             v.clear();
+            v.reserve(transitions * per_transition);
         }
-        self.actions.reserve(transitions * act_width);
-        self.log_probs.reserve(transitions);
-        self.values.reserve(transitions);
-        self.rewards.reserve(transitions);
         self.done.clear();
         self.done.reserve(transitions);
     }
