@@ -897,10 +897,7 @@ impl Ppo {
         let mut landscape_seconds = started.elapsed().as_secs_f64();
         let obs_size = self.layout.obs_size();
         let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self
-            .rollout
-            .obs
-            .rows(obs_size, &(0..probe_rows).collect::<Vec<_>>());
+        let probe_obs = self.rollout.obs.first_rows(obs_size, probe_rows);
         let before = self.policy_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&adv, &returns)?;
         let after = self.policy_and_embedding(&probe_obs, probe_rows);

@@ -547,10 +547,7 @@ impl Pqn {
         let mut landscape_seconds = started.elapsed().as_secs_f64();
         // Churn across this iteration's update, on the rollout's first observations.
         let probe_rows = (n * t_len).min(CHURN_PROBE);
-        let probe_obs = self
-            .rollout
-            .obs
-            .rows(obs_size, &(0..probe_rows).collect::<Vec<_>>());
+        let probe_obs = self.rollout.obs.first_rows(obs_size, probe_rows);
         let before = self.q_and_embedding(&probe_obs, probe_rows);
         let mut stats = self.update(&targets)?;
         let after = self.q_and_embedding(&probe_obs, probe_rows);

@@ -6,7 +6,7 @@
 
 use isorl_envs::VecEnv;
 
-use crate::agent::{gather_rows, sample_rows};
+use crate::agent::{gather_rows, sample_rows, ObsValue};
 
 /// The observations of one rollout, `rows × row_len`, in step-major order.
 #[derive(Debug, Clone)]
@@ -80,6 +80,17 @@ impl RolloutObs {
             RolloutObs::U8(v) => gather_rows(dst, v, row_len, rows),
             RolloutObs::F32(v) => gather_rows(dst, v, row_len, rows),
         }
+    }
+
+    /// The first `count` rows as a new `f32` buffer.
+    pub fn first_rows(&self, row_len: usize, count: usize) -> Vec<f32> {
+        let len = count * row_len;
+        let mut out = vec![0.0; len];
+        match self {
+            RolloutObs::U8(v) => u8::widen(&v[..len], &mut out),
+            RolloutObs::F32(v) => f32::widen(&v[..len], &mut out),
+        }
+        out
     }
 
     /// Rows `rows` as a new `f32` buffer.
