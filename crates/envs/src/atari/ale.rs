@@ -142,6 +142,14 @@ impl Emulator for Ale {
         unsafe { sys::getScreenGrayscale(self.ptr, out.as_mut_ptr()) }
     }
 
+    fn palette_screen(&self, out: &mut [u8]) -> bool {
+        assert_eq!(out.len(), SCREEN_HEIGHT * SCREEN_WIDTH);
+        // ALE's screen is one byte per pixel (`pixel_t` is `unsigned char`), the pixel's
+        // palette index; its grayscale screen is each index through ALE's palette.
+        unsafe { sys::getScreen(self.ptr, out.as_mut_ptr()) };
+        true
+    }
+
     fn save_state(&self) -> Vec<u8> {
         unsafe {
             let state = sys::cloneState(self.ptr);

@@ -29,6 +29,13 @@ pub trait Emulator: Send {
     }
     /// The current screen as 210 × 160 luminance values.
     fn grayscale_screen(&self, out: &mut [u8]);
+    /// The current screen as 210 × 160 palette indices, where the emulator gives them
+    /// (returns whether it wrote `out`). Each index must always show as the same gray value
+    /// in [`Emulator::grayscale_screen`]: the env learns that conversion and then applies it
+    /// only to the rows that changed.
+    fn palette_screen(&self, _out: &mut [u8]) -> bool {
+        false
+    }
     /// The whole console state, for checkpoints.
     fn save_state(&self) -> Vec<u8>;
     /// Restores a state written by [`Emulator::save_state`].

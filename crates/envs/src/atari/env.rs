@@ -26,7 +26,8 @@ use serde::{Deserialize, Serialize};
 
 use super::emulator::{Emulator, FIRE, NOOP};
 use super::preprocess::{
-    clip_reward, max_pool, AreaResize, FrameStack, FRAME_SIZE, SCREEN_HEIGHT, SCREEN_WIDTH,
+    clip_reward, AreaResize, FrameStack, GrayTable, PaletteScreen, FRAME_SIZE, SCREEN_HEIGHT,
+    SCREEN_WIDTH,
 };
 use super::AtariOptions;
 use crate::env::{check_discrete, Action, Env, Step};
@@ -62,8 +63,15 @@ pub struct AtariEnv<E: Emulator> {
     rng: SmallRng,
     /// The action of the previous emulated frame (what a sticky frame repeats).
     last_action: u8,
-    screens: [Vec<u8>; 2],
-    pooled: Vec<u8>,
+    /// The last two frames' screens.
+    screens: [PaletteScreen; 2],
+    /// A palette screen just read from the emulator.
+    fresh: Vec<u8>,
+    /// ALE's palette-to-gray conversion, learned as the game shows its colours.
+    gray: GrayTable,
+    /// Whether screens are read as palette indices (while the emulator gives them and its
+    /// gray values agree with the table).
+    use_palette: bool,
     frame: Vec<u8>,
     resize: AreaResize,
     stack: FrameStack,
@@ -93,6 +101,7 @@ impl<E: Emulator> AtariEnv<E> {
         // Gymnasium's FireResetEnv condition: FIRE is action 1 of at least three.
         let fire_reset = options.fire_reset && actions.len() >= 3 && actions[1] == FIRE;
         let stack = FrameStack::new(options.stack_num, FRAME_LEN);
+        let screen = || PaletteScreen::new(SCREEN_HEIGHT, SCREEN_WIDTH);
         Ok(Self {
             id: id.to_string(),
             emulator,
@@ -101,8 +110,10 @@ impl<E: Emulator> AtariEnv<E> {
             fire_reset,
             rng: SmallRng::seed_from_u64(0),
             last_action: NOOP,
-            screens: [vec![0; SCREEN_LEN], vec![0; SCREEN_LEN]],
-            pooled: vec![0; SCREEN_LEN],
+            screens: [screen(), screen()],
+            fresh: vec![0; SCREEN_LEN],
+            gray: GrayTable::default(),
+            use_palette: true,
             frame: vec![0; FRAME_LEN],
             resize: AreaResize::atari(),
             stack,
@@ -202,8 +213,8 @@ impl<E: Emulator> AtariEnv<E> {
             self.emulate(FIRE);
         }
         self.lives = self.emulator.lives();
-        self.emulator.grayscale_screen(&mut self.pooled);
-        self.resize.apply(&self.pooled, &mut self.frame);
+        self.capture(0);
+        self.resize.apply(self.screens[0].gray(), &mut self.frame);
         if new_game {
             self.stack.fill(&self.frame);
         } else {
@@ -226,28 +237,27 @@ impl<E: Emulator> AtariEnv<E> {
             raw += self.emulate(code) as i64;
             // The last two frames are pooled (one, when frame_skip is 1).
             if frame + 2 >= skip {
-                self.emulator
-                    .grayscale_screen(&mut self.screens[frame + 2 - skip]);
+                self.capture(frame + 2 - skip);
             }
             if self.emulator.game_over() {
                 completed = frame + 1 == skip;
                 if frame + 2 == skip {
                     // Ended on the next-to-last frame: that screen alone.
-                    self.pooled.copy_from_slice(&self.screens[0]);
+                    self.resize.apply(self.screens[0].gray(), &mut self.frame);
                 }
-                // Ended earlier: the previous pooled screen stays (envpool's behaviour;
+                // Ended earlier: the previous step's frame stays (envpool's behaviour;
                 // a terminal observation is never bootstrapped from).
                 break;
             }
         }
         if completed {
             if skip >= 2 {
-                max_pool(&self.screens[0], &self.screens[1], &mut self.pooled);
+                let [a, b] = &self.screens;
+                self.resize.apply_max(a.gray(), b.gray(), &mut self.frame);
             } else {
-                self.pooled.copy_from_slice(&self.screens[0]);
+                self.resize.apply(self.screens[0].gray(), &mut self.frame);
             }
         }
-        self.resize.apply(&self.pooled, &mut self.frame);
         self.stack.push(&self.frame);
 
         let raw_reward = raw as f64;
@@ -273,6 +283,30 @@ impl<E: Emulator> AtariEnv<E> {
             truncated,
             game_ended: self.game_ended,
         })
+    }
+
+    /// Reads the emulator's current screen into `screens[slot]`: as palette indices while it
+    /// gives them (only changed rows are converted to gray), as ALE's grayscale otherwise.
+    fn capture(&mut self, slot: usize) {
+        let Self {
+            emulator,
+            screens,
+            fresh,
+            gray,
+            use_palette,
+            ..
+        } = self;
+        let screen = &mut screens[slot];
+        if *use_palette && emulator.palette_screen(fresh) {
+            // On an error the screen is ALE's grayscale already; the table is not trusted
+            // from here on.
+            *use_palette = screen
+                .update(fresh, gray, |out| emulator.grayscale_screen(out))
+                .is_ok();
+        } else {
+            *use_palette = false;
+            screen.set_gray(|out| emulator.grayscale_screen(out));
+        }
     }
 
     /// The whole state as JSON: emulator, frame stack, generator, counters.
@@ -448,6 +482,8 @@ pub(crate) mod tests {
         pub log: Vec<u8>,
         pub resets: usize,
         pub minimal: Vec<u8>,
+        /// Whether it gives palette screens (as ALE does).
+        pub palette: bool,
     }
 
     impl Scripted {
@@ -461,6 +497,30 @@ pub(crate) mod tests {
                 log: vec![],
                 resets: 0,
                 minimal,
+                palette: true,
+            }
+        }
+    }
+
+    impl Scripted {
+        /// The screen as palette indices: a flat screen whose index tells the frame (mod
+        /// 200); odd frames light the top-left 10 × 10 block (a "flickering sprite") in
+        /// index 251.
+        fn indices(&self, out: &mut [u8]) {
+            out.fill((self.frame % 200) as u8);
+            if self.frame % 2 == 1 {
+                for r in 0..10 {
+                    out[r * SCREEN_WIDTH..r * SCREEN_WIDTH + 10].fill(251);
+                }
+            }
+        }
+
+        /// The scripted palette: index `i` is gray `i`, but the sprite's 251 is 250.
+        fn gray_of(i: u8) -> u8 {
+            if i == 251 {
+                250
+            } else {
+                i
             }
         }
     }
@@ -494,14 +554,16 @@ pub(crate) mod tests {
             self.resets += 1;
         }
         fn grayscale_screen(&self, out: &mut [u8]) {
-            // A flat screen whose value tells the frame (mod 200).
-            out.fill((self.frame % 200) as u8);
-            // Odd frames light the top-left 10 × 10 block (a "flickering sprite").
-            if self.frame % 2 == 1 {
-                for r in 0..10 {
-                    out[r * SCREEN_WIDTH..r * SCREEN_WIDTH + 10].fill(250);
-                }
+            self.indices(out);
+            for v in out.iter_mut() {
+                *v = Self::gray_of(*v);
             }
+        }
+        fn palette_screen(&self, out: &mut [u8]) -> bool {
+            if self.palette {
+                self.indices(out);
+            }
+            self.palette
         }
         fn save_state(&self) -> Vec<u8> {
             let mut v = self.frame.to_le_bytes().to_vec();
@@ -691,6 +753,40 @@ pub(crate) mod tests {
         e.step_frames(0, &mut obs).unwrap();
         assert!(e.step_frames(0, &mut obs).unwrap().game_ended);
         assert_eq!(obs[FRAME_LEN * 4 - 1], 7);
+    }
+
+    #[test]
+    fn the_palette_path_gives_the_gray_paths_observations() {
+        // Games ending on every frame of the skip (a life every 9 frames, 2 lives), a new
+        // palette index on most frames (so the table learns mid-run), frame skips 1 to 4.
+        for frame_skip in 1..=4 {
+            let o = AtariOptions {
+                frame_skip,
+                repeat_action_probability: 0.25,
+                ..options()
+            };
+            let mut by_palette = env(vec![0, 1, 3, 4], 2, 9, o.clone());
+            let mut gray_only = env(vec![0, 1, 3, 4], 2, 9, o);
+            gray_only.emulator.palette = false;
+            let mut obs_p = vec![0u8; by_palette.observation_len()];
+            let mut obs_g = obs_p.clone();
+            by_palette.reset_frames(Some(4), &mut obs_p);
+            gray_only.reset_frames(Some(4), &mut obs_g);
+            for t in 0..400 {
+                let sp = by_palette.step_frames(t % 4, &mut obs_p).unwrap();
+                let sg = gray_only.step_frames(t % 4, &mut obs_g).unwrap();
+                assert_eq!(sp, sg);
+                assert_eq!(obs_p, obs_g, "frame skip {frame_skip}, step {t}");
+                if sp.terminated || sp.truncated {
+                    by_palette.reset_frames(None, &mut obs_p);
+                    gray_only.reset_frames(None, &mut obs_g);
+                    assert_eq!(obs_p, obs_g);
+                }
+            }
+            assert!(!gray_only.use_palette && gray_only.gray.learned() == 0);
+            let learned = by_palette.gray.learned();
+            assert!(by_palette.use_palette && learned > 10, "{learned}");
+        }
     }
 
     #[test]

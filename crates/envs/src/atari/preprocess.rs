@@ -31,6 +31,12 @@ struct Taps {
 /// Area interpolation (OpenCV's `INTER_AREA` when shrinking): each output pixel is the mean of
 /// the source over the output pixel's footprint, source pixels cut by the footprint's edge
 /// counting with the covered fraction. Weights are precomputed; the pass is separable.
+///
+/// It remembers the last screen it resized, with each row's horizontal sums and the output.
+/// A source row equal to the same row of the last screen keeps its sums, and an output row
+/// whose source rows are all unchanged keeps its values: consecutive Atari frames differ in a
+/// few rows (the moving sprites), so most of the work is a row comparison. The result is the
+/// same as resizing from scratch, since every value is a function of the rows it comes from.
 #[derive(Debug, Clone)]
 pub struct AreaResize {
     in_height: usize,
@@ -43,6 +49,14 @@ pub struct AreaResize {
     scratch: Vec<f32>,
     /// One output row being accumulated.
     acc: Vec<f32>,
+    /// The last screen resized (`in_height × in_width`), whose rows `scratch` holds.
+    last_screen: Vec<u8>,
+    /// The last output, `out_height × out_width`.
+    last_output: Vec<u8>,
+    /// Whether `last_screen` and `last_output` hold a screen yet.
+    primed: bool,
+    /// Per source row: whether it differed from the last screen's.
+    changed: Vec<bool>,
 }
 
 fn axis_taps(n_in: usize, n_out: usize) -> Vec<Taps> {
@@ -64,7 +78,7 @@ fn axis_taps(n_in: usize, n_out: usize) -> Vec<Taps> {
 
 impl AreaResize {
     /// A resize from `in_height × in_width` to `out_height × out_width`, each shrunk by a
-    /// factor of at least 1 and below 3.
+    /// factor of at least 1 and below 3, and rows of at most 512 pixels.
     pub fn new(in_height: usize, in_width: usize, out_height: usize, out_width: usize) -> Self {
         assert!(
             out_height <= in_height
@@ -73,6 +87,7 @@ impl AreaResize {
                 && in_width < 3 * out_width,
             "area resize shrinks by a factor in [1, 3)"
         );
+        assert!(in_width <= MAX_WIDTH, "rows up to {MAX_WIDTH} pixels");
         Self {
             in_height,
             in_width,
@@ -82,6 +97,10 @@ impl AreaResize {
             cols: axis_taps(in_width, out_width),
             scratch: vec![0.0; in_height * out_width],
             acc: vec![0.0; out_width],
+            last_screen: vec![0; in_height * in_width],
+            last_output: vec![0; out_height * out_width],
+            primed: false,
+            changed: vec![true; in_height],
         }
     }
 
@@ -99,28 +118,64 @@ impl AreaResize {
     /// other way round is faster but flips the rounding of about one pixel in 10⁴.)
     pub fn apply(&mut self, src: &[u8], dst: &mut [u8]) {
         assert_eq!(src.len(), self.in_height * self.in_width);
+        let iw = self.in_width;
+        self.apply_rows(
+            |r, row| row.copy_from_slice(&src[r * iw..(r + 1) * iw]),
+            dst,
+        );
+    }
+
+    /// [`AreaResize::apply`] of the pixel-wise maximum of `a` and `b` ([`max_pool`]),
+    /// without storing it whole.
+    pub fn apply_max(&mut self, a: &[u8], b: &[u8], dst: &mut [u8]) {
+        let n = self.in_height * self.in_width;
+        assert!(a.len() == n && b.len() == n);
+        let iw = self.in_width;
+        self.apply_rows(
+            |r, row| {
+                let line = r * iw..(r + 1) * iw;
+                max_pool(&a[line.clone()], &b[line], row);
+            },
+            dst,
+        );
+    }
+
+    /// The resize of the screen whose row `r` the `source` writes into the row it is given.
+    #[inline(always)]
+    fn apply_rows(&mut self, mut source: impl FnMut(usize, &mut [u8]), dst: &mut [u8]) {
         assert_eq!(dst.len(), self.out_height * self.out_width);
         let (iw, ow) = (self.in_width, self.out_width);
-        assert!(iw <= MAX_WIDTH, "rows up to {MAX_WIDTH} pixels");
-        let mut row = [0f32; MAX_WIDTH + MAX_TAPS];
-        for (src_row, out) in src.chunks_exact(iw).zip(self.scratch.chunks_exact_mut(ow)) {
-            for (r, &v) in row.iter_mut().zip(src_row) {
-                *r = v as f32;
+        let mut line = [0u8; MAX_WIDTH];
+        let line = &mut line[..iw];
+        let mut wide = [0f32; MAX_WIDTH + MAX_TAPS];
+        let rows = self
+            .last_screen
+            .chunks_exact_mut(iw)
+            .zip(self.scratch.chunks_exact_mut(ow))
+            .zip(&mut self.changed);
+        for (r, ((last, sums), changed)) in rows.enumerate() {
+            source(r, line);
+            *changed = !self.primed || *last != *line;
+            if !*changed {
+                continue;
             }
-            for (o, c) in out.iter_mut().zip(&self.cols) {
-                let w = &row[c.first..c.first + MAX_TAPS];
-                *o = w[0] * c.weights[0]
-                    + w[1] * c.weights[1]
-                    + w[2] * c.weights[2]
-                    + w[3] * c.weights[3];
+            last.copy_from_slice(line);
+            for (x, &v) in wide.iter_mut().zip(line.iter()) {
+                *x = v as f32;
+            }
+            for (o, c) in sums.iter_mut().zip(&self.cols) {
+                let x = &wide[c.first..c.first + MAX_TAPS];
+                let w = c.weights;
+                *o = x[0] * w[0] + x[1] * w[1] + x[2] * w[2] + x[3] * w[3];
             }
         }
-        for (t, out) in self.rows.iter().zip(dst.chunks_exact_mut(ow)) {
+        for (t, out) in self.rows.iter().zip(self.last_output.chunks_exact_mut(ow)) {
+            let taps = t.weights.iter().enumerate().filter(|(_, &w)| w != 0.0);
+            if !taps.clone().any(|(k, _)| self.changed[t.first + k]) {
+                continue;
+            }
             self.acc.fill(0.0);
-            for (k, &wk) in t.weights.iter().enumerate() {
-                if wk == 0.0 {
-                    continue;
-                }
+            for (k, &wk) in taps {
                 let line = &self.scratch[(t.first + k) * ow..(t.first + k + 1) * ow];
                 for (a, &v) in self.acc.iter_mut().zip(line) {
                     *a += wk * v;
@@ -130,6 +185,126 @@ impl AreaResize {
                 *o = round_ties_even(a).clamp(0.0, 255.0) as u8;
             }
         }
+        self.primed = true;
+        dst.copy_from_slice(&self.last_output);
+    }
+}
+
+/// Marks an index a [`GrayTable`] has not learned.
+const UNKNOWN: u16 = 0x100;
+
+/// The gray value of each of ALE's 256 palette indices, learned from screens the emulator
+/// gave both as palette indices and in its own grayscale, so the table is ALE's conversion by
+/// construction (none is written down here).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayTable {
+    gray: [u16; 256],
+}
+
+impl Default for GrayTable {
+    fn default() -> Self {
+        Self {
+            gray: [UNKNOWN; 256],
+        }
+    }
+}
+
+impl GrayTable {
+    /// Learns the gray value of every index in `indices` from `gray`, the same screen in
+    /// grayscale. An index seen earlier with another value is an error: the emulator's
+    /// conversion would not be a function of the index.
+    pub fn learn(&mut self, indices: &[u8], gray: &[u8]) -> Result<(), String> {
+        assert_eq!(indices.len(), gray.len());
+        for (&i, &g) in indices.iter().zip(gray) {
+            let known = &mut self.gray[i as usize];
+            if *known != UNKNOWN && *known != g as u16 {
+                return Err(format!(
+                    "palette index {i} shows as gray {g} and, earlier, as gray {known}"
+                ));
+            }
+            *known = g as u16;
+        }
+        Ok(())
+    }
+
+    /// Indices learned so far.
+    pub fn learned(&self) -> usize {
+        self.gray.iter().filter(|&&g| g != UNKNOWN).count()
+    }
+}
+
+/// One screen kept as palette indices and as gray values, updated from each new palette
+/// screen row by row: only rows whose indices changed are looked up in the [`GrayTable`]
+/// (consecutive frames differ in a few rows). A screen with an index the table has not
+/// learned is taken whole from the emulator's own grayscale, and the table learns from it.
+#[derive(Debug, Clone)]
+pub struct PaletteScreen {
+    width: usize,
+    indices: Vec<u8>,
+    gray: Vec<u8>,
+    /// Whether `indices` are the palette indices of `gray`.
+    primed: bool,
+}
+
+impl PaletteScreen {
+    /// A blank screen of `height × width` pixels.
+    pub fn new(height: usize, width: usize) -> Self {
+        Self {
+            width,
+            indices: vec![0; height * width],
+            gray: vec![0; height * width],
+            primed: false,
+        }
+    }
+
+    /// The screen's gray values.
+    pub fn gray(&self) -> &[u8] {
+        &self.gray
+    }
+
+    /// The screen becomes the palette screen `fresh`. `grayscale` writes the same screen in
+    /// the emulator's grayscale; it is called only when `fresh` holds an index `table` has not
+    /// learned. An error says the emulator's gray values contradict the table's (the gray
+    /// values are the emulator's all the same): the caller should stop reading palettes.
+    pub fn update(
+        &mut self,
+        fresh: &[u8],
+        table: &mut GrayTable,
+        grayscale: impl FnOnce(&mut [u8]),
+    ) -> Result<(), String> {
+        assert_eq!(fresh.len(), self.indices.len());
+        let w = self.width;
+        let mut seen = 0u16;
+        let rows = self
+            .indices
+            .chunks_exact_mut(w)
+            .zip(self.gray.chunks_exact_mut(w))
+            .zip(fresh.chunks_exact(w));
+        for ((indices, gray), fresh) in rows {
+            if self.primed && *indices == *fresh {
+                continue;
+            }
+            for (g, &i) in gray.iter_mut().zip(fresh) {
+                let v = table.gray[i as usize];
+                seen |= v;
+                *g = v as u8;
+            }
+            indices.copy_from_slice(fresh);
+        }
+        self.primed = true;
+        if seen & UNKNOWN == 0 {
+            return Ok(());
+        }
+        grayscale(&mut self.gray);
+        let learned = table.learn(fresh, &self.gray);
+        self.primed = learned.is_ok();
+        learned
+    }
+
+    /// The screen becomes the gray screen `grayscale` writes (its indices unknown).
+    pub fn set_gray(&mut self, grayscale: impl FnOnce(&mut [u8])) {
+        grayscale(&mut self.gray);
+        self.primed = false;
     }
 }
 
@@ -332,6 +507,146 @@ mod tests {
                 weights: [0.2, 0.4, 0.4, 0.0]
             }
         );
+    }
+
+    /// The resize written the plain way, one row-major row at a time, taps gathered per
+    /// output pixel: what [`AreaResize::apply`] must equal to the bit.
+    fn resize_row_by_row(r: &AreaResize, src: &[u8]) -> Vec<u8> {
+        let (iw, ow) = (r.in_width, r.out_width);
+        let mut scratch = vec![0f32; r.in_height * ow];
+        for (src_row, out) in src.chunks_exact(iw).zip(scratch.chunks_exact_mut(ow)) {
+            let mut row: Vec<f32> = src_row.iter().map(|&v| v as f32).collect();
+            row.extend([0.0; MAX_TAPS]);
+            for (o, c) in out.iter_mut().zip(&r.cols) {
+                let x = &row[c.first..];
+                let w = c.weights;
+                *o = x[0] * w[0] + x[1] * w[1] + x[2] * w[2] + x[3] * w[3];
+            }
+        }
+        let mut dst = vec![];
+        for t in &r.rows {
+            let mut acc = vec![0f32; ow];
+            for (k, &wk) in t.weights.iter().enumerate().filter(|(_, &w)| w != 0.0) {
+                let line = &scratch[(t.first + k) * ow..(t.first + k + 1) * ow];
+                for (a, &v) in acc.iter_mut().zip(line) {
+                    *a += wk * v;
+                }
+            }
+            dst.extend(
+                acc.iter()
+                    .map(|&a| a.round_ties_even().clamp(0.0, 255.0) as u8),
+            );
+        }
+        dst
+    }
+
+    /// Bytes of a small xorshift generator: screens with every value and every neighbour.
+    fn noise(n: usize, seed: u64) -> Vec<u8> {
+        let mut x = seed | 1;
+        (0..n)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 24) as u8
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_resize_equals_the_row_by_row_one_bit_for_bit_over_changing_screens() {
+        for (ih, iw, oh, ow) in [
+            (210, 160, 84, 84),
+            (13, 7, 5, 4),
+            (8, 9, 8, 5),
+            (3, 5, 2, 2),
+        ] {
+            let n = ih * iw;
+            let mut r = AreaResize::new(ih, iw, oh, ow);
+            let mut dst = vec![0u8; oh * ow];
+            let mut screen = noise(n, 1);
+            let other = noise(n, 2);
+            for step in 0..12u64 {
+                // Some steps change nothing, some a few rows, some everything.
+                match step % 4 {
+                    0 => {}
+                    1 => {
+                        let row = (step as usize * 5) % ih;
+                        screen[row * iw..(row + 1) * iw].copy_from_slice(&noise(iw, step));
+                    }
+                    2 => screen[(step as usize * 7) % n] ^= 0x55,
+                    _ => screen = noise(n, step + 10),
+                }
+                r.apply(&screen, &mut dst);
+                assert_eq!(
+                    dst,
+                    resize_row_by_row(&r, &screen),
+                    "{ih}×{iw}, step {step}"
+                );
+                let mut pooled = vec![0u8; n];
+                max_pool(&screen, &other, &mut pooled);
+                r.apply_max(&screen, &other, &mut dst);
+                assert_eq!(
+                    dst,
+                    resize_row_by_row(&r, &pooled),
+                    "max, {ih}×{iw}, {step}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_palette_screen_converts_changed_rows_and_learns_new_indices_from_the_emulator() {
+        let (h, w) = (6, 5);
+        // The "emulator's" conversion: even indices, a made-up gray.
+        let emulator_gray = |fresh: &[u8]| -> Vec<u8> {
+            fresh.iter().map(|&i| (i as u32 * 37 % 251) as u8).collect()
+        };
+        let asked = std::cell::Cell::new(0);
+        let update = |screen: &mut PaletteScreen, table: &mut GrayTable, fresh: &[u8]| {
+            let truth = emulator_gray(fresh);
+            screen
+                .update(fresh, table, |out| {
+                    asked.set(asked.get() + 1);
+                    out.copy_from_slice(&truth);
+                })
+                .unwrap();
+            assert_eq!(screen.gray(), truth);
+        };
+        let mut table = GrayTable::default();
+        let mut screen = PaletteScreen::new(h, w);
+        let mut fresh: Vec<u8> = (0..h * w).map(|k| (k % 4 * 2) as u8).collect();
+        // First screen: 4 new indices, learned from the emulator.
+        update(&mut screen, &mut table, &fresh);
+        assert_eq!(table.learned(), 4);
+        // Rows changed to known indices, then a new index in one row, then nothing changed.
+        fresh[w..2 * w].copy_from_slice(&[6, 6, 4, 2, 0]);
+        update(&mut screen, &mut table, &fresh);
+        fresh[4 * w + 3] = 200;
+        update(&mut screen, &mut table, &fresh);
+        update(&mut screen, &mut table, &fresh);
+        assert_eq!(
+            asked.get(),
+            2,
+            "the emulator is asked only for a screen with a new index"
+        );
+        assert_eq!(table.learned(), 5);
+        // A gray screen set directly does not count as the indices' conversion.
+        screen.set_gray(|out| out.fill(9));
+        assert_eq!(screen.gray(), vec![9; h * w]);
+        update(&mut screen, &mut table, &fresh);
+        assert_eq!(asked.get(), 2);
+        // The emulator contradicting the table (on a screen with a new index, so it is asked)
+        // is an error naming the index; the screen keeps the emulator's values.
+        let mut odd = fresh.clone();
+        odd[0] = 100;
+        let mut wrong = emulator_gray(&odd);
+        wrong[1] ^= 1;
+        let err = screen
+            .update(&odd, &mut table, |out| out.copy_from_slice(&wrong))
+            .unwrap_err();
+        assert!(err.contains(&format!("palette index {}", odd[1])), "{err}");
+        assert_eq!(screen.gray(), wrong);
     }
 
     #[test]
