@@ -1,6 +1,12 @@
 //! The frame pipeline of envpool's Atari envs, one step at a time: max over the last two
 //! emulator frames, area-interpolated resize of the grayscale screen to 84 × 84, and the
 //! stack of the last frames. Pure functions on `u8` buffers, tested on their own.
+//!
+//! Consecutive Atari frames differ in a few rows (the moving sprites), so both costly steps
+//! redo only what changed: [`PaletteScreen`] converts a screen's palette indices to gray row
+//! by row where the indices changed, and [`AreaResize`] keeps the horizontal sums of unchanged
+//! source rows and the output rows that depend only on them. The results are those of the
+//! whole computation, bit for bit.
 
 /// Height of every ALE screen.
 pub const SCREEN_HEIGHT: usize = 210;
