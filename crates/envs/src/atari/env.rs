@@ -500,9 +500,7 @@ pub(crate) mod tests {
                 palette: true,
             }
         }
-    }
 
-    impl Scripted {
         /// The screen as palette indices: a flat screen whose index tells the frame (mod
         /// 200); odd frames light the top-left 10 × 10 block (a "flickering sprite") in
         /// index 251.
