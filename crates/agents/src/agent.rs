@@ -181,25 +181,33 @@ pub fn group_norms(
 
 /// The previous minibatch gradient of an iteration, for the consecutive-gradient cosine
 /// (`grad_cosine`), with its squared norm kept so that each step sums only the new gradient.
+/// A step measures its gradient ([`PreviousGradient::cosine`]) and, once the optimizer has
+/// read it, hands its buffer over ([`PreviousGradient::keep`]): kept by a swap of buffers, not
+/// a copy.
 #[derive(Debug, Clone, Default)]
 pub struct PreviousGradient {
     g: Vec<f32>,
     sum_sq: f64,
+    /// Whether `g` holds this iteration's previous gradient.
+    kept: bool,
+    /// `Σ g²` of the gradient last measured, for when it is kept.
+    measured_sum_sq: f64,
 }
 
 impl PreviousGradient {
-    /// Forgets the kept gradient (a new iteration starts).
+    /// Forgets the kept gradient (a new iteration starts); its buffer stays for reuse.
     pub fn clear(&mut self) {
-        self.g.clear();
+        self.kept = false;
     }
 
     /// The cosine between `g` and the kept gradient (`None` when none is kept, 0 when either
-    /// is 0), and `Σ g²`, which it sums anyway; `g` is kept for the next call.
+    /// is 0), and `Σ g²`, which it sums anyway (kept with `g` at [`PreviousGradient::keep`]).
     pub fn cosine(&mut self, g: &[f32]) -> (Option<f64>, f64) {
+        let kept = self.kept && self.g.len() == g.len();
         let (dot, sum_sq) = lanes::vectorized(
             #[inline(always)]
             || {
-                let dot = (self.g.len() == g.len()).then(|| lanes::dot_f64(&self.g, g));
+                let dot = kept.then(|| lanes::dot_f64(&self.g, g));
                 (dot, lanes::sum_sq_f64(g))
             },
         );
@@ -211,10 +219,18 @@ impl PreviousGradient {
                 0.0
             }
         });
-        self.g.clear();
-        self.g.extend_from_slice(g);
-        self.sum_sq = sum_sq;
+        self.measured_sum_sq = sum_sq;
         (cosine, sum_sq)
+    }
+
+    /// Keeps `g`, the gradient [`PreviousGradient::cosine`] measured last, for the next
+    /// step's cosine, by taking its buffer: `g` gets the buffer kept before, as long as `g`,
+    /// its values stale (the next backward overwrites them).
+    pub fn keep(&mut self, g: &mut Vec<f32>) {
+        std::mem::swap(&mut self.g, g);
+        g.resize(self.g.len(), 0.0);
+        self.sum_sq = self.measured_sum_sq;
+        self.kept = true;
     }
 }
 
@@ -227,35 +243,38 @@ pub struct GradientMeasures {
     pub cosine: Option<f64>,
     /// The global L2 norm.
     pub norm: f64,
+    /// The factor clipping to the step's `max_norm` scales the gradient by, where it is over
+    /// ([`crate::optim::clip_factor`]); the optimizer applies it as it reads the gradient
+    /// ([`crate::optim::Optimizer::step_scaled`]).
+    pub clip: Option<f32>,
 }
 
 /// Below this many gradient values the measures run one after another: handing half of them
 /// to another thread costs more than it saves.
 const PARALLEL_MEASURES: usize = 1 << 18;
 
-/// Measures `g` (per-group norms, cosine with `prev`, which then keeps `g`; global norm), then
-/// clips it to `max_norm` as [`crate::optim::clip_global_norm`] does. The group norms and the
+/// Measures `g` (per-group norms, cosine with `prev`; global norm) and the factor clipping it
+/// to `max_norm` takes, as [`crate::optim::clip_global_norm`] would. The group norms and the
 /// cosine read `g` independently, so large gradients compute them side by side on the pool;
 /// each is the same sum in the same order on any thread, and the global norm is the cosine's
 /// own sum of squares, so the numbers are those of measuring one after another.
-pub fn measure_and_clip(
+pub fn measure_gradient(
     groups: &[(&'static str, Vec<(usize, usize)>)],
     prev: &mut PreviousGradient,
-    g: &mut [f32],
+    g: &[f32],
     max_norm: Option<f64>,
 ) -> GradientMeasures {
-    let view = &*g;
-    let (groups, (cosine, sum_sq)) = if view.len() >= PARALLEL_MEASURES {
-        rayon::join(|| group_norms(groups, view), || prev.cosine(view))
+    let (groups, (cosine, sum_sq)) = if g.len() >= PARALLEL_MEASURES {
+        rayon::join(|| group_norms(groups, g), || prev.cosine(g))
     } else {
-        (group_norms(groups, view), prev.cosine(view))
+        (group_norms(groups, g), prev.cosine(g))
     };
     let norm = sum_sq.sqrt();
-    crate::optim::clip_to_norm(g, norm, max_norm);
     GradientMeasures {
         groups,
         cosine,
         norm,
+        clip: crate::optim::clip_factor(norm, max_norm),
     }
 }
 
@@ -633,9 +652,9 @@ pub(crate) fn argmax(values: &[f32]) -> u32 {
 mod tests {
     use super::*;
 
-    /// The group norms and the cosine side by side on the pool, and the clip from the cosine's
-    /// sum of squares, give the numbers of `group_norms`, `cosine` and `clip_global_norm` in
-    /// turn, bit for bit, on any pool.
+    /// The group norms and the cosine side by side on the pool, and the clip factor from the
+    /// cosine's sum of squares, give the numbers of `group_norms`, `cosine` and
+    /// `clip_global_norm` in turn, bit for bit, on any pool.
     #[test]
     fn measuring_side_by_side_gives_the_numbers_of_measuring_in_turn() {
         let n = PARALLEL_MEASURES + 37;
@@ -649,6 +668,7 @@ mod tests {
         ];
         let mut kept = PreviousGradient::default();
         kept.cosine(&prev);
+        kept.keep(&mut prev.clone());
         let mut clipped = g.clone();
         let want_groups = group_norms(&groups, &clipped);
         let (want_cosine, _) = kept.cosine(&clipped);
@@ -661,19 +681,30 @@ mod tests {
                 .unwrap();
             let mut p = PreviousGradient::default();
             p.cosine(&prev);
-            let mut h = g.clone();
-            let m = pool.install(|| measure_and_clip(&groups, &mut p, &mut h, Some(1.0)));
+            p.keep(&mut prev.clone());
+            let m = pool.install(|| measure_gradient(&groups, &mut p, &g, Some(1.0)));
             assert_eq!(m.groups, want_groups, "{threads} threads");
             assert_eq!(m.cosine, want_cosine, "{threads} threads");
             assert_eq!(m.norm.to_bits(), want_norm.to_bits(), "{threads} threads");
+            let c = m.clip.expect("over the norm");
             assert!(
-                h.iter()
+                g.iter()
                     .zip(&clipped)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "{threads} threads: the clipped gradient differs"
+                    .all(|(a, b)| (a * c).to_bits() == b.to_bits()),
+                "{threads} threads: the clip factor gives another gradient"
             );
-            // The unclipped gradient is kept for the next step's cosine.
-            assert_eq!(p.cosine(&prev).0, kept.clone().cosine(&prev).0);
+            // Once kept, the unclipped gradient is the next step's cosine partner, and the
+            // buffer handed back is as long as it.
+            let mut buffer = g.clone();
+            p.keep(&mut buffer);
+            assert_eq!(buffer.len(), n);
+            let mut after = kept.clone();
+            after.cosine(&g);
+            after.keep(&mut g.clone());
+            assert_eq!(p.cosine(&prev).0, after.cosine(&prev).0);
+            assert!(p.cosine(&prev).0.is_some());
+            p.clear();
+            assert_eq!(p.cosine(&prev).0, None, "a cleared gradient has no cosine");
         }
     }
 }

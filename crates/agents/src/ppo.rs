@@ -36,7 +36,7 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use crate::agent::{
-    argmax, measure_and_clip, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
+    argmax, measure_gradient, ActionBatch, Counters, GreedyPolicy, LandscapeRequest,
     RepresentationReport,
 };
 use crate::encoders::InputLayout;
@@ -1428,7 +1428,7 @@ impl Ppo {
             }
         };
         let max_norm = (self.config.max_grad_norm > 0.0).then_some(self.config.max_grad_norm);
-        let measures = measure_and_clip(&self.grad_groups, &mut self.prev_grad, &mut g, max_norm);
+        let measures = measure_gradient(&self.grad_groups, &mut self.prev_grad, &g, max_norm);
         stats.grad_groups = measures.groups;
         stats.grad_cosine = measures.cosine;
         let grad_norm = measures.norm;
@@ -1441,9 +1441,14 @@ impl Ppo {
                 env_steps: self.counters.env_steps,
             });
         }
-        self.config
-            .optimizer
-            .step(&mut self.optimizer, &mut self.params, &g, lr);
+        self.config.optimizer.step_scaled(
+            &mut self.optimizer,
+            &mut self.params,
+            &g,
+            measures.clip,
+            lr,
+        );
+        self.prev_grad.keep(&mut g);
         self.grads = g;
         self.counters.grad_steps += 1;
         stats.grad_norm = grad_norm;

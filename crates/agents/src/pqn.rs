@@ -19,7 +19,7 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{
-    argmax, measure_and_clip, ActionBatch, GradientMeasures, GreedyPolicy, LandscapeRequest,
+    argmax, measure_gradient, ActionBatch, GradientMeasures, GreedyPolicy, LandscapeRequest,
 };
 pub use crate::agent::{Counters, RepresentationReport};
 use crate::encoders::InputLayout;
@@ -882,14 +882,16 @@ impl Pqn {
             groups: grad_groups,
             cosine: grad_cosine,
             norm: grad_norm,
-        } = measure_and_clip(&self.grad_groups, &mut self.prev_grad, &mut g, max_norm);
+            clip,
+        } = measure_gradient(&self.grad_groups, &mut self.prev_grad, &g, max_norm);
         if !grad_norm.is_finite() {
             return Err(nonfinite("gradient norm", grad_norm));
         }
         let lr = self.lr();
         self.config
             .optimizer
-            .step(&mut self.optimizer, &mut self.params, &g, lr);
+            .step_scaled(&mut self.optimizer, &mut self.params, &g, clip, lr);
+        self.prev_grad.keep(&mut g);
         self.grad_buf = g;
         self.counters.grad_steps += 1;
         Ok(IterationStats {

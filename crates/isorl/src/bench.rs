@@ -50,6 +50,10 @@ pub struct OptimizerArgs {
     /// scripts/bench_kron_vs_kron_torch.py).
     #[arg(long)]
     shapes: bool,
+    /// Also time each update with the rest of a gradient step's tail (the gradient's
+    /// measures and the clip), done as separate passes and fused as the agents do it.
+    #[arg(long)]
+    tails: bool,
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
@@ -265,7 +269,8 @@ pub fn run(cmd: Command) -> Result<()> {
                         })
                 })
                 .collect::<Result<Vec<isorl_agents::optim::OptimizerKind>>>()?;
-            let rows = isorl_lab::bench::optimizer_speed(&layout, &kinds, a.steps, a.rounds);
+            let rows =
+                isorl_lab::bench::optimizer_speed(&layout, &kinds, a.steps, a.rounds, a.tails);
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);
@@ -280,10 +285,13 @@ pub fn run(cmd: Command) -> Result<()> {
                 a.steps,
                 a.rounds
             );
-            println!("| optimizer | phase | ms per update |");
-            println!("|---|---|---|");
+            println!("| optimizer | phase | timed | ms per update |");
+            println!("|---|---|---|---|");
             for r in &rows {
-                println!("| {} | {} | {:.3} |", r.optimizer, r.phase, r.ms_per_step);
+                println!(
+                    "| {} | {} | {} | {:.3} |",
+                    r.optimizer, r.phase, r.tail, r.ms_per_step
+                );
             }
             Ok(())
         }

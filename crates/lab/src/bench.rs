@@ -659,6 +659,12 @@ pub struct OptimizerBenchRow {
     /// steps) or `steady` (Kron's update probability at its 0.03 floor, step ≥ 5 000); Adam's
     /// steps cost the same in both.
     pub phase: String,
+    /// What is timed: `update` (the optimizer alone), or a gradient step's whole tail after
+    /// the backward — the gradient's measures, the clip to norm 1 and the update — done
+    /// `separate` (a pass scaling the gradient, then the update, and a copy of the gradient
+    /// kept for the next step's cosine) or `fused` (as the agents do it: the clip factor
+    /// applied as the optimizer reads the gradient, the kept gradient swapped in).
+    pub tail: String,
     /// Updates timed.
     pub steps: usize,
     /// Median over rounds of the mean milliseconds per update.
@@ -687,14 +693,17 @@ pub fn preset_layout(
 /// Times optimizer updates on `layout` with fixed pseudo-random gradients: for each of
 /// `kinds`, `steps` updates from a fresh state (`start`) and from a state advanced to step
 /// 10 000 (`steady`: for Kron, steps between preconditioner fits and a fit every 34th), in
-/// `rounds` interleaved rounds.
+/// `rounds` interleaved rounds. With `tails`, also each step's whole tail both ways (see
+/// [`OptimizerBenchRow::tail`]).
 pub fn optimizer_speed(
     layout: &isorl_agents::params::ParamLayout,
     kinds: &[isorl_agents::optim::OptimizerKind],
     steps: usize,
     rounds: usize,
+    tails: bool,
 ) -> Vec<OptimizerBenchRow> {
-    use isorl_agents::optim::{OptimizerConfig, OptimizerKind};
+    use isorl_agents::agent::{measure_gradient, PreviousGradient};
+    use isorl_agents::optim::{clip_to_norm, OptimizerConfig, OptimizerKind};
     let n = layout.len();
     let mut rng = isorl_geometry::rng::stream(1, 0, 0x4f50_5442);
     let grads: Vec<Vec<f32>> = (0..8)
@@ -704,16 +713,24 @@ pub fn optimizer_speed(
                 .collect()
         })
         .collect();
+    let tail_kinds: &[&str] = if tails {
+        &["update", "separate", "fused"]
+    } else {
+        &["update"]
+    };
     let mut cases = Vec::new();
     for &kind in kinds {
         for phase in ["start", "steady"] {
-            cases.push((kind, phase));
+            for &tail in tail_kinds {
+                cases.push((kind, phase, tail));
+            }
         }
     }
+    let groups = vec![("grad_norm", vec![(0, n)])];
     let mut runs: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
     for round in 0..rounds.max(1) {
         for i in round_order(round, cases.len()) {
-            let (kind, phase) = cases[i];
+            let (kind, phase, tail) = cases[i];
             let cfg = OptimizerConfig {
                 kind,
                 ..OptimizerConfig::default()
@@ -723,9 +740,28 @@ pub fn optimizer_speed(
                 state.step = 10_000;
             }
             let mut params = vec![0.01f32; n];
+            let mut prev = PreviousGradient::default();
+            let (mut g, mut copy) = (vec![0.0f32; n], vec![0.0f32; n]);
             let t = Instant::now();
             for s in 0..steps {
-                cfg.step(&mut state, &mut params, &grads[s % grads.len()], 1e-4);
+                let fresh = &grads[s % grads.len()];
+                match tail {
+                    "update" => cfg.step(&mut state, &mut params, fresh, 1e-4),
+                    "separate" => {
+                        g.copy_from_slice(fresh);
+                        let m = measure_gradient(&groups, &mut prev, &g, Some(1.0));
+                        copy.copy_from_slice(&g);
+                        prev.keep(&mut copy);
+                        clip_to_norm(&mut g, m.norm, Some(1.0));
+                        cfg.step(&mut state, &mut params, &g, 1e-4);
+                    }
+                    _ => {
+                        g.copy_from_slice(fresh);
+                        let m = measure_gradient(&groups, &mut prev, &g, Some(1.0));
+                        cfg.step_scaled(&mut state, &mut params, &g, m.clip, 1e-4);
+                        prev.keep(&mut g);
+                    }
+                }
             }
             runs[i].push(t.elapsed().as_secs_f64() * 1e3 / steps as f64);
             std::hint::black_box(&params);
@@ -734,7 +770,7 @@ pub fn optimizer_speed(
     cases
         .into_iter()
         .zip(runs)
-        .map(|((kind, phase), ms_runs)| OptimizerBenchRow {
+        .map(|((kind, phase, tail), ms_runs)| OptimizerBenchRow {
             optimizer: match kind {
                 OptimizerKind::Adam => "adam",
                 OptimizerKind::Radam => "radam",
@@ -742,6 +778,7 @@ pub fn optimizer_speed(
             }
             .into(),
             phase: phase.into(),
+            tail: tail.into(),
             steps,
             ms_per_step: median(ms_runs.clone()),
             ms_runs,

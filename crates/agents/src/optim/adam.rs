@@ -37,11 +37,40 @@ impl Optimizer for Adam {
     }
 
     fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64) {
+        self.update(state, params, grads, 1.0, lr);
+    }
+
+    fn step_scaled(
+        &self,
+        state: &mut OptimizerState,
+        params: &mut [f32],
+        grads: &[f32],
+        grad_scale: Option<f32>,
+        lr: f64,
+    ) {
+        self.update(state, params, grads, grad_scale.unwrap_or(1.0), lr);
+    }
+}
+
+impl Adam {
+    /// One step along `grads · grad_scale`, each gradient scaled as it is read (`g · 1` is
+    /// `g` exactly, so an unscaled step is the plain rule's).
+    fn update(
+        &self,
+        state: &mut OptimizerState,
+        params: &mut [f32],
+        grads: &[f32],
+        grad_scale: f32,
+        lr: f64,
+    ) {
         assert_eq!(params.len(), grads.len(), "one gradient per parameter");
         let covered: usize = state.tensors.iter().step_by(2).map(|t| t.data.len()).sum();
         assert_eq!(params.len(), covered, "optimizer state of another size");
         state.step += 1;
-        let rule = self.rule(state.step, lr);
+        let rule = StepRule {
+            grad_scale,
+            ..self.rule(state.step, lr)
+        };
         // Each value's update reads only its own gradient and moments, so blocks of values can
         // run on any thread in any order and give the same numbers.
         let mut blocks = Vec::new();
@@ -74,29 +103,7 @@ impl Optimizer for Adam {
             blocks.iter_mut().for_each(update);
         }
     }
-}
 
-/// Parameter values per block of a parallel step: enough to outweigh handing the block to
-/// another thread.
-const BLOCK: usize = 1 << 14;
-
-/// One block's parameters, gradients and first and second moments.
-type Block<'a> = (&'a mut [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
-
-/// One step's scalars, shared by every parameter value.
-#[derive(Clone, Copy)]
-struct StepRule {
-    b1: f32,
-    b2: f32,
-    eps: f32,
-    bc2_sqrt: f32,
-    /// Adam's step size, lr / (1 − β₁ᵗ).
-    adam_step: f32,
-    /// RAdam only: whether the rectified step is on (ρ_t > 5), and its size.
-    rectified: Option<(bool, f32)>,
-}
-
-impl Adam {
     /// The scalars of step `t` (counted from 1) at learning rate `lr`.
     fn rule(&self, t: u64, lr: f64) -> StepRule {
         let t = t as f64;
@@ -122,22 +129,47 @@ impl Adam {
             b2: b2 as f32,
             eps: self.eps as f32,
             bc2_sqrt: bc2.sqrt() as f32,
+            grad_scale: 1.0,
             adam_step: (lr / bc1) as f32,
             rectified,
         }
     }
 }
 
+/// Parameter values per block of a parallel step: enough to outweigh handing the block to
+/// another thread.
+const BLOCK: usize = 1 << 14;
+
+/// One block's parameters, gradients and first and second moments.
+type Block<'a> = (&'a mut [f32], &'a [f32], &'a mut [f32], &'a mut [f32]);
+
+/// One step's scalars, shared by every parameter value.
+#[derive(Clone, Copy)]
+struct StepRule {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    bc2_sqrt: f32,
+    /// The factor on every gradient (a clip's; 1 for none).
+    grad_scale: f32,
+    /// Adam's step size, lr / (1 − β₁ᵗ).
+    adam_step: f32,
+    /// RAdam only: whether the rectified step is on (ρ_t > 5), and its size.
+    rectified: Option<(bool, f32)>,
+}
+
 impl StepRule {
     /// The update of one block of values.
     #[inline(always)]
     fn apply(&self, ps: &mut [f32], gs: &[f32], ms: &mut [f32], vs: &mut [f32]) {
-        let (b1f, b2f, eps, bc2_sqrt) = (self.b1, self.b2, self.eps, self.bc2_sqrt);
+        let (b1f, b2f, eps, bc2_sqrt, c) =
+            (self.b1, self.b2, self.eps, self.bc2_sqrt, self.grad_scale);
         let moments = ms.iter_mut().zip(vs.iter_mut());
         match self.rectified {
             None => {
                 let adam_step = self.adam_step;
                 for ((p, &g), (m, v)) in ps.iter_mut().zip(gs).zip(moments) {
+                    let g = g * c;
                     *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
                     *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);
                     *p -= adam_step * *m / (v.sqrt() / bc2_sqrt + eps);
@@ -146,6 +178,7 @@ impl StepRule {
             Some((rectified, rect_scale)) => {
                 let adam_step = self.adam_step;
                 for ((p, &g), (m, v)) in ps.iter_mut().zip(gs).zip(moments) {
+                    let g = g * c;
                     *m = flush_subnormal(b1f * *m + (1.0 - b1f) * g);
                     *v = flush_subnormal(b2f * *v + (1.0 - b2f) * g * g);
                     if rectified {

@@ -175,6 +175,28 @@ pub trait Optimizer {
     /// One update of `params` along `grads` with learning rate `lr`; `state` is what
     /// [`Optimizer::init`] made for the same layout (or its restored copy).
     fn step(&self, state: &mut OptimizerState, params: &mut [f32], grads: &[f32], lr: f64);
+
+    /// [`Optimizer::step`] along `grads` scaled by `grad_scale` (a clip's factor, see
+    /// [`clip_factor`]; `None`: unscaled), with the numbers of scaling a copy of `grads` and
+    /// stepping along it; `grads` is left as it is. An optimizer that reads each gradient once
+    /// (Adam) scales it as it reads, which saves two passes over the gradient every step.
+    fn step_scaled(
+        &self,
+        state: &mut OptimizerState,
+        params: &mut [f32],
+        grads: &[f32],
+        grad_scale: Option<f32>,
+        lr: f64,
+    ) {
+        match grad_scale {
+            Some(c) => {
+                let mut scaled = grads.to_vec();
+                scale(&mut scaled, c);
+                self.step(state, params, &scaled, lr);
+            }
+            None => self.step(state, params, grads, lr),
+        }
+    }
 }
 
 impl OptimizerConfig {
@@ -220,6 +242,25 @@ impl OptimizerConfig {
             OptimizerKind::Kron => self.kron().step(state, params, grads, lr),
         }
     }
+
+    /// One update along scaled gradients (see [`Optimizer::step_scaled`]).
+    pub fn step_scaled(
+        &self,
+        state: &mut OptimizerState,
+        params: &mut [f32],
+        grads: &[f32],
+        grad_scale: Option<f32>,
+        lr: f64,
+    ) {
+        match self.kind {
+            OptimizerKind::Adam | OptimizerKind::Radam => self
+                .adam()
+                .step_scaled(state, params, grads, grad_scale, lr),
+            OptimizerKind::Kron => self
+                .kron()
+                .step_scaled(state, params, grads, grad_scale, lr),
+        }
+    }
 }
 
 /// `x`, or 0 where `x` is subnormal (|x| < `f32::MIN_POSITIVE`, 1.2e-38).
@@ -253,20 +294,28 @@ pub fn clip_global_norm(grads: &mut [f32], max_norm: Option<f64>) -> f64 {
 }
 
 /// The clip of [`clip_global_norm`] for gradients whose joint norm `norm` is already known.
-/// Each value is scaled alone, so large gradients scale on the pool.
 pub fn clip_to_norm(grads: &mut [f32], norm: f64, max_norm: Option<f64>) {
+    if let Some(c) = clip_factor(norm, max_norm) {
+        scale(grads, c);
+    }
+}
+
+/// The factor [`clip_to_norm`] scales gradients of joint norm `norm` by, or `None` where it
+/// leaves them alone (no `max_norm`, or the norm within it).
+pub fn clip_factor(norm: f64, max_norm: Option<f64>) -> Option<f32> {
+    let coef = max_norm? / (norm + 1e-6);
+    (coef < 1.0).then_some(coef as f32)
+}
+
+/// `grads *= c`. Each value is scaled alone, so large gradients scale on the pool.
+fn scale(grads: &mut [f32], c: f32) {
     use rayon::prelude::*;
-    let Some(max_norm) = max_norm else { return };
-    let coef = max_norm / (norm + 1e-6);
-    if coef < 1.0 {
-        let c = coef as f32;
-        if grads.len() < 1 << 18 {
-            grads.iter_mut().for_each(|g| *g *= c);
-        } else {
-            grads
-                .par_chunks_mut(1 << 14)
-                .for_each(|block| block.iter_mut().for_each(|g| *g *= c));
-        }
+    if grads.len() < 1 << 18 {
+        grads.iter_mut().for_each(|g| *g *= c);
+    } else {
+        grads
+            .par_chunks_mut(1 << 14)
+            .for_each(|block| block.iter_mut().for_each(|g| *g *= c));
     }
 }
 
@@ -491,6 +540,71 @@ mod tests {
         let mut unclipped = vec![30.0f32, 40.0];
         assert_eq!(clip_global_norm(&mut unclipped, None), 50.0);
         assert_eq!(unclipped, vec![30.0, 40.0]);
+        assert_eq!(clip_factor(0.5, Some(1.0)), None);
+        assert_eq!(clip_factor(50.0, None), None);
+    }
+
+    /// A step along scaled gradients (Adam and RAdam scale each gradient as they read it) gives
+    /// the parameters and moments of clipping the gradients first and stepping along them, bit
+    /// for bit, for every optimizer, clipped or not, over steps on both sides of RAdam's
+    /// warm-up switch, and leaves the gradients as they were.
+    #[test]
+    fn a_scaled_step_is_the_clip_then_the_step() {
+        let layout = ParamLayout {
+            slots: vec![
+                ParamSlot {
+                    name: "w".into(),
+                    shape: vec![40, 900],
+                    offset: 0,
+                },
+                ParamSlot {
+                    name: "b".into(),
+                    shape: vec![900],
+                    offset: 36_000,
+                },
+            ],
+        };
+        let n = layout.len();
+        for kind in [
+            OptimizerKind::Adam,
+            OptimizerKind::Radam,
+            OptimizerKind::Kron,
+        ] {
+            let cfg = OptimizerConfig {
+                kind,
+                ..OptimizerConfig::default()
+            };
+            let (mut s_ref, mut s_fused) = (cfg.init(&layout, 3), cfg.init(&layout, 3));
+            let p0: Vec<f32> = (0..n).map(|i| (i % 17) as f32 * 0.05 - 0.4).collect();
+            let (mut p_ref, mut p_fused) = (p0.clone(), p0);
+            for step in 0..8 {
+                // Alternately over and within the norm 10.
+                let size = if step % 2 == 0 { 1e-1 } else { 1e-4 };
+                let g: Vec<f32> = (0..n)
+                    .map(|i| (((i * 7 + step * 13) % 29) as f32 - 14.0) * size)
+                    .collect();
+                let mut clipped = g.clone();
+                let norm = clip_global_norm(&mut clipped, Some(10.0));
+                let factor = clip_factor(norm, Some(10.0));
+                assert_eq!(factor.is_some(), step % 2 == 0, "step {step}: norm {norm}");
+                cfg.step(&mut s_ref, &mut p_ref, &clipped, 1e-3);
+                cfg.step_scaled(&mut s_fused, &mut p_fused, &g, factor, 1e-3);
+                let same = |a: &[f32], b: &[f32]| {
+                    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+                };
+                assert!(same(&p_ref, &p_fused), "{kind:?} step {step}: parameters");
+                let unscaled: Vec<f32> = (0..n)
+                    .map(|i| (((i * 7 + step * 13) % 29) as f32 - 14.0) * size)
+                    .collect();
+                assert!(
+                    same(&g, &unscaled),
+                    "{kind:?} step {step}: the gradient changed"
+                );
+                for (a, b) in s_ref.tensors.iter().zip(&s_fused.tensors) {
+                    assert!(same(&a.data, &b.data), "{kind:?} step {step}: {}", a.name);
+                }
+            }
+        }
     }
 }
 

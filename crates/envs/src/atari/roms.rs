@@ -77,7 +77,11 @@ fn ale_py_roms() -> Option<&'static (String, PathBuf)> {
                 let out = Command::new(&python)
                     .args([
                         "-c",
-                        "import ale_py.roms, os; print(os.path.dirname(ale_py.roms.__file__))",
+                        // Finding the package without importing it: importing ale_py
+                        // loads numpy and its thread pool, 20× the time of the lookup.
+                        "import importlib.util, os; \
+                         s = importlib.util.find_spec('ale_py'); \
+                         print(os.path.join(s.submodule_search_locations[0], 'roms'))",
                     ])
                     .output()
                     .ok()?;
