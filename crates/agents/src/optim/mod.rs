@@ -179,7 +179,7 @@ pub trait Optimizer {
     /// [`Optimizer::step`] along `grads` scaled by `grad_scale` (a clip's factor, see
     /// [`clip_factor`]; `None`: unscaled), with the numbers of scaling a copy of `grads` and
     /// stepping along it; `grads` is left as it is. An optimizer that reads each gradient once
-    /// (Adam) scales it as it reads, which saves two passes over the gradient every step.
+    /// (Adam) scales it as it reads, which saves the scaling pass over the gradient.
     fn step_scaled(
         &self,
         state: &mut OptimizerState,
