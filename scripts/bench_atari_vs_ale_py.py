@@ -62,11 +62,14 @@ def ale_vector(game, num_envs, steps):
 
 
 def isorl(binary, game, num_envs, steps):
+    cmd = [binary, "envs", "bench", f"{game}-v5", "--num-envs", str(num_envs), "--steps",
+           str(steps), "--json"]
     out = subprocess.run(
-        [binary, "envs", "bench", f"{game}-v5", "--num-envs", str(num_envs), "--steps",
-         str(steps), "--json"],
-        check=True, capture_output=True, text=True, env={**os.environ, "ISORL_PYTHON": sys.executable},
+        cmd, capture_output=True, text=True, env={**os.environ, "ISORL_PYTHON": sys.executable},
     )
+    if out.returncode != 0:
+        # isorl's own message says why (most often: a binary built without `--features atari`).
+        sys.exit(f"{' '.join(cmd)} failed (exit {out.returncode}):\n{out.stderr.strip()}")
     return json.loads(out.stdout)["frames_per_second"]
 
 
