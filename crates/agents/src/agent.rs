@@ -65,6 +65,10 @@ pub trait Agent {
     /// The engine that computes the network: `host` (the CPU fast path) or `burn`.
     fn engine(&self) -> &'static str;
 
+    /// The networks it trains, each with its role (`q`; `actor` and `critic`, or
+    /// `actor-critic` with a shared trunk).
+    fn networks(&self) -> Vec<(&'static str, &crate::spec::NetworkSpec)>;
+
     /// One rollout and its updates, as metrics columns.
     fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationMetrics, AgentError>;
 

@@ -225,7 +225,7 @@ mod tests {
         };
         let device = burn::tensor::Device::flex();
         device.seed(4);
-        let q = QNetwork::new(&config, layout, 3, &device);
+        let q = QNetwork::new(&config, layout, 3, &device).unwrap();
         let (params, playout) = crate::params::flatten(&q);
         let net = HostQNet::new(&config, layout, 3, &playout).unwrap();
         let rows = 150; // 64 + 64 + 22

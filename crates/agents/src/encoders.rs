@@ -15,12 +15,13 @@
 use crate::layers::conv::{im2col, ConvGeometry};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, PaddingConfig2d};
+use burn::nn::{Initializer, LayerNorm, Linear, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::nets::orthogonal_linear;
+use crate::nets::{linear_of, norm_of};
+use crate::spec::{ConvSpec, DenseLayer};
 
 /// Which encoder a network uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -300,16 +301,12 @@ pub struct GridConv {
 }
 
 impl GridConv {
-    /// `channels_in → channels_out` with orthogonal init of gain √2.
-    pub fn new(channels_in: usize, channels_out: usize, layer_norm: bool, device: &Device) -> Self {
+    /// The convolution of a [`crate::spec::EncoderSpec::Grid`]: its Dense over the patches
+    /// and its LayerNorm, if any.
+    pub(crate) fn from_spec(layer: &DenseLayer, device: &Device) -> Self {
         Self {
-            conv: orthogonal_linear(
-                9 * channels_in,
-                channels_out,
-                std::f64::consts::SQRT_2,
-                device,
-            ),
-            norm: layer_norm.then(|| LayerNormConfig::new(channels_out).init(device)),
+            conv: linear_of(&layer.dense, device),
+            norm: norm_of(&layer.norm, device),
         }
     }
 
@@ -335,61 +332,35 @@ pub struct AtariConv {
     scale: f64,
 }
 
-/// `(out_channels, kernel, stride)` of the three layers.
-const ATARI_LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
-
 impl AtariConv {
-    /// For `channels × height × width` frames; `scale` multiplies the raw input (1/255).
-    pub fn new(
-        channels: usize,
-        height: usize,
-        width: usize,
-        layer_norm: bool,
-        scale: f64,
-        device: &Device,
-    ) -> Self {
-        let mut convs = Vec::new();
+    /// The Nature CNN of a [`crate::spec::EncoderSpec::Nature`] (checked by
+    /// [`crate::spec::NetworkSpec::check`]); weights drawn in layer order.
+    pub(crate) fn from_spec(input_scale: f64, convs: &[ConvSpec], device: &Device) -> Self {
+        let mut layers = Vec::new();
         let mut norms = Vec::new();
-        let (mut c, mut h, mut w) = (channels, height, width);
-        for (out, k, s) in ATARI_LAYERS {
-            let mut conv = Conv2dConfig::new([c, out], [k, k])
-                .with_stride([s, s])
+        for spec in convs {
+            let mut conv = Conv2dConfig::new([spec.input[0], spec.c_out], [spec.kernel; 2])
+                .with_stride([spec.stride; 2])
                 .with_padding(PaddingConfig2d::Valid)
                 .with_initializer(Initializer::Zeros)
                 .init(device);
             conv.weight = burn::module::Param::from_tensor(crate::nets::orthogonal(
-                [out, c, k, k],
-                std::f64::consts::SQRT_2,
+                [spec.c_out, spec.input[0], spec.kernel, spec.kernel],
+                spec.gain,
                 device,
             ));
             conv.bias = Some(burn::module::Param::from_tensor(Tensor::zeros(
-                [out],
+                [spec.c_out],
                 device,
             )));
-            convs.push(conv);
-            c = out;
-            h = (h - k) / s + 1;
-            w = (w - k) / s + 1;
-            if layer_norm {
-                norms.push(LayerNormConfig::new(c * h * w).init(device));
-            }
+            layers.push(conv);
+            norms.extend(norm_of(&spec.norm, device));
         }
         Self {
-            convs,
+            convs: layers,
             norms,
-            scale,
+            scale: input_scale,
         }
-    }
-
-    /// Output width for `height × width` frames.
-    pub fn output_size(height: usize, width: usize) -> usize {
-        let (mut c, mut h, mut w) = (0, height, width);
-        for (out, k, s) in ATARI_LAYERS {
-            c = out;
-            h = (h - k) / s + 1;
-            w = (w - k) / s + 1;
-        }
-        c * h * w
     }
 
     /// `[batch, C, H, W]` → (features `[batch, 3136]`, each layer's post-ReLU output).
@@ -438,7 +409,18 @@ mod tests {
     fn grid_conv_equals_a_direct_3x3_convolution() {
         let device = Device::flex();
         let (h, w, c, out) = (4, 5, 3, 2);
-        let conv = GridConv::new(c, out, false, &device);
+        let layer = DenseLayer {
+            dense: crate::spec::DenseSpec {
+                weight: "w".into(),
+                bias: "b".into(),
+                d_in: 9 * c,
+                d_out: out,
+                gain: std::f64::consts::SQRT_2,
+            },
+            norm: None,
+            relu: true,
+        };
+        let conv = GridConv::from_spec(&layer, &device);
         let obs: Vec<f32> = (0..h * w * c)
             .map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.4)
             .collect();
@@ -486,8 +468,17 @@ mod tests {
     #[test]
     fn atari_cnn_maps_84x84_frames_to_3136_features() {
         let device = Device::flex();
-        let cnn = AtariConv::new(4, 84, 84, true, 1.0 / 255.0, &device);
-        assert_eq!(AtariConv::output_size(84, 84), 3136);
+        let layout = InputLayout::Image {
+            channels: 4,
+            height: 84,
+            width: 84,
+        };
+        let spec = crate::NetworkConfig::default().spec(layout, 2, 0.01);
+        assert_eq!(spec.encoder_output(), Ok(3136));
+        let crate::spec::EncoderSpec::Nature { input_scale, convs } = &spec.encoder else {
+            panic!("{spec}")
+        };
+        let cnn = AtariConv::from_spec(*input_scale, convs, &device);
         let x = Tensor::<4>::ones([2, 4, 84, 84], &device).mul_scalar(128.0);
         let (f, _) = cnn.forward(x);
         assert_eq!(f.dims(), [2, 3136]);

@@ -20,10 +20,8 @@ use crate::layers::conv::{
     add_from_patch_order, im2col_chw, par_col2im, par_im2col, permute_to_patch_order, ConvGeometry,
 };
 use crate::layers::norm::{chw_to_hwc, map_layer_norm_relu, par_map_layer_norm_backward};
-use crate::params::{ParamLayout, ParamSlot};
-
-/// `(out_channels, kernel, stride)` of the three layers (as `encoders::ATARI_LAYERS`).
-const LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+use crate::params::ParamIndex;
+use crate::spec::ConvSpec;
 
 #[derive(Debug, Clone, Copy)]
 struct ConvLayer {
@@ -84,67 +82,39 @@ pub struct CnnPass {
 }
 
 impl HostNatureCnn {
-    /// The CNN for `channels × height × width` frames whose parameters are the next slots
-    /// of `params` from `*slot` (the three convs' weights and biases, then with `layer_norm`
-    /// the three norms' γ and β; `*slot` is advanced past them), or which does not match.
-    pub(crate) fn new(
-        channels: usize,
-        height: usize,
-        width: usize,
-        scale: f64,
-        layer_norm: bool,
-        params: &ParamLayout,
-        slot: &mut usize,
+    /// The CNN of a [`crate::spec::EncoderSpec::Nature`] (three convolutions, checked by
+    /// [`crate::spec::NetworkSpec::check`]), its parameters found by path in `index`.
+    pub(crate) fn from_spec(
+        input_scale: f64,
+        convs: &[ConvSpec],
+        index: &mut ParamIndex<'_>,
     ) -> Result<Self, String> {
-        let (mut c, mut h, mut w) = (channels, height, width);
         let mut layers = Vec::new();
-        let pair = |at: usize| -> Result<(&ParamSlot, &ParamSlot), String> {
-            match (params.slots.get(at), params.slots.get(at + 1)) {
-                (Some(a), Some(b)) => Ok((a, b)),
-                _ => Err(format!(
-                    "the CNN expects parameters {at} and {} in a layout of {}",
-                    at + 1,
-                    params.slots.len()
+        for spec in convs {
+            let [c, _, _] = spec.input;
+            let (k, out) = (spec.kernel, spec.c_out);
+            let geometry = spec.geometry()?;
+            let norm = match &spec.norm {
+                Some(n) => Some((
+                    index.offset(&n.gamma, &[n.width])?,
+                    index.offset(&n.beta, &[n.width])?,
                 )),
-            }
-        };
-        for (out, k, s) in LAYERS {
-            let geometry = ConvGeometry::new([h, w, c], k, s, 0)
-                .map_err(|e| format!("the Nature CNN: {e}"))?;
-            let (weight, bias) = pair(*slot)?;
-            if weight.shape != [out, c, k, k] || bias.shape != [out] {
-                return Err(format!(
-                    "`{}` {:?} and `{}` {:?} are not the Nature CNN's [{out}, {c}, {k}, {k}] and [{out}]",
-                    weight.name, weight.shape, bias.name, bias.shape
-                ));
-            }
-            *slot += 2;
+                None => None,
+            };
             layers.push(ConvLayer {
-                w: weight.offset,
-                b: bias.offset,
+                w: index.offset(&spec.weight, &[out, c, k, k])?,
+                b: index.offset(&spec.bias, &[out])?,
                 geometry,
                 c_out: out,
-                norm: None,
+                norm,
             });
-            (c, h, w) = (out, geometry.h_out(), geometry.w_out());
         }
-        if layer_norm {
-            for l in layers.iter_mut() {
-                let n = l.c_out * l.positions();
-                let (gamma, beta) = pair(*slot)?;
-                if gamma.shape != [n] || beta.shape != [n] {
-                    return Err(format!(
-                        "`{}` {:?} and `{}` {:?} are not the CNN LayerNorm's [{n}]",
-                        gamma.name, gamma.shape, beta.name, beta.shape
-                    ));
-                }
-                *slot += 2;
-                l.norm = Some((gamma.offset, beta.offset));
-            }
-        }
+        let layers: [ConvLayer; 3] = layers
+            .try_into()
+            .map_err(|_| "the Nature CNN has three convolutions".to_string())?;
         Ok(Self {
-            layers: [layers[0], layers[1], layers[2]],
-            scale: scale as f32,
+            layers,
+            scale: input_scale as f32,
         })
     }
 

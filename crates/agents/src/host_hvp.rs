@@ -521,7 +521,7 @@ mod tests {
         let device = burn::tensor::Device::flex();
         device.seed(seed);
         let a = 3;
-        let q = crate::torso::QNetwork::new(&config, layout, a, &device);
+        let q = crate::torso::QNetwork::new(&config, layout, a, &device).unwrap();
         let (mut params, playout) = crate::params::flatten(&q);
         // Away from the trivial init (γ = 1, β = 0, zero biases).
         for (i, v) in params.iter_mut().enumerate() {

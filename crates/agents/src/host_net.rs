@@ -7,9 +7,11 @@
 //! Why: on these small networks burn-flex spends most of a training step outside the
 //! arithmetic (LayerNorm through autodiff costs about a hundred times the hand-written one;
 //! docs/results/fast-path-notes.md).
-//! The fast path computes forward and backward by hand on the same flat parameter vector
-//! (same layout, same initialisation: the burn [`QNetwork`](crate::QNetwork) is built first
-//! and flattened), so checkpoints and optimizers do not care which path ran. A test checks
+//! The network's structure is a [`NetworkSpec`]; the fast path computes forward and backward
+//! by hand on the flat parameter vector of the burn [`QNetwork`](crate::QNetwork) built from
+//! the same spec (same layout, same initialisation: that module is built first and
+//! flattened), each parameter found by its name, so checkpoints and optimizers do not care
+//! which path ran. A test checks
 //! its outputs and gradients against burn's autodiff on the same parameters.
 //!
 //! Regularizers act through [`crate::host_regularizer`] (their analytic gradients enter
@@ -23,8 +25,9 @@ use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized, zero};
 use crate::host_regularizer::WeightSlot;
 use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
 use crate::layers::residual::{Residual, ResidualBlock, ResidualCache};
-use crate::params::ParamLayout;
-use crate::torso::{NetworkConfig, TrunkKind};
+use crate::params::{ParamIndex, ParamLayout};
+use crate::spec::{DenseLayer, DenseSpec, EncoderSpec, NetworkSpec, TrunkSpec};
+use crate::torso::NetworkConfig;
 use isorl_geometry::regularizers::SimplicialEmbedding;
 use isorl_geometry::{lanes, FastScratch};
 
@@ -175,174 +178,103 @@ impl HostForward {
     }
 }
 
+/// The Dense map of `spec`, at its parameters' offsets in `index`.
+fn bind_dense(index: &mut ParamIndex<'_>, spec: &DenseSpec) -> Result<Dense, String> {
+    Ok(Dense {
+        w: index.offset(&spec.weight, &[spec.d_in, spec.d_out])?,
+        b: index.offset(&spec.bias, &[spec.d_out])?,
+        d_in: spec.d_in,
+        d_out: spec.d_out,
+    })
+}
+
+/// The Dense block of `layer`, whose output rows come `merge` to one row of the next input.
+fn bind_block(
+    index: &mut ParamIndex<'_>,
+    layer: &DenseLayer,
+    merge: usize,
+) -> Result<Block, String> {
+    let dense = bind_dense(index, &layer.dense)?;
+    let norm = match &layer.norm {
+        Some(n) => Some(Norm {
+            gamma: index.offset(&n.gamma, &[n.width])?,
+            beta: index.offset(&n.beta, &[n.width])?,
+        }),
+        None => None,
+    };
+    Ok(Block {
+        dense,
+        norm,
+        relu: layer.relu,
+        merge,
+    })
+}
+
 impl HostQNet {
-    /// The fast path for `config` on `layout`, or why it cannot compute it (a parameter of
-    /// the burn network's layout `params` that is not where or what the structure `config`
-    /// describes expects). The structure comes from `config`; the layout only gives offsets
-    /// and is checked against it.
+    /// The fast path for `config` on `layout` with `actions` outputs
+    /// ([`NetworkConfig::spec`]), bound to `params` as [`HostQNet::from_spec`] binds.
     pub fn new(
         config: &NetworkConfig,
         layout: InputLayout,
         actions: usize,
         params: &ParamLayout,
     ) -> Result<Self, String> {
-        let mut slot = 0usize;
-        let cnn = match layout {
-            InputLayout::Image {
-                channels,
-                height,
-                width,
-            } => Some(HostNatureCnn::new(
-                channels,
-                height,
-                width,
-                config.input_scale,
-                config.layer_norm,
-                params,
-                &mut slot,
-            )?),
+        Self::from_spec(&config.spec(layout, actions, 0.01), params)
+    }
+
+    /// The fast path of `spec`, each parameter found by its module path in `params` (the
+    /// layout of the burn module built from the same spec), or why not: the spec is not a
+    /// network ([`NetworkSpec::check`]), a parameter it names is missing or of another shape,
+    /// or `params` has one it does not name. Nothing is taken from the parameters' order or
+    /// shapes: the structure is the spec's.
+    pub fn from_spec(spec: &NetworkSpec, params: &ParamLayout) -> Result<Self, String> {
+        spec.check()?;
+        let layout = spec.input;
+        let mut index = ParamIndex::new(params);
+        let cnn = match &spec.encoder {
+            EncoderSpec::Nature { input_scale, convs } => {
+                Some(HostNatureCnn::from_spec(*input_scale, convs, &mut index)?)
+            }
             _ => None,
         };
-        let mut take = |shape: &[usize]| -> Result<usize, String> {
-            let s = params.slots.get(slot).ok_or_else(|| {
-                format!(
-                    "the network has {} parameters, the fast path expects one more of shape {shape:?}",
-                    params.slots.len()
-                )
-            })?;
-            if s.shape != shape {
-                return Err(format!(
-                    "parameter {slot} (`{}`) has shape {:?}, the fast path expects {shape:?} there",
-                    s.name, s.shape
-                ));
-            }
-            slot += 1;
-            Ok(s.offset)
-        };
         let mut blocks = Vec::new();
-        let (d_in, merge) = match layout {
-            InputLayout::Flat { size } => (size, 0),
-            InputLayout::Grid { channels, .. } => {
-                let positions = layout
-                    .grid_positions()
-                    .ok_or("the grid is smaller than the 3×3 convolution")?;
-                let c = config.conv_channels;
-                let dense = Dense {
-                    w: take(&[9 * channels, c])?,
-                    b: take(&[c])?,
-                    d_in: 9 * channels,
-                    d_out: c,
-                };
-                let norm = if config.layer_norm {
-                    Some(Norm {
-                        gamma: take(&[c])?,
-                        beta: take(&[c])?,
-                    })
-                } else {
-                    None
-                };
-                blocks.push(Block {
-                    dense,
-                    norm,
-                    relu: true,
-                    merge: positions,
-                });
-                (positions * c, positions)
-            }
-            InputLayout::Image { .. } => (
-                cnn.as_ref()
-                    .ok_or("an image input without the CNN")?
-                    .output_size(),
-                1,
-            ),
-        };
-        let _ = merge;
-        let w = config.width;
-        let mut take_block = |d_in: usize, relu: bool| -> Result<Block, String> {
-            let dense = Dense {
-                w: take(&[d_in, w])?,
-                b: take(&[w])?,
-                d_in,
-                d_out: w,
-            };
-            let norm = if config.layer_norm {
-                Some(Norm {
-                    gamma: take(&[w])?,
-                    beta: take(&[w])?,
-                })
-            } else {
+        if let EncoderSpec::Grid(layer) = &spec.encoder {
+            let positions = layout
+                .grid_positions()
+                .ok_or("the grid is smaller than the 3×3 convolution")?;
+            blocks.push(bind_block(&mut index, layer, positions)?);
+        }
+        let residual = match &spec.trunk {
+            TrunkSpec::Chain(layers) => {
+                for layer in layers {
+                    blocks.push(bind_block(&mut index, layer, 1)?);
+                }
                 None
-            };
-            Ok(Block {
-                dense,
-                norm,
-                relu,
-                merge: 1,
-            })
-        };
-        let residual = if config.trunk.is_mlp() {
-            None
-        } else {
-            // The module's order: the input Linear and its norm, each block's W₀, LN₀, W₁,
-            // LN₁, the output Linear and its norm.
-            blocks.push(take_block(d_in, false)?);
-            let mut res_blocks = Vec::new();
-            for _ in 0..config.blocks {
-                res_blocks.push(ResidualBlock {
-                    first: take_block(w, true)?,
-                    second: take_block(w, false)?,
-                });
             }
-            let output = take_block(w, false)?;
-            Some(Residual {
-                blocks: res_blocks,
+            TrunkSpec::Residual {
+                input,
+                blocks: residual_blocks,
                 output,
-                global_skip: config.trunk == TrunkKind::Multiskip,
-            })
-        };
-        if residual.is_none() {
-            // Trunk: all Linear layers, then all LayerNorms (the module's field order).
-            let mut dense = Vec::new();
-            for i in 0..config.layers {
-                let din = if i == 0 { d_in } else { w };
-                dense.push(Dense {
-                    w: take(&[din, w])?,
-                    b: take(&[w])?,
-                    d_in: din,
-                    d_out: w,
-                });
-            }
-            let mut norms = Vec::new();
-            if config.layer_norm {
-                for _ in 0..config.layers {
-                    norms.push(Norm {
-                        gamma: take(&[w])?,
-                        beta: take(&[w])?,
+                global_skip,
+            } => {
+                blocks.push(bind_block(&mut index, input, 1)?);
+                let mut res_blocks = Vec::new();
+                for [first, second] in residual_blocks {
+                    res_blocks.push(ResidualBlock {
+                        first: bind_block(&mut index, first, 1)?,
+                        second: bind_block(&mut index, second, 1)?,
                     });
                 }
+                Some(Residual {
+                    blocks: res_blocks,
+                    output: bind_block(&mut index, output, 1)?,
+                    global_skip: *global_skip,
+                })
             }
-            for (i, d) in dense.into_iter().enumerate() {
-                blocks.push(Block {
-                    dense: d,
-                    norm: norms.get(i).copied(),
-                    relu: i + 1 < config.layers,
-                    merge: 1,
-                });
-            }
-        }
-        let head = Dense {
-            w: take(&[config.width, actions])?,
-            b: take(&[actions])?,
-            d_in: config.width,
-            d_out: actions,
         };
-        if slot != params.slots.len() {
-            return Err(format!(
-                "the network has {} parameters after the {slot} the fast path computes (from `{}` on)",
-                params.slots.len() - slot,
-                params.slots[slot].name
-            ));
-        }
+        let head = bind_dense(&mut index, &spec.head)?;
+        let actions = spec.outputs();
+        index.finish()?;
         let trunk_denses: Vec<Dense> = blocks[trunk_start(layout)..]
             .iter()
             .map(|b| b.dense)
@@ -692,7 +624,7 @@ mod tests {
     use super::*;
     use crate::encoders::GridPadding;
     use crate::params;
-    use crate::torso::QNetwork;
+    use crate::torso::{QNetwork, TrunkKind};
     use burn::tensor::{Device, Tensor, TensorData};
     use isorl_geometry::BuiltRegularizer;
 
@@ -709,7 +641,7 @@ mod tests {
             ..Default::default()
         };
         let refusal = |built: &NetworkConfig, claimed: &NetworkConfig| {
-            let net = QNetwork::new(built, layout, 3, &device);
+            let net = QNetwork::new(built, layout, 3, &device).unwrap();
             let (_, playout) = params::flatten(&net);
             assert!(HostQNet::new(built, layout, 3, &playout).is_ok());
             HostQNet::new(claimed, layout, 3, &playout).unwrap_err()
@@ -720,34 +652,52 @@ mod tests {
         };
         let err = refusal(&base, &deeper);
         assert!(
-            err.contains("torso.trunk.norms.0.gamma") && err.contains("[8, 8]"),
+            err.contains("no parameter `torso.trunk.layers.2.weight`"),
             "{err}"
         );
+        // A parameter the spec does not name is refused too.
         let no_norm = NetworkConfig {
             layer_norm: false,
             ..base.clone()
         };
         let err = refusal(&base, &no_norm);
         assert!(
-            err.contains("torso.trunk.norms.0.gamma") && err.contains("[8, 3]"),
+            err.contains("`torso.trunk.norms.0.gamma#4` is not in the spec"),
             "{err}"
         );
+        // The residual trunk's parameters have the MLP's shapes but not its names.
         let residual = NetworkConfig {
             trunk: TrunkKind::Residual,
             blocks: 1,
             ..base.clone()
         };
         let err = refusal(&residual, &base);
-        assert!(err.contains("torso.residual.input_norm.gamma"), "{err}");
+        assert!(
+            err.contains("no parameter `torso.trunk.layers.0.weight`"),
+            "{err}"
+        );
         let err = refusal(&base, &residual);
-        assert!(err.contains("torso.trunk.layers.1.weight"), "{err}");
+        assert!(
+            err.contains("no parameter `torso.residual.input.weight`"),
+            "{err}"
+        );
+        // A parameter of the right name and another shape.
+        let wider = NetworkConfig {
+            width: 9,
+            ..base.clone()
+        };
+        let err = refusal(&base, &wider);
+        assert!(
+            err.contains("`torso.trunk.layers.0.weight#0` has shape [5, 8], the spec says [5, 9]"),
+            "{err}"
+        );
     }
 
     /// Host forward and backward equal burn's autodiff on the same (perturbed) parameters.
     fn agree(config: NetworkConfig, layout: InputLayout, actions: usize, batch: usize) {
         let device = Device::flex().autodiff();
         device.seed(3);
-        let net = QNetwork::new(&config, layout, actions, &device);
+        let net = QNetwork::new(&config, layout, actions, &device).unwrap();
         let (mut flat, playout) = params::flatten(&net);
         // Perturb so LayerNorm's γ, β and the biases are not their trivial init.
         for (i, v) in flat.iter_mut().enumerate() {
@@ -877,7 +827,7 @@ mod tests {
             let device = Device::flex().autodiff();
             device.seed(5);
             let (layout, actions, batch) = (InputLayout::Flat { size: 4 }, 3usize, 40usize);
-            let net = QNetwork::new(&config, layout, actions, &device);
+            let net = QNetwork::new(&config, layout, actions, &device).unwrap();
             let (flat, playout) = params::flatten(&net);
             let host = HostQNet::new(&config, layout, actions, &playout).expect("a fast path");
             let obs: Vec<f32> = (0..batch * 4)
@@ -1023,7 +973,7 @@ mod tests {
             ..Default::default()
         };
         let layout = InputLayout::Flat { size: 3 };
-        let net = QNetwork::new(&config, layout, 2, &device);
+        let net = QNetwork::new(&config, layout, 2, &device).unwrap();
         let (_, playout) = params::flatten(&net);
         let names: Vec<&str> = playout.slots.iter().map(|s| s.name.as_str()).collect();
         assert!(

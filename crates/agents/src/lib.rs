@@ -1,6 +1,8 @@
 //! Networks, optimizers and agents. An agent takes a config and a vector environment, and
 //! returns what happened from each call; it never prints or writes files (that is `lab`'s job).
 //!
+//! - [`spec`]: the one description of a Q or policy network (its layers, inits and
+//!   parameter names), which both engines build from.
 //! - [`nets`]: the trunk MLP and the orthogonal-init Linear.
 //! - [`encoders`]: observation encoders (MinAtar conv, Atari CNN) and input preparation.
 //! - [`torso`]: encoder → trunk, whose output is the embedding the regularizers act on, and
@@ -42,6 +44,7 @@ pub mod params;
 pub mod ppo;
 pub mod pqn;
 mod rollout_obs;
+pub mod spec;
 pub mod torso;
 pub mod trainable;
 

@@ -9,6 +9,8 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::spec::{DenseLayer, DenseSpec, NormSpec};
+
 /// Shape of an MLP trunk. Defaults are the paper's Atari trunk: 8 layers of width 512 with
 /// LayerNorm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +42,17 @@ pub fn orthogonal_linear(d_input: usize, d_output: usize, gain: f64, device: &De
     linear.weight = Param::from_tensor(orthogonal([d_input, d_output], gain, device));
     linear.bias = Some(Param::from_tensor(Tensor::zeros([d_output], device)));
     linear
+}
+
+/// The Linear layer of `spec`: orthogonal weight of its gain, zero bias.
+pub(crate) fn linear_of(spec: &DenseSpec, device: &Device) -> Linear {
+    orthogonal_linear(spec.d_in, spec.d_out, spec.gain, device)
+}
+
+/// The LayerNorm of `spec`, if any (γ = 1, β = 0).
+pub(crate) fn norm_of(spec: &Option<NormSpec>, device: &Device) -> Option<LayerNorm> {
+    spec.as_ref()
+        .map(|n| LayerNormConfig::new(n.width).init(device))
 }
 
 /// An orthogonal weight of `shape` times `gain`, as PyTorch's `orthogonal_`: the weight seen
@@ -124,6 +137,21 @@ pub struct MlpTrunk {
 }
 
 impl MlpTrunk {
+    /// The chain `layers` of a [`crate::spec::TrunkSpec::Chain`] (which
+    /// [`crate::spec::NetworkSpec::check`] has checked: LayerNorm on all or none, ReLU on all
+    /// but the last). Weights are drawn in chain order.
+    pub(crate) fn from_spec(layers: &[DenseLayer], device: &Device) -> Self {
+        let linears = layers.iter().map(|l| linear_of(&l.dense, device)).collect();
+        let norms = layers
+            .iter()
+            .filter_map(|l| norm_of(&l.norm, device))
+            .collect();
+        MlpTrunk {
+            layers: linears,
+            norms,
+        }
+    }
+
     /// `[batch, d_input] → [batch, width]`.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         self.forward_with_activations(x).0
@@ -184,33 +212,33 @@ pub struct ResidualBlock {
 }
 
 impl ResidualTrunk {
-    /// The trunk for inputs of width `d_input`.
-    pub fn new(
-        d_input: usize,
-        width: usize,
-        blocks: usize,
-        layer_norm: bool,
+    /// The trunk of a [`crate::spec::TrunkSpec::Residual`] (checked by
+    /// [`crate::spec::NetworkSpec::check`]); weights drawn in the order input, each block's W₀
+    /// and W₁, output.
+    pub(crate) fn from_spec(
+        input: &DenseLayer,
+        blocks: &[[DenseLayer; 2]],
+        output: &DenseLayer,
         global_skip: bool,
         device: &Device,
     ) -> Self {
-        let gain = std::f64::consts::SQRT_2;
-        let norm = || layer_norm.then(|| LayerNormConfig::new(width).init(device));
-        let input = orthogonal_linear(d_input, width, gain, device);
-        let input_norm = norm();
-        let blocks = (0..blocks)
-            .map(|_| ResidualBlock {
-                w0: orthogonal_linear(width, width, gain, device),
-                n0: norm(),
-                w1: orthogonal_linear(width, width, gain, device),
-                n1: norm(),
+        let input_linear = linear_of(&input.dense, device);
+        let input_norm = norm_of(&input.norm, device);
+        let blocks = blocks
+            .iter()
+            .map(|[first, second]| ResidualBlock {
+                w0: linear_of(&first.dense, device),
+                n0: norm_of(&first.norm, device),
+                w1: linear_of(&second.dense, device),
+                n1: norm_of(&second.norm, device),
             })
             .collect();
         Self {
-            input,
+            input: input_linear,
             input_norm,
             blocks,
-            output: orthogonal_linear(width, width, gain, device),
-            output_norm: norm(),
+            output: linear_of(&output.dense, device),
+            output_norm: norm_of(&output.norm, device),
             global_skip,
         }
     }

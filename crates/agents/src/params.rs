@@ -49,6 +49,66 @@ impl ParamLayout {
     }
 }
 
+/// A layout's parameters found by module path (a slot's name without its `#index`): how a
+/// network spec's parameters are bound to their offsets. [`ParamIndex::finish`] refuses a
+/// layout with parameters nobody asked for.
+pub struct ParamIndex<'a> {
+    by_path: std::collections::HashMap<&'a str, usize>,
+    layout: &'a ParamLayout,
+    taken: Vec<bool>,
+}
+
+impl ParamSlot {
+    /// The module path, without the `#index` the layout appends.
+    pub fn path(&self) -> &str {
+        self.name.rsplit_once('#').map_or(&self.name, |(p, _)| p)
+    }
+}
+
+impl<'a> ParamIndex<'a> {
+    /// The index of `layout`.
+    pub fn new(layout: &'a ParamLayout) -> Self {
+        Self {
+            by_path: layout
+                .slots
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (s.path(), i))
+                .collect(),
+            layout,
+            taken: vec![false; layout.slots.len()],
+        }
+    }
+
+    /// The offset of the parameter at `path`, which must have `shape`.
+    pub fn offset(&mut self, path: &str, shape: &[usize]) -> Result<usize, String> {
+        let i = *self
+            .by_path
+            .get(path)
+            .ok_or_else(|| format!("the network has no parameter `{path}`"))?;
+        let slot = &self.layout.slots[i];
+        if slot.shape != shape {
+            return Err(format!(
+                "`{}` has shape {:?}, the spec says {shape:?}",
+                slot.name, slot.shape
+            ));
+        }
+        self.taken[i] = true;
+        Ok(slot.offset)
+    }
+
+    /// Ok when every parameter of the layout was asked for.
+    pub fn finish(self) -> Result<(), String> {
+        match self.taken.iter().position(|t| !t) {
+            None => Ok(()),
+            Some(i) => Err(format!(
+                "the network's parameter `{}` is not in the spec",
+                self.layout.slots[i].name
+            )),
+        }
+    }
+}
+
 /// Tracks the path through `enter_module` / `exit_module`.
 #[derive(Default)]
 struct Path(Vec<String>);

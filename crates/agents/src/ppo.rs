@@ -48,6 +48,7 @@ use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{OptimizerConfig, OptimizerKind, OptimizerState};
 use crate::params;
 use crate::rollout_obs::RolloutObs;
+use crate::spec::NetworkSpec;
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{Engine, NetPass, TrainableNet};
 
@@ -538,6 +539,8 @@ struct PpoPass {
 /// The PPO agent: network, optimizer, normalisers and counters.
 pub struct Ppo {
     config: PpoConfig,
+    /// The actor's network (with the shared trunk: both heads), and the separate critic's.
+    specs: (NetworkSpec, Option<NetworkSpec>),
     layout: InputLayout,
     policy: Policy,
     /// The policy network (with a shared trunk it also computes the value, its last output).
@@ -612,16 +615,19 @@ impl Ppo {
         let actor_outputs = policy.outputs() + usize::from(!separate);
         device.seed(seed);
         // The burn module fixes the initialisation and the layout, whichever engine trains it.
-        let module = |outputs| {
-            let net = QNetwork::new(network, layout, outputs, device);
+        let actor_spec = network.spec(layout, actor_outputs, 0.01);
+        let critic_spec = network.spec(layout, 1, 0.01);
+        let module = |spec: &NetworkSpec| {
+            let net = QNetwork::from_spec(spec, device)
+                .map_err(|e| AgentError::Config(format!("network: {e}")))?;
             let (params, param_layout) = params::flatten(&net);
-            (net, params, param_layout)
+            Ok::<_, AgentError>((net, params, param_layout))
         };
-        let (actor_module, mut params, mut param_layout) = module(actor_outputs);
+        let (actor_module, mut params, mut param_layout) = module(&actor_spec)?;
         let actor_layout = param_layout.clone();
         let actor_len = params.len();
         let critic_module = if separate {
-            let (critic_net, critic_params, critic_layout) = module(1);
+            let (critic_net, critic_params, critic_layout) = module(&critic_spec)?;
             let own_layout = critic_layout.clone();
             param_layout
                 .slots
@@ -643,11 +649,10 @@ impl Ppo {
                     "network.init = \"lecun_normal\" is implemented on the fast path's networks: {why}"
                 ))
             };
-            let actor =
-                HostQNet::new(network, layout, actor_outputs, &actor_layout).map_err(refused)?;
+            let actor = HostQNet::from_spec(&actor_spec, &actor_layout).map_err(refused)?;
             actor.lecun_normal_init(&mut params[..actor_len], bias_max, &mut rng)?;
             if let Some((_, critic_layout)) = &critic_module {
-                let critic = HostQNet::new(network, layout, 1, critic_layout).map_err(refused)?;
+                let critic = HostQNet::from_spec(&critic_spec, critic_layout).map_err(refused)?;
                 critic.lecun_normal_init(&mut params[actor_len..net_len], bias_max, &mut rng)?;
             }
         } else {
@@ -682,22 +687,22 @@ impl Ppo {
         let built = regularizer
             .build(network.width, reg_seed)
             .map_err(|e| AgentError::Config(format!("regularizer: {e}")))?;
-        let trainable = |net, outputs, layout_of: &params::ParamLayout| {
+        let trainable = |net, spec: &NetworkSpec, layout_of: &params::ParamLayout| {
             crate::trainable::build(
                 config.engine,
                 "ppo.engine",
                 net,
-                network,
-                layout,
-                outputs,
+                spec,
                 layout_of,
                 &built,
                 device,
             )
         };
-        let actor = trainable(actor_module, actor_outputs, &actor_layout)?.into();
+        let actor = trainable(actor_module, &actor_spec, &actor_layout)?.into();
         let critic = match critic_module {
-            Some((net, critic_layout)) => Some(trainable(net, 1, &critic_layout)?.into()),
+            Some((net, critic_layout)) => {
+                Some(trainable(net, &critic_spec, &critic_layout)?.into())
+            }
             None => None,
         };
         let host_reg = HostRegularizer::new(built);
@@ -742,6 +747,7 @@ impl Ppo {
             grad_groups,
             prev_grad: Default::default(),
             landscape: None,
+            specs: (actor_spec, separate.then_some(critic_spec)),
         })
     }
 
@@ -1838,6 +1844,13 @@ impl crate::agent::Agent for Ppo {
 
     fn engine(&self) -> &'static str {
         Ppo::engine(self)
+    }
+
+    fn networks(&self) -> Vec<(&'static str, &NetworkSpec)> {
+        match &self.specs {
+            (actor, Some(critic)) => vec![("actor", actor), ("critic", critic)],
+            (shared, None) => vec![("actor-critic", shared)],
+        }
     }
 
     fn iterate(

@@ -30,6 +30,7 @@ use crate::landscape::{self, GroupHvp, HessianReport};
 use crate::optim::{OptimizerConfig, OptimizerState};
 use crate::params::{self, ParamLayout};
 use crate::rollout_obs::RolloutObs;
+use crate::spec::NetworkSpec;
 use crate::torso::{NetworkConfig, QNetwork};
 use crate::trainable::{NetPass, TrainableNet};
 use std::cell::RefCell;
@@ -322,6 +323,8 @@ struct LandscapeBatch {
 /// The PQN agent: its network, optimizer and counters.
 pub struct Pqn {
     config: PqnConfig,
+    /// The Q-network.
+    spec: NetworkSpec,
     layout: InputLayout,
     actions: usize,
     params: Vec<f32>,
@@ -402,7 +405,9 @@ impl Pqn {
             )));
         }
         device.seed(seed);
-        let net = QNetwork::new(network, layout, actions, device);
+        let spec = network.spec(layout, actions, 0.01);
+        let net = QNetwork::from_spec(&spec, device)
+            .map_err(|e| AgentError::Config(format!("network: {e}")))?;
         let (params, param_layout) = params::flatten(&net);
         let reg_seed = mix64(seed ^ purpose::REGULARIZER);
         let built = regularizer
@@ -420,9 +425,7 @@ impl Pqn {
             config.engine,
             "pqn.engine",
             net,
-            network,
-            layout,
-            actions,
+            &spec,
             &param_layout,
             &built,
             device,
@@ -453,6 +456,7 @@ impl Pqn {
             grad_groups,
             prev_grad: Default::default(),
             landscape: None,
+            spec,
         })
     }
 
@@ -993,6 +997,10 @@ impl crate::agent::Agent for Pqn {
         Pqn::engine(self)
     }
 
+    fn networks(&self) -> Vec<(&'static str, &NetworkSpec)> {
+        vec![("q", &self.spec)]
+    }
+
     fn iterate(
         &mut self,
         env: &mut dyn VecEnv,
@@ -1225,7 +1233,7 @@ mod tests {
             };
             let device = Device::flex();
             device.seed(5);
-            let net = QNetwork::new(&config, layout, 3, &device);
+            let net = QNetwork::new(&config, layout, 3, &device).unwrap();
             let (mut flat, playout) = params::flatten(&net);
             // Biases of the first conv very negative for half its channels, mildly for the
             // rest: some channels dead everywhere, some elements dead at some positions.
@@ -1241,12 +1249,12 @@ mod tests {
             let host = HostQNet::new(&config, layout, 3, &playout).unwrap();
             let burn = crate::trainable::BurnNet::new(
                 net,
-                &config,
-                layout,
+                &config.spec(layout, 3, 0.01),
                 playout,
                 isorl_geometry::BuiltRegularizer::None,
                 &device,
-            );
+            )
+            .unwrap();
             let batch = 6;
             let obs: Vec<f32> = (0..batch * layout.obs_size())
                 .map(|i| ((i * 37 % 11) as f32 / 11.0) * 255.0 * (i % 3) as f32 / 2.0)

@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 use crate::encoders::{
     AtariConv, EncoderKind, EncoderMismatch, GridConv, GridPadding, InputLayout, NetInput,
 };
-use crate::nets::{orthogonal_linear, MlpTrunk, MlpTrunkConfig, ResidualTrunk};
+use crate::nets::{linear_of, MlpTrunk, ResidualTrunk};
+use crate::spec::{EncoderSpec, NetworkSpec, TrunkSpec};
 
 /// The network's shape. Defaults are the paper's Atari network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -169,66 +170,43 @@ impl NetworkConfig {
     pub fn lecun_init_bias_max(&self) -> Option<f64> {
         (self.init == InitKind::LecunNormal).then_some(self.bias_init_max)
     }
+}
 
-    /// The torso for inputs of `layout`.
-    pub fn init_torso(&self, layout: InputLayout, device: &Device) -> Torso {
-        let (grid, image, d_in) = match layout {
-            InputLayout::Flat { size } => (None, None, size),
-            InputLayout::Grid { channels, .. } => (
-                Some(GridConv::new(
-                    channels,
-                    self.conv_channels,
-                    self.layer_norm,
-                    device,
-                )),
+impl Torso {
+    /// The encoder and trunk of `spec` (checked), weights drawn in the order encoder, trunk.
+    fn from_spec(spec: &NetworkSpec, device: &Device) -> Self {
+        let (grid, image) = match &spec.encoder {
+            EncoderSpec::Flat => (None, None),
+            EncoderSpec::Grid(layer) => (Some(GridConv::from_spec(layer, device)), None),
+            EncoderSpec::Nature { input_scale, convs } => (
                 None,
-                layout.grid_positions().unwrap_or(0) * self.conv_channels,
-            ),
-            InputLayout::Image {
-                channels,
-                height,
-                width,
-            } => (
-                None,
-                Some(AtariConv::new(
-                    channels,
-                    height,
-                    width,
-                    self.layer_norm,
-                    self.input_scale,
-                    device,
-                )),
-                AtariConv::output_size(height, width),
+                Some(AtariConv::from_spec(*input_scale, convs, device)),
             ),
         };
-        let mlp = self.trunk.is_mlp();
-        let trunk = MlpTrunkConfig {
-            layers: if mlp { self.layers } else { 0 },
-            width: self.width,
-            layer_norm: self.layer_norm,
-        }
-        .init(d_in, device);
-        let residual = (!mlp).then(|| {
-            ResidualTrunk::new(
-                d_in,
-                self.width,
-                self.blocks,
-                self.layer_norm,
-                self.trunk == TrunkKind::Multiskip,
-                device,
-            )
-        });
+        let (trunk, residual) = match &spec.trunk {
+            TrunkSpec::Chain(layers) => (MlpTrunk::from_spec(layers, device), None),
+            TrunkSpec::Residual {
+                input,
+                blocks,
+                output,
+                global_skip,
+            } => (
+                MlpTrunk::from_spec(&[], device),
+                Some(ResidualTrunk::from_spec(
+                    input,
+                    blocks,
+                    output,
+                    *global_skip,
+                    device,
+                )),
+            ),
+        };
         Torso {
             grid,
             image,
             trunk,
             residual,
         }
-    }
-
-    /// A head on the embedding: orthogonal init with `gain`, zero bias.
-    pub fn init_head(&self, outputs: usize, gain: f64, device: &Device) -> Linear {
-        orthogonal_linear(self.width, outputs, gain, device)
     }
 }
 
@@ -302,17 +280,27 @@ pub struct QOutput {
 }
 
 impl QNetwork {
-    /// The network of `config` for `layout` inputs and `actions` outputs.
+    /// The network of `config` for `layout` inputs and `actions` outputs, head gain 0.01
+    /// ([`NetworkConfig::spec`]), or why it cannot be built.
     pub fn new(
         config: &NetworkConfig,
         layout: InputLayout,
         actions: usize,
         device: &Device,
-    ) -> Self {
-        Self {
-            torso: config.init_torso(layout, device),
-            head: config.init_head(actions, 0.01, device),
-        }
+    ) -> Result<Self, String> {
+        Self::from_spec(&config.spec(layout, actions, 0.01), device)
+    }
+
+    /// The network `spec` describes (orthogonal weights of its gains drawn from `device`'s
+    /// generator in the order encoder, trunk, head; zero biases), or why the spec is not a
+    /// network ([`NetworkSpec::check`]). Its parameters' module paths are the spec's.
+    pub fn from_spec(spec: &NetworkSpec, device: &Device) -> Result<Self, String> {
+        spec.check()?;
+        let torso = Torso::from_spec(spec, device);
+        Ok(Self {
+            torso,
+            head: linear_of(&spec.head, device),
+        })
     }
 
     /// Q values of a batch.

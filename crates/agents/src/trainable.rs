@@ -31,7 +31,8 @@ use crate::error::AgentError;
 use crate::host_net::{ConvActivations, EmbeddingGrad, HostForward, HostQNet};
 use crate::host_regularizer::WeightSlot;
 use crate::params::{self, ParamLayout};
-use crate::torso::{NetworkConfig, QNetwork, TorsoOutput};
+use crate::spec::NetworkSpec;
+use crate::torso::{QNetwork, TorsoOutput};
 
 /// Which implementation computes a network's forward and backward passes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -260,27 +261,26 @@ pub struct BurnNet {
 }
 
 impl BurnNet {
-    /// The burn network for `config` on `layout` with `outputs` head outputs, whose
-    /// parameters are laid out as `param_layout` (the flattened `net`). `device` must have
-    /// autodiff on.
+    /// The burn network `net` built from `spec`, whose parameters are laid out as
+    /// `param_layout` (the flattened `net`), or why that layout is not the spec's. `device`
+    /// must have autodiff on.
     pub fn new(
         net: QNetwork,
-        config: &NetworkConfig,
-        layout: InputLayout,
+        spec: &NetworkSpec,
         param_layout: ParamLayout,
         regularizer: BuiltRegularizer,
         device: &Device,
-    ) -> Self {
-        let trunk_weights = trunk_weight_slots(&param_layout);
-        Self {
+    ) -> Result<Self, String> {
+        let trunk_weights = trunk_weight_slots(spec, &param_layout)?;
+        Ok(Self {
             template: net,
-            layout,
+            layout: spec.input,
             param_layout,
             regularizer,
             device: device.clone(),
             trunk_weights,
-            width: config.width,
-        }
+            width: spec.embedding_dim(),
+        })
     }
 
     fn run(
@@ -294,22 +294,19 @@ impl BurnNet {
     }
 }
 
-/// The trunk's weight matrices of a [`QNetwork`]'s layout (names `path#index`): the 2-D
-/// weights of the MLP trunk's layers or of the residual trunk, in the module's order.
-fn trunk_weight_slots(layout: &ParamLayout) -> Vec<WeightSlot> {
-    layout
-        .slots
-        .iter()
-        .filter(|s| {
-            let path = s.name.split('#').next().unwrap_or_default();
-            s.shape.len() == 2
-                && path.ends_with(".weight")
-                && (path.starts_with("torso.trunk.") || path.starts_with("torso.residual."))
-        })
-        .map(|s| WeightSlot {
-            offset: s.offset,
-            d_in: s.shape[0],
-            d_out: s.shape[1],
+/// The trunk's weight matrices of `spec` ([`crate::spec::TrunkSpec::denses`], the fast
+/// path's order) at their offsets in `layout`.
+fn trunk_weight_slots(spec: &NetworkSpec, layout: &ParamLayout) -> Result<Vec<WeightSlot>, String> {
+    let mut index = params::ParamIndex::new(layout);
+    spec.trunk
+        .denses()
+        .into_iter()
+        .map(|d| {
+            Ok(WeightSlot {
+                offset: index.offset(&d.weight, &[d.d_in, d.d_out])?,
+                d_in: d.d_in,
+                d_out: d.d_out,
+            })
         })
         .collect()
 }
@@ -643,23 +640,20 @@ fn torso_report(
     summarize(&host(&torso.embedding)?, &encoder, &trunk, probe, step)
 }
 
-/// The network of `config` for an agent: the fast path or burn, as `engine` (the config key
-/// `key`) asks. `net` is the burn module (built first: it fixes the initialisation and the
-/// layout).
-#[allow(clippy::too_many_arguments)]
+/// The network of `spec` for an agent: the fast path or burn, as `engine` (the config key
+/// `key`) asks. `net` is the burn module built from `spec` (built first: it fixes the
+/// initialisation and the layout `param_layout`).
 pub fn build(
     engine: Engine,
     key: &str,
     net: QNetwork,
-    config: &NetworkConfig,
-    layout: InputLayout,
-    outputs: usize,
+    spec: &NetworkSpec,
     param_layout: &ParamLayout,
     regularizer: &BuiltRegularizer,
     device: &Device,
 ) -> Result<Box<dyn TrainableNet>, AgentError> {
     let host = || {
-        HostQNet::new(config, layout, outputs, param_layout).map(|h| {
+        HostQNet::from_spec(spec, param_layout).map(|h| {
             let simplicial = match regularizer {
                 BuiltRegularizer::SimplicialEmbedding(layer) => Some(layer.clone()),
                 _ => None,
@@ -667,21 +661,22 @@ pub fn build(
             h.with_simplicial(simplicial)
         })
     };
-    let burn = || -> Box<dyn TrainableNet> {
-        Box::new(BurnNet::new(
+    let burn = || -> Result<Box<dyn TrainableNet>, AgentError> {
+        let net = BurnNet::new(
             net.clone(),
-            config,
-            layout,
+            spec,
             param_layout.clone(),
             regularizer.clone(),
             device,
-        ))
+        )
+        .map_err(|why| AgentError::Config(format!("{key}: the burn network: {why}")))?;
+        Ok(Box::new(net))
     };
     Ok(match engine {
-        Engine::Burn => burn(),
+        Engine::Burn => burn()?,
         Engine::Auto => match host() {
             Ok(h) => Box::new(h),
-            Err(_) => burn(),
+            Err(_) => burn()?,
         },
         Engine::Host => Box::new(host().map_err(|why| {
             AgentError::Config(format!(
@@ -695,7 +690,7 @@ pub fn build(
 mod tests {
     use super::*;
     use crate::encoders::{EncoderKind, GridPadding};
-    use crate::torso::TrunkKind;
+    use crate::torso::{NetworkConfig, TrunkKind};
 
     /// burn's trunk weights (read from the layout's names) are the fast path's, in the same
     /// order, for every trunk and encoder: Parseval acts on the same matrices on both engines.
@@ -721,17 +716,12 @@ mod tests {
                     trunk,
                     ..Default::default()
                 };
-                let net = QNetwork::new(&config, layout, 3, &device);
+                let spec = config.spec(layout, 3, 0.01);
+                let net = QNetwork::from_spec(&spec, &device).unwrap();
                 let (_, playout) = params::flatten(&net);
-                let host = HostQNet::new(&config, layout, 3, &playout).unwrap();
-                let burn = BurnNet::new(
-                    net,
-                    &config,
-                    layout,
-                    playout,
-                    BuiltRegularizer::None,
-                    &device,
-                );
+                let host = HostQNet::from_spec(&spec, &playout).unwrap();
+                let burn =
+                    BurnNet::new(net, &spec, playout, BuiltRegularizer::None, &device).unwrap();
                 let want = HostQNet::trunk_weights(&host);
                 assert!(want.len() >= 3, "{trunk:?} {layout:?}");
                 assert_eq!(

@@ -505,6 +505,12 @@ impl Session {
         let batch = self.agent.batch_size() as u64;
         if self.verbosity == Verbosity::Normal {
             eprintln!("engine: {}", self.agent.engine());
+            for (role, spec) in self.agent.networks() {
+                eprintln!("network ({role}):");
+                for line in spec.to_string().lines() {
+                    eprintln!("  {line}");
+                }
+            }
         }
         let bar = self.progress_bar(total * batch);
         let mut interval_train = 0.0f64;
