@@ -65,8 +65,12 @@ for _ in $(seq 1 600); do
   sleep 1
 done
 "$ISORL" study status "$OUT"
-"$ISORL" study status "$OUT" --json | grep -q '"finished": 4' \
-  || { echo "not every cell finished:"; cat "$OUT"/logs/slurm-*.log; exit 1; }
+# The JSON is read whole before it is searched: in `isorl … | grep -q`, grep may exit on its
+# match before isorl's last write, which then ends isorl with SIGPIPE (as any Unix tool), and
+# pipefail fails the check. On a failure the status is printed.
+STATUS=$("$ISORL" study status "$OUT" --json)
+grep -q '"finished": 4' <<<"$STATUS" \
+  || { echo "not every cell finished:"; echo "$STATUS"; cat "$OUT"/logs/slurm-*.log; exit 1; }
 "$ISORL" study report "$OUT" --json > "$OUT/report.json"
 grep -q '"runs": 4' "$OUT/report.json" || { cat "$OUT/report.json"; exit 1; }
 echo "slurm smoke study: 4 cells run by the job array, report written"
