@@ -55,6 +55,8 @@ pub enum EncoderSpec {
 }
 
 /// See [`NetworkSpec::trunk`].
+// One value per network, built once: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum TrunkSpec {
     /// Dense blocks in a chain; every one but the last has a ReLU (the last block's output is
