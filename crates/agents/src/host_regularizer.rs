@@ -109,7 +109,7 @@ impl HostRegularizer {
         coef: f32,
         step: u64,
     ) -> RegularizerValue {
-        let dim = if batch == 0 { 0 } else { z.len() / batch };
+        let dim = z.len().checked_div(batch).unwrap_or(0);
         if self.nets.len() <= net {
             self.nets.resize_with(net + 1, NetBuffers::default);
         }

@@ -544,6 +544,18 @@ impl NetworkConfig {
     }
 }
 
+/// How an input factor reads: nothing for 1, `÷ n` for 1/n, else `× factor`.
+fn scaled(factor: f64) -> String {
+    let inverse = 1.0 / factor;
+    if factor == 1.0 {
+        String::new()
+    } else if factor < 1.0 && (inverse - inverse.round()).abs() < 1e-3 {
+        format!(", ÷ {}", inverse.round())
+    } else {
+        format!(", × {factor}")
+    }
+}
+
 /// One line per layer, e.g. `dense 1600 → 512 · LayerNorm · ReLU`, then the parameter count.
 impl fmt::Display for NetworkSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -576,7 +588,8 @@ impl fmt::Display for NetworkSpec {
             ) => {
                 writeln!(
                     f,
-                    "input: {height} × {width} × {channels} grid, times {scale}"
+                    "input: {height} × {width} × {channels} grid{}",
+                    scaled(scale as f64)
                 )?;
                 let pad = match padding {
                     GridPadding::Same => "same",
@@ -591,7 +604,7 @@ impl fmt::Display for NetworkSpec {
             }
             (EncoderSpec::Nature { input_scale, convs }, _) => {
                 let [c, h, w] = convs.first().map_or([0; 3], |c| c.input);
-                writeln!(f, "input: {c} × {h} × {w} frames, times {input_scale}")?;
+                writeln!(f, "input: {c} × {h} × {w} frames{}", scaled(*input_scale))?;
                 for conv in convs {
                     writeln!(
                         f,
@@ -608,8 +621,16 @@ impl fmt::Display for NetworkSpec {
         }
         match &self.trunk {
             TrunkSpec::Chain(layers) => {
-                for l in layers {
-                    writeln!(f, "{}", dense(l))?;
+                // Runs of equal layers as one line.
+                let lines: Vec<String> = layers.iter().map(dense).collect();
+                let mut i = 0;
+                while i < lines.len() {
+                    let run = lines[i..].iter().take_while(|l| **l == lines[i]).count();
+                    match run {
+                        1 => writeln!(f, "{}", lines[i])?,
+                        n => writeln!(f, "{} (× {n})", lines[i])?,
+                    }
+                    i += run;
                 }
             }
             TrunkSpec::Residual {
@@ -785,7 +806,7 @@ mod tests {
     fn the_spec_prints_one_line_per_layer() {
         let config = NetworkConfig {
             conv_channels: 16,
-            layers: 2,
+            layers: 4,
             width: 32,
             ..Default::default()
         };
@@ -795,15 +816,23 @@ mod tests {
         assert_eq!(
             lines,
             [
-                "input: 10 × 10 × 4 grid, times 1",
+                "input: 10 × 10 × 4 grid",
                 "conv 3×3 (same) 4 → 16 · LayerNorm · ReLU per position",
                 "dense 1600 → 32 · LayerNorm · ReLU",
+                "dense 32 → 32 · LayerNorm · ReLU (× 2)",
                 "dense 32 → 32 · LayerNorm",
                 "embedding: 32 values",
                 "head on relu(embedding): dense 32 → 6",
-                // 4·9·16 + 16 + 32 (conv), 1600·32 + 32 + 64, 32·32 + 32 + 64, 32·6 + 6.
-                "53238 parameters",
+                // 4·9·16 + 16 + 32 (conv), 1600·32 + 32 + 64, 3 × (32·32 + 32 + 64), 32·6 + 6.
+                "55478 parameters",
             ]
+        );
+        let first_line = |input: InputLayout| config.spec(input, 2, 0.01).to_string();
+        assert!(first_line(layouts()[3]).starts_with("input: 2 × 36 × 36 frames, ÷ 255\n"));
+        assert!(first_line(layouts()[2]).starts_with("input: 6 × 5 × 3 grid, ÷ 2\n"));
+        let purejaxql = grid.with_grid(GridPadding::Valid, 1.0 / 255.0);
+        assert!(
+            first_line(purejaxql).starts_with("input: 10 × 10 × 4 grid, ÷ 255\nconv 3×3 (valid)")
         );
     }
 }

@@ -200,7 +200,7 @@ impl TrainableNet for HostQNet {
     }
 
     fn forward(&self, params: &[f32], obs: &[f32], rows: usize, _train: bool, pass: &mut NetPass) {
-        let obs_size = if rows == 0 { 0 } else { obs.len() / rows };
+        let obs_size = obs.len().checked_div(rows).unwrap_or(0);
         pass.tape = None;
         pass.last = Filled::Host;
         crate::chunks::forward(self, params, obs, obs_size, rows, &mut pass.chunks);

@@ -18,6 +18,7 @@
 //! 3. the update `P m̂ = Q₀ᵀ Q₀ m̂ Q₁ᵀ Q₁` (`_precond_grad`), its RMS clipped to 1.1
 //!    (`_clip_update_rms`), weight decay added for parameters of ≥ 2 dimensions, `p ← p − lr ·
 //!    update`.
+//!
 //! Whether a step updates the preconditioner follows the package's deterministic counter on
 //! its probability schedule (1 for `flat_start` steps, then `exp(−decay (n − flat_start))`,
 //! floored at `min`): a counter counts steps and an update happens, resetting it, once it
