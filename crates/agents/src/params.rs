@@ -19,6 +19,11 @@ pub struct ParamSlot {
 }
 
 impl ParamSlot {
+    /// The module path, without the `#index` the layout appends.
+    pub fn path(&self) -> &str {
+        self.name.rsplit_once('#').map_or(&self.name, |(p, _)| p)
+    }
+
     /// Number of values.
     pub fn len(&self) -> usize {
         self.shape.iter().product()
@@ -56,13 +61,6 @@ pub struct ParamIndex<'a> {
     by_path: std::collections::HashMap<&'a str, usize>,
     layout: &'a ParamLayout,
     taken: Vec<bool>,
-}
-
-impl ParamSlot {
-    /// The module path, without the `#index` the layout appends.
-    pub fn path(&self) -> &str {
-        self.name.rsplit_once('#').map_or(&self.name, |(p, _)| p)
-    }
 }
 
 impl<'a> ParamIndex<'a> {

@@ -224,18 +224,7 @@ impl TrunkSpec {
     /// The trunk's Dense maps in order (chain order; for a residual trunk the input, each
     /// block's two, the output): what Parseval acts on.
     pub fn denses(&self) -> Vec<&DenseSpec> {
-        match self {
-            TrunkSpec::Chain(layers) => layers.iter().map(|l| &l.dense).collect(),
-            TrunkSpec::Residual {
-                input,
-                blocks,
-                output,
-                ..
-            } => std::iter::once(&input.dense)
-                .chain(blocks.iter().flat_map(|[a, b]| [&a.dense, &b.dense]))
-                .chain([&output.dense])
-                .collect(),
-        }
+        self.layers().into_iter().map(|l| &l.dense).collect()
     }
 
     /// The trunk's Dense blocks, in the order of [`TrunkSpec::denses`].
