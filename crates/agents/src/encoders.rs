@@ -334,7 +334,7 @@ pub struct AtariConv {
 
 impl AtariConv {
     /// The Nature CNN of a [`crate::spec::EncoderSpec::Nature`] (checked by
-    /// [`crate::spec::NetworkSpec::check`]); weights drawn in layer order.
+    /// [`crate::spec::NetworkSpec::check_agent`]); weights drawn in layer order.
     pub(crate) fn from_spec(input_scale: f64, convs: &[ConvSpec], device: &Device) -> Self {
         let mut layers = Vec::new();
         let mut norms = Vec::new();
@@ -415,7 +415,7 @@ mod tests {
                 bias: "b".into(),
                 d_in: 9 * c,
                 d_out: out,
-                gain: std::f64::consts::SQRT_2,
+                init: crate::spec::WeightInit::Orthogonal(std::f64::consts::SQRT_2),
             },
             norm: None,
             relu: true,

@@ -83,7 +83,7 @@ pub struct CnnPass {
 
 impl HostNatureCnn {
     /// The CNN of a [`crate::spec::EncoderSpec::Nature`] (three convolutions, checked by
-    /// [`crate::spec::NetworkSpec::check`]), its parameters found by path in `index`.
+    /// [`crate::spec::NetworkSpec::check_agent`]), its parameters found by path in `index`.
     pub(crate) fn from_spec(
         input_scale: f64,
         convs: &[ConvSpec],

@@ -23,10 +23,10 @@ use crate::host_conv::{CnnPass, HostNatureCnn};
 use crate::host_head;
 use crate::host_ops::{mm, mm_a_bt, mm_at_b, sized, zero};
 use crate::host_regularizer::WeightSlot;
-use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
+use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense};
 use crate::layers::residual::{Residual, ResidualBlock, ResidualCache};
 use crate::params::{ParamIndex, ParamLayout};
-use crate::spec::{DenseLayer, DenseSpec, EncoderSpec, NetworkSpec, TrunkSpec};
+use crate::spec::{EncoderSpec, NetworkSpec, TrunkSpec};
 use crate::torso::NetworkConfig;
 use isorl_geometry::regularizers::SimplicialEmbedding;
 use isorl_geometry::{lanes, FastScratch};
@@ -178,38 +178,6 @@ impl HostForward {
     }
 }
 
-/// The Dense map of `spec`, at its parameters' offsets in `index`.
-fn bind_dense(index: &mut ParamIndex<'_>, spec: &DenseSpec) -> Result<Dense, String> {
-    Ok(Dense {
-        w: index.offset(&spec.weight, &[spec.d_in, spec.d_out])?,
-        b: index.offset(&spec.bias, &[spec.d_out])?,
-        d_in: spec.d_in,
-        d_out: spec.d_out,
-    })
-}
-
-/// The Dense block of `layer`, whose output rows come `merge` to one row of the next input.
-fn bind_block(
-    index: &mut ParamIndex<'_>,
-    layer: &DenseLayer,
-    merge: usize,
-) -> Result<Block, String> {
-    let dense = bind_dense(index, &layer.dense)?;
-    let norm = match &layer.norm {
-        Some(n) => Some(Norm {
-            gamma: index.offset(&n.gamma, &[n.width])?,
-            beta: index.offset(&n.beta, &[n.width])?,
-        }),
-        None => None,
-    };
-    Ok(Block {
-        dense,
-        norm,
-        relu: layer.relu,
-        merge,
-    })
-}
-
 impl HostQNet {
     /// The fast path for `config` on `layout` with `actions` outputs
     /// ([`NetworkConfig::spec`]), bound to `params` as [`HostQNet::from_spec`] binds.
@@ -224,11 +192,11 @@ impl HostQNet {
 
     /// The fast path of `spec`, each parameter found by its module path in `params` (the
     /// layout of the burn module built from the same spec), or why not: the spec is not a
-    /// network ([`NetworkSpec::check`]), a parameter it names is missing or of another shape,
+    /// network ([`NetworkSpec::check_agent`]), a parameter it names is missing or of another shape,
     /// or `params` has one it does not name. Nothing is taken from the parameters' order or
     /// shapes: the structure is the spec's.
     pub fn from_spec(spec: &NetworkSpec, params: &ParamLayout) -> Result<Self, String> {
-        spec.check()?;
+        spec.check_agent()?;
         let layout = spec.input;
         let mut index = ParamIndex::new(params);
         let cnn = match &spec.encoder {
@@ -242,12 +210,12 @@ impl HostQNet {
             let positions = layout
                 .grid_positions()
                 .ok_or("the grid is smaller than the 3×3 convolution")?;
-            blocks.push(bind_block(&mut index, layer, positions)?);
+            blocks.push(Block::bind(&mut index, layer, positions)?);
         }
         let residual = match &spec.trunk {
             TrunkSpec::Chain(layers) => {
                 for layer in layers {
-                    blocks.push(bind_block(&mut index, layer, 1)?);
+                    blocks.push(Block::bind(&mut index, layer, 1)?);
                 }
                 None
             }
@@ -257,22 +225,22 @@ impl HostQNet {
                 output,
                 global_skip,
             } => {
-                blocks.push(bind_block(&mut index, input, 1)?);
+                blocks.push(Block::bind(&mut index, input, 1)?);
                 let mut res_blocks = Vec::new();
                 for [first, second] in residual_blocks {
                     res_blocks.push(ResidualBlock {
-                        first: bind_block(&mut index, first, 1)?,
-                        second: bind_block(&mut index, second, 1)?,
+                        first: Block::bind(&mut index, first, 1)?,
+                        second: Block::bind(&mut index, second, 1)?,
                     });
                 }
                 Some(Residual {
                     blocks: res_blocks,
-                    output: bind_block(&mut index, output, 1)?,
+                    output: Block::bind(&mut index, output, 1)?,
                     global_skip: *global_skip,
                 })
             }
         };
-        let head = bind_dense(&mut index, &spec.head)?;
+        let head = Dense::bind(&mut index, &spec.head)?;
         let actions = spec.outputs();
         index.finish()?;
         let trunk_denses: Vec<Dense> = blocks[trunk_start(layout)..]

@@ -44,9 +44,14 @@ pub fn orthogonal_linear(d_input: usize, d_output: usize, gain: f64, device: &De
     linear
 }
 
-/// The Linear layer of `spec`: orthogonal weight of its gain, zero bias.
+/// The Linear layer of `spec`: orthogonal weight of its gain, zero bias. The agents' specs
+/// start orthogonal ([`crate::spec::NetworkSpec::check_agent`]).
 pub(crate) fn linear_of(spec: &DenseSpec, device: &Device) -> Linear {
-    orthogonal_linear(spec.d_in, spec.d_out, spec.gain, device)
+    let gain = spec
+        .init
+        .gain()
+        .expect("an agent network's spec is checked to start orthogonal");
+    orthogonal_linear(spec.d_in, spec.d_out, gain, device)
 }
 
 /// The LayerNorm of `spec`, if any (γ = 1, β = 0).
@@ -138,7 +143,7 @@ pub struct MlpTrunk {
 
 impl MlpTrunk {
     /// The chain `layers` of a [`crate::spec::TrunkSpec::Chain`] (which
-    /// [`crate::spec::NetworkSpec::check`] has checked: LayerNorm on all or none, ReLU on all
+    /// [`crate::spec::NetworkSpec::check_agent`] has checked: LayerNorm on all or none, ReLU on all
     /// but the last). Weights are drawn in chain order.
     pub(crate) fn from_spec(layers: &[DenseLayer], device: &Device) -> Self {
         let linears = layers.iter().map(|l| linear_of(&l.dense, device)).collect();
@@ -213,7 +218,7 @@ pub struct ResidualBlock {
 
 impl ResidualTrunk {
     /// The trunk of a [`crate::spec::TrunkSpec::Residual`] (checked by
-    /// [`crate::spec::NetworkSpec::check`]); weights drawn in the order input, each block's W₀
+    /// [`crate::spec::NetworkSpec::check_agent`]); weights drawn in the order input, each block's W₀
     /// and W₁, output.
     pub(crate) fn from_spec(
         input: &DenseLayer,

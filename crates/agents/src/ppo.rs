@@ -615,8 +615,11 @@ impl Ppo {
         let actor_outputs = policy.outputs() + usize::from(!separate);
         device.seed(seed);
         // The burn module fixes the initialisation and the layout, whichever engine trains it.
+        // Head gains: the actor's 0.01, the critic's 1 (its column is drawn below, as a
+        // random unit vector from its own stream; with a shared torso it is the actor head's
+        // last column, which the spec, one gain per layer, does not show).
         let actor_spec = network.spec(layout, actor_outputs, 0.01);
-        let critic_spec = network.spec(layout, 1, 0.01);
+        let critic_spec = network.spec(layout, 1, 1.0);
         let module = |spec: &NetworkSpec| {
             let net = QNetwork::from_spec(spec, device)
                 .map_err(|e| AgentError::Config(format!("network: {e}")))?;

@@ -1,14 +1,21 @@
-//! The one description of a Q or policy network: what it reads, its layers in order, the init
-//! of every weight and the name of every parameter. [`NetworkConfig::spec`] writes it from the
-//! config; both engines build from it and from nothing else:
+//! The one description of a network: what it reads, its layers in order, the init of every
+//! weight and the name of every parameter. Every engine builds from it and from nothing else.
+//!
+//! The Q and policy networks: [`NetworkConfig::spec`] writes theirs from the config;
 //! - burn's modules, [`crate::torso::QNetwork::from_spec`] (which also fixes the
 //!   initialisation and the flat parameter layout, [`crate::params::flatten`]);
 //! - the CPU fast path, [`crate::host_net::HostQNet::from_spec`], which finds each parameter by
 //!   its name in that layout, so a module whose parameters are not the spec's (another wiring
 //!   with the same shapes, another order) is refused by name rather than computed.
 //!
-//! [`NetworkSpec::check`] says what a spec must satisfy; every spec it accepts is computed
-//! alike by both engines (a test holds their outputs and gradients equal).
+//! The shuffled-label classifier: [`crate::classifier::ClassifierConfig::spec`] writes its spec
+//! (a [`EncoderSpec::ConvStack`] encoder), [`crate::classifier::ClassifierNet::from_spec`]
+//! lays out and binds its parameters, and both of its engines (the fast path and
+//! [`crate::classifier::BurnClassifier`]) compute that network.
+//!
+//! [`NetworkSpec::check`] says what any spec must satisfy; [`NetworkSpec::check_agent`] and
+//! `ClassifierNet::from_spec` what their engines compute besides. Every spec they accept is
+//! computed alike by both engines (tests hold their outputs and gradients equal).
 
 use std::fmt;
 
@@ -52,6 +59,44 @@ pub enum EncoderSpec {
         /// The three convolutions, each with LayerNorm over (C, H, W) or none, then ReLU.
         convs: Vec<ConvSpec>,
     },
+    /// The shuffled-label classifier's convolutions on HWC images, which arrive flattened
+    /// (a [`InputLayout::Flat`] input of `height · width · channels` values); the last map
+    /// is flattened position-major into the trunk's input.
+    ConvStack {
+        /// The images' `[height, width, channels]`.
+        image: [usize; 3],
+        /// Dropout2d's drop probability where a stage has it, while training.
+        dropout: f64,
+        /// The stages in order.
+        stages: Vec<ConvStage>,
+    },
+}
+
+/// A 3×3 SAME convolution with ReLU, then optionally a 2×2 max-pool, GroupNorm and Dropout2d.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvStage {
+    /// The convolution as a Dense block over each position's 3×3 patch (`9·c_in → c_out`,
+    /// rows ordered row offset, column offset, input channel), with ReLU and no LayerNorm.
+    pub conv: DenseLayer,
+    /// A 2×2 max-pool after the ReLU.
+    pub pool: bool,
+    /// GroupNorm after the pool.
+    pub group_norm: Option<GroupNormSpec>,
+    /// Dropout2d on the stage's output.
+    pub dropout: bool,
+}
+
+/// A GroupNorm's γ and β, `[channels]` each (γ = 1, β = 0 at init).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroupNormSpec {
+    /// The module path of γ.
+    pub gamma: String,
+    /// The module path of β.
+    pub beta: String,
+    /// Channels normalised.
+    pub channels: usize,
+    /// Groups of channels normalised together.
+    pub groups: usize,
 }
 
 /// See [`NetworkSpec::trunk`].
@@ -59,8 +104,8 @@ pub enum EncoderSpec {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum TrunkSpec {
-    /// Dense blocks in a chain; every one but the last has a ReLU (the last block's output is
-    /// the embedding).
+    /// Dense blocks in a chain; every one but the last has a ReLU. The last block's output is
+    /// the embedding: before its ReLU in the agents' networks, after it in the classifier's.
     Chain(Vec<DenseLayer>),
     /// `g = input(x)`, then per block `x ← x + second(first(relu(x)))` (plus `g` with the global
     /// skip), then `output(x)`, the embedding (docs/algorithms.md §4). Every block but `first`
@@ -88,8 +133,7 @@ pub struct DenseLayer {
     pub relu: bool,
 }
 
-/// A linear map `x · W + b`, `W` of shape `[d_in, d_out]`, orthogonal init of `gain`, zero
-/// bias.
+/// A linear map `x · W + b`, `W` of shape `[d_in, d_out]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DenseSpec {
     /// The module path of the weight `[d_in, d_out]`.
@@ -100,8 +144,27 @@ pub struct DenseSpec {
     pub d_in: usize,
     /// Outputs.
     pub d_out: usize,
-    /// Orthogonal gain of the weight.
-    pub gain: f64,
+    /// How the weight and the bias start.
+    pub init: WeightInit,
+}
+
+/// How a Dense's weight and bias start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WeightInit {
+    /// An orthogonal weight of this gain, zero bias (docs/algorithms.md §4).
+    Orthogonal(f64),
+    /// PyTorch's `nn.Linear` / `nn.Conv2d` default: weight and bias uniform in ±1/√d_in.
+    TorchUniform,
+}
+
+impl WeightInit {
+    /// The orthogonal gain, `None` for PyTorch's uniform init.
+    pub fn gain(self) -> Option<f64> {
+        match self {
+            WeightInit::Orthogonal(gain) => Some(gain),
+            WeightInit::TorchUniform => None,
+        }
+    }
 }
 
 /// A LayerNorm's γ and β, `[width]` each (γ = 1, β = 0 at init).
@@ -137,13 +200,32 @@ pub struct ConvSpec {
     pub norm: Option<NormSpec>,
 }
 
-/// A parameter the spec names: its module path and shape.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A parameter the spec names: its module path, shape and init.
+#[derive(Debug, Clone, PartialEq)]
 pub struct SpecParam {
     /// Module path, e.g. `torso.trunk.layers.0.weight`.
     pub path: String,
     /// Shape.
     pub shape: Vec<usize>,
+    /// How it starts.
+    pub init: ParamInit,
+}
+
+/// How one parameter tensor starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamInit {
+    /// Orthogonal of this gain, the tensor seen as a `shape[0] × (the rest)` matrix
+    /// ([`crate::nets::orthogonal`]).
+    Orthogonal(f64),
+    /// Uniform in ±1/√fan_in.
+    Uniform {
+        /// The layer's inputs.
+        fan_in: usize,
+    },
+    /// All ones (a norm's γ).
+    Ones,
+    /// All zeros.
+    Zeros,
 }
 
 impl ConvSpec {
@@ -158,6 +240,82 @@ impl ConvSpec {
     pub fn output(&self) -> Result<[usize; 3], String> {
         let g = self.geometry()?;
         Ok([self.c_out, g.h_out(), g.w_out()])
+    }
+}
+
+/// The width of a [`EncoderSpec::ConvStack`]'s output on `size` inputs, or why it does not
+/// compute.
+fn conv_stack_output(
+    image: [usize; 3],
+    dropout: f64,
+    stages: &[ConvStage],
+    size: usize,
+) -> Result<usize, String> {
+    let [mut h, mut w, mut c] = image;
+    if h * w * c != size {
+        return Err(format!(
+            "{h} × {w} × {c} images are {} values, the input has {size}",
+            h * w * c
+        ));
+    }
+    if h == 0 || w == 0 || c == 0 {
+        return Err("the images have no pixels".into());
+    }
+    if !(0.0..1.0).contains(&dropout) {
+        return Err(format!("dropout {dropout} is not in [0, 1)"));
+    }
+    for stage in stages {
+        let conv = &stage.conv;
+        if conv.norm.is_some() {
+            return Err(format!(
+                "`{}`: the conv stack's convolutions have no LayerNorm",
+                conv.dense.weight
+            ));
+        }
+        c = conv.check(9 * c, true)?;
+        if c == 0 {
+            return Err(format!("`{}` has no output channels", conv.dense.weight));
+        }
+        if stage.pool {
+            if h < 2 || w < 2 {
+                return Err(format!(
+                    "`{}`: a {h}×{w} map is too small for a 2×2 max-pool; use fewer convs",
+                    conv.dense.weight
+                ));
+            }
+            h /= 2;
+            w /= 2;
+        }
+        if let Some(g) = &stage.group_norm {
+            if !stage.pool {
+                return Err(format!("`{}`: GroupNorm follows a max-pool", g.gamma));
+            }
+            if g.channels != c {
+                return Err(format!(
+                    "`{}` normalises {} channels, `{}` gives {c}",
+                    g.gamma, g.channels, conv.dense.weight
+                ));
+            }
+            if g.groups == 0 || c % g.groups != 0 {
+                return Err(format!(
+                    "`{}`: {} groups do not divide its {c} channels",
+                    g.gamma, g.groups
+                ));
+            }
+        }
+    }
+    Ok(h * w * c)
+}
+
+impl EncoderSpec {
+    /// What the encoder is called in messages.
+    pub(crate) fn name(&self) -> &'static str {
+        match self {
+            EncoderSpec::Flat => "flat",
+            EncoderSpec::Grid(_) => "grid",
+            EncoderSpec::Nature { .. } => "Nature CNN",
+            EncoderSpec::ConvStack { .. } => "conv stack",
+        }
     }
 }
 
@@ -198,25 +356,40 @@ impl DenseLayer {
 
 impl DenseSpec {
     fn params(&self, out: &mut Vec<SpecParam>) {
+        let (weight, bias) = match self.init {
+            WeightInit::Orthogonal(gain) => (ParamInit::Orthogonal(gain), ParamInit::Zeros),
+            WeightInit::TorchUniform => {
+                let u = ParamInit::Uniform { fan_in: self.d_in };
+                (u, u)
+            }
+        };
         out.push(SpecParam {
             path: self.weight.clone(),
             shape: vec![self.d_in, self.d_out],
+            init: weight,
         });
         out.push(SpecParam {
             path: self.bias.clone(),
             shape: vec![self.d_out],
+            init: bias,
+        });
+    }
+}
+
+/// A norm's γ (ones) and β (zeros), `[width]` each.
+fn norm_params(gamma: &str, beta: &str, width: usize, out: &mut Vec<SpecParam>) {
+    for (path, init) in [(gamma, ParamInit::Ones), (beta, ParamInit::Zeros)] {
+        out.push(SpecParam {
+            path: path.to_string(),
+            shape: vec![width],
+            init,
         });
     }
 }
 
 impl NormSpec {
     fn params(&self, out: &mut Vec<SpecParam>) {
-        for path in [&self.gamma, &self.beta] {
-            out.push(SpecParam {
-                path: path.clone(),
-                shape: vec![self.width],
-            });
-        }
+        norm_params(&self.gamma, &self.beta, self.width, out);
     }
 }
 
@@ -267,13 +440,23 @@ impl NetworkSpec {
                     out.push(SpecParam {
                         path: c.weight.clone(),
                         shape: vec![c.c_out, c.input[0], c.kernel, c.kernel],
+                        init: ParamInit::Orthogonal(c.gain),
                     });
                     out.push(SpecParam {
                         path: c.bias.clone(),
                         shape: vec![c.c_out],
+                        init: ParamInit::Zeros,
                     });
                     if let Some(n) = &c.norm {
                         n.params(&mut out);
+                    }
+                }
+            }
+            EncoderSpec::ConvStack { stages, .. } => {
+                for stage in stages {
+                    stage.conv.params(&mut out);
+                    if let Some(g) = &stage.group_norm {
+                        norm_params(&g.gamma, &g.beta, g.channels, &mut out);
                     }
                 }
             }
@@ -351,13 +534,17 @@ impl NetworkSpec {
                 }
                 Ok(map.iter().product())
             }
+            (
+                EncoderSpec::ConvStack {
+                    image,
+                    dropout,
+                    stages,
+                },
+                InputLayout::Flat { size },
+            ) => conv_stack_output(*image, *dropout, stages, size),
             (encoder, input) => Err(format!(
                 "the {} encoder does not read {input:?} inputs",
-                match encoder {
-                    EncoderSpec::Flat => "flat",
-                    EncoderSpec::Grid(_) => "grid",
-                    EncoderSpec::Nature { .. } => "Nature CNN",
-                }
+                encoder.name()
             )),
         }
     }
@@ -375,7 +562,9 @@ impl NetworkSpec {
         match &self.trunk {
             TrunkSpec::Chain(chain) => {
                 for (i, layer) in chain.iter().enumerate() {
-                    width = layer.check(width, i + 1 < chain.len())?;
+                    // The last layer's ReLU, if any, is part of the embedding.
+                    let relu = i + 1 < chain.len() || layer.relu;
+                    width = layer.check(width, relu)?;
                 }
             }
             TrunkSpec::Residual {
@@ -409,6 +598,44 @@ impl NetworkSpec {
         }
         Ok(())
     }
+
+    /// Whether the engines of the Q and policy networks
+    /// ([`crate::torso::QNetwork::from_spec`], [`crate::host_net::HostQNet::from_spec`])
+    /// compute this network: [`NetworkSpec::check`], an encoder of theirs (the conv stack is
+    /// the classifier's), orthogonal init everywhere, and an embedding taken before the last
+    /// ReLU (the head reads `relu(embedding)`).
+    pub fn check_agent(&self) -> Result<(), String> {
+        self.check()?;
+        if let EncoderSpec::ConvStack { .. } = self.encoder {
+            return Err("the agents' networks have no conv stack (it is the classifier's)".into());
+        }
+        if let TrunkSpec::Chain(chain) = &self.trunk {
+            if let Some(last) = chain.last().filter(|l| l.relu) {
+                return Err(format!(
+                    "`{}` cannot have a ReLU: an agent's embedding is its last trunk layer \
+                     before the ReLU",
+                    last.dense.weight
+                ));
+            }
+        }
+        let encoder = match &self.encoder {
+            EncoderSpec::Grid(layer) => Some(&layer.dense),
+            _ => None,
+        };
+        let denses = encoder
+            .into_iter()
+            .chain(self.trunk.denses())
+            .chain([&self.head]);
+        for dense in denses {
+            if dense.init.gain().is_none() {
+                return Err(format!(
+                    "`{}`: the agents' networks start from orthogonal weights",
+                    dense.weight
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl NetworkConfig {
@@ -428,7 +655,7 @@ impl NetworkConfig {
             bias: format!("{path}.bias"),
             d_in,
             d_out,
-            gain,
+            init: WeightInit::Orthogonal(gain),
         };
         let (encoder, d_in) = match input {
             InputLayout::Flat { size } => (EncoderSpec::Flat, size),
@@ -606,6 +833,35 @@ impl fmt::Display for NetworkSpec {
                     )?;
                 }
             }
+            (
+                EncoderSpec::ConvStack {
+                    image: [h, w, c],
+                    dropout,
+                    stages,
+                },
+                _,
+            ) => {
+                writeln!(f, "input: {h} × {w} × {c} images")?;
+                for stage in stages {
+                    let conv = &stage.conv;
+                    let mut line = format!(
+                        "conv 3×3 (same) {} → {}{}",
+                        conv.dense.d_in / 9,
+                        conv.dense.d_out,
+                        tail(&conv.norm, conv.relu)
+                    );
+                    if stage.pool {
+                        line += " · max-pool 2×2";
+                    }
+                    if let Some(g) = &stage.group_norm {
+                        line += &format!(" · GroupNorm ({} groups)", g.groups);
+                    }
+                    if stage.dropout {
+                        line += &format!(" · Dropout2d {dropout}");
+                    }
+                    writeln!(f, "{line}")?;
+                }
+            }
             (EncoderSpec::Grid(_), _) => writeln!(f, "input: a grid encoder on {:?}", self.input)?,
         }
         match &self.trunk {
@@ -642,10 +898,18 @@ impl fmt::Display for NetworkSpec {
             }
         }
         writeln!(f, "embedding: {} values", self.embedding_dim())?;
+        let post_relu =
+            matches!(&self.trunk, TrunkSpec::Chain(l) if l.last().is_some_and(|l| l.relu));
         writeln!(
             f,
-            "head on relu(embedding): dense {} → {}",
-            self.head.d_in, self.head.d_out
+            "head on {}: dense {} → {}",
+            if post_relu {
+                "embedding"
+            } else {
+                "relu(embedding)"
+            },
+            self.head.d_in,
+            self.head.d_out
         )?;
         write!(f, "{} parameters", self.param_count())
     }
@@ -726,14 +990,14 @@ mod tests {
             ..Default::default()
         };
         let spec = config.spec(InputLayout::Flat { size: 5 }, 2, 0.01);
-        assert_eq!(spec.check(), Ok(()));
+        assert_eq!(spec.check_agent(), Ok(()));
         let chain = |f: &dyn Fn(&mut Vec<DenseLayer>)| {
             let mut s = spec.clone();
             let TrunkSpec::Chain(layers) = &mut s.trunk else {
                 unreachable!()
             };
             f(layers);
-            s.check().unwrap_err()
+            s.check_agent().unwrap_err()
         };
         let err = chain(&|l| l[1].dense.d_in = 7);
         assert!(

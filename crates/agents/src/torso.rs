@@ -173,7 +173,8 @@ impl NetworkConfig {
 }
 
 impl Torso {
-    /// The encoder and trunk of `spec` (checked), weights drawn in the order encoder, trunk.
+    /// The encoder and trunk of `spec` (checked by [`NetworkSpec::check_agent`]), weights drawn
+    /// in the order encoder, trunk.
     fn from_spec(spec: &NetworkSpec, device: &Device) -> Self {
         let (grid, image) = match &spec.encoder {
             EncoderSpec::Flat => (None, None),
@@ -182,6 +183,9 @@ impl Torso {
                 None,
                 Some(AtariConv::from_spec(*input_scale, convs, device)),
             ),
+            EncoderSpec::ConvStack { .. } => {
+                unreachable!("NetworkSpec::check_agent refuses the classifier's encoder")
+            }
         };
         let (trunk, residual) = match &spec.trunk {
             TrunkSpec::Chain(layers) => (MlpTrunk::from_spec(layers, device), None),
@@ -293,9 +297,9 @@ impl QNetwork {
 
     /// The network `spec` describes (orthogonal weights of its gains drawn from `device`'s
     /// generator in the order encoder, trunk, head; zero biases), or why the spec is not a
-    /// network ([`NetworkSpec::check`]). Its parameters' module paths are the spec's.
+    /// network ([`NetworkSpec::check_agent`]). Its parameters' module paths are the spec's.
     pub fn from_spec(spec: &NetworkSpec, device: &Device) -> Result<Self, String> {
-        spec.check()?;
+        spec.check_agent()?;
         let torso = Torso::from_spec(spec, device);
         Ok(Self {
             torso,

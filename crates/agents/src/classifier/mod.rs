@@ -1,4 +1,4 @@
-//! The image classifier of the shuffled-label study (docs/algorithms.md §9), forward and backward
+//! The image classifier of the shuffled-label study (docs/algorithms.md §6), forward and backward
 //! by hand.
 //!
 //! Structure: 3×3 SAME convolutions with ReLU, a 2×2 max-pool after every second one, each
@@ -22,9 +22,11 @@
 //! matmuls. A test holds logits and every gradient to burn's autodiff (`conv2d`,
 //! `max_pool2d`, `layer_norm`) on the same parameters.
 //!
-//! Images are HWC (`[batch, height, width, channels]`). Parameters live in one flat `f32`
-//! vector (see [`ClassifierNet::slots`] for the layout) so [`crate::optim`] updates them.
-//! Initialisation is PyTorch's default for `Conv2d`/`Linear` (weights and biases uniform in
+//! The network is described by a [`NetworkSpec`] ([`ClassifierConfig::spec`]; its encoder a
+//! [`EncoderSpec::ConvStack`]), which [`ClassifierNet::from_spec`] lays out and binds, and which
+//! both engines then compute. Images are HWC (`[batch, height, width, channels]`). Parameters
+//! live in one flat `f32` vector, in the spec's order (see [`ClassifierNet::slots`]), so
+//! [`crate::optim`] updates them. Initialisation, as the spec gives it, is PyTorch's default for `Conv2d`/`Linear` (weights and biases uniform in
 //! ±1/√fan_in), LayerNorm's and GroupNorm's (γ = 1, β = 0), and for the trunk either the same
 //! default or the reference MLP's orthogonal init ([`TrunkInit`]).
 
@@ -35,14 +37,19 @@ pub use on_burn::BurnClassifier;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
+use crate::encoders::InputLayout;
 use crate::host_ops::{add_row_sums, mm, mm_a_bt, mm_at_b, sized};
 use crate::host_regularizer::WeightSlot;
 use crate::layers::conv::{col2im, im2col, ConvGeometry};
-use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense, Norm};
+use crate::layers::dense::{block_backward, block_forward, Block, BlockCache, Dense};
 use crate::layers::dropout::dropout2d;
 use crate::layers::norm::{group_norm_backward, group_norm_forward};
 use crate::layers::pool::{max_pool_2x2, max_pool_2x2_backward};
-use crate::params::{ParamLayout, ParamSlot};
+use crate::params::{ParamIndex, ParamLayout, ParamSlot};
+use crate::spec::{
+    ConvStage, DenseLayer, DenseSpec, EncoderSpec, GroupNormSpec, NetworkSpec, NormSpec, ParamInit,
+    TrunkSpec, WeightInit,
+};
 
 /// The classifier's sizes.
 ///
@@ -142,6 +149,106 @@ impl ClassifierConfig {
     pub fn pools(&self) -> usize {
         self.conv_channels.len() / 2
     }
+
+    /// This config's network for `classes`-way classification of `shape` images, with the
+    /// parameter names checkpoints have always used (`conv.{i}.weight`, `conv.{i}.norm.gamma`,
+    /// `trunk.{i}.beta`, `head.bias`, …), or why the config is not a network. What only the
+    /// built network can tell (maps too small to pool, groups that do not divide their
+    /// channels) [`NetworkSpec::check`] refuses.
+    pub fn spec(&self, shape: ImageShape, classes: usize) -> Result<NetworkSpec, ClassifierError> {
+        let bad = |m: String| Err(ClassifierError(m));
+        if classes < 2 {
+            return bad(format!("{classes} classes: need at least 2"));
+        }
+        if self.trunk_layers == 0 || self.trunk_width == 0 {
+            return bad("the trunk needs at least one layer of width ≥ 1".into());
+        }
+        if self.embedding_width == Some(0) {
+            return bad("embedding_width must be at least 1".into());
+        }
+        if !self.group_norm.is_empty() && self.group_norm.len() != self.pools() {
+            return bad(format!(
+                "group_norm lists {} group counts but the {} convs have {} max-pools; give one \
+                 per pool or none",
+                self.group_norm.len(),
+                self.conv_channels.len(),
+                self.pools()
+            ));
+        }
+        let dense = |path: &str, d_in: usize, d_out: usize, init: WeightInit| DenseSpec {
+            weight: format!("{path}.weight"),
+            bias: format!("{path}.bias"),
+            d_in,
+            d_out,
+            init,
+        };
+        let (mut h, mut w, mut c) = (shape.height, shape.width, shape.channels);
+        let n_convs = self.conv_channels.len();
+        let mut stages = Vec::new();
+        for (i, &c_out) in self.conv_channels.iter().enumerate() {
+            let pool = i % 2 == 1;
+            let group_norm =
+                self.group_norm
+                    .get(i / 2)
+                    .filter(|_| pool)
+                    .map(|&groups| GroupNormSpec {
+                        gamma: format!("conv.{i}.norm.gamma"),
+                        beta: format!("conv.{i}.norm.beta"),
+                        channels: c_out,
+                        groups,
+                    });
+            let site = match self.dropout_at {
+                DropoutAt::LastMap => i + 1 == n_convs,
+                DropoutAt::EveryPool => pool,
+            };
+            stages.push(ConvStage {
+                conv: DenseLayer {
+                    dense: dense(&format!("conv.{i}"), 9 * c, c_out, WeightInit::TorchUniform),
+                    norm: None,
+                    relu: true,
+                },
+                pool,
+                group_norm,
+                dropout: self.dropout > 0.0 && site,
+            });
+            c = c_out;
+            if pool {
+                h /= 2;
+                w /= 2;
+            }
+        }
+        let trunk_init = match self.trunk_init {
+            TrunkInit::Torch => WeightInit::TorchUniform,
+            TrunkInit::Orthogonal => WeightInit::Orthogonal(std::f64::consts::SQRT_2),
+        };
+        let mut d_in = h * w * c;
+        let mut trunk = Vec::new();
+        for (i, d_out) in self.trunk_widths().into_iter().enumerate() {
+            if d_out == 0 {
+                return bad(format!("trunk layer {i} has width 0"));
+            }
+            trunk.push(DenseLayer {
+                dense: dense(&format!("trunk.{i}"), d_in, d_out, trunk_init),
+                norm: Some(NormSpec {
+                    gamma: format!("trunk.{i}.gamma"),
+                    beta: format!("trunk.{i}.beta"),
+                    width: d_out,
+                }),
+                relu: true,
+            });
+            d_in = d_out;
+        }
+        Ok(NetworkSpec {
+            input: InputLayout::Flat { size: shape.len() },
+            encoder: EncoderSpec::ConvStack {
+                image: [shape.height, shape.width, shape.channels],
+                dropout: self.dropout,
+                stages,
+            },
+            trunk: TrunkSpec::Chain(trunk),
+            head: dense("head", d_in, classes, WeightInit::TorchUniform),
+        })
+    }
 }
 
 /// Height, width and channels of the input images.
@@ -162,23 +269,6 @@ impl ImageShape {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-}
-
-/// How one parameter tensor starts (beside its [`ParamSlot`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct SlotInit {
-    /// Inputs of the layer it belongs to (for the initialisation bound); 0 for the norms.
-    fan_in: usize,
-    init: Init,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Init {
-    Uniform,
-    One,
-    Zero,
-    /// An orthogonal `[fan_in, len / fan_in]` matrix of gain √2.
-    Orthogonal,
 }
 
 /// A 3×3 SAME convolution with ReLU: a Dense block over the patches, its weight
@@ -216,12 +306,15 @@ pub struct ClassifierNet {
     dropout: f32,
     /// Values of a whole dropout mask per image (Σ channels of the dropout sites).
     mask_per_image: usize,
-    /// Every parameter tensor: names like `conv.2.weight`, `trunk.0.gamma`, `head.bias`;
-    /// shapes as stored, `[9 · c_in, c_out]` for a conv weight (patch-major, as the im2col
-    /// product reads it), `[d_in, d_out]` for a dense one, `[n]` otherwise.
+    /// Every parameter tensor, in the spec's order: names like `conv.2.weight`,
+    /// `trunk.0.gamma`, `head.bias`; shapes as stored, `[9 · c_in, c_out]` for a conv weight
+    /// (patch-major, as the im2col product reads it), `[d_in, d_out]` for a dense one, `[n]`
+    /// otherwise.
     layout: ParamLayout,
     /// How each of them starts, in the same order.
-    inits: Vec<SlotInit>,
+    inits: Vec<ParamInit>,
+    /// What it was built from.
+    spec: NetworkSpec,
 }
 
 /// Why a configuration cannot be built.
@@ -292,154 +385,100 @@ impl ClassifierForward {
 }
 
 impl ClassifierNet {
-    /// The network for `classes`-way classification of `shape` images.
+    /// The network for `classes`-way classification of `shape` images
+    /// ([`ClassifierConfig::spec`]).
     pub fn new(
         config: &ClassifierConfig,
         shape: ImageShape,
         classes: usize,
     ) -> Result<Self, ClassifierError> {
-        let bad = |m: String| Err(ClassifierError(m));
-        if shape.is_empty() {
-            return bad("images have no pixels".into());
-        }
-        if classes < 2 {
-            return bad(format!("{classes} classes: need at least 2"));
-        }
-        if config.trunk_layers == 0 || config.trunk_width == 0 {
-            return bad("the trunk needs at least one layer of width ≥ 1".into());
-        }
-        if config.conv_channels.contains(&0) {
-            return bad("every conv needs at least one channel".into());
-        }
-        if !(0.0..1.0).contains(&config.dropout) {
-            return bad(format!("dropout {} is not in [0, 1)", config.dropout));
-        }
-        if config.embedding_width == Some(0) {
-            return bad("embedding_width must be at least 1".into());
-        }
-        if !config.group_norm.is_empty() && config.group_norm.len() != config.pools() {
-            return bad(format!(
-                "group_norm lists {} group counts but the {} convs have {} max-pools; give one \
-                 per pool or none",
-                config.group_norm.len(),
-                config.conv_channels.len(),
-                config.pools()
+        Self::from_spec(&config.spec(shape, classes)?)
+    }
+
+    /// The network `spec` describes, its parameters laid out in the spec's order, or why
+    /// this engine does not compute it: the spec is not a network ([`NetworkSpec::check`]),
+    /// its encoder is not a [`EncoderSpec::ConvStack`], or its trunk is not a chain of
+    /// Linear → LayerNorm → ReLU layers.
+    pub fn from_spec(spec: &NetworkSpec) -> Result<Self, ClassifierError> {
+        let bad = |m: String| ClassifierError(m);
+        spec.check().map_err(bad)?;
+        let EncoderSpec::ConvStack {
+            image: [height, width, channels],
+            dropout,
+            stages,
+        } = &spec.encoder
+        else {
+            return Err(bad(format!(
+                "the classifier reads images through a conv stack, not a {} encoder",
+                spec.encoder.name()
+            )));
+        };
+        let TrunkSpec::Chain(layers) = &spec.trunk else {
+            return Err(bad(
+                "the classifier's trunk is a chain of Dense layers".into()
             ));
+        };
+        if let Some(l) = layers.iter().find(|l| l.norm.is_none() || !l.relu) {
+            return Err(bad(format!(
+                "`{}`: every layer of the classifier's trunk has LayerNorm and ReLU",
+                l.dense.weight
+            )));
         }
         let mut layout = ParamLayout::default();
         let mut inits = Vec::new();
-        let mut add = |name: String, shape: &[usize], fan_in: usize, init: Init| {
+        for p in spec.params() {
             let offset = layout.len();
             layout.slots.push(ParamSlot {
-                name,
-                shape: shape.to_vec(),
+                name: p.path,
+                shape: p.shape,
                 offset,
             });
-            inits.push(SlotInit { fan_in, init });
-            offset
+            inits.push(p.init);
+        }
+        let mut index = ParamIndex::new(&layout);
+        let shape = ImageShape {
+            height: *height,
+            width: *width,
+            channels: *channels,
         };
         let (mut h, mut wd, mut c) = (shape.height, shape.width, shape.channels);
         let mut convs = Vec::new();
-        let n_convs = config.conv_channels.len();
-        let use_dropout = config.dropout > 0.0;
         let mut mask_per_image = 0;
-        for (i, &c_out) in config.conv_channels.iter().enumerate() {
-            let fan_in = 9 * c;
-            let pool = i % 2 == 1;
-            if pool && (h < 2 || wd < 2) {
-                return bad(format!(
-                    "conv {i}: a {h}×{wd} map is too small for a 2×2 max-pool; use fewer convs"
-                ));
-            }
-            let w = add(
-                format!("conv.{i}.weight"),
-                &[fan_in, c_out],
-                fan_in,
-                Init::Uniform,
-            );
-            let b = add(format!("conv.{i}.bias"), &[c_out], fan_in, Init::Uniform);
-            let norm = match config.group_norm.get(i / 2) {
-                Some(&groups) if pool => {
-                    if groups == 0 || c_out % groups != 0 {
-                        return bad(format!(
-                            "group_norm: {groups} groups after conv {i} do not divide its \
-                             {c_out} channels"
-                        ));
-                    }
-                    Some(GroupNorm {
-                        gamma: add(format!("conv.{i}.norm.gamma"), &[c_out], 0, Init::One),
-                        beta: add(format!("conv.{i}.norm.beta"), &[c_out], 0, Init::Zero),
-                        groups,
-                    })
-                }
-                _ => None,
+        for stage in stages {
+            let block = Block::bind(&mut index, &stage.conv, 1).map_err(bad)?;
+            let norm = match &stage.group_norm {
+                Some(g) => Some(GroupNorm {
+                    gamma: index.offset(&g.gamma, &[g.channels]).map_err(bad)?,
+                    beta: index.offset(&g.beta, &[g.channels]).map_err(bad)?,
+                    groups: g.groups,
+                }),
+                None => None,
             };
-            let site = match config.dropout_at {
-                DropoutAt::LastMap => i + 1 == n_convs,
-                DropoutAt::EveryPool => pool,
-            };
-            let dropout = (use_dropout && site).then(|| {
+            let c_out = block.dense.d_out;
+            let dropout = (stage.dropout && *dropout > 0.0).then(|| {
                 mask_per_image += c_out;
                 mask_per_image - c_out
             });
             convs.push(Conv {
-                geometry: ConvGeometry::new([h, wd, c], 3, 1, 1).map_err(ClassifierError)?,
-                block: Block {
-                    dense: Dense {
-                        w,
-                        b,
-                        d_in: fan_in,
-                        d_out: c_out,
-                    },
-                    norm: None,
-                    relu: true,
-                    merge: 1,
-                },
-                pool,
+                geometry: ConvGeometry::new([h, wd, c], 3, 1, 1).map_err(bad)?,
+                block,
+                pool: stage.pool,
                 norm,
                 dropout,
             });
             c = c_out;
-            if pool {
+            if stage.pool {
                 h /= 2;
                 wd /= 2;
             }
         }
-        let mut d_in = h * wd * c;
-        let mut trunk = Vec::new();
-        let (weight_init, bias_init) = match config.trunk_init {
-            TrunkInit::Torch => (Init::Uniform, Init::Uniform),
-            TrunkInit::Orthogonal => (Init::Orthogonal, Init::Zero),
-        };
-        for (i, d_out) in config.trunk_widths().into_iter().enumerate() {
-            if d_out == 0 {
-                return bad(format!("trunk layer {i} has width 0"));
-            }
-            let w = add(
-                format!("trunk.{i}.weight"),
-                &[d_in, d_out],
-                d_in,
-                weight_init,
-            );
-            let b = add(format!("trunk.{i}.bias"), &[d_out], d_in, bias_init);
-            let gamma = add(format!("trunk.{i}.gamma"), &[d_out], 0, Init::One);
-            let beta = add(format!("trunk.{i}.beta"), &[d_out], 0, Init::Zero);
-            trunk.push(Block {
-                dense: Dense { w, b, d_in, d_out },
-                norm: Some(Norm { gamma, beta }),
-                relu: true,
-                merge: 1,
-            });
-            d_in = d_out;
-        }
-        let w = add("head.weight".into(), &[d_in, classes], d_in, Init::Uniform);
-        let b = add("head.bias".into(), &[classes], d_in, Init::Uniform);
-        let head = Dense {
-            w,
-            b,
-            d_in,
-            d_out: classes,
-        };
+        let trunk = layers
+            .iter()
+            .map(|l| Block::bind(&mut index, l, 1))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(bad)?;
+        let head = Dense::bind(&mut index, &spec.head).map_err(bad)?;
+        index.finish().map_err(bad)?;
         let trunk_weights = trunk
             .iter()
             .map(|b| WeightSlot {
@@ -454,12 +493,18 @@ impl ClassifierNet {
             trunk,
             trunk_weights,
             head,
-            classes,
-            dropout: config.dropout as f32,
+            classes: spec.outputs(),
+            dropout: *dropout as f32,
             mask_per_image,
             layout,
             inits,
+            spec: spec.clone(),
         })
+    }
+
+    /// The spec it was built from.
+    pub fn spec(&self) -> &NetworkSpec {
+        &self.spec
     }
 
     /// Every parameter tensor's name and place in the flat vector.
@@ -510,29 +555,29 @@ impl ClassifierNet {
         self.shape
     }
 
-    /// Fresh parameters from `rng`, tensor by tensor in slot order.
+    /// Fresh parameters from `rng`, tensor by tensor in slot order, each as its spec says.
     pub fn init(&self, rng: &mut impl Rng) -> Vec<f32> {
         let mut p = vec![0.0f32; self.param_count()];
-        for (s, &SlotInit { fan_in, init }) in self.layout.slots.iter().zip(&self.inits) {
+        for (s, &init) in self.layout.slots.iter().zip(&self.inits) {
             let dst = &mut p[s.offset..s.offset + s.len()];
             match init {
-                Init::Uniform => {
+                ParamInit::Uniform { fan_in } => {
                     let bound = 1.0 / (fan_in as f32).sqrt();
                     dst.iter_mut()
                         .for_each(|v| *v = rng.random_range(-bound..bound));
                 }
-                Init::One => dst.fill(1.0),
-                Init::Zero => dst.fill(0.0),
-                Init::Orthogonal => {
+                ParamInit::Ones => dst.fill(1.0),
+                ParamInit::Zeros => dst.fill(0.0),
+                ParamInit::Orthogonal(gain) => {
                     use rand_distr::{Distribution, StandardNormal};
                     let normal: Vec<f32> =
                         (0..s.len()).map(|_| StandardNormal.sample(rng)).collect();
-                    let (rows, cols) = (fan_in, s.len() / fan_in);
+                    let rows = s.shape[0];
                     dst.copy_from_slice(&crate::nets::orthogonal_values(
                         rows,
-                        cols,
+                        s.len() / rows,
                         &normal,
-                        std::f64::consts::SQRT_2,
+                        gain,
                     ));
                 }
             }
@@ -892,6 +937,156 @@ mod tests {
         );
         assert_eq!(net.embedding_dim(), 4);
         assert_eq!(net.trunk_widths(), vec![6, 4]);
+    }
+
+    /// The classifier is built from its [`NetworkSpec`]: the parameters are the spec's, in
+    /// its order, under the names checkpoints have always used, and the printed spec lists the
+    /// paper's network as its source describes it.
+    #[test]
+    fn the_network_is_its_spec_with_the_checkpoint_names() {
+        let shape = ImageShape {
+            height: 8,
+            width: 8,
+            channels: 3,
+        };
+        let config = ClassifierConfig {
+            conv_channels: vec![4, 6, 8],
+            trunk_layers: 2,
+            trunk_width: 5,
+            group_norm: vec![3],
+            ..Default::default()
+        };
+        let net = ClassifierNet::new(&config, shape, 10).unwrap();
+        let slots: Vec<(&str, Vec<usize>)> = net
+            .slots()
+            .iter()
+            .map(|s| (s.name.as_str(), s.shape.clone()))
+            .collect();
+        assert_eq!(
+            slots,
+            [
+                ("conv.0.weight", vec![27, 4]),
+                ("conv.0.bias", vec![4]),
+                ("conv.1.weight", vec![36, 6]),
+                ("conv.1.bias", vec![6]),
+                ("conv.1.norm.gamma", vec![6]),
+                ("conv.1.norm.beta", vec![6]),
+                ("conv.2.weight", vec![54, 8]),
+                ("conv.2.bias", vec![8]),
+                // One pool: 4 × 4 × 8 values.
+                ("trunk.0.weight", vec![128, 5]),
+                ("trunk.0.bias", vec![5]),
+                ("trunk.0.gamma", vec![5]),
+                ("trunk.0.beta", vec![5]),
+                ("trunk.1.weight", vec![5, 5]),
+                ("trunk.1.bias", vec![5]),
+                ("trunk.1.gamma", vec![5]),
+                ("trunk.1.beta", vec![5]),
+                ("head.weight", vec![5, 10]),
+                ("head.bias", vec![10]),
+            ]
+        );
+        assert_eq!(net.spec().param_count(), net.param_count());
+        let rebuilt = ClassifierNet::from_spec(net.spec()).unwrap();
+        assert_eq!(rebuilt.slots(), net.slots());
+
+        let paper = ClassifierNet::new(
+            &ClassifierConfig::paper(),
+            ImageShape {
+                height: 32,
+                width: 32,
+                channels: 3,
+            },
+            10,
+        )
+        .unwrap();
+        let text = paper.spec().to_string();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "input: 32 × 32 × 3 images",
+                "conv 3×3 (same) 3 → 32 · ReLU",
+                "conv 3×3 (same) 32 → 64 · ReLU · max-pool 2×2 · GroupNorm (8 groups) · Dropout2d 0.2",
+                "conv 3×3 (same) 64 → 64 · ReLU",
+                "conv 3×3 (same) 64 → 128 · ReLU · max-pool 2×2 · GroupNorm (16 groups) · Dropout2d 0.2",
+                "conv 3×3 (same) 128 → 128 · ReLU",
+                "conv 3×3 (same) 128 → 128 · ReLU · max-pool 2×2 · GroupNorm (16 groups) · Dropout2d 0.2",
+                "dense 2048 → 1536 · LayerNorm · ReLU",
+                "dense 1536 → 1536 · LayerNorm · ReLU (× 6)",
+                "dense 1536 → 512 · LayerNorm · ReLU",
+                "embedding: 512 values",
+                "head on embedding: dense 512 → 10",
+                &format!("{} parameters", paper.param_count()),
+            ]
+        );
+    }
+
+    /// A spec this engine does not compute is refused with the reason, and the agents'
+    /// engines refuse the classifier's spec.
+    #[test]
+    fn specs_the_classifier_does_not_compute_are_refused() {
+        let shape = ImageShape {
+            height: 4,
+            width: 4,
+            channels: 2,
+        };
+        let config = ClassifierConfig {
+            conv_channels: vec![3, 4],
+            trunk_layers: 2,
+            trunk_width: 6,
+            group_norm: vec![2],
+            ..Default::default()
+        };
+        let spec = config.spec(shape, 3).unwrap();
+        let refused = |f: &dyn Fn(&mut NetworkSpec)| {
+            let mut s = spec.clone();
+            f(&mut s);
+            ClassifierNet::from_spec(&s).unwrap_err().0
+        };
+        let stages = |s: &mut NetworkSpec| match &mut s.encoder {
+            EncoderSpec::ConvStack { stages, .. } => stages.clone(),
+            _ => unreachable!(),
+        };
+        let set_stages = |s: &mut NetworkSpec, new: Vec<ConvStage>| {
+            if let EncoderSpec::ConvStack { stages, .. } = &mut s.encoder {
+                *stages = new;
+            }
+        };
+        let err = refused(&|s| {
+            let mut st = stages(s);
+            st[1].pool = false;
+            set_stages(s, st);
+        });
+        assert!(
+            err.contains("`conv.1.norm.gamma`: GroupNorm follows a max-pool"),
+            "{err}"
+        );
+        let err = refused(&|s| {
+            let mut st = stages(s);
+            st[0].conv.relu = false;
+            set_stages(s, st);
+        });
+        assert!(err.contains("`conv.0.weight` needs a ReLU"), "{err}");
+        let err = refused(&|s| {
+            if let TrunkSpec::Chain(l) = &mut s.trunk {
+                l[1].relu = false;
+            }
+        });
+        assert!(
+            err.contains("`trunk.1.weight`: every layer of the classifier's trunk"),
+            "{err}"
+        );
+        let err = refused(&|s| s.input = InputLayout::Flat { size: 31 });
+        assert!(err.contains("4 × 4 × 2 images are 32 values"), "{err}");
+        let agent = crate::NetworkConfig::default().spec(InputLayout::Flat { size: 32 }, 3, 0.01);
+        let err = ClassifierNet::from_spec(&agent).unwrap_err().0;
+        assert!(err.contains("not a flat encoder"), "{err}");
+        // The agents' engines refuse the classifier's network.
+        let err = crate::torso::QNetwork::from_spec(&spec, &Device::flex()).unwrap_err();
+        assert!(err.contains("no conv stack"), "{err}");
+        let err = spec.check_agent().unwrap_err();
+        assert!(err.contains("no conv stack"), "{err}");
     }
 
     #[test]

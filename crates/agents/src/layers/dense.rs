@@ -5,6 +5,8 @@
 
 use crate::host_ops::{mm, mm_a_bt, mm_at_b_replace, sized};
 use crate::layers::norm::{layer_norm_input_grad, layer_norm_stats};
+use crate::params::ParamIndex;
+use crate::spec::{DenseLayer, DenseSpec};
 
 /// A Linear layer: offsets of its weight `[d_in, d_out]` and bias `[d_out]`.
 #[derive(Debug, Clone, Copy)]
@@ -27,11 +29,49 @@ pub(crate) struct Norm {
 pub(crate) struct Block {
     pub(crate) dense: Dense,
     pub(crate) norm: Option<Norm>,
-    /// ReLU after the (normed) output; the trunk's last block has none (it is the embedding).
+    /// ReLU after the (normed) output; an agent trunk's last block has none (its output is
+    /// the embedding).
     pub(crate) relu: bool,
     /// Rows of this block's output that form one row of the next block's input (the conv
     /// block: H·W positions per observation), 1 otherwise.
     pub(crate) merge: usize,
+}
+
+impl Dense {
+    /// The Dense map of `spec`, at its parameters' offsets in `index`.
+    pub(crate) fn bind(index: &mut ParamIndex<'_>, spec: &DenseSpec) -> Result<Self, String> {
+        Ok(Self {
+            w: index.offset(&spec.weight, &[spec.d_in, spec.d_out])?,
+            b: index.offset(&spec.bias, &[spec.d_out])?,
+            d_in: spec.d_in,
+            d_out: spec.d_out,
+        })
+    }
+}
+
+impl Block {
+    /// The Dense block of `layer` at its parameters' offsets in `index`, whose output rows
+    /// come `merge` to one row of the next input.
+    pub(crate) fn bind(
+        index: &mut ParamIndex<'_>,
+        layer: &DenseLayer,
+        merge: usize,
+    ) -> Result<Self, String> {
+        let dense = Dense::bind(index, &layer.dense)?;
+        let norm = match &layer.norm {
+            Some(n) => Some(Norm {
+                gamma: index.offset(&n.gamma, &[n.width])?,
+                beta: index.offset(&n.beta, &[n.width])?,
+            }),
+            None => None,
+        };
+        Ok(Self {
+            dense,
+            norm,
+            relu: layer.relu,
+            merge,
+        })
+    }
 }
 
 /// What the backward pass needs of one block. Buffers are reused from call to call.

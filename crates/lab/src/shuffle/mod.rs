@@ -1,4 +1,4 @@
-//! The shuffled-label classification study (docs/algorithms.md §9): non-stationarity without RL.
+//! The shuffled-label classification study (docs/algorithms.md §6): non-stationarity without RL.
 //!
 //! The first N training images are learned for `phases × epochs_per_phase` epochs; at the
 //! start of every phase after the first the labels are re-drawn by a fresh permutation over

@@ -119,6 +119,16 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
     };
     if !plan.quiet {
         eprintln!("engine: {engine} (backend {})", backend.name());
+        let net = isorl_agents::classifier::ClassifierNet::new(
+            &plan.config.model,
+            data.train.shape,
+            data.classes,
+        )
+        .map_err(|e| e.to_string())?;
+        eprintln!("network:");
+        for line in net.spec().to_string().lines() {
+            eprintln!("  {line}");
+        }
     }
     clear_runs_of_another_config(out, &plan.config, plan.quiet)?;
     let toml = toml::to_string_pretty(&plan.config).map_err(|e| e.to_string())?;
