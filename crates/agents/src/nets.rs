@@ -109,27 +109,21 @@ pub fn orthogonal_values(rows: usize, cols: usize, normal: &[f32], gain: f64) ->
 }
 
 impl MlpTrunkConfig {
-    /// Builds the trunk for inputs of width `d_input`, orthogonal init with gain √2.
+    /// Builds the trunk for inputs of width `d_input`: the chain of an MLP
+    /// [`crate::torso::NetworkConfig`] of these sizes (orthogonal init with gain √2).
     pub fn init(&self, d_input: usize, device: &Device) -> MlpTrunk {
-        let gain = std::f64::consts::SQRT_2;
-        let layers = (0..self.layers)
-            .map(|i| {
-                orthogonal_linear(
-                    if i == 0 { d_input } else { self.width },
-                    self.width,
-                    gain,
-                    device,
-                )
-            })
-            .collect();
-        let norms = if self.layer_norm {
-            (0..self.layers)
-                .map(|_| LayerNormConfig::new(self.width).init(device))
-                .collect()
-        } else {
-            Vec::new()
+        let config = crate::torso::NetworkConfig {
+            trunk: crate::torso::TrunkKind::Mlp,
+            layers: self.layers,
+            width: self.width,
+            layer_norm: self.layer_norm,
+            ..Default::default()
         };
-        MlpTrunk { layers, norms }
+        let spec = config.spec(crate::encoders::InputLayout::Flat { size: d_input }, 1, 1.0);
+        let crate::spec::TrunkSpec::Chain(layers) = &spec.trunk else {
+            unreachable!("an MLP config's trunk is a chain")
+        };
+        MlpTrunk::from_spec(layers, device)
     }
 }
 

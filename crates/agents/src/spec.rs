@@ -679,9 +679,7 @@ impl NetworkConfig {
                 let mut map = [channels, height, width];
                 let mut convs = Vec::new();
                 for (i, (c_out, kernel, stride)) in NATURE_CNN.into_iter().enumerate() {
-                    let h = map[1].saturating_sub(kernel) / stride + 1;
-                    let w = map[2].saturating_sub(kernel) / stride + 1;
-                    convs.push(ConvSpec {
+                    let mut conv = ConvSpec {
                         weight: format!("torso.image.convs.{i}.weight"),
                         bias: format!("torso.image.convs.{i}.bias"),
                         input: map,
@@ -689,9 +687,12 @@ impl NetworkConfig {
                         kernel,
                         stride,
                         gain: TRUNK_GAIN,
-                        norm: norm(&format!("torso.image.norms.{i}"), c_out * h * w),
-                    });
-                    map = [c_out, h, w];
+                        norm: None,
+                    };
+                    // A map smaller than the kernel: `check` refuses the spec, naming the conv.
+                    map = conv.output().unwrap_or([c_out, 0, 0]);
+                    conv.norm = norm(&format!("torso.image.norms.{i}"), map.iter().product());
+                    convs.push(conv);
                 }
                 (
                     EncoderSpec::Nature {
