@@ -26,9 +26,10 @@
 //! [`EncoderSpec::ConvStack`]), which [`ClassifierNet::from_spec`] lays out and binds, and which
 //! both engines then compute. Images are HWC (`[batch, height, width, channels]`). Parameters
 //! live in one flat `f32` vector, in the spec's order (see [`ClassifierNet::slots`]), so
-//! [`crate::optim`] updates them. Initialisation, as the spec gives it, is PyTorch's default for `Conv2d`/`Linear` (weights and biases uniform in
-//! ±1/√fan_in), LayerNorm's and GroupNorm's (γ = 1, β = 0), and for the trunk either the same
-//! default or the reference MLP's orthogonal init ([`TrunkInit`]).
+//! [`crate::optim`] updates them. Initialisation, as the spec gives it, is PyTorch's default
+//! for `Conv2d`/`Linear` (weights and biases uniform in ±1/√fan_in), LayerNorm's and
+//! GroupNorm's (γ = 1, β = 0), and for the trunk either the same default or the reference
+//! MLP's orthogonal init ([`TrunkInit`]).
 
 mod on_burn;
 
