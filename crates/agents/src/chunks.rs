@@ -35,6 +35,32 @@ pub fn chunk_rows(rows: usize, params: usize) -> usize {
     }
 }
 
+/// Rows per chunk of a forward that no backward follows (acting, the bootstrap values,
+/// evaluation) for `rows` rows of a network of `params` parameters: as [`chunk_rows`], except
+/// where that keeps a large network's batch whole although its products are too small for
+/// faer's own split to pay (the 64-row acting batch of `ppo-minatar`'s 477k-parameter
+/// network): that batch is cut into 32-row chunks, one per thread. The longer training
+/// chunks of large networks pay for the weight gradient each chunk writes, which an inference
+/// forward does not. The Atari network's 128-row batch (458M products) stays whole: faer
+/// splits its products well. A function of the batch and the network, never of the thread
+/// count.
+pub fn inference_chunk_rows(rows: usize, params: usize) -> usize {
+    let training = chunk_rows(rows, params);
+    let work = rows.saturating_mul(params);
+    if training >= rows && (SMALL_WORK..SPLIT_WORK).contains(&work) {
+        INFERENCE_ROWS.min(rows.max(1))
+    } else {
+        training
+    }
+}
+
+/// Rows per chunk of an inference batch that [`inference_chunk_rows`] cuts.
+const INFERENCE_ROWS: usize = 32;
+
+/// From this many row × parameter products a whole batch's products are large enough for
+/// faer to split them over the pool (`host_ops::par`) about as well as chunks would.
+const SPLIT_WORK: usize = 1 << 27;
+
 /// The chunks of `rows` rows, `chunk` at a time: `(first row, rows)`.
 pub fn spans(rows: usize, chunk: usize) -> Vec<(usize, usize)> {
     (0..rows.div_ceil(chunk))
@@ -46,16 +72,22 @@ pub fn spans(rows: usize, chunk: usize) -> Vec<(usize, usize)> {
 }
 
 /// Forward of `rows` observations (`obs_size` values each) chunk by chunk, on the pool, into
-/// `passes` (one per chunk, reused).
+/// `passes` (one per chunk, reused). With `train`, cut as [`chunk_rows`] says (the cut
+/// [`backward`] follows); without, as [`inference_chunk_rows`] says.
 pub fn forward(
     net: &HostQNet,
     params: &[f32],
     obs: &[f32],
     obs_size: usize,
     rows: usize,
+    train: bool,
     passes: &mut Vec<HostForward>,
 ) {
-    let chunk = chunk_rows(rows, params.len());
+    let chunk = if train {
+        chunk_rows(rows, params.len())
+    } else {
+        inference_chunk_rows(rows, params.len())
+    };
     forward_in(net, params, obs, obs_size, rows, chunk, passes);
 }
 
@@ -200,6 +232,21 @@ mod tests {
         assert_eq!(chunk_rows(128, 68_000), 128);
         assert_eq!(chunk_rows(128, 132_467), 64);
         assert_eq!(chunk_rows(1024, 477_268), 256);
+    }
+
+    #[test]
+    fn inference_cuts_differ_from_training_cuts_only_for_whole_mid_sized_batches() {
+        // pqn-cartpole's and pqn-minatar's acting batches: as in training.
+        assert_eq!(inference_chunk_rows(32, 68_610), 32);
+        assert_eq!(inference_chunk_rows(128, 132_467), 64);
+        // ppo-minatar's 64 envs: one training chunk, cut in two for inference.
+        assert_eq!(chunk_rows(64, 477_268), 256);
+        assert_eq!(inference_chunk_rows(64, 477_268), 32);
+        // pqn-atari's 128 envs (faer splits the products) and ppo-atari's 8: whole.
+        assert_eq!(inference_chunk_rows(128, 3_575_204), 256);
+        assert_eq!(inference_chunk_rows(8, 1_685_000), 8);
+        // A large minibatch keeps its training cut.
+        assert_eq!(inference_chunk_rows(1024, 477_268), 256);
     }
 
     /// The chunked forward and backward agree with the whole-batch ones (only the order of

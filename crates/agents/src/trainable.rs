@@ -199,11 +199,11 @@ impl TrainableNet for HostQNet {
         HostQNet::trunk_weights(self)
     }
 
-    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, _train: bool, pass: &mut NetPass) {
+    fn forward(&self, params: &[f32], obs: &[f32], rows: usize, train: bool, pass: &mut NetPass) {
         let obs_size = obs.len().checked_div(rows).unwrap_or(0);
         pass.tape = None;
         pass.last = Filled::Host;
-        crate::chunks::forward(self, params, obs, obs_size, rows, &mut pass.chunks);
+        crate::chunks::forward(self, params, obs, obs_size, rows, train, &mut pass.chunks);
         pass.head.clear();
         for f in &pass.chunks {
             pass.head.extend_from_slice(&f.q);

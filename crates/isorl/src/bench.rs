@@ -18,6 +18,10 @@ pub enum Command {
     /// `--counts`, back to back in each round, and the speed-up over the first count paired by
     /// round. Results do not depend on the thread count, so every count trains the same run.
     Threads(ThreadsArgs),
+    /// Milliseconds per acting forward (the greedy policy over one observation per
+    /// environment, as each rollout step makes it) of the presets at each thread count of
+    /// `--counts`, and the speed-up over the first count paired by round.
+    Acting(ActingArgs),
     /// Learning benchmark: train a preset over seeds (and λ_sig values), print final greedy
     /// return, AUC, feature rank and dormancy per run, and draw all curves in one PNG.
     Learning(LearningArgs),
@@ -150,6 +154,30 @@ pub struct ThreadsArgs {
     /// be 1; the copies need N times the memory of one run.
     #[arg(long)]
     side_by_side: bool,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct ActingArgs {
+    /// Thread counts to compare; the speed-up is over the first.
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = [1usize, 2])]
+    counts: Vec<usize>,
+    /// Forwards timed per case, count and round.
+    #[arg(long, default_value_t = 200)]
+    forwards: usize,
+    /// Which agent's presets: pqn, ppo or all.
+    #[arg(long, default_value = "all")]
+    agent: String,
+    /// Only the cases on this environment id; `Breakout-v5` selects pqn-atari (see `bench
+    /// train --env`).
+    #[arg(long)]
+    env: Option<String>,
+    /// Rounds; in each, every case runs at every count back to back (the order of the counts
+    /// alternates between rounds).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
     /// Print JSON rows instead of a table.
     #[arg(long)]
     json: bool,
@@ -425,6 +453,51 @@ pub fn run(cmd: Command) -> Result<()> {
                     for (mid, lo, hi) in r.side_by_side[1..].iter().flatten() {
                         print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
                     }
+                }
+                println!();
+            }
+            Ok(())
+        }
+        Command::Acting(a) => {
+            if let Some(&bad) = a.counts.iter().find(|&&c| c == 0 || c > 1024) {
+                return Err(anyhow!(
+                    "--counts {bad}: each thread count must be 1 to 1024"
+                ));
+            }
+            let cases: Vec<(String, String)> = train_cases(&a.agent, a.env.as_deref())?
+                .into_iter()
+                .map(|(p, e, _)| (p, e))
+                .collect();
+            let rows = isorl_lab::bench::acting_speed(&cases, &a.counts, a.forwards, a.repeats)
+                .map_err(|e| anyhow!(e))?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            print!("| preset | env | rows | parameters | rows per chunk |");
+            for c in &a.counts {
+                print!(" ms per forward, {c} thread(s) (median, range) |");
+            }
+            for c in &a.counts[1..] {
+                print!(" {c} / {} threads (paired by round) |", a.counts[0]);
+            }
+            println!();
+            println!("|{}", "---|".repeat(5 + 2 * a.counts.len() - 1));
+            for r in &rows {
+                print!(
+                    "| {} | {} | {} | {} | {} |",
+                    r.preset, r.env, r.rows, r.params, r.chunk_rows
+                );
+                for runs in &r.ms_runs {
+                    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
+                    let hi = runs.iter().copied().fold(0.0, f64::max);
+                    let mid = isorl_lab::bench::median_of(runs);
+                    print!(" {mid:.3} ({lo:.3}–{hi:.3}) |");
+                }
+                for (mid, lo, hi) in &r.speedups[1..] {
+                    print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
                 }
                 println!();
             }

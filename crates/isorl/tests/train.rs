@@ -647,9 +647,10 @@ fn hessian_columns_appear_where_asked_and_do_not_perturb_training() {
 }
 
 /// Results do not depend on the thread count: the same run on 1, 2 and 3 worker threads
-/// (PQN's 256-row and PPO's 128-row minibatches, cut into 64-row chunks) writes identical
-/// metrics (timing aside)
-/// and identical parameters, and records the count in summary.json.
+/// (PQN's 256-row minibatches cut into 64-row chunks; PPO's 512-row minibatches of a
+/// 477k-parameter network into 256-row chunks, and its 64-row acting forwards into 32-row
+/// ones) writes identical metrics (timing aside) and identical parameters, and records the
+/// count in summary.json.
 #[test]
 fn runs_are_identical_on_any_number_of_threads() {
     let tmp = tempfile::tempdir().unwrap();
@@ -665,8 +666,11 @@ fn runs_are_identical_on_any_number_of_threads() {
     let text = std::fs::read_to_string(&ppo).unwrap();
     let text = text
         .replace("num_minibatches = 4", "num_minibatches = 1")
+        .replace("num_envs = 4\nnum_steps = 32", "num_envs = 64\nnum_steps = 8")
+        .replace("conv_channels = 4", "conv_channels = 16")
         .replace("layers = 1\nwidth = 16", "layers = 2\nwidth = 256");
-    assert!(text.contains("width = 256"));
+    assert!(text.contains("width = 256") && text.contains("num_envs = 64"));
+    assert!(text.contains("conv_channels = 16"));
     std::fs::write(&ppo, text).unwrap();
     for (name, cfg) in [("pqn", &pqn), ("ppo", &ppo)] {
         let mut seen: Option<(Vec<String>, Vec<u8>)> = None;

@@ -615,6 +615,28 @@ mod paired_tests {
     }
 
     #[test]
+    fn acting_speed_times_every_count_in_every_round_with_the_inference_cut() {
+        let cases = [
+            ("pqn-cartpole".to_string(), "CartPole-v1".to_string()),
+            ("ppo-minatar".to_string(), "Breakout-MinAtar".to_string()),
+        ];
+        let rows = acting_speed(&cases, &[1, 2], 3, 2).unwrap();
+        assert_eq!(rows.len(), 2);
+        // pqn-cartpole's 32 envs are one chunk; ppo-minatar's 64 are two for inference.
+        assert_eq!((rows[0].rows, rows[0].chunk_rows), (32, 32));
+        assert_eq!((rows[1].rows, rows[1].chunk_rows), (64, 32));
+        assert_eq!(rows[1].params, 477_268);
+        for r in &rows {
+            assert!(r.ms_runs.iter().all(|runs| runs.len() == 2), "{r:?}");
+            assert!(r.ms_runs.iter().flatten().all(|&ms| ms > 0.0), "{r:?}");
+            assert_eq!(r.speedups[0], (1.0, 1.0, 1.0));
+        }
+        assert!(acting_speed(&cases, &[], 3, 1).is_err());
+        let unknown = [("no-such-preset".to_string(), "CartPole-v1".to_string())];
+        assert!(acting_speed(&unknown, &[1], 3, 1).is_err());
+    }
+
+    #[test]
     fn side_by_side_copies_are_measured_for_each_count_above_one() {
         let cases = [("pqn-cartpole".to_string(), "CartPole-v1".to_string(), 0.0)];
         let rows = thread_scaling(&cases, &[1, 3, 2], 32 * 64, 2, true).unwrap();
@@ -671,6 +693,99 @@ pub struct OptimizerBenchRow {
     pub ms_per_step: f64,
     /// Every round's mean, in the order they ran.
     pub ms_runs: Vec<f64>,
+}
+
+/// One case of the acting benchmark.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ActingBenchRow {
+    /// Preset.
+    pub preset: String,
+    /// Environment.
+    pub env: String,
+    /// Rows of each forward: the preset's `num_envs`, one observation per environment.
+    pub rows: usize,
+    /// Parameters of the network that acts.
+    pub params: usize,
+    /// Rows per chunk the forward is cut into ([`isorl_agents::chunks::inference_chunk_rows`]).
+    pub chunk_rows: usize,
+    /// The thread counts, in the order given.
+    pub threads: Vec<usize>,
+    /// Per thread count, every round's mean milliseconds per forward.
+    pub ms_runs: Vec<Vec<f64>>,
+    /// Per thread count, the first count's time over this count's from the same round:
+    /// (median, lowest, highest). The first is (1, 1, 1).
+    pub speedups: Vec<(f64, f64, f64)>,
+}
+
+/// Times the acting forward of each `(preset, env)`: the greedy policy's forward over one
+/// observation per environment of a freshly reset vector env (the forward a rollout step and
+/// an evaluation step make; PPO samples from the same outputs), `forwards` times per round at
+/// every thread count of `counts`, counts back to back in each round (in reversed order every
+/// other round) and the speed-up paired by round.
+pub fn acting_speed(
+    cases: &[(String, String)],
+    counts: &[usize],
+    forwards: usize,
+    repeats: usize,
+) -> Result<Vec<ActingBenchRow>, String> {
+    use crate::train::{self, ConfigSource, Overrides};
+    if counts.is_empty() {
+        return Err("no thread counts to compare".into());
+    }
+    let pools = counts
+        .iter()
+        .map(|&n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| format!("cannot start {n} worker threads: {e}"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let device = crate::device::BackendChoice::Flex.device(true)?;
+    let mut rows = Vec::with_capacity(cases.len());
+    for (preset, env_id) in cases {
+        let overrides = Overrides {
+            env: Some(env_id.clone()),
+            ..Default::default()
+        };
+        let config = train::resolve(ConfigSource::Preset(preset), &overrides)?;
+        let n = config.num_envs();
+        let mut env =
+            isorl_envs::make_vec(&config.env, n, &config.atari).map_err(|e| e.to_string())?;
+        env.reset(config.seed);
+        let agent = train::agent::build_agent(&config, env.as_ref(), &device)?;
+        let params = agent.param_layout().len();
+        let obs = env.observations().to_vec();
+        let mut runs = vec![Vec::new(); counts.len()];
+        for round in 0..repeats.max(1) {
+            for k in round_order(round, counts.len()) {
+                let mut policy = agent.greedy_policy();
+                let ms = pools[k].install(|| {
+                    for _ in 0..3 {
+                        std::hint::black_box(policy.greedy_actions(&obs, n));
+                    }
+                    time_ms(|| {
+                        for _ in 0..forwards.max(1) {
+                            std::hint::black_box(policy.greedy_actions(&obs, n));
+                        }
+                    })
+                });
+                runs[k].push(ms / forwards.max(1) as f64);
+            }
+        }
+        let speedups = runs.iter().map(|r| paired_ratio(&runs[0], r)).collect();
+        rows.push(ActingBenchRow {
+            preset: preset.clone(),
+            env: env_id.clone(),
+            rows: n,
+            params,
+            chunk_rows: isorl_agents::chunks::inference_chunk_rows(n, params),
+            threads: counts.to_vec(),
+            ms_runs: runs,
+            speedups,
+        });
+    }
+    Ok(rows)
 }
 
 /// The parameter layout of `preset` (on `env`, default the preset's): the shapes an
