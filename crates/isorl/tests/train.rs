@@ -666,7 +666,10 @@ fn runs_are_identical_on_any_number_of_threads() {
     let text = std::fs::read_to_string(&ppo).unwrap();
     let text = text
         .replace("num_minibatches = 4", "num_minibatches = 1")
-        .replace("num_envs = 4\nnum_steps = 32", "num_envs = 64\nnum_steps = 8")
+        .replace(
+            "num_envs = 4\nnum_steps = 32",
+            "num_envs = 64\nnum_steps = 8",
+        )
         .replace("conv_channels = 4", "conv_channels = 16")
         .replace("layers = 1\nwidth = 16", "layers = 2\nwidth = 256");
     assert!(text.contains("width = 256") && text.contains("num_envs = 64"));
