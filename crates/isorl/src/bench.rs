@@ -183,6 +183,16 @@ pub struct ActingArgs {
     json: bool,
 }
 
+/// `--counts`: each thread count 1 to 1024.
+fn check_counts(counts: &[usize]) -> Result<()> {
+    match counts.iter().find(|&&c| c == 0 || c > 1024) {
+        Some(bad) => Err(anyhow!(
+            "--counts {bad}: each thread count must be 1 to 1024"
+        )),
+        None => Ok(()),
+    }
+}
+
 /// `median (lowest–highest)` of steps-per-second runs, as the tables print them.
 fn median_and_range(runs: &[f64]) -> String {
     let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
@@ -401,11 +411,7 @@ pub fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Threads(a) => {
-            if let Some(&bad) = a.counts.iter().find(|&&c| c == 0 || c > 1024) {
-                return Err(anyhow!(
-                    "--counts {bad}: each thread count must be 1 to 1024"
-                ));
-            }
+            check_counts(&a.counts)?;
             let cases = train_cases(&a.agent, a.env.as_deref())?;
             let rows = isorl_lab::bench::thread_scaling(
                 &cases,
@@ -459,11 +465,7 @@ pub fn run(cmd: Command) -> Result<()> {
             Ok(())
         }
         Command::Acting(a) => {
-            if let Some(&bad) = a.counts.iter().find(|&&c| c == 0 || c > 1024) {
-                return Err(anyhow!(
-                    "--counts {bad}: each thread count must be 1 to 1024"
-                ));
-            }
+            check_counts(&a.counts)?;
             let cases: Vec<(String, String)> = train_cases(&a.agent, a.env.as_deref())?
                 .into_iter()
                 .map(|(p, e, _)| (p, e))

@@ -342,6 +342,22 @@ pub struct ThreadScalingRow {
     pub side_by_side: Vec<Option<(f64, f64, f64)>>,
 }
 
+/// One rayon pool per thread count of `counts`, in order; an error for no counts.
+fn thread_pools(counts: &[usize]) -> Result<Vec<rayon::ThreadPool>, String> {
+    if counts.is_empty() {
+        return Err("no thread counts to compare".into());
+    }
+    counts
+        .iter()
+        .map(|&n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| format!("cannot start {n} worker threads: {e}"))
+        })
+        .collect()
+}
+
 /// Trains each `(preset, env, λ_sig)` at every thread count of `counts`, each run in a pool of
 /// that many workers, for `repeats` rounds. Within a round a case's counts run back to back
 /// (in reversed order every other round), and the speed-up is taken within the round: the
@@ -359,24 +375,13 @@ pub fn thread_scaling(
     repeats: usize,
     side_by_side: bool,
 ) -> Result<Vec<ThreadScalingRow>, String> {
-    if counts.is_empty() {
-        return Err("no thread counts to compare".into());
-    }
-    if side_by_side && counts[0] != 1 {
+    if side_by_side && counts.first().is_some_and(|&c| c != 1) {
         return Err(format!(
             "side-by-side runs are compared with one thread: the first count must be 1, not {}",
             counts[0]
         ));
     }
-    let pools = counts
-        .iter()
-        .map(|&n| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .map_err(|e| format!("cannot start {n} worker threads: {e}"))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    let pools = thread_pools(counts)?;
     let mut rows = Vec::with_capacity(cases.len());
     for case in cases {
         let mut runs = vec![Vec::new(); counts.len()];
@@ -729,18 +734,7 @@ pub fn acting_speed(
     repeats: usize,
 ) -> Result<Vec<ActingBenchRow>, String> {
     use crate::train::{self, ConfigSource, Overrides};
-    if counts.is_empty() {
-        return Err("no thread counts to compare".into());
-    }
-    let pools = counts
-        .iter()
-        .map(|&n| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .map_err(|e| format!("cannot start {n} worker threads: {e}"))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    let pools = thread_pools(counts)?;
     let device = crate::device::BackendChoice::Flex.device(true)?;
     let mut rows = Vec::with_capacity(cases.len());
     for (preset, env_id) in cases {
