@@ -1,7 +1,8 @@
 //! Data parallelism on the CPU fast path with results independent of the thread count.
 //!
-//! A batch of rows (a minibatch, the acting batch) is cut into chunks of [`chunk_rows`] rows —
-//! a cut that depends on the batch size and the network only. Each chunk's forward and backward run on rayon's
+//! A batch of rows (a minibatch, the acting batch) is cut into chunks of [`chunk_rows`] rows
+//! ([`inference_chunk_rows`] where no backward follows) — a cut that depends on the batch size
+//! and the network only. Each chunk's forward and backward run on rayon's
 //! pool, and the chunks' parameter gradients are summed in chunk order (per element, so the
 //! sum can itself be split over threads). One thread or sixteen compute the same numbers in
 //! the same order, so a run's metrics and parameters are bit-identical whatever `--threads`
