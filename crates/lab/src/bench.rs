@@ -709,9 +709,11 @@ pub struct ActingBenchRow {
     pub env: String,
     /// Rows of each forward: the preset's `num_envs`, one observation per environment.
     pub rows: usize,
-    /// Parameters of the network that acts.
+    /// The agent's parameters: those of the network that acts, for the benchmarked presets
+    /// (each has one network; PPO with separate actor and critic networks would count both).
     pub params: usize,
-    /// Rows per chunk the forward is cut into ([`isorl_agents::chunks::inference_chunk_rows`]).
+    /// Rows per chunk the forward is cut into ([`isorl_agents::chunks::inference_chunk_rows`]
+    /// of `rows` and `params`).
     pub chunk_rows: usize,
     /// The thread counts, in the order given.
     pub threads: Vec<usize>,
