@@ -193,11 +193,13 @@ fn check_counts(counts: &[usize]) -> Result<()> {
     }
 }
 
-/// `median (lowest–highest)` of steps-per-second runs, as the tables print them.
-fn median_and_range(runs: &[f64]) -> String {
+/// `median (lowest–highest)` of runs (steps per second, milliseconds), as the tables print
+/// them, with `decimals` decimals.
+fn median_and_range(runs: &[f64], decimals: usize) -> String {
     let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = runs.iter().copied().fold(0.0, f64::max);
-    format!("{:.0} ({lo:.0}–{hi:.0})", isorl_lab::bench::median_of(runs))
+    let mid = isorl_lab::bench::median_of(runs);
+    format!("{mid:.decimals$} ({lo:.decimals$}–{hi:.decimals$})")
 }
 
 /// The `(preset, env, λ_sig)` cases of `bench train` and `bench threads` for `--agent` and
@@ -390,7 +392,8 @@ pub fn run(cmd: Command) -> Result<()> {
                 "| preset | env | engine | steps/s λ_sig=0 (median, range) | λ_sig | steps/s with SIGReg (median, range) | SIGReg overhead (of medians) | SIGReg overhead (paired by round: median, range) |"
             );
             println!("|---|---|---|---|---|---|---|---|");
-            let range = |r: &isorl_lab::bench::TrainBenchRow| median_and_range(&r.train_sps_runs);
+            let range =
+                |r: &isorl_lab::bench::TrainBenchRow| median_and_range(&r.train_sps_runs, 0);
             for pair in rows.chunks(2) {
                 let (base, sig) = (&pair[0], &pair[1]);
                 let (mid, lo, hi) = isorl_lab::bench::paired_overhead(base, sig);
@@ -450,7 +453,7 @@ pub fn run(cmd: Command) -> Result<()> {
             for r in &rows {
                 print!("| {} | {} | {} |", r.preset, r.env, r.engine);
                 for runs in &r.train_sps_runs {
-                    print!(" {} |", median_and_range(runs));
+                    print!(" {} |", median_and_range(runs, 0));
                 }
                 for (mid, lo, hi) in &r.speedups[1..] {
                     print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
@@ -493,10 +496,7 @@ pub fn run(cmd: Command) -> Result<()> {
                     r.preset, r.env, r.rows, r.params, r.chunk_rows
                 );
                 for runs in &r.ms_runs {
-                    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
-                    let hi = runs.iter().copied().fold(0.0, f64::max);
-                    let mid = isorl_lab::bench::median_of(runs);
-                    print!(" {mid:.3} ({lo:.3}–{hi:.3}) |");
+                    print!(" {} |", median_and_range(runs, 3));
                 }
                 for (mid, lo, hi) in &r.speedups[1..] {
                     print!(" {mid:.2}× ({lo:.2}–{hi:.2}) |");
