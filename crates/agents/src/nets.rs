@@ -188,9 +188,10 @@ impl MlpTrunk {
 /// as the MLP trunk's last layer). Every Linear is `width → width` but the first; orthogonal
 /// init with gain √2, zero biases, as the MLP trunk. Without LayerNorm the norms are left out.
 ///
-/// Follows SPEC §4's formula; the reference's `MultiSkipResidualMLP` (Castanyer et al.'s code,
-/// `ResidualBlock.forward`: `relu(x + block(x))`, then `+ global_skip`) places the ReLU after
-/// the sum instead of before `W₀`.
+/// Follows SPEC §4's formula, which is the reference's: IsoGaussian-DRL `models/mlp.py`
+/// `ResidualBlock.forward` (lines 112-122) opens the block with the ReLU, `x + LN(W₁
+/// relu(LN(W₀ relu(x))))` with no activation after the sum, and `MultiSkipResidualBlock` (lines
+/// 183-192) adds the global skip to that sum.
 #[derive(Module, Debug)]
 pub struct ResidualTrunk {
     input: Linear,

@@ -1,4 +1,5 @@
-//! `isorl study run | status | report | list | cell`: grids of runs from one study file.
+//! `isorl study run | status | report | export | list | cell`: grids of runs from one study
+//! file, and their committed copies.
 
 use std::path::{Path, PathBuf};
 
@@ -23,6 +24,11 @@ pub enum Command {
     /// median AUC improvement, IQM / mean / median / optimality gap with bootstrap CIs,
     /// probability of improvement; report.md, report.tex, report.json, figures.
     Report(ReportArgs),
+    /// Copy a study folder's finished cells (config, metrics, summary; never checkpoints)
+    /// into a folder to commit, e.g. docs/results/study-<name>. That folder is a study folder:
+    /// `isorl study run` on it runs only the cells it lacks, `status` lists them, `report`
+    /// reads it. Run it again as more cells finish.
+    Export(ExportArgs),
     /// The shipped studies.
     List,
     /// Run one cell of a study folder (what `run` and each Slurm array task call).
@@ -32,9 +38,10 @@ pub enum Command {
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// A shipped study (`isorl study list`: smoke, minatar-sigreg, minatar-ablation,
-    /// minatar-kron, minatar-landscape, minatar-ppo-sigreg, minatar-ppo-kron, mujoco-sigreg,
-    /// atari10-sigreg, atari57-sigreg), a study TOML file, or a study folder to continue.
+    /// A shipped study (`isorl study list`: smoke, minatar-paper, minatar-ppo-paper,
+    /// minatar-sigreg, minatar-ablation, minatar-kron, minatar-landscape, minatar-ppo-sigreg,
+    /// minatar-ppo-kron, mujoco-sigreg, atari10-sigreg, atari57-sigreg), a study TOML file,
+    /// or a study folder to continue (a committed one too: it runs only what is missing).
     study: String,
     /// Study folder [default: runs/study-<name>, or STUDY itself when it is a folder].
     #[arg(long)]
@@ -99,6 +106,18 @@ pub struct ReportArgs {
 }
 
 #[derive(clap::Args)]
+pub struct ExportArgs {
+    /// A study folder (the one its cells run in).
+    dir: PathBuf,
+    /// The folder to copy into [default: docs/results/study-<name>].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Then write the report in OUT/report (as `isorl study report OUT`).
+    #[arg(long)]
+    report: bool,
+}
+
+#[derive(clap::Args)]
 pub struct CellArgs {
     /// A study folder.
     dir: PathBuf,
@@ -114,6 +133,7 @@ pub fn run(cmd: Command) -> Result<()> {
         Command::Run(a) => run_study(a),
         Command::Status(a) => status(a),
         Command::Report(a) => run_report(a),
+        Command::Export(a) => export(a),
         Command::List => {
             for (name, text) in SHIPPED {
                 let s = spec::StudySpec::parse(text, name).map_err(|e| anyhow!(e))?;
@@ -302,6 +322,28 @@ fn status(a: StatusArgs) -> Result<()> {
         let q: Vec<String> = queue.iter().map(|(s, n)| format!("{n} {s}")).collect();
         println!("Slurm queue: {}", q.join(", "));
     }
+    // The cells still to run, one line per method, game and state (seeds grouped).
+    let mut missing: Vec<(String, String, &'static str, Vec<u64>)> = Vec::new();
+    for (c, s) in folder.cells.iter().zip(&states) {
+        let state = match s {
+            // Failed cells are listed below with why.
+            CellState::Finished | CellState::Diverged(_) | CellState::Failed(_) => continue,
+            CellState::Running => "running",
+            CellState::Started => "started",
+            CellState::Pending => "pending",
+        };
+        match missing
+            .iter_mut()
+            .find(|(m, e, st, _)| *m == c.method && *e == c.env && *st == state)
+        {
+            Some(entry) => entry.3.push(c.seed),
+            None => missing.push((c.method.clone(), c.env.clone(), state, vec![c.seed])),
+        }
+    }
+    for (method, env, state, seeds) in &missing {
+        let seeds: Vec<String> = seeds.iter().map(u64::to_string).collect();
+        println!("  {state}: {method} {env} seed {}", seeds.join(", "));
+    }
     for (c, s) in folder.cells.iter().zip(&states) {
         if let CellState::Failed(why) = s {
             println!(
@@ -312,6 +354,34 @@ fn status(a: StatusArgs) -> Result<()> {
                 why.lines().next().unwrap_or("")
             );
         }
+    }
+    Ok(())
+}
+
+fn export(a: ExportArgs) -> Result<()> {
+    let folder = StudyFolder::open(&a.dir).map_err(|e| anyhow!(e))?;
+    let out = a.out.unwrap_or_else(|| {
+        PathBuf::from("docs/results").join(format!("study-{}", folder.study.name))
+    });
+    let done = folder.export(&out).map_err(|e| anyhow!(e))?;
+    eprintln!(
+        "exported {} cell(s) of study {} into {} ({} there already, {} not finished yet); \
+         continue it with `isorl study run {}`",
+        done.copied,
+        folder.study.name,
+        out.display(),
+        done.kept,
+        done.unfinished,
+        out.display()
+    );
+    if a.report {
+        run_report(ReportArgs {
+            dir: out,
+            out: None,
+            json: false,
+            reps: 2000,
+            no_plots: false,
+        })?;
     }
     Ok(())
 }

@@ -8,8 +8,10 @@ use isorl_lab::train::{self, runner, ConfigSource, Overrides, Verbosity};
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
-    /// A shipped preset: pqn-cartpole, pqn-minatar, pqn-atari, ppo-cartpole,
-    /// ppo-minatar-gymnax-blines, ppo-minatar, ppo-atari, ppo-pendulum, ppo-locomotion, ppo-mujoco.
+    /// A shipped preset: pqn-cartpole, pqn-minatar, pqn-minatar-paper, pqn-atari, ppo-cartpole,
+    /// ppo-minatar-gymnax-blines, ppo-minatar, ppo-minatar-paper, ppo-atari, ppo-pendulum,
+    /// ppo-locomotion, ppo-mujoco. The `*-paper` presets (and the `*-atari` ones) are the
+    /// paper's own agents: 8 × 512 trunks, its hyper-parameter tables.
     #[arg(long, conflicts_with_all = ["config", "resume"])]
     preset: Option<String>,
     /// A TOML run config (a run folder's config.toml works too).
@@ -24,7 +26,8 @@ pub struct TrainArgs {
     /// Seed of everything in the run.
     #[arg(long, conflicts_with = "resume")]
     seed: Option<u64>,
-    /// Environment steps to train for.
+    /// Agent steps to train for (transitions over all environments; on Atari each is 4
+    /// emulator frames, so 10M steps are 40M frames).
     #[arg(long, conflicts_with = "resume")]
     steps: Option<u64>,
     /// λ_sig, the regularizer's weight in the loss (0 = the baseline without SIGReg).

@@ -350,3 +350,135 @@ fn bad_study_input_is_refused_by_name() {
     let o = isorl(&["study", "list"]);
     assert!(text(&o).contains("atari57-sigreg"), "{}", text(&o));
 }
+
+/// A study finished in two halves through its committed copy: the cells of seed 1 run in a
+/// scratch folder and are exported (config, metrics, summary; no checkpoints) into a folder
+/// that is then moved as a commit moves it; `status` there names the missing cells, `study
+/// run` on it runs only those, and its report equals the uninterrupted study's and
+/// regenerates byte for byte.
+#[test]
+fn a_study_exported_half_done_and_continued_ends_with_the_uninterrupted_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = study_file(tmp.path(), 8, "");
+    let run = |args: &[&str]| {
+        let o = isorl(args);
+        assert!(o.status.success(), "{args:?}: {}", text(&o));
+        o
+    };
+    let whole = tmp.path().join("whole");
+    run(&[
+        "study",
+        "run",
+        spec.to_str().unwrap(),
+        "--out",
+        whole.to_str().unwrap(),
+        "-q",
+    ]);
+
+    // The scratch folder as a machine left it: seed 1 finished, seed 2 never started.
+    let scratch = tmp.path().join("scratch");
+    run(&[
+        "study",
+        "run",
+        spec.to_str().unwrap(),
+        "--out",
+        scratch.to_str().unwrap(),
+        "-q",
+    ]);
+    for cell in cell_dirs(&scratch).iter().filter(|c| c.ends_with("s2")) {
+        std::fs::remove_dir_all(cell).unwrap();
+    }
+    let committed = tmp.path().join("docs/study-test");
+    let o = run(&[
+        "study",
+        "export",
+        scratch.to_str().unwrap(),
+        "--out",
+        committed.to_str().unwrap(),
+    ]);
+    assert!(
+        text(&o).contains("exported 2 cell(s)") && text(&o).contains("2 not finished"),
+        "{}",
+        text(&o)
+    );
+    // Only the small files: no checkpoints, events or figures.
+    for cell in cell_dirs(&committed).iter().filter(|c| c.ends_with("s1")) {
+        let mut files: Vec<String> = std::fs::read_dir(cell)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        assert_eq!(
+            files,
+            [
+                "config.toml",
+                "isorl-run.json",
+                "metrics.csv",
+                "metrics.jsonl",
+                "summary.json"
+            ],
+            "{}",
+            cell.display()
+        );
+    }
+    assert!(committed.join(".gitignore").is_file());
+    // A second export keeps what is there.
+    let o = run(&[
+        "study",
+        "export",
+        scratch.to_str().unwrap(),
+        "--out",
+        committed.to_str().unwrap(),
+    ]);
+    assert!(text(&o).contains("exported 0 cell(s)") && text(&o).contains("2 there already"));
+    // The base config travels with it: the folder works once moved and the original is gone.
+    std::fs::remove_file(tmp.path().join("tiny.toml")).unwrap();
+    let moved = tmp.path().join("elsewhere/study-test");
+    std::fs::create_dir_all(moved.parent().unwrap()).unwrap();
+    std::fs::rename(&committed, &moved).unwrap();
+
+    let status = run(&["study", "status", moved.to_str().unwrap()]);
+    let t = text(&status);
+    assert!(t.contains("2 finished") && t.contains("2 pending"), "{t}");
+    assert!(t.contains("pending: reg_coef=0 CartPole-v1 seed 2"), "{t}");
+    assert!(t.contains("pending: reg_coef=1 CartPole-v1 seed 2"), "{t}");
+
+    run(&["study", "run", moved.to_str().unwrap(), "--jobs", "1", "-q"]);
+    let status = run(&["study", "status", moved.to_str().unwrap()]);
+    assert!(text(&status).contains("4 finished"), "{}", text(&status));
+    // Its study file still names the config inside the folder (it stays movable).
+    let saved = std::fs::read_to_string(moved.join("study.toml")).unwrap();
+    assert!(saved.contains("config = \"tiny.toml\""), "{saved}");
+    for (a, b) in cell_dirs(&whole).iter().zip(cell_dirs(&moved)) {
+        assert_eq!(
+            metrics_without_timing(a),
+            metrics_without_timing(&b),
+            "{}",
+            b.display()
+        );
+    }
+    let report = |dir: &Path| {
+        let o = run(&[
+            "study",
+            "report",
+            dir.to_str().unwrap(),
+            "--json",
+            "--no-plots",
+        ]);
+        (
+            o.stdout,
+            std::fs::read(dir.join("report/report.json")).unwrap(),
+            std::fs::read(dir.join("report/report.md")).unwrap(),
+        )
+    };
+    let whole_report = report(&whole);
+    let moved_report = report(&moved);
+    assert!(
+        whole_report == moved_report,
+        "{}\n---\n{}",
+        String::from_utf8_lossy(&whole_report.2),
+        String::from_utf8_lossy(&moved_report.2)
+    );
+    // Regenerated from the committed folder: the same bytes again.
+    assert!(report(&moved) == moved_report);
+}

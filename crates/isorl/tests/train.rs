@@ -705,3 +705,97 @@ fn runs_are_identical_on_any_number_of_threads() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains("--threads 0"), "{}", stderr(&out));
 }
+
+/// The paper's own agents as shipped (`pqn-minatar-paper`, `ppo-minatar-paper`: the MinAtar
+/// conv and an 8 × 512 trunk) write the same metrics and parameters on 1 and 2 threads, a run
+/// resumed from its first checkpoint ends as the uninterrupted one, and their schedules are
+/// laid over `--steps`: PQN's ε decays over the first 10 % of the run, PPO's lr anneals to 0
+/// over its iterations.
+#[test]
+fn the_paper_presets_are_thread_independent_resume_exactly_and_scale_their_schedules() {
+    let tmp = tempfile::tempdir().unwrap();
+    // PQN: 4 iterations of 128 × 32; PPO: 4 of 8 × 128. Checkpoints every 2 iterations.
+    for (preset, steps, batch) in [
+        ("pqn-minatar-paper", 16_384u64, 4096u64),
+        ("ppo-minatar-paper", 4_096, 1024),
+    ] {
+        let steps_arg = steps.to_string();
+        let run = |name: &str, threads: &str| {
+            let out = tmp.path().join(format!("{preset}-{name}"));
+            ok(&isorl(&[
+                "--threads",
+                threads,
+                "train",
+                "--preset",
+                preset,
+                "--steps",
+                &steps_arg,
+                "--set",
+                "log.points=4",
+                "--set",
+                "log.eval_episodes=0",
+                "--set",
+                "log.final_eval_episodes=1",
+                "--set",
+                "log.eval_max_steps=200",
+                "--set",
+                "checkpoint.every_iterations=2",
+                "--out",
+                out.to_str().unwrap(),
+                "-q",
+            ]));
+            out
+        };
+        let one = run("t1", "1");
+        let two = run("t2", "2");
+        assert_eq!(
+            metrics_without_timing(&one),
+            metrics_without_timing(&two),
+            "{preset}: metrics on 1 and 2 threads"
+        );
+        let last = |dir: &Path| {
+            safetensors_params(&std::fs::read(checkpoints(dir).pop().unwrap()).unwrap())
+        };
+        assert!(
+            last(&one) == last(&two),
+            "{preset}: parameters on 1 and 2 threads"
+        );
+
+        let half = tmp.path().join(format!("{preset}-half"));
+        copy_as_crashed_after_first_checkpoint(&one, &half);
+        ok(&isorl(&["train", "--resume", half.to_str().unwrap(), "-q"]));
+        assert_eq!(
+            metrics_without_timing(&one),
+            metrics_without_timing(&half),
+            "{preset}: resumed run"
+        );
+        assert!(last(&one) == last(&half), "{preset}: resumed parameters");
+
+        let rows = jsonl_rows(&one);
+        assert_eq!(rows.len(), 4, "{preset}");
+        for row in &rows {
+            let step = row["step"].as_f64().unwrap() as u64;
+            let iteration = row["iteration"].as_f64().unwrap() as u64;
+            assert_eq!(step, iteration * batch, "{row}");
+            if preset.starts_with("pqn") {
+                // The rollout's ε is taken at its first step; 10 % of the run's steps.
+                let frac = ((step - batch) as f64 / (0.1 * steps as f64)).min(1.0);
+                let want = 1.0 + frac * (0.005 - 1.0);
+                let got = row["epsilon"].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() < 1e-9,
+                    "{preset} step {step}: ε {got} ≠ {want}"
+                );
+                assert_eq!(row["lr"].as_f64().unwrap(), 2.5e-4, "{row}");
+            } else {
+                let total = (steps / batch) as f64;
+                let want = 2.5e-4 * (1.0 - (iteration - 1) as f64 / total);
+                let got = row["lr"].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "{preset} iteration {iteration}: lr {got} ≠ {want}"
+                );
+            }
+        }
+    }
+}

@@ -10,6 +10,12 @@
 //!   report/                     `isorl study report`'s tables, JSON and figures
 //! ```
 //!
+//! A study outlives the machine that runs it through [`StudyFolder::export`]: the finished
+//! cells' small files (config, metrics, summary — never checkpoints) copied into a folder that
+//! is committed (`docs/results/study-<name>/`). That folder is a study folder too: `isorl study
+//! run` on it runs only the cells it lacks, `status` lists them, and `report` reads it as it
+//! reads any other.
+//!
 //! A cell is finished when its run folder has a `summary.json` of status `finished`, diverged
 //! when its status is `diverged` (a rerun would diverge the same way, so it is not retried);
 //! started when it has a checkpoint (a rerun resumes it); running when a process holds its
@@ -21,7 +27,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::spec::{load, Cell, LoadedStudy, STUDY_FILE};
+use super::spec::{load, Cell, LoadedStudy, SavedStudy, STUDY_FILE};
 use crate::output::{ensure_dir, write_atomic};
 use crate::train::run_folder;
 use crate::train::runner::{self, Verbosity};
@@ -57,19 +63,7 @@ impl StudyFolder {
     /// same cells is fine: each cell's run folder is checked against its config when it runs).
     pub fn create(study: LoadedStudy, out: &Path) -> Result<Self, String> {
         ensure_dir(out)?;
-        let saved = study.to_saved();
-        let text = toml::to_string_pretty(&saved).map_err(|e| e.to_string())?;
-        let path = out.join(STUDY_FILE);
-        write_atomic(
-            &path,
-            format!(
-                "# isorl study '{}': rerun with `isorl study run {}`\n{text}",
-                saved.name,
-                out.display()
-            )
-            .as_bytes(),
-        )
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        write_study_file(&study.to_saved(out), out)?;
         Self::open(out)
     }
 
@@ -178,6 +172,109 @@ impl StudyFolder {
         Ok(())
     }
 
+    /// Copies the finished (and diverged) cells' small files — [`EXPORTED_RUN_FILES`], never
+    /// checkpoints — into the study folder `dest`, with the study file and the base config it
+    /// names, so `dest` can be committed and continued elsewhere. Cells `dest` already holds
+    /// are kept; a cell of another config there, or another study, is an error naming it. Each cell's
+    /// `summary.json` is written last, so an interrupted export leaves no cell that looks
+    /// finished and is not.
+    pub fn export(&self, dest: &Path) -> Result<Exported, String> {
+        if let (Ok(a), Ok(b)) = (
+            std::fs::canonicalize(&self.dir),
+            std::fs::canonicalize(dest),
+        ) {
+            if a == b {
+                return Err(format!(
+                    "{} is the study folder itself; export into another folder",
+                    dest.display()
+                ));
+            }
+        }
+        if dest.join(STUDY_FILE).is_file() {
+            // The same study with more seeds (or fewer) is fine: its study file is the
+            // source's from now on, and each cell is checked against its config below.
+            let there = StudyFolder::open(dest)?;
+            if there.study.name != self.study.name {
+                return Err(format!(
+                    "{} holds another study ('{}') than {} ('{}'); export into a new folder",
+                    dest.display(),
+                    there.study.name,
+                    self.dir.display(),
+                    self.study.name,
+                ));
+            }
+        }
+        ensure_dir(dest)?;
+        let mut saved = self.study.to_saved(&self.dir);
+        if let Some(config) = saved.spec.config.clone() {
+            // The base config travels with the study (same file name: the runs' `name` is its
+            // stem), and the saved spec names it relative to the folder.
+            let from = if config.is_absolute() {
+                config.clone()
+            } else {
+                self.study.base_dir.join(&config)
+            };
+            let file = config
+                .file_name()
+                .filter(|f| *f != STUDY_FILE)
+                .ok_or_else(|| {
+                    format!(
+                        "the study's config {} cannot travel with it: rename it (its file \
+                         name must not be {STUDY_FILE})",
+                        config.display()
+                    )
+                })?
+                .to_owned();
+            copy_file(&from, &dest.join(&file))?;
+            saved.spec.config = Some(PathBuf::from(file));
+        }
+        write_study_file(&saved, dest)?;
+        let ignore = dest.join(".gitignore");
+        if !ignore.exists() {
+            write_atomic(&ignore, STUDY_GITIGNORE.as_bytes())
+                .map_err(|e| format!("cannot write {}: {e}", ignore.display()))?;
+        }
+        let mut done = Exported::default();
+        for cell in &self.cells {
+            if !matches!(
+                self.state(cell),
+                CellState::Finished | CellState::Diverged(_)
+            ) {
+                done.unfinished += 1;
+                continue;
+            }
+            let from = self.run_dir(cell);
+            let to = dest.join(cell.run_dir());
+            let read = |dir: &Path, file: &str| std::fs::read(dir.join(file)).ok();
+            if read(&to, "summary.json").is_some()
+                && read(&to, "summary.json") == read(&from, "summary.json")
+            {
+                done.kept += 1;
+                continue;
+            }
+            if let Some(there) = read(&to, "config.toml") {
+                if Some(there) != read(&from, "config.toml") {
+                    return Err(format!(
+                        "{} holds a run of another config than {}; move it away to export the cell",
+                        to.display(),
+                        from.display()
+                    ));
+                }
+            }
+            ensure_dir(&to)?;
+            let (last, rest): (Vec<&str>, Vec<&str>) = EXPORTED_RUN_FILES
+                .iter()
+                .partition(|f| **f == "summary.json");
+            for file in rest.into_iter().chain(last) {
+                if from.join(file).is_file() {
+                    copy_file(&from.join(file), &to.join(file))?;
+                }
+            }
+            done.copied += 1;
+        }
+        Ok(done)
+    }
+
     /// Cells by state, for `status` and the progress line.
     pub fn tally(&self) -> Tally {
         let mut t = Tally::default();
@@ -193,6 +290,61 @@ impl StudyFolder {
         }
         t
     }
+}
+
+/// The files of a finished cell that a committed study keeps: what `report`, `status` and
+/// `plot` read. Checkpoints, TensorBoard events, figures and the lock stay behind.
+pub const EXPORTED_RUN_FILES: &[&str] = &[
+    "isorl-run.json",
+    "config.toml",
+    "metrics.csv",
+    "metrics.jsonl",
+    "summary.json",
+];
+
+/// The `.gitignore` an exported study folder gets: cells continued in it leave checkpoints,
+/// events, figures, locks and logs that are not committed.
+const STUDY_GITIGNORE: &str = "\
+# An isorl study folder: the study, its base config, each finished cell's config, metrics and
+# summary, and the report are committed; what running a cell here leaves behind is not.
+runs/**/checkpoints/
+runs/**/events.out.tfevents.*
+runs/**/.lock
+runs/**/curves.png
+logs/
+slurm/
+";
+
+/// What [`StudyFolder::export`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Exported {
+    /// Cells copied now.
+    pub copied: usize,
+    /// Finished cells the destination already held.
+    pub kept: usize,
+    /// Cells not finished (nor diverged) in the source, left out.
+    pub unfinished: usize,
+}
+
+fn copy_file(from: &Path, to: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(from).map_err(|e| format!("cannot read {}: {e}", from.display()))?;
+    write_atomic(to, &bytes).map_err(|e| format!("cannot write {}: {e}", to.display()))
+}
+
+/// Writes `study.toml` into `out`, with the command that continues it.
+fn write_study_file(saved: &SavedStudy, out: &Path) -> Result<(), String> {
+    let text = toml::to_string_pretty(saved).map_err(|e| e.to_string())?;
+    let path = out.join(STUDY_FILE);
+    write_atomic(
+        &path,
+        format!(
+            "# isorl study '{}': rerun with `isorl study run {}`\n{text}",
+            saved.name,
+            out.display()
+        )
+        .as_bytes(),
+    )
+    .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 /// Cells by state.

@@ -88,6 +88,10 @@ pub fn run(folder: &StudyFolder, plan: &LocalPlan) -> Result<LocalOutcome, Strin
             _ => todo.push(i),
         }
     }
+    // Seed by seed: every method and game gets the first seed before any gets the second, so
+    // a study stopped part-way holds comparable cells of every method.
+    let seed_rank = |seed: u64| folder.study.spec.seeds.iter().position(|&s| s == seed);
+    todo.sort_by_key(|&i| (seed_rank(folder.cells[i].seed), i));
     let total = folder.cells.len();
     let bar = if plan.quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()

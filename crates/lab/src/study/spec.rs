@@ -149,7 +149,7 @@ fn folder_name(s: &str) -> String {
 }
 
 /// The studies shipped with isorl, by name.
-pub const SHIPPED: [(&str, &str); 10] = [
+pub const SHIPPED: [(&str, &str); 12] = [
     ("smoke", include_str!("../../studies/smoke.toml")),
     (
         "minatar-sigreg",
@@ -186,6 +186,14 @@ pub const SHIPPED: [(&str, &str); 10] = [
     (
         "atari57-sigreg",
         include_str!("../../studies/atari57-sigreg.toml"),
+    ),
+    (
+        "minatar-paper",
+        include_str!("../../studies/minatar-paper.toml"),
+    ),
+    (
+        "minatar-ppo-paper",
+        include_str!("../../studies/minatar-ppo-paper.toml"),
     ),
 ];
 
@@ -447,7 +455,8 @@ pub fn load(which: &str) -> Result<LoadedStudy, String> {
             name,
         )
     };
-    // A study folder's saved spec holds absolute config paths (see [`LoadedStudy::to_saved`]).
+    // A study folder's saved spec holds absolute config paths, or paths inside the folder (see
+    // [`LoadedStudy::to_saved`]).
     let base_dir = if path.is_dir() {
         path.clone()
     } else {
@@ -473,11 +482,20 @@ pub struct SavedStudy {
 }
 
 impl LoadedStudy {
-    /// The spec with its `config` path made absolute, to save in the study folder.
-    pub fn to_saved(&self) -> SavedStudy {
+    /// The spec to save in the study folder `out`: a relative `config` path made absolute,
+    /// unless it is resolved against `out` itself (a study folder that carries its base config,
+    /// as an exported one does, stays movable).
+    pub fn to_saved(&self, out: &Path) -> SavedStudy {
         let mut spec = self.spec.clone();
+        let same_folder = match (
+            std::fs::canonicalize(&self.base_dir),
+            std::fs::canonicalize(out),
+        ) {
+            (Ok(a), Ok(b)) => a == b,
+            _ => false,
+        };
         if let Some(c) = &spec.config {
-            if c.is_relative() {
+            if c.is_relative() && !same_folder {
                 let joined = self.base_dir.join(c);
                 spec.config = Some(std::fs::canonicalize(&joined).unwrap_or(joined));
             }

@@ -25,6 +25,10 @@ pub const PRESETS: &[(&str, &str)] = &[
         "pqn-minatar",
         include_str!("../../presets/pqn-minatar.toml"),
     ),
+    (
+        "pqn-minatar-paper",
+        include_str!("../../presets/pqn-minatar-paper.toml"),
+    ),
     ("pqn-atari", include_str!("../../presets/pqn-atari.toml")),
     (
         "ppo-cartpole",
@@ -37,6 +41,10 @@ pub const PRESETS: &[(&str, &str)] = &[
     (
         "ppo-minatar-gymnax-blines",
         include_str!("../../presets/ppo-minatar-gymnax-blines.toml"),
+    ),
+    (
+        "ppo-minatar-paper",
+        include_str!("../../presets/ppo-minatar-paper.toml"),
     ),
     ("ppo-atari", include_str!("../../presets/ppo-atari.toml")),
     (
@@ -246,7 +254,9 @@ pub struct RunConfig {
     pub env: String,
     /// Seed of everything: network init, exploration, minibatches, environments.
     pub seed: u64,
-    /// Environment steps (transitions over all environments) to train for.
+    /// Agent steps to train for: transitions over all environments, each one `step` of one
+    /// environment. On Atari an agent step is 4 emulator frames (frame skip 4), so 10M steps
+    /// are 40M frames, as the paper's `total_timesteps`.
     pub total_steps: u64,
     /// Compute backend: `flex` (CPU, default), `cuda`, `wgpu` (when compiled in).
     pub backend: String,
@@ -749,6 +759,111 @@ mod tests {
         assert_eq!(
             (a.pqn.eps_end, a.pqn.lr, a.network.layers, a.network.width),
             (0.005, 2.5e-4, 8, 512)
+        );
+    }
+
+    /// Every row of the paper's tables "PQN Hyperparameters" (tab:pqn_hyperparameters) and "PPO
+    /// Hyperparameters" (tab:ppo_hyperparameters), and its SIGReg table, in the `*-paper`
+    /// presets; the network is its "medium" one (8 Linear layers of 512).
+    #[test]
+    fn the_paper_presets_hold_every_row_of_the_papers_tables() {
+        use isorl_agents::encoders::{EncoderKind, GridPadding};
+        use isorl_agents::optim::OptimizerKind;
+        let q = resolve(
+            ConfigSource::Preset("pqn-minatar-paper"),
+            &Overrides::default(),
+        )
+        .unwrap();
+        assert_eq!(q.agent, AgentKind::Pqn);
+        let pqn_rows: [(&str, f64, f64); 11] = [
+            ("Learning rate", q.pqn.lr, 2.5e-4),
+            ("Num envs", q.pqn.num_envs as f64, 128.0),
+            ("Num steps", q.pqn.num_steps as f64, 32.0),
+            ("Gamma", q.pqn.gamma, 0.99),
+            ("Num minibatches", q.pqn.num_minibatches as f64, 32.0),
+            ("Update epochs", q.pqn.update_epochs as f64, 2.0),
+            ("Max grad norm", q.pqn.max_grad_norm, 10.0),
+            ("Start e", q.pqn.eps_start, 1.0),
+            ("End e", q.pqn.eps_end, 0.005),
+            ("Exploration fraction", q.pqn.eps_decay_fraction, 0.10),
+            ("Q lambda", q.pqn.lambda, 0.65),
+        ];
+        for (row, got, want) in pqn_rows {
+            assert_eq!(got, want, "PQN table row '{row}'");
+        }
+        assert!(!q.pqn.lr_linear_decay, "PQN table row 'Anneal lr: False'");
+        assert!(q.network.layer_norm, "PQN table row 'Use ln: True'");
+        // ε over the run's own length; done = terminated or truncated (the envpool loop).
+        assert_eq!(
+            (q.pqn.schedule_steps, q.pqn.bootstrap_truncated),
+            (0, false)
+        );
+        assert_eq!(q.pqn.optimizer.kind, OptimizerKind::Radam);
+        assert_eq!(q.reg_coef, 1.0, "the paper's PQN λ");
+
+        let p = resolve(
+            ConfigSource::Preset("ppo-minatar-paper"),
+            &Overrides::default(),
+        )
+        .unwrap();
+        assert_eq!(p.agent, AgentKind::Ppo);
+        let ppo_rows: [(&str, f64, f64); 12] = [
+            ("Learning rate", p.ppo.lr, 2.5e-4),
+            ("Num envs", p.ppo.num_envs as f64, 8.0),
+            ("Num steps", p.ppo.num_steps as f64, 128.0),
+            ("Gamma", p.ppo.gamma, 0.99),
+            ("Gae lambda", p.ppo.gae_lambda, 0.95),
+            ("Num minibatches", p.ppo.num_minibatches as f64, 4.0),
+            ("Update epochs", p.ppo.update_epochs as f64, 4.0),
+            ("Clip coef", p.ppo.clip_coef, 0.1),
+            ("Ent coef", p.ppo.ent_coef, 0.01),
+            ("Vf coef", p.ppo.vf_coef, 0.5),
+            ("Max grad norm", p.ppo.max_grad_norm, 0.5),
+            ("RAdam eps (ppo.py line 290)", p.ppo.optimizer.eps, 1e-5),
+        ];
+        for (row, got, want) in ppo_rows {
+            assert_eq!(got, want, "PPO table row '{row}'");
+        }
+        assert!(p.ppo.anneal_lr, "PPO table row 'Anneal lr: True'");
+        assert!(p.ppo.norm_adv, "PPO table row 'Norm adv: True'");
+        assert!(p.ppo.clip_vloss, "PPO table row 'Clip vloss: True'");
+        assert!(!p.network.layer_norm, "PPO table row 'Use ln: False'");
+        assert!(!p.ppo.separate_critic, "PPO table row 'Shared cnn: True'");
+        assert_eq!((p.ppo.target_kl, p.ppo.bootstrap_truncated), (0.0, false));
+        assert_eq!(p.ppo.optimizer.kind, OptimizerKind::Radam);
+        assert_eq!(p.reg_coef, 0.2, "the paper's PPO λ");
+
+        for c in [&q, &p] {
+            // The "medium" network: 8 Linear layers of 512 on the MinAtar conv (VALID).
+            assert_eq!(
+                (
+                    c.network.encoder,
+                    c.network.padding,
+                    c.network.conv_channels
+                ),
+                (EncoderKind::Minatar, GridPadding::Valid, 16)
+            );
+            assert_eq!((c.network.layers, c.network.width), (8, 512), "{}", c.name);
+            assert!(c.network.trunk.is_mlp());
+            assert_eq!(c.total_steps, 1_000_000);
+            // tab:sigreg_hyperparameters: 16 projections, 8 frequencies, t_max 5.
+            match &c.regularizer {
+                Regularizer::SigReg(s) => {
+                    assert_eq!((s.slices, s.points, s.t_max), (16, 8, 5.0), "{}", c.name)
+                }
+                other => panic!("{}: {other:?}", c.name),
+            }
+        }
+        // IsoGaussian-DRL utils/args.py: total_timesteps 10M agent steps (40M frames).
+        let a = resolve(ConfigSource::Preset("pqn-atari"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (a.total_steps, a.pqn.bootstrap_truncated),
+            (10_000_000, false)
+        );
+        let a = resolve(ConfigSource::Preset("ppo-atari"), &Overrides::default()).unwrap();
+        assert_eq!(
+            (a.total_steps, a.ppo.bootstrap_truncated),
+            (10_000_000, false)
         );
     }
 
