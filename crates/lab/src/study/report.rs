@@ -119,6 +119,64 @@ pub struct StudyReport {
     pub normalized: bool,
     pub methods: BTreeMap<String, MethodReport>,
     pub games: BTreeMap<String, BTreeMap<String, GameCell>>,
+    /// Each `[[best_of]]` method's pick per game (the method whose runs it took).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub best_of: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+/// Each `[[best_of]]` method's pick per game: the listed method with the highest seed-mean
+/// return AUC on that game (the first listed on a tie; games none of them ran are left out).
+pub fn best_of_choices(
+    spec: &StudySpec,
+    runs: &[RunRecord],
+) -> BTreeMap<String, BTreeMap<String, String>> {
+    let mut out = BTreeMap::new();
+    for b in &spec.best_of {
+        let mut picks = BTreeMap::new();
+        for env in spec.env_ids() {
+            let mut best: Option<(&str, f64)> = None;
+            for m in &b.of {
+                let v: Vec<f64> = runs
+                    .iter()
+                    .filter(|r| &r.method == m && r.env == env)
+                    .map(|r| r.auc_return)
+                    .collect();
+                if v.is_empty() {
+                    continue;
+                }
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                if best.is_none_or(|(_, b)| mean > b) {
+                    best = Some((m, mean));
+                }
+            }
+            if let Some((m, _)) = best {
+                picks.insert(env, m.to_string());
+            }
+        }
+        out.insert(b.name.clone(), picks);
+    }
+    out
+}
+
+/// `runs` with each `[[best_of]]` method's runs added: its pick's runs on each game, renamed.
+fn with_best_of(
+    runs: &[RunRecord],
+    choices: &BTreeMap<String, BTreeMap<String, String>>,
+) -> Vec<RunRecord> {
+    let mut all = runs.to_vec();
+    for (name, picks) in choices {
+        for (env, pick) in picks {
+            all.extend(
+                runs.iter()
+                    .filter(|r| &r.method == pick && &r.env == env)
+                    .map(|r| RunRecord {
+                        method: name.clone(),
+                        ..r.clone()
+                    }),
+            );
+        }
+    }
+    all
 }
 
 /// Reads every finished run of `folder`.
@@ -175,7 +233,11 @@ pub fn build(
     missing: usize,
     bootstrap: Bootstrap,
 ) -> StudyReport {
-    let methods: Vec<String> = spec.methods().into_iter().map(|m| m.name).collect();
+    let choices = best_of_choices(spec, runs);
+    let with_best = with_best_of(runs, &choices);
+    let finished = runs.len();
+    let runs = &with_best[..];
+    let methods = method_names(spec);
     let envs = spec.env_ids();
     let of = |m: &str, e: &str| -> Vec<&RunRecord> {
         runs.iter()
@@ -297,12 +359,20 @@ pub fn build(
     StudyReport {
         study: name.to_string(),
         baseline: spec.baseline.clone(),
-        runs: runs.len(),
+        runs: finished,
         missing,
         normalized: spec.normalized_everywhere(),
         methods: out,
         games,
+        best_of: choices,
     }
+}
+
+/// The report's methods in order: the study's, then its `[[best_of]]` ones.
+fn method_names(spec: &StudySpec) -> Vec<String> {
+    let mut names: Vec<String> = spec.methods().into_iter().map(|m| m.name).collect();
+    names.extend(spec.best_of.iter().map(|b| b.name.clone()));
+    names
 }
 
 fn num(v: f64, digits: usize) -> String {
@@ -328,9 +398,9 @@ fn est(e: Estimate, digits: usize) -> String {
 
 /// The methods in the spec's order that the report has.
 fn ordered<'a>(spec: &StudySpec, r: &'a StudyReport) -> Vec<(String, &'a MethodReport)> {
-    spec.methods()
+    method_names(spec)
         .into_iter()
-        .filter_map(|m| r.methods.get(&m.name).map(|x| (m.name, x)))
+        .filter_map(|m| r.methods.get(&m).map(|x| (m, x)))
         .collect()
 }
 
@@ -418,6 +488,22 @@ pub fn markdown(spec: &StudySpec, r: &StudyReport) -> String {
             )
         },
     );
+    for (name, picks) in &r.best_of {
+        let of = spec
+            .best_of
+            .iter()
+            .find(|b| &b.name == name)
+            .map(|b| b.of.join(", "))
+            .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "\n## `{name}`: the pick per game\n\nOn each game, the runs of whichever of {of} has \
+             the higher seed-mean return AUC there.\n\n| Game | Pick |\n|---|---|"
+        );
+        for (env, pick) in picks {
+            let _ = writeln!(s, "| {env} | {pick} |");
+        }
+    }
     let _ = writeln!(s, "\n## Diagnostics (AUC, mean over games and seeds)\n");
     let _ = writeln!(
         s,
@@ -588,5 +674,65 @@ mod tests {
         // P(method > baseline) per game: A 1 (14, 16 beat 8, 12), B 1 (−1, −3 beat −4),
         // C 0 (1 loses to 2); the mean over games is 2/3.
         assert!((m.probability_of_improvement.value - 2.0 / 3.0).abs() < 1e-12);
+    }
+
+    /// A `[[best_of]]` method takes, game by game, the runs of the listed method with the
+    /// higher seed-mean AUC, and is reported against the baseline like any other.
+    #[test]
+    fn a_best_of_method_picks_per_game_and_is_scored_on_the_picked_runs() {
+        let spec = StudySpec::parse(
+            r#"
+            preset = "pqn-cartpole"
+            envs = ["A", "B"]
+            seeds = [1, 2]
+            baseline = "reg_coef=0"
+            [axes]
+            reg_coef = [0.0, 0.2, 1.0]
+            [[best_of]]
+            name = "best"
+            of = ["reg_coef=0.2", "reg_coef=1"]
+            "#,
+            "test",
+        )
+        .unwrap();
+        let runs = vec![
+            record("reg_coef=0", "A", 1, 10.0),
+            record("reg_coef=0", "A", 2, 10.0),
+            record("reg_coef=0", "B", 1, 10.0),
+            record("reg_coef=0", "B", 2, 10.0),
+            // A: 0.2 wins (12 vs 11); B: 1 wins (20 vs 5).
+            record("reg_coef=0.2", "A", 1, 12.0),
+            record("reg_coef=0.2", "A", 2, 12.0),
+            record("reg_coef=0.2", "B", 1, 5.0),
+            record("reg_coef=0.2", "B", 2, 5.0),
+            record("reg_coef=1", "A", 1, 10.0),
+            record("reg_coef=1", "A", 2, 12.0),
+            record("reg_coef=1", "B", 1, 20.0),
+            record("reg_coef=1", "B", 2, 20.0),
+        ];
+        let r = build("t", &spec, &runs, 0, Bootstrap::default());
+        assert_eq!(r.best_of["best"]["A"], "reg_coef=0.2");
+        assert_eq!(r.best_of["best"]["B"], "reg_coef=1");
+        assert_eq!(r.runs, 12, "the picked runs are not counted twice");
+        let b = &r.methods["best"];
+        assert_eq!(b.runs, 4);
+        // +20 % on A, +100 % on B.
+        assert_eq!(b.games_improved_pct, 100.0);
+        assert!((b.mean_improvement_pct - 60.0).abs() < 1e-9);
+        assert_eq!(r.games["B"]["best"].auc_return.mean, 20.0);
+        assert!(markdown(&spec, &r).contains("| B | reg_coef=1 |"));
+        // A name that is taken, or a method that is not the study's, is refused.
+        for bad in [
+            "name = \"reg_coef=1\"\nof = [\"reg_coef=0.2\", \"reg_coef=1\"]",
+            "name = \"b\"\nof = [\"reg_coef=0.2\", \"reg_coef=5\"]",
+            "name = \"b\"\nof = [\"reg_coef=0.2\"]",
+        ] {
+            let text = format!(
+                "preset = \"pqn-cartpole\"\nenvs = [\"A\"]\nseeds = [1]\nbaseline = \"reg_coef=0\"\n\
+                 [axes]\nreg_coef = [0.0, 0.2, 1.0]\n[[best_of]]\n{bad}\n"
+            );
+            let err = StudySpec::parse(&text, "test").unwrap_err();
+            assert!(err.contains("best_of"), "{err}");
+        }
     }
 }

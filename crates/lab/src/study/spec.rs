@@ -20,6 +20,10 @@
 //! [normalize."Breakout-MinAtar"]          # optional: score = (x − random)/(reference − random)
 //! random = 0.0
 //! reference = 30.0
+//!
+//! [[best_of]]                             # optional, report only: per game, the better of
+//! name = "sigreg-best"                    # these methods by seed-mean return AUC
+//! of = ["reg_coef=0.2", "reg_coef=1"]
 //! ```
 //!
 //! A method is one combination of the explicit methods (or a single unnamed one) and the axes
@@ -70,6 +74,19 @@ pub struct StudySpec {
     /// Random and reference scores per env, for normalised aggregates.
     #[serde(default)]
     pub normalize: BTreeMap<String, Normalization>,
+    /// Methods the report makes by picking, per game, the best of other methods (no runs of
+    /// their own): the paper's choice of λ per game (tab:lambda_comparison).
+    #[serde(default, rename = "best_of", skip_serializing_if = "Vec::is_empty")]
+    pub best_of: Vec<BestOf>,
+}
+
+/// A report-only method: on each game, the runs of whichever of `of` has the highest seed-mean
+/// return AUC there (ties go to the first listed), as the paper picks λ per game by AUC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BestOf {
+    pub name: String,
+    pub of: Vec<String>,
 }
 
 /// One explicit method.
@@ -267,6 +284,29 @@ impl StudySpec {
                     .collect::<Vec<_>>()
                     .join(", ")
             ));
+        }
+        for b in &self.best_of {
+            if names.binary_search(&b.name.as_str()).is_ok()
+                || self.best_of.iter().filter(|o| o.name == b.name).count() > 1
+            {
+                return Err(format!("best_of '{}': the name is taken", b.name));
+            }
+            if b.of.len() < 2 {
+                return Err(format!(
+                    "best_of '{}': give at least two methods in `of`",
+                    b.name
+                ));
+            }
+            if let Some(m) =
+                b.of.iter()
+                    .find(|m| names.binary_search(&m.as_str()).is_err())
+            {
+                return Err(format!(
+                    "best_of '{}': '{m}' is not one of the methods: {}",
+                    b.name,
+                    names.join(", ")
+                ));
+            }
         }
         for (env, n) in &self.normalize {
             if !(n.random.is_finite() && n.reference.is_finite() && n.reference != n.random) {
