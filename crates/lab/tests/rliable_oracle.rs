@@ -5,7 +5,8 @@
 
 use isorl_lab::study::stats::{
     aggregate_iqm, aggregate_mean, aggregate_median, aggregate_optimality_gap, aggregates,
-    probability_of_improvement, probability_of_improvement_estimate, Aggregate, Bootstrap,
+    iqm_curve, performance_profile, probability_of_improvement,
+    probability_of_improvement_estimate, score_distribution, Aggregate, Bootstrap,
 };
 
 /// `[runs][games]` as rliable stores it, turned into per-game lists of runs.
@@ -95,6 +96,81 @@ fn aggregates_and_intervals_match_rliable() {
             "{name} P(X > Y): isorl [{}, {}], rliable [{lo}, {hi}]",
             p.ci_low,
             p.ci_high
+        );
+    }
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// The interval `[lo, hi]` within 8 % of its width, or one `granule` where the statistic
+/// moves in steps (a fraction of n scores: 1/n), since the two sides draw other resamples.
+fn close_interval(ours: (f64, f64), theirs: &serde_json::Value, granule: f64, what: &str) {
+    let ci = floats(theirs);
+    let (lo, hi) = (ci[0], ci[1]);
+    let tol = (0.08 * (hi - lo)).max(granule) + 1e-9;
+    assert!(
+        (ours.0 - lo).abs() <= tol && (ours.1 - hi).abs() <= tol,
+        "{what}: isorl [{}, {}], rliable [{lo}, {hi}]",
+        ours.0,
+        ours.1
+    );
+}
+
+#[test]
+fn performance_profiles_and_iqm_over_steps_match_rliable() {
+    let fixture: serde_json::Value =
+        serde_json::from_str(include_str!("fixtures/rliable-1.2.0.json")).unwrap();
+    let bs = Bootstrap {
+        reps: 20_000,
+        confidence: 0.95,
+        seed: 11,
+    };
+    for case in fixture["cases"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let x = by_game(&case["x"]);
+        let taus = floats(&case["profile_taus"]);
+        let want = floats(&case["profile"]);
+        for (k, (a, b)) in score_distribution(&x, &taus).iter().zip(&want).enumerate() {
+            close(*a, *b, &format!("{name} profile at τ = {}", taus[k]));
+        }
+        for (k, e) in performance_profile(&x, &taus, bs).iter().enumerate() {
+            close(
+                e.value,
+                want[k],
+                &format!("{name} profile at τ = {}", taus[k]),
+            );
+            let n: usize = x.iter().map(Vec::len).sum();
+            close_interval(
+                (e.ci_low, e.ci_high),
+                &case["profile_ci"][k],
+                1.0 / n as f64,
+                &format!("{name} profile interval at τ = {}", taus[k]),
+            );
+        }
+    }
+    // runs × tasks × steps, as rliable holds it, into curves[task][run][step].
+    let c = &fixture["iqm_curve"];
+    let runs = c["x"].as_array().unwrap();
+    let tasks = runs[0].as_array().unwrap().len();
+    let curves: Vec<Vec<Vec<f64>>> = (0..tasks)
+        .map(|t| runs.iter().map(|r| floats(&r[t])).collect())
+        .collect();
+    let want = floats(&c["iqm"]);
+    let got = iqm_curve(&curves, bs);
+    assert_eq!(got.len(), want.len());
+    for (k, (e, w)) in got.iter().zip(&want).enumerate() {
+        close(e.value, *w, &format!("IQM at step {k}"));
+        close_interval(
+            (e.ci_low, e.ci_high),
+            &c["ci"][k],
+            0.0,
+            &format!("IQM interval at step {k}"),
         );
     }
 }

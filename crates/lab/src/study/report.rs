@@ -104,6 +104,62 @@ pub struct MethodReport {
     pub median: Estimate,
     pub optimality_gap: Estimate,
     pub probability_of_improvement: Estimate,
+    /// rliable's performance profile: at each τ of `x` (shared by every method), the
+    /// fraction of the method's runs scoring above τ, with its 95 % interval.
+    pub performance_profile: Curve,
+    /// The IQM of the runs' normalised training return at each log point of `x` (steps;
+    /// those where every run logged a return), with its 95 % interval.
+    pub iqm_curve: Curve,
+}
+
+/// A statistic along an axis: `values[i]` at `x[i]`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Curve {
+    pub x: Vec<f64>,
+    pub values: Vec<Estimate>,
+}
+
+/// Thresholds of the performance profiles: 41 from min(0, lowest score) to the highest.
+fn profile_taus(runs: &[RunRecord]) -> Vec<f64> {
+    let scores = || runs.iter().map(|r| r.score).filter(|v| v.is_finite());
+    let lo = scores().fold(0.0f64, f64::min);
+    let hi = scores().fold(lo, f64::max);
+    (0..41).map(|i| lo + (hi - lo) * i as f64 / 40.0).collect()
+}
+
+/// Each game's runs of `rs` as normalised training-return curves over the log points where
+/// every one of them logged a finite return: (the steps, `curves[game][run][point]`).
+fn return_curves(
+    spec: &StudySpec,
+    envs: &[String],
+    rs: &[&RunRecord],
+) -> (Vec<f64>, Vec<Vec<Vec<f64>>>) {
+    let points = rs.iter().map(|r| r.rows.len()).min().unwrap_or(0);
+    let kept: Vec<usize> = (0..points)
+        .filter(|&k| {
+            rs.iter()
+                .all(|r| r.rows[k].get("episodic_return").is_finite())
+        })
+        .collect();
+    let steps = kept
+        .iter()
+        .map(|&k| rs.first().map_or(f64::NAN, |r| r.rows[k].get("step")))
+        .collect();
+    let curves = envs
+        .iter()
+        .map(|e| {
+            rs.iter()
+                .filter(|r| &r.env == e)
+                .map(|r| {
+                    kept.iter()
+                        .map(|&k| spec.normalize(e, r.rows[k].get("episodic_return")))
+                        .collect()
+                })
+                .collect::<Vec<Vec<f64>>>()
+        })
+        .filter(|g| !g.is_empty())
+        .collect();
+    (steps, curves)
 }
 
 /// The whole report (`report.json`, `--json`).
@@ -293,6 +349,7 @@ pub fn build(
             .collect()
     };
     let base_scores = scores(&spec.baseline);
+    let taus = profile_taus(&runs[..finished]);
     let mut out = BTreeMap::new();
     for (k, m) in methods.iter().enumerate() {
         let s = scores(m);
@@ -314,6 +371,13 @@ pub fn build(
         let bs = Bootstrap {
             seed: bootstrap.seed.wrapping_add(k as u64),
             ..bootstrap
+        };
+        let profile = stats::performance_profile(&present, &taus, bs);
+        let rs: Vec<&RunRecord> = runs.iter().filter(|r| &r.method == m).collect();
+        let (steps, curves) = return_curves(spec, &envs, &rs);
+        let iqm_curve = Curve {
+            values: stats::iqm_curve(&curves, bs),
+            x: steps,
         };
         let aggregates: BTreeMap<&str, Estimate> = stats::aggregates(&present, bs)
             .into_iter()
@@ -353,6 +417,11 @@ pub fn build(
                 median: aggregates[Aggregate::Median.key()],
                 optimality_gap: aggregates[Aggregate::OptimalityGap.key()],
                 probability_of_improvement: poi,
+                performance_profile: Curve {
+                    x: taus.clone(),
+                    values: profile,
+                },
+                iqm_curve,
             },
         );
     }
@@ -369,7 +438,7 @@ pub fn build(
 }
 
 /// The report's methods in order: the study's, then its `[[best_of]]` ones.
-fn method_names(spec: &StudySpec) -> Vec<String> {
+pub(crate) fn method_names(spec: &StudySpec) -> Vec<String> {
     let mut names: Vec<String> = spec.methods().into_iter().map(|m| m.name).collect();
     names.extend(spec.best_of.iter().map(|b| b.name.clone()));
     names
@@ -608,6 +677,7 @@ pub fn write_all(
     if figures && !runs.is_empty() {
         super::figures::game_curves(&out.join("curves.png"), spec, runs)?;
         super::figures::diagnostic_curves(&out.join("diagnostics.png"), spec, runs)?;
+        super::figures::aggregate_curves(&out.join("aggregates.png"), spec, report)?;
     }
     Ok(())
 }
@@ -734,5 +804,98 @@ mod tests {
             let err = StudySpec::parse(&text, "test").unwrap_err();
             assert!(err.contains("best_of"), "{err}");
         }
+    }
+
+    /// `aggregates.png` draws exactly the profiles and IQM curves that `report.json` holds
+    /// (the same bootstrap draws), every method in the study's order.
+    #[test]
+    fn the_aggregate_figure_draws_the_numbers_of_report_json() {
+        use super::super::figures::aggregate_series;
+        use super::super::spec::LoadedStudy;
+        let spec = StudySpec::parse(
+            r#"
+            preset = "pqn-cartpole"
+            envs = ["A", "B"]
+            seeds = [1, 2, 3]
+            baseline = "reg_coef=0"
+            [axes]
+            reg_coef = [0.0, 1.0]
+            "#,
+            "test",
+        )
+        .unwrap();
+        let mut runs = Vec::new();
+        for (m, lift) in [("reg_coef=0", 0.0), ("reg_coef=1", 2.0)] {
+            for (e, scale) in [("A", 1.0), ("B", 3.0)] {
+                for seed in 1..=3u64 {
+                    let mut r = record(m, e, seed, scale * (seed as f64 + lift));
+                    r.rows = (0..5)
+                        .map(|k| {
+                            let mut row = Row::empty();
+                            row.set("step", 100.0 * (k + 1) as f64);
+                            let ret = if k == 0 && seed == 1 {
+                                f64::NAN // no episode finished yet: the point is left out
+                            } else {
+                                scale * (k as f64 + seed as f64 + lift)
+                            };
+                            row.set("episodic_return", ret);
+                            row
+                        })
+                        .collect();
+                    runs.push(r);
+                }
+            }
+        }
+        let r = build("t", &spec, &runs, 0, Bootstrap::default());
+        let tmp = tempfile::tempdir().unwrap();
+        let folder = StudyFolder {
+            dir: tmp.path().to_path_buf(),
+            study: LoadedStudy {
+                name: "t".into(),
+                spec: spec.clone(),
+                base_dir: ".".into(),
+            },
+            cells: spec.cells(),
+        };
+        let out = tmp.path().join("report");
+        write_all(&folder, &r, &runs, &out, true).unwrap();
+        assert!(std::fs::metadata(out.join("aggregates.png")).unwrap().len() > 1000);
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        let panels = aggregate_series(&spec, &r);
+        assert_eq!(panels.len(), 2);
+        for ((_, series), key) in panels.iter().zip(["performance_profile", "iqm_curve"]) {
+            let names: Vec<&str> = series.iter().map(|(m, _)| m.as_str()).collect();
+            assert_eq!(names, ["reg_coef=0", "reg_coef=1"]);
+            for (m, band) in series {
+                let c = &json["methods"][m][key];
+                assert_eq!(band.len(), c["x"].as_array().unwrap().len(), "{m} {key}");
+                for (i, &(x, v, lo, hi)) in band.iter().enumerate() {
+                    let e = &c["values"][i];
+                    assert_eq!(x, c["x"][i].as_f64().unwrap());
+                    assert_eq!(
+                        (v, lo, hi),
+                        (
+                            e["value"].as_f64().unwrap(),
+                            e["ci_low"].as_f64().unwrap(),
+                            e["ci_high"].as_f64().unwrap()
+                        ),
+                        "{m} {key} at {x}"
+                    );
+                }
+            }
+        }
+        // The first log point, where one run had no return yet, is left out of the curve.
+        assert_eq!(
+            r.methods["reg_coef=1"].iqm_curve.x,
+            [200.0, 300.0, 400.0, 500.0]
+        );
+        // The profile's thresholds span the scores: 41 from 0 to the highest AUC (3 · 5).
+        let taus = &r.methods["reg_coef=0"].performance_profile.x;
+        assert_eq!((taus.len(), taus[0], taus[40]), (41, 0.0, 15.0));
+        assert_eq!(
+            r.methods["reg_coef=1"].performance_profile.values[0].value,
+            1.0
+        );
     }
 }

@@ -11,6 +11,11 @@
 //!   Y's over n_x · n_y (ties count ½; 0.5 where the two are equal run for run), averaged
 //!   over games.
 //!
+//! - performance profile: at each threshold τ, the fraction of all runs' scores above τ
+//!   (rliable's `run_score_distributions`, the curve of `create_performance_profile`);
+//! - IQM over steps: the IQM of the runs' scores at each log point (rliable's sample-efficiency
+//!   curves), every step's interval from the same resamples of the runs.
+//!
 //! Confidence intervals are percentile intervals (linear interpolation, as NumPy's
 //! `percentile`) of the statistic over bootstrap resamples that redraw the runs of each game
 //! with replacement, each game on its own (for P(X > Y), X's and Y's runs independently).
@@ -235,6 +240,81 @@ pub fn probability_of_improvement_estimate(x: &Scores, y: &Scores, bs: Bootstrap
     }
 }
 
+/// The fraction of all scores pooled that are above each τ (strictly, as rliable).
+pub fn score_distribution(scores: &Scores, taus: &[f64]) -> Vec<f64> {
+    let all: Vec<f64> = scores.iter().flatten().copied().collect();
+    taus.iter()
+        .map(|&tau| all.iter().filter(|&&s| s > tau).count() as f64 / all.len() as f64)
+        .collect()
+}
+
+/// The performance profile at each τ with its pointwise interval, every τ from the same
+/// resamples.
+pub fn performance_profile(scores: &Scores, taus: &[f64], bs: Bootstrap) -> Vec<Estimate> {
+    let mut rng = stream(bs.seed, 2, 0x5052_4f46);
+    let mut sample: Vec<Vec<f64>> = vec![Vec::new(); scores.len()];
+    let mut draws: Vec<Vec<f64>> = vec![Vec::with_capacity(bs.reps); taus.len()];
+    for _ in 0..bs.reps {
+        resample(scores, &mut rng, &mut sample);
+        for (d, v) in draws.iter_mut().zip(score_distribution(&sample, taus)) {
+            d.push(v);
+        }
+    }
+    score_distribution(scores, taus)
+        .into_iter()
+        .zip(draws)
+        .map(|(value, d)| {
+            let (ci_low, ci_high) = interval(d, bs.confidence);
+            Estimate {
+                value,
+                ci_low,
+                ci_high,
+            }
+        })
+        .collect()
+}
+
+/// Runs' score curves per game: `curves[game][run][step]`.
+pub type Curves = [Vec<Vec<f64>>];
+
+/// The IQM of the runs' scores at each step (the shortest run's count of steps), with
+/// intervals: each resample redraws each game's runs once and is scored at every step.
+pub fn iqm_curve(curves: &Curves, bs: Bootstrap) -> Vec<Estimate> {
+    let steps = curves.iter().flatten().map(Vec::len).min().unwrap_or(0);
+    let at = |picks: &[Vec<usize>], k: usize| -> f64 {
+        let scores: Vec<Vec<f64>> = curves
+            .iter()
+            .zip(picks)
+            .map(|(game, p)| p.iter().map(|&r| game[r][k]).collect())
+            .collect();
+        aggregate_iqm(&scores)
+    };
+    let all: Vec<Vec<usize>> = curves.iter().map(|g| (0..g.len()).collect()).collect();
+    let mut rng = stream(bs.seed, 3, 0x4951_4d43);
+    let mut draws: Vec<Vec<f64>> = vec![Vec::with_capacity(bs.reps); steps];
+    for _ in 0..bs.reps {
+        let picks: Vec<Vec<usize>> = curves
+            .iter()
+            .map(|g| (0..g.len()).map(|_| rng.random_range(0..g.len())).collect())
+            .collect();
+        for (k, d) in draws.iter_mut().enumerate() {
+            d.push(at(&picks, k));
+        }
+    }
+    draws
+        .into_iter()
+        .enumerate()
+        .map(|(k, d)| {
+            let (ci_low, ci_high) = interval(d, bs.confidence);
+            Estimate {
+                value: at(&all, k),
+                ci_low,
+                ci_high,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,6 +334,35 @@ mod tests {
         // Pairs: 3>1, 3>0, 1=1 (½), 1>0 → 3.5 / 4.
         assert_eq!(probability_of_improvement(&x, &y), 0.875);
         assert_eq!(probability_of_improvement(&x, &x), 0.5);
+    }
+
+    #[test]
+    fn profiles_and_step_curves_match_hand_computed_values() {
+        let s = vec![vec![1.0, 2.0, 3.0, 10.0], vec![0.0, 0.0, 4.0, 4.0]];
+        // Pooled: 0 0 1 2 3 4 4 10; strictly above 0: 6 of 8, above 3: 3, above 10: none.
+        assert_eq!(
+            score_distribution(&s, &[-1.0, 0.0, 3.0, 10.0]),
+            [1.0, 0.75, 0.375, 0.0]
+        );
+        let p = performance_profile(&s, &[0.0, 3.0], Bootstrap::default());
+        assert_eq!((p[0].value, p[1].value), (0.75, 0.375));
+        assert!(p
+            .iter()
+            .all(|e| e.ci_low <= e.value && e.value <= e.ci_high));
+        // Two games, two runs, three steps; the shortest run sets the steps.
+        let c = vec![
+            vec![vec![0.0, 1.0, 2.0], vec![0.0, 3.0, 4.0, 9.0]],
+            vec![vec![1.0, 1.0, 1.0], vec![1.0, 5.0, 6.0]],
+        ];
+        let q = iqm_curve(&c, Bootstrap::default());
+        assert_eq!(q.len(), 3);
+        // Step 1 pooled: 1 3 1 5 → sorted 1 1 3 5, cut 1 each end → 2.
+        assert_eq!(q[1].value, 2.0);
+        // Step 0 is the same in every resample (each game's runs are equal there).
+        assert_eq!((q[0].value, q[0].ci_low, q[0].ci_high), (0.5, 0.5, 0.5));
+        assert!(q
+            .iter()
+            .all(|e| e.ci_low <= e.value && e.value <= e.ci_high));
     }
 
     #[test]
