@@ -174,6 +174,10 @@ fn a_study_writes_its_tables_summary_and_figure() {
     // The written config reruns the same study.
     let back = ShuffleConfig::from_file(&out.path().join("config.toml")).unwrap();
     assert_eq!(back, plan.config);
+    // The folder may be committed as runs finish: only checkpoints are ignored.
+    let ignore = std::fs::read_to_string(out.path().join(".gitignore")).unwrap();
+    let rules: Vec<&str> = ignore.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(rules, ["runs/*.ckpt.safetensors"]);
 }
 
 /// A run resumed from the checkpoint it wrote at the end of its first phase ends exactly as

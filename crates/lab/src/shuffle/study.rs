@@ -11,6 +11,7 @@
 //!   table.md           AUC per method, mean ± std over seeds (the paper's table)
 //!   summary.json       {"seeds", "wall_seconds", "methods": {M: {X_auc: {"mean", "std"}}}, ...}
 //!   shuffle_labels.png accuracy, SIGReg, feature rank, dormant % against epochs
+//!   .gitignore         keeps the checkpoints out of git: the rest is committed as it fills
 //! ```
 //! Each file is written atomically, so a crash keeps every run that had finished and the last
 //! checkpoint of every other. Rerunning the same study into the same folder reads the finished
@@ -30,6 +31,14 @@ use super::report::{epochs_csv, method_summaries, table_md, StudySummary};
 use super::{plots, run, RunResult, ShuffleConfig};
 use crate::data::Dataset;
 use crate::output::{ensure_dir, write_atomic};
+
+/// The `.gitignore` of a study folder: everything but the unfinished runs' checkpoints is
+/// small and may be committed.
+const CHECKPOINTS_IGNORED: &str = "\
+# An isorl shuffle-labels study: config, runs/*.csv and *.json (finished runs), tables and
+# figures are committed; an unfinished run's checkpoint is not.
+runs/*.ckpt.safetensors
+";
 
 /// One arm of the study: its name and λ_sig.
 #[derive(Debug, Clone, PartialEq)]
@@ -112,6 +121,11 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
         let p = out.join(name);
         write_atomic(&p, bytes).map_err(|e| format!("cannot write '{}': {e}", p.display()))
     };
+    // The folder can be committed as it fills (each finished run is its own cell, read back
+    // by a rerun); the checkpoints of unfinished runs stay out of git.
+    if !out.join(".gitignore").exists() {
+        write(".gitignore", CHECKPOINTS_IGNORED.as_bytes())?;
+    }
     let (backend, engine) = plan.config.engine()?;
     let engine = match engine {
         isorl_agents::trainable::Engine::Burn => "burn",
