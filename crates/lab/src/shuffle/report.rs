@@ -161,7 +161,12 @@ pub fn method_summaries(runs: &[RunResult]) -> Vec<(String, MethodSummary)> {
 }
 
 /// The paper's table: one row per method, AUC mean ± std over seeds.
-pub fn table_md(summaries: &[(String, MethodSummary)], seeds: usize, title: &str) -> String {
+pub fn table_md(
+    summaries: &[(String, MethodSummary)],
+    seeds: usize,
+    epochs: usize,
+    title: &str,
+) -> String {
     let mut out = format!(
         "# {title}\n\nArea under each per-epoch curve (its mean over epochs), mean ± std over {seeds} seed(s).\n\n\
 | Method | Train accuracy % (↑) | Test accuracy % | SIGReg loss (↓) | SIGReg, training minibatches (↓) | Feature rank (↑) | srank (↑) | Dormant % (↓) |\n\
@@ -179,6 +184,35 @@ pub fn table_md(summaries: &[(String, MethodSummary)], seeds: usize, title: &str
             cell(m.feature_rank_auc, 1),
             cell(m.srank_auc, 1),
             cell(m.dormant_pct_auc, 1)
+        );
+    }
+    // The paper's tab:auc_results: each curve summed over the epochs (accuracy and dormancy as
+    // fractions, so their sums over 100 epochs read as mean percentages there).
+    let _ = write!(
+        out,
+        "\nThe paper's layout (tab:auc_results): each curve summed over the {epochs} epochs, \
+         accuracy and dormant units as fractions; the mean over epochs beside each.\n\n\
+| Method | Train accuracy (↑) | SIGReg loss (↓) | Feature rank (↑) | Dormant neurons (↓) |\n\
+|---|---|---|---|---|\n"
+    );
+    let e = epochs as f64;
+    let both = |s: Stat, scale: f64, digits: usize| {
+        format!(
+            "{:.*} (mean {:.*})",
+            digits,
+            s.mean * scale * e,
+            digits.max(2),
+            s.mean * scale
+        )
+    };
+    for (name, m) in summaries {
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {} | {} | {} |",
+            both(m.train_accuracy_auc, 0.01, 1),
+            both(m.sigreg_train_auc, 1.0, 1),
+            both(m.feature_rank_auc, 1.0, 1),
+            both(m.dormant_pct_auc, 0.01, 1)
         );
     }
     out
@@ -236,6 +270,9 @@ mod tests {
             csv.lines().next().unwrap().split(',').count(),
             COLUMNS.len()
         );
-        assert!(table_md(&s, 2, "t").contains("| baseline | 35.0 ± 21.2 |"));
+        let t = table_md(&s, 2, 4, "t");
+        assert!(t.contains("| baseline | 35.0 ± 21.2 |"), "{t}");
+        // The paper's layout: 35 % over 4 epochs sums to 1.4.
+        assert!(t.contains("| baseline | 1.4 (mean 0.35) |"), "{t}");
     }
 }

@@ -257,7 +257,13 @@ pub fn run_study(plan: &StudyPlan, data: &Dataset, out: &Path) -> Result<StudySu
     );
     write(
         "table.md",
-        table_md(&summaries, plan.seeds as usize, &title).as_bytes(),
+        table_md(
+            &summaries,
+            plan.seeds as usize,
+            plan.config.epochs(),
+            &title,
+        )
+        .as_bytes(),
     )?;
     if plan.plots {
         plots::study_figure(
