@@ -66,6 +66,16 @@ pub struct EvalArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+    /// Also render the evaluated episodes, one after another, into this animated GIF
+    /// (MinAtar and classic control; one frame per step, with the episode, step and return).
+    #[arg(long, value_name = "FILE.gif")]
+    video: Option<PathBuf>,
+    /// Frames a second of the video [default: the environment's, as Gymnasium's render_fps].
+    #[arg(long, requires = "video")]
+    fps: Option<u32>,
+    /// Size factor of the video's frames (1 to 8).
+    #[arg(long, default_value_t = 1, requires = "video")]
+    video_scale: u32,
 }
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
@@ -146,14 +156,54 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     }
     let (config, agent, path) =
         runner::load_agent(&args.dir, args.checkpoint.as_deref()).map_err(|e| anyhow!(e))?;
-    let returns = train::greedy_returns(
-        agent.as_ref(),
-        &config,
-        args.episodes,
-        args.seed,
-        args.max_steps,
-    )
-    .map_err(|e| anyhow!(e))?;
+    // With --video: the file and each episode's frame count, for --json.
+    let mut video: Option<serde_json::Value> = None;
+    let returns = match &args.video {
+        None => train::greedy_returns(
+            agent.as_ref(),
+            &config,
+            args.episodes,
+            args.seed,
+            args.max_steps,
+        )
+        .map_err(|e| anyhow!(e))?,
+        Some(file) => {
+            // The painter first: an env that cannot be drawn fails before any episode runs.
+            let painter =
+                isorl_lab::video::Painter::for_env(&config.env).map_err(|e| anyhow!(e))?;
+            let options = isorl_lab::video::VideoOptions {
+                fps: args.fps.unwrap_or(0),
+                scale: args.video_scale,
+            };
+            options
+                .check()
+                .map_err(|e| anyhow!("--fps / --video-scale: {e}"))?;
+            let (returns, traces) = train::evaluation::traces_of(
+                agent.greedy_policy().as_mut(),
+                &train::evaluation::EvalEnv::of(&config),
+                args.episodes,
+                args.seed,
+                args.max_steps,
+            )
+            .map_err(|e| anyhow!(e))?;
+            let frames = isorl_lab::video::write_gif(file, &painter, &traces, options)
+                .map_err(|e| anyhow!(e))?;
+            if !args.json {
+                eprintln!(
+                    "wrote {} ({frames} frames, {} episodes)",
+                    file.display(),
+                    traces.len()
+                );
+            }
+            let episode_frames: Vec<usize> = traces.iter().map(|t| t.observations.len()).collect();
+            video = Some(serde_json::json!({
+                "file": file.display().to_string(),
+                "frames": frames,
+                "episode_frames": episode_frames,
+            }));
+            returns
+        }
+    };
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -167,6 +217,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 "mean_return": mean,
                 "std_return": std,
                 "returns": returns,
+                "video": video,
             })
         );
     } else {

@@ -20,3 +20,4 @@ pub mod shuffle;
 pub mod study;
 pub mod toy;
 pub mod train;
+pub mod video;

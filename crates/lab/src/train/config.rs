@@ -162,6 +162,11 @@ pub struct LogConfig {
     /// Rademacher probes of the trace estimate.
     #[serde(skip_serializing_if = "is_fifty")]
     pub hessian_probes: usize,
+    /// Render one greedy episode into `videos/step-<steps>.gif` at every this many log points
+    /// (CleanRL's `--capture-video`); 0: never. MinAtar and classic control. Rendering reads
+    /// a separate episode and changes nothing in training.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub video_every: usize,
 }
 
 // Left out of saved configs while default, so run folders written before these keys existed
@@ -219,6 +224,7 @@ impl Default for LogConfig {
             hessian_power_iters: 20,
             hessian_cg_iters: 50,
             hessian_probes: 50,
+            video_every: 0,
         }
     }
 }
@@ -450,6 +456,10 @@ impl RunConfig {
             return Err("log.points: must be at least 1".into());
         }
         self.log.landscape_request()?;
+        if self.log.video_every > 0 {
+            crate::video::Painter::for_env(&self.env)
+                .map_err(|e| format!("log.video_every: {e}"))?;
+        }
         if self.log.eval_max_steps == 0 {
             return Err("log.eval_max_steps: must be at least 1".into());
         }

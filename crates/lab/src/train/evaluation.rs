@@ -15,6 +15,7 @@ use isorl_envs::atari::AtariOptions;
 
 use super::agent::Agent;
 use super::config::RunConfig;
+use crate::video::EpisodeTrace;
 
 /// What evaluation episodes run on: an environment id with its Atari options.
 #[derive(Debug, Clone)]
@@ -64,20 +65,59 @@ pub fn returns_of(
     seed: u64,
     max_steps: usize,
 ) -> Result<Vec<f64>, String> {
+    play(policy, on, episodes, seed, max_steps, None)
+}
+
+/// [`returns_of`] with each episode's observations and rewards kept, for a video: the same
+/// episodes, the same returns.
+pub fn traces_of(
+    policy: &mut dyn GreedyPolicy,
+    on: &EvalEnv,
+    episodes: usize,
+    seed: u64,
+    max_steps: usize,
+) -> Result<(Vec<f64>, Vec<EpisodeTrace>), String> {
+    let mut traces = vec![EpisodeTrace::default(); episodes];
+    let returns = play(policy, on, episodes, seed, max_steps, Some(&mut traces))?;
+    Ok((returns, traces))
+}
+
+/// The evaluation episodes, one per environment; `traces` (one per episode) gets every
+/// observation acted on and every reward while its episode runs.
+fn play(
+    policy: &mut dyn GreedyPolicy,
+    on: &EvalEnv,
+    episodes: usize,
+    seed: u64,
+    max_steps: usize,
+    mut traces: Option<&mut [EpisodeTrace]>,
+) -> Result<Vec<f64>, String> {
     if episodes == 0 {
         return Ok(vec![]);
     }
     let mut env =
         isorl_envs::make_vec(&on.env, episodes, &on.atari).map_err(|e| format!("env: {e}"))?;
     env.reset(seed);
+    let obs_len = env.observations().len() / episodes;
     let mut returns = vec![0.0f64; episodes];
     let mut done = vec![false; episodes];
     for _ in 0..max_steps {
+        if let Some(traces) = traces.as_deref_mut() {
+            for (i, trace) in traces.iter_mut().enumerate() {
+                if !done[i] {
+                    let row = &env.observations()[i * obs_len..(i + 1) * obs_len];
+                    trace.observations.push(row.to_vec());
+                }
+            }
+        }
         let actions = policy.greedy_actions(env.observations(), episodes);
         env.step(actions.as_actions()).map_err(|e| e.to_string())?;
         for i in 0..episodes {
             if !done[i] {
                 returns[i] += env.rewards()[i] as f64;
+                if let Some(traces) = traces.as_deref_mut() {
+                    traces[i].rewards.push(env.rewards()[i] as f64);
+                }
                 if env.terminated()[i] || env.truncated()[i] {
                     done[i] = true;
                 }

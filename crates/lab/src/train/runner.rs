@@ -624,6 +624,27 @@ impl Session {
         bar
     }
 
+    /// `videos/step-<steps>.gif`: one greedy episode of the current policy on its own
+    /// environment, seeded as the log point's first evaluation episode, drawn frame by frame.
+    fn write_video(&mut self, steps: u64, seed: u64) -> Result<(), String> {
+        let painter = crate::video::Painter::for_env(&self.config.env)?;
+        let (_, traces) = super::evaluation::traces_of(
+            self.agent.greedy_policy().as_mut(),
+            &EvalEnv::of(&self.config),
+            1,
+            seed,
+            self.config.log.eval_max_steps,
+        )?;
+        let dir = self.dir.join("videos");
+        crate::output::ensure_dir(&dir)?;
+        let path = dir.join(format!("step-{steps}.gif"));
+        // Written beside, then renamed: a crash never leaves half a GIF under the name.
+        let partial = dir.join(format!(".step-{steps}.gif.partial"));
+        crate::video::write_gif(&partial, &painter, &traces, Default::default())?;
+        std::fs::rename(&partial, &path)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))
+    }
+
     /// One log point: accumulated training stats and diagnostics, and its evaluation
     /// episodes started; the row waits in `pending` for their returns.
     fn log_row(
@@ -681,6 +702,10 @@ impl Session {
             eval_seed,
             self.config.log.eval_max_steps,
         );
+        let every = self.config.log.video_every as u64;
+        if every > 0 && log_index.is_multiple_of(every) {
+            self.write_video(c.env_steps, eval_seed)?;
+        }
         if let Some(rep) = self
             .agent
             .diagnose(self.config.log.diagnostic_samples)
