@@ -13,7 +13,8 @@
 //! - classic control: CartPole, Acrobot, MountainCar and Pendulum drawn as Gymnasium's
 //!   `render_mode="rgb_array"` draws them (its `cartpole.py`, `acrobot.py`,
 //!   `continuous_mountain_car.py` / `mountain_car.py`, `pendulum.py` renderers: the same
-//!   geometry and colours, at half their size), from the observation alone.
+//!   geometry and colours, at half their size; Pendulum without its torque arrow), from the
+//!   observation alone.
 //!
 //! Rendering reads observations the episodes produced anyway; it draws no random number and
 //! changes nothing the policy or the environments see.
@@ -202,10 +203,10 @@ impl Painter {
                 let axle = cart_y + cart_h / 4.0;
                 let theta = -(obs[2] as f64);
                 let corners = [
-                    (-pole_w / 2.0, 0.0),
+                    (-pole_w / 2.0, -pole_w / 2.0),
                     (-pole_w / 2.0, pole_len - pole_w / 2.0),
                     (pole_w / 2.0, pole_len - pole_w / 2.0),
-                    (pole_w / 2.0, 0.0),
+                    (pole_w / 2.0, -pole_w / 2.0),
                 ];
                 let pole: Vec<(i32, i32)> = corners
                     .iter()
@@ -313,10 +314,17 @@ impl Painter {
                 let scale = w / 4.4;
                 let theta = (obs[1] as f64).atan2(obs[0] as f64);
                 let centre = (w / 2.0, h / 2.0);
+                // The rod is (1, 0) turned by θ + π/2: upright at θ = 0.
                 let end = (
-                    centre.0 + theta.sin() * scale,
+                    centre.0 - theta.sin() * scale,
                     centre.1 + theta.cos() * scale,
                 );
+                area.draw(&Circle::new(
+                    up(centre.0, centre.1),
+                    (0.1 * scale) as i32,
+                    RGBColor(204, 77, 77).filled(),
+                ))
+                .map_err(e)?;
                 area.draw(&PathElement::new(
                     vec![up(centre.0, centre.1), up(end.0, end.1)],
                     RGBColor(204, 77, 77).stroke_width(((0.2 * scale).round() as u32).max(1)),
