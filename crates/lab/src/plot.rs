@@ -48,6 +48,23 @@ pub fn symlog_label(y: f64, c: f64) -> String {
     }
 }
 
+/// `250k`, `1M`, `1.5M`: a step count as people read it.
+pub fn step_label(x: f64) -> String {
+    let a = x.abs();
+    let (v, unit) = if a >= 1e9 {
+        (x / 1e9, "G")
+    } else if a >= 1e6 {
+        (x / 1e6, "M")
+    } else if a >= 1e3 {
+        (x / 1e3, "k")
+    } else {
+        (x, "")
+    };
+    let text = format!("{v:.1}");
+    let text = text.strip_suffix(".0").unwrap_or(&text);
+    format!("{text}{unit}")
+}
+
 /// The y-range of a panel: the finite values' span padded by 5 % (0..1 when there are none).
 pub fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
@@ -112,6 +129,15 @@ pub fn plot_error(path: &std::path::Path, e: impl std::fmt::Display) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn step_counts_read_as_people_read_them() {
+        let labels: Vec<String> = [0.0, 500.0, 12_288.0, 250_000.0, 1e6, 1.5e6, 4e7]
+            .iter()
+            .map(|&x| step_label(x))
+            .collect();
+        assert_eq!(labels, ["0", "500", "12.3k", "250k", "1M", "1.5M", "40M"]);
+    }
 
     #[test]
     fn a_padded_range_ignores_non_finite_values() {

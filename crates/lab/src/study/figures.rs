@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use super::report::{method_names, Curve, RunRecord, StudyReport};
 use super::spec::StudySpec;
-use crate::plot::{init_fonts, padded_range, plot_error, FONT};
+use crate::plot::{init_fonts, padded_range, plot_error, step_label, FONT};
 
 /// (x, centre, low, high) per point: a line and the band around it.
 pub type Band = Vec<(f64, f64, f64, f64)>;
@@ -63,23 +63,6 @@ enum XAxis {
     Steps,
     /// A plain number (a score threshold).
     Value,
-}
-
-/// `250k`, `1M`, `1.5M`: a step count as people read it.
-pub fn step_label(x: f64) -> String {
-    let a = x.abs();
-    let (v, unit) = if a >= 1e9 {
-        (x / 1e9, "G")
-    } else if a >= 1e6 {
-        (x / 1e6, "M")
-    } else if a >= 1e3 {
-        (x / 1e3, "k")
-    } else {
-        (x, "")
-    };
-    let text = format!("{v:.1}");
-    let text = text.strip_suffix(".0").unwrap_or(&text);
-    format!("{text}{unit}")
 }
 
 /// One panel: each method's line and its band.

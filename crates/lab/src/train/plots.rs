@@ -92,7 +92,7 @@ pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), Str
             .x_desc("environment steps")
             .x_labels(6)
             .y_labels(6)
-            .x_label_formatter(&|x| format!("{:.2e}", x))
+            .x_label_formatter(&|x| crate::plot::step_label(*x))
             .label_style((FONT, 13))
             .draw()
             .map_err(|e| plot_error(path, e))?;
