@@ -254,5 +254,12 @@ pub fn run_plot(args: PlotArgs) -> Result<()> {
     }
     train::plots::curves_figure(&args.out, &runs).map_err(|e| anyhow!(e))?;
     eprintln!("wrote {}", args.out.display());
+    // Each run folder's page, with its own curves when the folder has them.
+    for dir in &args.dirs {
+        if dir.join("isorl-run.json").is_file() {
+            isorl_lab::html::write_run_page(dir).map_err(|e| anyhow!(e))?;
+            eprintln!("wrote {}", dir.join("index.html").display());
+        }
+    }
     Ok(())
 }

@@ -13,6 +13,7 @@
 pub mod bench;
 pub mod data;
 pub mod device;
+pub mod html;
 pub mod matrix_file;
 pub mod output;
 pub mod plot;

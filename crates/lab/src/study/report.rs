@@ -679,6 +679,10 @@ pub fn write_all(
         super::figures::diagnostic_curves(&out.join("diagnostics.png"), spec, runs)?;
         super::figures::aggregate_curves(&out.join("aggregates.png"), spec, report)?;
     }
+    write(
+        "report.html",
+        crate::html::study_report(folder, report, out).as_bytes(),
+    )?;
     Ok(())
 }
 

@@ -10,6 +10,7 @@
 //! checkpoints/       ckpt-<iteration>.safetensors, the newest `checkpoint.keep` of them
 //! summary.json       final_eval_return, auc_return, steps, wall_seconds, sps, ...
 //! curves.png         return, SIGReg, feature rank, dormant units against steps
+//! index.html         the run's page: summary, curves, the newest video, config (one file)
 //! ```
 
 use std::io::IsTerminal;
@@ -859,7 +860,7 @@ impl Session {
         let drawn = super::metrics::read_csv(&self.dir.join("metrics.csv")).and_then(|rows| {
             super::plots::curves_figure(&figure, &[(self.config.name.clone(), rows)])
         });
-        if let Err(e) = drawn {
+        if let Err(e) = drawn.and_then(|()| crate::html::write_run_page(&self.dir)) {
             if self.verbosity == Verbosity::Normal {
                 eprintln!("warning: {e}");
             }
