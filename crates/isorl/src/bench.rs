@@ -31,6 +31,25 @@ pub enum Command {
     /// Milliseconds per optimizer update (Adam, RAdam, Kron) on a preset's network, at the
     /// start of a run (Kron fits its preconditioner every step) and in its steady state.
     Optimizer(OptimizerArgs),
+    /// Seconds to draw and encode `--frames` steps of random play into a GIF (what `isorl
+    /// eval --video` and `log.video_every` spend per episode).
+    Video(VideoArgs),
+}
+
+#[derive(clap::Args)]
+pub struct VideoArgs {
+    /// Environments (MinAtar and classic control).
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = ["Breakout-MinAtar".to_string(), "CartPole-v1".to_string()])]
+    envs: Vec<String>,
+    /// Frames (steps of random play) per video.
+    #[arg(long, default_value_t = 1000)]
+    frames: usize,
+    /// Rounds; the table reports the median and range.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Print JSON lines.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -464,6 +483,36 @@ pub fn run(cmd: Command) -> Result<()> {
                     }
                 }
                 println!();
+            }
+            Ok(())
+        }
+        Command::Video(a) => {
+            if a.frames == 0 || a.frames > 1_000_000 {
+                return Err(anyhow!("--frames {}: must be 1 to 1000000", a.frames));
+            }
+            let tmp =
+                std::env::temp_dir().join(format!("isorl-bench-video-{}.gif", std::process::id()));
+            if !a.json {
+                println!("| env | frames | seconds (median, range) | ms per frame | GIF bytes |");
+                println!("|---|---|---|---|---|");
+            }
+            for env in &a.envs {
+                let r = isorl_lab::bench::video_speed(env, a.frames, a.rounds, &tmp);
+                let _ = std::fs::remove_file(&tmp);
+                let r = r.map_err(|e| anyhow!(e))?;
+                if a.json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    let mid = isorl_lab::bench::median_of(&r.seconds);
+                    println!(
+                        "| {} | {} | {} | {:.3} | {} |",
+                        r.env,
+                        r.frames,
+                        median_and_range(&r.seconds, 3),
+                        1000.0 * mid / r.frames as f64,
+                        r.bytes
+                    );
+                }
             }
             Ok(())
         }

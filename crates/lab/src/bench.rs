@@ -896,3 +896,69 @@ pub fn optimizer_speed(
         })
         .collect()
 }
+
+/// `isorl bench video`: the time to draw and encode a random-policy episode into a GIF.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VideoBenchRow {
+    pub env: String,
+    /// Frames of the episodes drawn.
+    pub frames: usize,
+    /// Seconds to draw and encode them, one per round.
+    pub seconds: Vec<f64>,
+    /// Bytes of the GIF.
+    pub bytes: u64,
+}
+
+/// Times [`crate::video::write_gif`] on `frames` steps of uniformly random play of `env_id`
+/// (episodes reset as they end; seed 0), `rounds` times, into `out`.
+pub fn video_speed(
+    env_id: &str,
+    frames: usize,
+    rounds: usize,
+    out: &std::path::Path,
+) -> Result<VideoBenchRow, String> {
+    use crate::video::{write_gif, EpisodeTrace, Painter, VideoOptions};
+    use isorl_envs::{Action, Space};
+    use rand::{rngs::SmallRng, RngExt, SeedableRng};
+    let painter = Painter::for_env(env_id)?;
+    let mut env = isorl_envs::make(env_id).map_err(|e| e.to_string())?;
+    let mut obs = vec![0f32; env.observation_space().flat_size()];
+    let mut rng = SmallRng::seed_from_u64(0);
+    env.reset(Some(0), &mut obs);
+    let mut episodes = vec![EpisodeTrace::default()];
+    for _ in 0..frames {
+        let last = episodes.last_mut().expect("one episode");
+        last.observations.push(obs.clone());
+        let step = match env.action_space() {
+            Space::Discrete(n) => env.step(Action::Discrete(rng.random_range(0..n)), &mut obs),
+            Space::Box { low, high, .. } => {
+                let a: Vec<f32> = low
+                    .iter()
+                    .zip(&high)
+                    .map(|(l, h)| rng.random_range(*l..=*h))
+                    .collect();
+                env.step(Action::Continuous(&a), &mut obs)
+            }
+        }
+        .map_err(|e| e.to_string())?;
+        last.rewards.push(step.reward);
+        if step.terminated || step.truncated {
+            env.reset(None, &mut obs);
+            episodes.push(EpisodeTrace::default());
+        }
+    }
+    episodes.retain(|e| !e.observations.is_empty());
+    let mut seconds = Vec::new();
+    for _ in 0..rounds.max(1) {
+        let t = std::time::Instant::now();
+        write_gif(out, &painter, &episodes, VideoOptions::default())?;
+        seconds.push(t.elapsed().as_secs_f64());
+    }
+    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    Ok(VideoBenchRow {
+        env: env_id.to_string(),
+        frames,
+        seconds,
+        bytes,
+    })
+}
