@@ -23,7 +23,7 @@ async function main() {
     process.exit(2);
   }
   const dir = process.env.ISORL_PLAYWRIGHT || path.join(__dirname, "..", "target", "browser-check");
-  const { chromium } = require(path.join(dir, "node_modules", "playwright-core"));
+  const { chromium } = require(path.resolve(dir, "node_modules", "playwright-core"));
   const browser = await chromium.launch({
     executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
     args: [
