@@ -94,20 +94,21 @@ fn eval_videos_have_a_frame_per_step_and_decode_with_pillow() {
         let run = tmp.path().join(env);
         ok(&isorl(&train_args(&cfg, &run)));
         let gif = tmp.path().join(format!("{env}.gif"));
-        let json: serde_json::Value = serde_json::from_str(&ok(&isorl(&[
-            "eval",
-            run.to_str().unwrap(),
-            "--episodes",
-            "3",
-            "--seed",
-            "4",
-            "--max-steps",
-            "400",
-            "--video",
-            gif.to_str().unwrap(),
-            "--json",
-        ])))
-        .unwrap();
+        // `isorl eval` of 3 episodes from seed 4, as JSON, with `extra` arguments.
+        let eval = |extra: &[&str]| -> serde_json::Value {
+            let mut args = vec![
+                "eval",
+                run.to_str().unwrap(),
+                "--episodes",
+                "3",
+                "--seed",
+                "4",
+            ];
+            args.extend(["--max-steps", "400", "--json"]);
+            args.extend(extra);
+            serde_json::from_str(&ok(&isorl(&args))).unwrap()
+        };
+        let json = eval(&["--video", gif.to_str().unwrap()]);
         let episode_frames: Vec<u64> = json["video"]["episode_frames"]
             .as_array()
             .unwrap()
@@ -130,18 +131,7 @@ fn eval_videos_have_a_frame_per_step_and_decode_with_pillow() {
             assert_eq!(returns, episode_frames, "{json}");
         }
         // The same returns as an evaluation without the video.
-        let plain: serde_json::Value = serde_json::from_str(&ok(&isorl(&[
-            "eval",
-            run.to_str().unwrap(),
-            "--episodes",
-            "3",
-            "--seed",
-            "4",
-            "--max-steps",
-            "400",
-            "--json",
-        ])))
-        .unwrap();
+        let plain = eval(&[]);
         assert_eq!(plain["returns"], json["returns"], "{env}");
         let read = pillow_read(&py, &gif);
         assert_eq!(read["format"], "GIF");
