@@ -23,6 +23,18 @@ pub struct Step {
     pub truncated: bool,
 }
 
+/// A picture of an environment's state for a person to look at: `height × width` pixels,
+/// row-major, 3 bytes (red, green, blue) each.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Frame {
+    /// Pixels a row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// `height × width × 3` bytes.
+    pub rgb: Vec<u8>,
+}
+
 /// An environment with Gymnasium semantics. Observations are written into caller buffers of
 /// `observation_space().flat_size()` values, so stepping allocates nothing.
 pub trait Env: Send {
@@ -50,6 +62,12 @@ pub trait Env: Send {
     /// parts, `x_velocity`, `x_position`); empty where an environment has none.
     fn step_info(&self) -> Vec<(&'static str, f64)> {
         Vec::new()
+    }
+    /// The current state as a picture (Gymnasium's `render_mode="rgb_array"`), where the
+    /// environment draws itself: Atari's emulator screen, MuJoCo's side view. `None` where a
+    /// picture is drawn from the observation instead (MinAtar, classic control).
+    fn render(&self) -> Option<Frame> {
+        None
     }
     /// Names of the observation channels of grid observations (empty otherwise).
     fn channel_names(&self) -> Vec<&'static str> {

@@ -25,7 +25,7 @@ pub mod registry;
 pub mod space;
 pub mod vec_env;
 
-pub use env::{Action, Env, Step};
+pub use env::{Action, Env, Frame, Step};
 pub use error::EnvError;
 pub use registry::{make, make_vec, EnvSpec, REGISTRY};
 pub use space::Space;

@@ -4,12 +4,12 @@
 //! After `step`, for each environment whose episode ended (`terminated || truncated`) the
 //! environment has already been reset: `observations()` holds the first observation of the
 //! next episode and `final_observation(i)` the last one of the finished episode, so an agent
-//! can bootstrap through truncation. Finished episodes' raw return and length accumulate
-//! until [`VecEnv::drain_episodes`].
+//! can bootstrap through truncation. Finished episodes' raw return, length and summed
+//! [`Env::step_info`] terms accumulate until [`VecEnv::drain_episodes`].
 
 use rayon::prelude::*;
 
-use crate::env::{Action, Env};
+use crate::env::{Action, Env, Frame};
 use crate::error::EnvError;
 use crate::space::Space;
 
@@ -30,7 +30,7 @@ pub enum Actions<'a> {
 }
 
 /// A finished episode: raw (unclipped, undiscounted) return and length.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeStats {
     /// Which environment it ran in.
     pub env_index: usize,
@@ -38,6 +38,11 @@ pub struct EpisodeStats {
     pub episode_return: f64,
     /// Number of steps.
     pub length: usize,
+    /// Each [`Env::step_info`] term summed over the episode's steps, in the environment's
+    /// order (MuJoCo: the reward's parts, which add up to the return, and `x_velocity`;
+    /// empty for environments without terms).
+    #[serde(default)]
+    pub info_sums: Vec<(String, f64)>,
 }
 
 /// Many environments stepped together.
@@ -72,6 +77,11 @@ pub trait VecEnv {
     fn final_observation(&self, i: usize) -> Option<&[f32]>;
     /// Takes the episodes finished since the last call.
     fn drain_episodes(&mut self) -> Vec<EpisodeStats>;
+    /// Environment `i`'s current state as a picture, where its environments draw themselves
+    /// ([`Env::render`]); `None` elsewhere.
+    fn render(&self, _i: usize) -> Option<Frame> {
+        None
+    }
     /// Emulator frames run so far over all environments, where an emulator counts them
     /// (Atari: every frame, no-op starts and game resets included); `None` elsewhere.
     fn emulator_frames(&self) -> Option<u64> {
@@ -89,6 +99,18 @@ struct Slot {
     env: Box<dyn Env>,
     episode_return: f64,
     length: usize,
+    /// The episode's [`Env::step_info`] sums so far (empty for environments without terms).
+    info_sums: Vec<(String, f64)>,
+}
+
+/// Adds one step's [`Env::step_info`] terms to an episode's sums.
+fn add_info(sums: &mut Vec<(String, f64)>, info: Vec<(&'static str, f64)>) {
+    for (name, value) in info {
+        match sums.iter_mut().find(|(k, _)| k == name) {
+            Some((_, sum)) => *sum += value,
+            None => sums.push((name.to_string(), value)),
+        }
+    }
 }
 
 /// The vector env over boxed [`Env`]s; steps them on rayon's pool when there are enough.
@@ -134,6 +156,7 @@ impl SyncVecEnv {
             .map(|_| Slot {
                 env: make(),
                 episode_return: 0.0,
+                info_sums: Vec::new(),
                 length: 0,
             })
             .collect();
@@ -211,6 +234,7 @@ fn step_one(
     let step = slot.env.step(action, out.obs).map_err(|e| e.in_env(i))?;
     slot.episode_return += step.reward;
     slot.length += 1;
+    add_info(&mut slot.info_sums, slot.env.step_info());
     *out.reward = step.reward as f32;
     *out.terminated = step.terminated;
     *out.truncated = step.truncated;
@@ -222,6 +246,7 @@ fn step_one(
             env_index: i,
             episode_return: slot.episode_return,
             length: slot.length,
+            info_sums: std::mem::take(&mut slot.info_sums),
         };
         slot.episode_return = 0.0;
         slot.length = 0;
@@ -257,6 +282,7 @@ impl VecEnv for SyncVecEnv {
             slot.env.reset(Some(seed.wrapping_add(i as u64)), obs);
             slot.episode_return = 0.0;
             slot.length = 0;
+            slot.info_sums.clear();
         }
         self.has_final.fill(false);
         self.episodes.clear();
@@ -375,14 +401,20 @@ impl VecEnv for SyncVecEnv {
         std::mem::take(&mut self.episodes)
     }
 
+    fn render(&self, i: usize) -> Option<Frame> {
+        self.slots.get(i)?.env.render()
+    }
+
     fn save_state(&self) -> serde_json::Value {
         let envs: Vec<serde_json::Value> = self.slots.iter().map(|s| s.env.save_state()).collect();
         let returns: Vec<f64> = self.slots.iter().map(|s| s.episode_return).collect();
         let lengths: Vec<usize> = self.slots.iter().map(|s| s.length).collect();
+        let info: Vec<&[(String, f64)]> = self.slots.iter().map(|s| &s.info_sums[..]).collect();
         serde_json::json!({
             "envs": envs,
             "episode_returns": returns,
             "episode_lengths": lengths,
+            "episode_info_sums": info,
             "obs": self.obs,
             "final_obs": self.final_obs,
             "has_final": self.has_final,
@@ -399,6 +431,9 @@ impl VecEnv for SyncVecEnv {
             envs: Vec<serde_json::Value>,
             episode_returns: Vec<f64>,
             episode_lengths: Vec<usize>,
+            /// Absent from states written before the terms were summed.
+            #[serde(default)]
+            episode_info_sums: Option<Vec<Vec<(String, f64)>>>,
             obs: Vec<f32>,
             final_obs: Vec<f32>,
             has_final: Vec<bool>,
@@ -439,6 +474,10 @@ impl VecEnv for SyncVecEnv {
             slot.env.load_state(env_state).map_err(|e| e.in_env(i))?;
             slot.episode_return = saved.episode_returns[i];
             slot.length = saved.episode_lengths[i];
+            slot.info_sums = match &saved.episode_info_sums {
+                Some(sums) => sums.get(i).cloned().unwrap_or_default(),
+                None => Vec::new(),
+            };
         }
         self.obs = saved.obs;
         self.final_obs = saved.final_obs;

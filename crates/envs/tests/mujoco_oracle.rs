@@ -324,6 +324,68 @@ fn the_vector_env_resumes_exactly() {
     assert_eq!(a.drain_episodes(), b.drain_episodes());
 }
 
+/// The vector env's finished episodes carry the sums of the `info` terms the oracle compares
+/// step by step above, the same sums as the tasks stepped one by one; the reward's terms add
+/// up to the return.
+#[test]
+fn finished_episodes_carry_their_info_terms_summed() {
+    use isorl_envs::{make_vec, Actions};
+    let atari = isorl_envs::atari::AtariOptions::default();
+    let mut vec_env = make_vec("Hopper-v5", 2, &atari).unwrap();
+    vec_env.reset(7);
+    let mut singles: Vec<MujocoEnv> = (0..2).map(|_| make("Hopper-v5")).collect();
+    let mut obs = vec![0f32; 11];
+    for (i, env) in singles.iter_mut().enumerate() {
+        env.reset(Some(7 + i as u64), &mut obs);
+    }
+    let mut rng = SmallRng::seed_from_u64(3);
+    let mut sums: Vec<Vec<(String, f64)>> = vec![Vec::new(); 2];
+    let (mut want, mut got) = (Vec::new(), Vec::new());
+    for _ in 0..400 {
+        let actions: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+        vec_env.step(Actions::Continuous(&actions)).unwrap();
+        got.extend(vec_env.drain_episodes());
+        for (i, env) in singles.iter_mut().enumerate() {
+            let step = env
+                .step(Action::Continuous(&actions[i * 3..(i + 1) * 3]), &mut obs)
+                .unwrap();
+            for (name, value) in env.step_info() {
+                match sums[i].iter_mut().find(|(k, _)| k == name) {
+                    Some((_, s)) => *s += value,
+                    None => sums[i].push((name.to_string(), value)),
+                }
+            }
+            if step.terminated || step.truncated {
+                want.push((i, std::mem::take(&mut sums[i])));
+                env.reset(None, &mut obs);
+            }
+        }
+    }
+    assert!(want.len() >= 4, "{} episodes", want.len());
+    assert_eq!(got.len(), want.len());
+    for (ep, (i, sums)) in got.iter().zip(&want) {
+        assert_eq!(ep.env_index, *i);
+        assert_eq!(&ep.info_sums, sums);
+        let names: Vec<&str> = sums.iter().map(|(k, _)| k.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "reward_forward",
+                "reward_ctrl",
+                "reward_survive",
+                "x_velocity",
+                "x_position"
+            ]
+        );
+        let reward_terms: f64 = sums
+            .iter()
+            .filter(|(k, _)| k.starts_with("reward_"))
+            .map(|(_, v)| v)
+            .sum();
+        assert!((reward_terms - ep.episode_return).abs() < 1e-9, "{ep:?}");
+    }
+}
+
 #[test]
 fn the_side_view_draws_the_body_and_follows_it() {
     use isorl_envs::mujoco::render::side_view;

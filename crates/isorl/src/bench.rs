@@ -38,7 +38,7 @@ pub enum Command {
 
 #[derive(clap::Args)]
 pub struct VideoArgs {
-    /// Environments (MinAtar and classic control).
+    /// Environments (MinAtar, classic control; Atari and MuJoCo in builds with their features).
     #[arg(long, value_delimiter = ',', num_args = 1.., default_values_t = ["Breakout-MinAtar".to_string(), "CartPole-v1".to_string()])]
     envs: Vec<String>,
     /// Frames (steps of random play) per video.

@@ -67,7 +67,8 @@ pub struct EvalArgs {
     #[arg(long)]
     json: bool,
     /// Also render the evaluated episodes, one after another, into this animated GIF
-    /// (MinAtar and classic control; one frame per step, with the episode, step and return).
+    /// (MinAtar, classic control, Atari's colour screen, MuJoCo's side view; one frame per step, with
+    /// the episode, step and return).
     #[arg(long, value_name = "FILE.gif")]
     video: Option<PathBuf>,
     /// Frames a second of the video [default: the environment's, as Gymnasium's render_fps].

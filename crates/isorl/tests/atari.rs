@@ -7,35 +7,15 @@
 
 mod common;
 
-use common::{assert_resume_matches_the_uninterrupted_run, isorl_ok};
+use common::{
+    assert_eval_video, assert_resume_matches_the_uninterrupted_run, isorl_ok, python_with,
+};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 
-/// A Python with ale-py for the ROMs; panics, naming the install command, when none has it.
+/// A Python with ale-py for the ROMs.
 fn python_with_ale() -> String {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
-    let candidates = [
-        std::env::var("ISORL_PYTHON").ok(),
-        Some(format!("{root}/.venv/bin/python")),
-        Some("python3".into()),
-    ];
-    candidates
-        .into_iter()
-        .flatten()
-        .find(|py| {
-            Command::new(py)
-                .args(["-c", "import ale_py"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        })
-        .unwrap_or_else(|| {
-            panic!(
-                "Atari test not run: no Python with ale-py for the ROMs. Run `scripts/test` once \
-                 (it installs the pinned packages into .venv) or set ISORL_PYTHON"
-            )
-        })
+    python_with("ale_py", "Atari test")
 }
 
 fn isorl(py: &str, args: &[&str]) -> Output {
@@ -200,6 +180,20 @@ fn a_tiny_breakout_run_reports_human_normalized_scores_and_resumes_exactly() {
         String::from_utf8_lossy(&out.stdout).contains("return"),
         "{out:?}"
     );
+
+    // Its video: the emulator's colour screen, 160 × 210, a frame per agent step at 15 a
+    // second (a GIF delay of 6 hundredths), as Pillow reads it.
+    let gif = tmp.path().join("breakout.gif");
+    let json = assert_eval_video(
+        &py,
+        &full,
+        &gif,
+        30,
+        (160, 228),
+        60,
+        &[("ISORL_PYTHON", &py)],
+    );
+    assert_eq!(json["returns"].as_array().map(Vec::len), Some(1), "{json}");
 }
 
 #[test]

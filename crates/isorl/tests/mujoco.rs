@@ -7,7 +7,9 @@
 
 mod common;
 
-use common::{assert_resume_matches_the_uninterrupted_run, isorl_ok};
+use common::{
+    assert_eval_video, assert_resume_matches_the_uninterrupted_run, isorl_ok, python_with,
+};
 use std::path::Path;
 
 fn isorl(args: &[&str]) {
@@ -64,6 +66,55 @@ fn a_tiny_ppo_hopper_run_trains_and_resumes_exactly() {
     for column in ["policy_loss", "sigreg", "feature_rank", "episodic_return"] {
         assert!(header.contains(&column), "{column} missing from {header:?}");
     }
+    // Hopper's reward terms, summed over each episode and averaged over the episodes of the
+    // interval, add up to the mean return: forward + survive + control cost (no contact).
+    let rows: Vec<serde_json::Value> = std::fs::read_to_string(full.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut with_episodes = 0;
+    for row in &rows {
+        let Some(ret) = row["episodic_return"].as_f64() else {
+            assert!(row["reward_forward"].is_null(), "{row}");
+            continue;
+        };
+        with_episodes += 1;
+        let term = |k: &str| row[k].as_f64().unwrap_or_else(|| panic!("{k} in {row}"));
+        let sum = term("reward_forward") + term("reward_survive") + term("reward_ctrl");
+        assert!(
+            (sum - ret).abs() <= 1e-9 * ret.abs().max(1.0),
+            "{sum} vs {ret}: {row}"
+        );
+        assert!(
+            term("reward_ctrl") <= 0.0 && term("reward_survive") > 0.0,
+            "{row}"
+        );
+        assert!(
+            term("x_velocity").is_finite() && row["reward_contact"].is_null(),
+            "{row}"
+        );
+    }
+    assert!(
+        with_episodes > 0,
+        "no log point with a finished episode: {rows:?}"
+    );
+    // `curves.png` gets the reward terms' row: three rows of panels, not two.
+    let png = std::fs::read(full.join("curves.png")).unwrap();
+    let height = u32::from_be_bytes(png[20..24].try_into().unwrap());
+    assert_eq!(height, 3 * 410, "curves.png");
+
+    // A video of the greedy policy: the side view, 320 × 240, 20 frames a second.
+    let py = python_with("PIL", "MuJoCo video test");
+    assert_eval_video(
+        &py,
+        &full,
+        &tmp.path().join("hopper.gif"),
+        40,
+        (320, 258),
+        50,
+        &[],
+    );
 
     // A crash after the first checkpoint, then --resume.
     assert_resume_matches_the_uninterrupted_run(&full, &tmp.path().join("half"), &[]);

@@ -6,9 +6,8 @@
 
 mod common;
 
-use common::{metrics_without_timing, tiny_config, train_args};
-use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use common::{metrics_without_timing, pillow_read, python_with, tiny_config, train_args};
+use std::process::{Command, Output};
 
 fn isorl(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_isorl"))
@@ -27,63 +26,9 @@ fn ok(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// A Python with Pillow; panics, naming the install command, when none has it.
-fn python_with_pillow() -> String {
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
-    [
-        std::env::var("ISORL_PYTHON").ok(),
-        Some(format!("{root}/.venv/bin/python")),
-        Some("python3".into()),
-    ]
-    .into_iter()
-    .flatten()
-    .find(|py| {
-        Command::new(py)
-            .args(["-c", "import PIL"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    })
-    .unwrap_or_else(|| {
-        panic!(
-            "video test not run: no Python with Pillow. Run `scripts/test` once (it installs \
-             the pinned packages into .venv) or set ISORL_PYTHON"
-        )
-    })
-}
-
-/// (frames, width, height, per-frame durations in ms, every frame's size) as Pillow reads `gif`.
-fn pillow_read(py: &str, gif: &Path) -> serde_json::Value {
-    let script = r#"
-import json, sys
-from PIL import Image
-im = Image.open(sys.argv[1])
-durations, sizes = [], set()
-for k in range(im.n_frames):
-    im.seek(k)
-    im.convert("RGB").load()
-    durations.append(im.info.get("duration"))
-    sizes.add(im.size)
-print(json.dumps({"frames": im.n_frames, "size": list(im.size), "durations": sorted(set(durations)),
-                  "sizes": sorted(list(s) for s in sizes), "format": im.format}))
-"#;
-    let out = Command::new(py)
-        .args(["-c", script, gif.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "Pillow cannot read {}: {}",
-        gif.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
-
 #[test]
 fn eval_videos_have_a_frame_per_step_and_decode_with_pillow() {
-    let py = python_with_pillow();
+    let py = python_with("PIL", "video test");
     let tmp = tempfile::tempdir().unwrap();
     // (env, frame size with the 18-pixel bar, frame duration at the env's rate)
     for (env, size, ms) in [

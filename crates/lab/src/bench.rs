@@ -909,18 +909,48 @@ pub struct VideoBenchRow {
     pub bytes: u64,
 }
 
-/// Times [`crate::video::write_gif`] on `frames` steps of uniformly random play of `env_id`
-/// (episodes reset as they end; seed 0), `rounds` times, into `out`.
+/// Times drawing and encoding a GIF of `frames` steps of uniformly random play of `env_id`
+/// (episodes reset as they end; seed 0), `rounds` times, into `out`: [`crate::video::write_gif`],
+/// and for environments that draw themselves (Atari, MuJoCo) their [`isorl_envs::Env::render`]
+/// of each step too, played again each round (the steps' own cost is in the time).
 pub fn video_speed(
     env_id: &str,
     frames: usize,
     rounds: usize,
     out: &std::path::Path,
 ) -> Result<VideoBenchRow, String> {
-    use crate::video::{write_gif, EpisodeTrace, Painter, VideoOptions};
+    use crate::video::{write_gif, Painter, VideoOptions};
+    let painter = Painter::for_env(env_id)?;
+    let draws_itself = matches!(painter, Painter::Frames { .. });
+    let mut episodes = random_play_traces(env_id, frames, draws_itself)?;
+    let mut seconds = Vec::new();
+    for _ in 0..rounds.max(1) {
+        let t = std::time::Instant::now();
+        if draws_itself {
+            episodes = random_play_traces(env_id, frames, true)?;
+        }
+        write_gif(out, &painter, &episodes, VideoOptions::default())?;
+        seconds.push(t.elapsed().as_secs_f64());
+    }
+    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    Ok(VideoBenchRow {
+        env: env_id.to_string(),
+        frames,
+        seconds,
+        bytes,
+    })
+}
+
+/// `frames` steps of uniformly random play of `env_id` from seed 0 as episode traces, with
+/// the environment's pictures when `render`.
+fn random_play_traces(
+    env_id: &str,
+    frames: usize,
+    render: bool,
+) -> Result<Vec<crate::video::EpisodeTrace>, String> {
+    use crate::video::EpisodeTrace;
     use isorl_envs::{Action, Space};
     use rand::{rngs::SmallRng, RngExt, SeedableRng};
-    let painter = Painter::for_env(env_id)?;
     let mut env = isorl_envs::make(env_id).map_err(|e| e.to_string())?;
     let mut obs = vec![0f32; env.observation_space().flat_size()];
     let mut rng = SmallRng::seed_from_u64(0);
@@ -929,6 +959,9 @@ pub fn video_speed(
     for _ in 0..frames {
         let last = episodes.last_mut().expect("one episode");
         last.observations.push(obs.clone());
+        if render {
+            last.frames.extend(env.render());
+        }
         let step = match env.action_space() {
             Space::Discrete(n) => env.step(Action::Discrete(rng.random_range(0..n)), &mut obs),
             Space::Box { low, high, .. } => {
@@ -948,17 +981,5 @@ pub fn video_speed(
         }
     }
     episodes.retain(|e| !e.observations.is_empty());
-    let mut seconds = Vec::new();
-    for _ in 0..rounds.max(1) {
-        let t = std::time::Instant::now();
-        write_gif(out, &painter, &episodes, VideoOptions::default())?;
-        seconds.push(t.elapsed().as_secs_f64());
-    }
-    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
-    Ok(VideoBenchRow {
-        env: env_id.to_string(),
-        frames,
-        seconds,
-        bytes,
-    })
+    Ok(episodes)
 }

@@ -14,7 +14,10 @@
 //!   `render_mode="rgb_array"` draws them (its `cartpole.py`, `acrobot.py`,
 //!   `continuous_mountain_car.py` / `mountain_car.py`, `pendulum.py` renderers: the same
 //!   geometry and colours, at half their size; Pendulum without its torque arrow), from the
-//!   observation alone.
+//!   observation alone;
+//! - Atari and MuJoCo: the environment's own picture of each step ([`isorl_envs::Env::render`]:
+//!   the emulator's colour screen, 160 × 210, as Gymnasium's `render_mode="rgb_array"` gives
+//!   it; MuJoCo's grey side view, 320 × 240), kept while the episode runs.
 //!
 //! Rendering reads observations the episodes produced anyway; it draws no random number and
 //! changes nothing the policy or the environments see.
@@ -25,6 +28,8 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+use isorl_envs::Frame;
+
 use crate::plot::{init_fonts, FONT};
 
 /// The observations of one episode, in order, and the reward after each.
@@ -34,6 +39,9 @@ pub struct EpisodeTrace {
     pub observations: Vec<Vec<f32>>,
     /// `rewards[t]`: the reward of step t.
     pub rewards: Vec<f64>,
+    /// `frames[t]`: the environment's picture at step t, where it draws itself (Atari,
+    /// MuJoCo); empty elsewhere.
+    pub frames: Vec<Frame>,
 }
 
 /// Frame rate and size of a video.
@@ -81,6 +89,13 @@ pub enum Painter {
     Acrobot,
     MountainCar,
     Pendulum,
+    /// The environment's own pictures of this size ([`isorl_envs::Env::render`]), shown at
+    /// `fps`.
+    Frames {
+        width: u32,
+        height: u32,
+        fps: u32,
+    },
 }
 
 /// matplotlib's `cubehelix` colour map at `x` ∈ [0, 1] (its defaults: start 0.5, rotation
@@ -112,11 +127,26 @@ impl Painter {
             _ => {}
         }
         let env = isorl_envs::make(env_id).map_err(|e| e.to_string())?;
+        if let Some(frame) = env.render() {
+            // Atari in real time (60 frames a second, 4 a step); MuJoCo at HalfCheetah's and
+            // Ant's real time (Gymnasium's render_fps 1 / dt = 20), slower than real time for
+            // the tasks of shorter steps (browsers draw GIF delays under 20 ms as 100 ms).
+            let fps = if isorl_envs::atari::games::looks_atari(env_id) {
+                15
+            } else {
+                20
+            };
+            return Ok(Painter::Frames {
+                width: frame.width as u32,
+                height: frame.height as u32,
+                fps,
+            });
+        }
         let names = env.channel_names();
         if names.is_empty() {
             return Err(format!(
-                "{env_id}: videos are drawn for the MinAtar games and classic control \
-                 (CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1) so far"
+                "{env_id}: videos are drawn for the MinAtar games, classic control \
+                 (CartPole-v1, Acrobot-v1, MountainCar-v0, Pendulum-v1), Atari and MuJoCo"
             ));
         }
         // minatar's GUI: cubehelix of n channels, the ends of the map left out.
@@ -133,6 +163,7 @@ impl Painter {
             Painter::Minatar { .. } => (160, 160),
             Painter::CartPole | Painter::MountainCar => (300, 200),
             Painter::Acrobot | Painter::Pendulum => (250, 250),
+            Painter::Frames { width, height, .. } => (*width, *height),
         }
     }
 
@@ -143,7 +174,31 @@ impl Painter {
             Painter::CartPole => 50,
             Painter::Acrobot => 15,
             Painter::MountainCar | Painter::Pendulum => 30,
+            Painter::Frames { fps, .. } => *fps,
         }
+    }
+
+    /// Copies `frame`, `k` times enlarged, into the top of `rgb`, a `row_width`-pixel-wide
+    /// RGB buffer (a [`Painter::Frames`] video's picture; a frame of another size is an error).
+    fn blit(&self, frame: &Frame, rgb: &mut [u8], row_width: u32, k: u32) -> Result<(), String> {
+        let (w, h) = self.size();
+        if (frame.width as u32, frame.height as u32) != (w, h)
+            || frame.rgb.len() != frame.width * frame.height * 3
+        {
+            return Err(format!(
+                "a {} × {} frame in a {w} × {h} video",
+                frame.width, frame.height
+            ));
+        }
+        let (k, row_width) = (k as usize, row_width as usize);
+        for y in 0..h as usize * k {
+            let src = &frame.rgb[(y / k) * frame.width * 3..][..frame.width * 3];
+            let dst = &mut rgb[y * row_width * 3..][..w as usize * k * 3];
+            for (x, px) in dst.chunks_exact_mut(3).enumerate() {
+                px.copy_from_slice(&src[(x / k) * 3..][..3]);
+            }
+        }
+        Ok(())
     }
 
     /// Draws `obs` onto `area` (of [`Painter::size`] times `k`).
@@ -343,29 +398,41 @@ impl Painter {
                 ))
                 .map_err(e)?;
             }
+            // Copied into the buffer before plotters draws ([`Painter::blit`]).
+            Painter::Frames { .. } => {}
         }
         Ok(())
     }
 }
 
-/// The index of `rgb` in [`palette`]: a 6 × 7 × 6 colour cube (252) and 4 grays.
+/// Grey levels of [`palette`] after its colour cube.
+const GREYS: u32 = 40;
+
+/// The index of `rgb` in [`palette`]: the nearest of 40 greys for a colour within 8 levels of
+/// grey (MuJoCo's side view, Atari's walls), else the nearest corner of the 6 × 6 × 6 cube.
 fn palette_index(r: u8, g: u8, b: u8) -> u8 {
-    let (ri, gi, bi) = (r as u32 * 6 / 256, g as u32 * 7 / 256, b as u32 * 6 / 256);
-    (ri * 42 + gi * 6 + bi) as u8
+    let (lo, hi) = (r.min(g).min(b), r.max(g).max(b));
+    if hi - lo <= 8 {
+        let v = (r as u32 + g as u32 + b as u32 + 1) / 3;
+        return (216 + (v * (GREYS - 1) + 127) / 255) as u8;
+    }
+    let level = |c: u8| (c as u32 + 25) / 51;
+    (level(r) * 36 + level(g) * 6 + level(b)) as u8
 }
 
-/// The video's palette, 256 RGB colours: each cube cell's centre (the last 4 unused grays).
+/// The video's palette, 256 RGB colours: a 6 × 6 × 6 cube (levels 0, 51, …, 255), then 40
+/// greys from black to white.
 fn palette() -> Vec<u8> {
     let mut p = Vec::with_capacity(768);
     for ri in 0..6u32 {
-        for gi in 0..7u32 {
+        for gi in 0..6u32 {
             for bi in 0..6u32 {
-                let centre = |i: u32, n: u32| ((i * 255) / (n - 1)) as u8;
-                p.extend([centre(ri, 6), centre(gi, 7), centre(bi, 6)]);
+                p.extend([ri * 51, gi * 51, bi * 51].map(|c| c as u8));
             }
         }
     }
-    for v in [64u8, 128, 192, 255] {
+    for i in 0..GREYS {
+        let v = (i * 255 / (GREYS - 1)) as u8;
         p.extend([v, v, v]);
     }
     p
@@ -403,7 +470,20 @@ pub fn write_gif(
     let mut frames = 0;
     for (n, episode) in episodes.iter().enumerate() {
         let mut total = 0.0;
+        if matches!(painter, Painter::Frames { .. })
+            && episode.frames.len() != episode.observations.len()
+        {
+            return Err(format!(
+                "episode {} has {} pictures for its {} steps",
+                n + 1,
+                episode.frames.len(),
+                episode.observations.len()
+            ));
+        }
         for (t, obs) in episode.observations.iter().enumerate() {
+            if let Some(picture) = episode.frames.get(t) {
+                painter.blit(picture, &mut rgb, fw, options.scale)?;
+            }
             {
                 let root = BitMapBackend::with_buffer(&mut rgb, (fw, fh)).into_drawing_area();
                 let (frame, strip) = root.split_vertically(h);
@@ -486,10 +566,12 @@ mod tests {
             EpisodeTrace {
                 observations: vec![obs.clone(); 3],
                 rewards: vec![1.0; 3],
+                ..Default::default()
             },
             EpisodeTrace {
                 observations: vec![obs; 2],
                 rewards: vec![1.0; 2],
+                ..Default::default()
             },
         ];
         let n = write_gif(
@@ -521,5 +603,80 @@ mod tests {
         assert!(Painter::for_env("Breakout-MinAtar").is_ok());
         let err = Painter::for_env("HalfCheetah-v5").unwrap_err();
         assert!(err.contains("MinAtar") || err.contains("mujoco"), "{err}");
+    }
+
+    #[test]
+    fn an_environments_own_pictures_are_copied_pixel_for_pixel_and_enlarged() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("f.gif");
+        let painter = Painter::Frames {
+            width: 2,
+            height: 3,
+            fps: 20,
+        };
+        // Six pixels of palette colours: (255, 0, 0) red, (0, 255, 0) green, … (cube corners).
+        let colours = [
+            [255, 0, 0],
+            [0, 255, 0],
+            [0, 0, 255],
+            [255, 255, 255],
+            [0, 0, 0],
+            [255, 255, 0],
+        ];
+        let picture = Frame {
+            width: 2,
+            height: 3,
+            rgb: colours.concat(),
+        };
+        let episode = EpisodeTrace {
+            observations: vec![vec![]; 2],
+            rewards: vec![0.0; 2],
+            frames: vec![picture.clone(); 2],
+        };
+        let options = VideoOptions { fps: 0, scale: 2 };
+        let n = write_gif(&path, &painter, std::slice::from_ref(&episode), options).unwrap();
+        assert_eq!(n, 2);
+        let mut decoder = gif::DecodeOptions::new();
+        decoder.set_color_output(gif::ColorOutput::RGBA);
+        let mut d = decoder.read_info(File::open(&path).unwrap()).unwrap();
+        let (w, h) = (d.width() as usize, d.height() as usize);
+        assert_eq!((w, h), (4, 6 + 2 * BAR as usize));
+        let f = d.read_next_frame().unwrap().unwrap();
+        assert_eq!(f.delay, 5);
+        for y in 0..6 {
+            for x in 0..4 {
+                let px = &f.buffer[(y * w + x) * 4..][..3];
+                assert_eq!(px, colours[(y / 2) * 2 + x / 2], "pixel ({x}, {y})");
+            }
+        }
+        // Greys keep their level to within 255 / 39 / 2, off-grey colours their hue.
+        for v in [0u8, 7, 100, 142, 200, 255] {
+            let i = palette_index(v, v, v) as usize;
+            let p = &palette()[i * 3..][..3];
+            assert!(p[0] == p[1] && p[1] == p[2], "{v}: {p:?}");
+            assert!((p[0] as i32 - v as i32).abs() <= 4, "{v}: {p:?}");
+        }
+        let i = palette_index(200, 72, 72) as usize;
+        assert_eq!(&palette()[i * 3..][..3], [204, 51, 51]);
+        // Pictures missing, or of another size, are errors, not panics.
+        let short = EpisodeTrace {
+            frames: vec![picture],
+            ..episode.clone()
+        };
+        let err = write_gif(&path, &painter, &[short], options).unwrap_err();
+        assert!(err.contains("1 pictures for its 2 steps"), "{err}");
+        let odd = EpisodeTrace {
+            frames: vec![
+                Frame {
+                    width: 3,
+                    height: 2,
+                    rgb: vec![0; 18]
+                };
+                2
+            ],
+            ..episode
+        };
+        let err = write_gif(&path, &painter, &[odd], options).unwrap_err();
+        assert!(err.contains("3 × 2 frame in a 2 × 3 video"), "{err}");
     }
 }

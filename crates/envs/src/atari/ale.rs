@@ -150,6 +150,13 @@ impl Emulator for Ale {
         true
     }
 
+    fn rgb_screen(&self, out: &mut [u8]) -> bool {
+        assert_eq!(out.len(), SCREEN_HEIGHT * SCREEN_WIDTH * 3);
+        // The screen's palette indices through ALE's NTSC palette, 3 bytes a pixel.
+        unsafe { sys::getScreenRGB(self.ptr, out.as_mut_ptr()) };
+        true
+    }
+
     fn save_state(&self) -> Vec<u8> {
         unsafe {
             let state = sys::cloneState(self.ptr);

@@ -36,6 +36,11 @@ pub trait Emulator: Send {
     fn palette_screen(&self, _out: &mut [u8]) -> bool {
         false
     }
+    /// The current screen as 210 × 160 RGB pixels (3 bytes each, ALE's `getScreenRGB`), for
+    /// videos; returns whether it wrote `out` (an emulator without colours leaves it).
+    fn rgb_screen(&self, _out: &mut [u8]) -> bool {
+        false
+    }
     /// The whole console state, for checkpoints.
     fn save_state(&self) -> Vec<u8>;
     /// Restores a state written by [`Emulator::save_state`].

@@ -30,7 +30,7 @@ use super::preprocess::{
     SCREEN_WIDTH,
 };
 use super::AtariOptions;
-use crate::env::{check_discrete, Action, Env, Step};
+use crate::env::{check_discrete, Action, Env, Frame, Step};
 use crate::error::EnvError;
 use crate::space::Space;
 
@@ -430,6 +430,17 @@ impl<E: Emulator> Env for AtariEnv<E> {
 
     fn action_names(&self) -> Vec<&'static str> {
         self.actions.iter().map(|&c| action_name(c)).collect()
+    }
+
+    /// The emulator's last frame in colour, 160 × 210 (the observation is its grey, pooled,
+    /// downsized stack).
+    fn render(&self) -> Option<Frame> {
+        let mut rgb = vec![0u8; SCREEN_HEIGHT * SCREEN_WIDTH * 3];
+        self.emulator.rgb_screen(&mut rgb).then_some(Frame {
+            width: SCREEN_WIDTH,
+            height: SCREEN_HEIGHT,
+            rgb,
+        })
     }
 }
 

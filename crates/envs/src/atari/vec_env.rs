@@ -169,6 +169,7 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
                             env_index: i,
                             episode_return,
                             length,
+                            info_sums: Vec::new(),
                         });
                     }
                 }
@@ -213,6 +214,10 @@ impl<E: Emulator> VecEnv for AtariVecEnv<E> {
 
     fn drain_episodes(&mut self) -> Vec<EpisodeStats> {
         std::mem::take(&mut self.episodes)
+    }
+
+    fn render(&self, i: usize) -> Option<crate::env::Frame> {
+        self.envs.get(i)?.render()
     }
 
     fn save_state(&self) -> serde_json::Value {

@@ -15,7 +15,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use super::assets;
 use super::task::{is_healthy, Task, TaskSpec, VelocityNoise, MAX_EPISODE_STEPS};
-use crate::env::{Action, Env, Step};
+use crate::env::{Action, Env, Frame, Step};
 use crate::error::EnvError;
 use crate::space::Space;
 
@@ -445,6 +445,17 @@ impl Env for MujocoEnv {
         }
         info.extend([("x_velocity", p.x_velocity), ("x_position", p.x_position)]);
         info
+    }
+
+    /// The side view of [`super::render::side_view`], grey in RGB.
+    fn render(&self) -> Option<Frame> {
+        use super::render::{side_view, FRAME_HEIGHT, FRAME_WIDTH};
+        let grey = side_view(self, FRAME_WIDTH, FRAME_HEIGHT);
+        Some(Frame {
+            width: FRAME_WIDTH,
+            height: FRAME_HEIGHT,
+            rgb: grey.iter().flat_map(|&g| [g, g, g]).collect(),
+        })
     }
 
     fn save_state(&self) -> serde_json::Value {

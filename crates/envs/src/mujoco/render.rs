@@ -32,6 +32,12 @@ const BOX: i32 = 6;
 /// of the way up.
 const VIEW_WIDTH: f64 = 3.0;
 
+/// Size of the frames [`crate::Env::render`] draws of a MuJoCo task (4 : 3, Gymnasium's
+/// default 480 × 480 camera would show the same scene squarer).
+pub const FRAME_WIDTH: usize = 320;
+/// See [`FRAME_WIDTH`].
+pub const FRAME_HEIGHT: usize = 240;
+
 /// A `height × width` grey frame (row-major, 0 black … 255 white) of `env`'s current state.
 pub fn side_view(env: &MujocoEnv, width: usize, height: usize) -> Vec<u8> {
     let data = env.data();
@@ -112,31 +118,70 @@ pub fn side_view(env: &MujocoEnv, width: usize, height: usize) -> Vec<u8> {
         for col in 0..width {
             let [x, z] = to_world(col, row);
             // Sky, and a floor with a stripe every half metre so motion shows.
-            let mut shade = if z >= 0.0 {
+            frame[row * width + col] = if z >= 0.0 {
                 235
             } else if (x * 2.0).rem_euclid(2.0) < 1.0 {
                 120
             } else {
                 150
             };
-            for s in &shapes {
-                if s.contains([x, z]) {
-                    let (lo, hi) = depth_range;
-                    let near = if hi > lo {
-                        (hi - s.depth) / (hi - lo)
-                    } else {
-                        1.0
-                    };
-                    shade = (40.0 + 100.0 * near) as u8;
+        }
+    }
+    // Far to near, each shape over the pixels of its bounding box only (a pixel takes the
+    // shade of the nearest shape holding its centre).
+    let (lo, hi) = depth_range;
+    for s in &shapes {
+        let near = if hi > lo {
+            (hi - s.depth) / (hi - lo)
+        } else {
+            1.0
+        };
+        let shade = (40.0 + 100.0 * near) as u8;
+        let ([x0, z0], [x1, z1]) = s.bounds();
+        // Pixel centres inside the box, one pixel of margin either way; none off the frame.
+        let col = |x: f64| (x - centre_x) * scale + width as f64 / 2.0 - 0.5;
+        let row = |z: f64| floor_row - z * scale - 0.5;
+        let span = |a: f64, b: f64, n: usize| {
+            let first = (a.floor() - 1.0).max(0.0);
+            let last = (b.ceil() + 1.0).min(n as f64 - 1.0);
+            (first as usize, last as usize, first <= last)
+        };
+        let (c0, c1, cols) = span(col(x0), col(x1), width);
+        let (r0, r1, rows) = span(row(z1), row(z0), height);
+        if !(cols && rows) {
+            continue;
+        }
+        for r in r0..=r1 {
+            for c in c0..=c1 {
+                if s.contains(to_world(c, r)) {
+                    frame[r * width + c] = shade;
                 }
             }
-            frame[row * width + col] = shade;
         }
     }
     frame
 }
 
 impl Shape {
+    /// The outline's bounding box: (lowest x and z, highest x and z).
+    fn bounds(&self) -> ([f64; 2], [f64; 2]) {
+        match &self.outline {
+            Outline::Segment { a, b, radius } => (
+                [a[0].min(b[0]) - radius, a[1].min(b[1]) - radius],
+                [a[0].max(b[0]) + radius, a[1].max(b[1]) + radius],
+            ),
+            Outline::Polygon(hull) => hull.iter().fold(
+                ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+                |(lo, hi), p| {
+                    (
+                        [lo[0].min(p[0]), lo[1].min(p[1])],
+                        [hi[0].max(p[0]), hi[1].max(p[1])],
+                    )
+                },
+            ),
+        }
+    }
+
     fn contains(&self, q: [f64; 2]) -> bool {
         match &self.outline {
             Outline::Segment { a, b, radius } => segment_distance(q, *a, *b) <= *radius,

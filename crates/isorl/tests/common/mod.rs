@@ -1,8 +1,108 @@
-//! Helpers shared by the run-folder tests (`train.rs`, `atari.rs`, `mujoco.rs`).
+//! Helpers shared by the run-folder tests (`train.rs`, `atari.rs`, `mujoco.rs`, `video.rs`).
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
+
+/// A Python that imports `module` (`$ISORL_PYTHON`, then `.venv`, then `python3`); panics,
+/// naming `what` (the test) and the install command, when none does.
+pub fn python_with(module: &str, what: &str) -> String {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
+    [
+        std::env::var("ISORL_PYTHON").ok(),
+        Some(format!("{root}/.venv/bin/python")),
+        Some("python3".into()),
+    ]
+    .into_iter()
+    .flatten()
+    .find(|py| {
+        Command::new(py)
+            .args(["-c", &format!("import {module}")])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "{what} not run: no Python with `{module}`. Run `scripts/test` once (it installs \
+             the pinned packages into .venv) or set ISORL_PYTHON"
+        )
+    })
+}
+
+/// (frames, width, height, per-frame durations in ms, every frame's size) as Pillow, an
+/// independent decoder, reads `gif`.
+pub fn pillow_read(py: &str, gif: &Path) -> serde_json::Value {
+    let script = r#"
+import json, sys
+from PIL import Image
+im = Image.open(sys.argv[1])
+durations, sizes = [], set()
+for k in range(im.n_frames):
+    im.seek(k)
+    im.convert("RGB").load()
+    durations.append(im.info.get("duration"))
+    sizes.add(im.size)
+print(json.dumps({"frames": im.n_frames, "size": list(im.size), "durations": sorted(set(durations)),
+                  "sizes": sorted(list(s) for s in sizes), "format": im.format}))
+"#;
+    let out = Command::new(py)
+        .args(["-c", script, gif.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "Pillow cannot read {}: {}",
+        gif.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// `isorl eval RUN --episodes 1 --seed 4 --max-steps MAX --json --video GIF`, checked against
+/// Pillow's reading of the GIF: one frame per step at `size` (the frame with its 18-pixel bar),
+/// each shown `ms` milliseconds. Returns the evaluation's JSON.
+pub fn assert_eval_video(
+    py: &str,
+    run: &Path,
+    gif: &Path,
+    max_steps: usize,
+    size: (u64, u64),
+    ms: u64,
+    vars: &[(&str, &str)],
+) -> serde_json::Value {
+    let max = max_steps.to_string();
+    let out = isorl_ok(
+        &[
+            "eval",
+            run.to_str().unwrap(),
+            "--episodes",
+            "1",
+            "--seed",
+            "4",
+            "--max-steps",
+            &max,
+            "--json",
+            "--video",
+            gif.to_str().unwrap(),
+        ],
+        vars,
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let frames = json["video"]["frames"].as_u64().unwrap();
+    assert!((1..=max_steps as u64).contains(&frames), "{json}");
+    let read = pillow_read(py, gif);
+    assert_eq!(read["format"], "GIF");
+    assert_eq!(read["frames"].as_u64(), Some(frames), "{read}");
+    assert_eq!(
+        read["sizes"],
+        serde_json::json!([[size.0, size.1]]),
+        "{read}"
+    );
+    assert_eq!(read["durations"], serde_json::json!([ms]), "{read}");
+    json
+}
 
 /// Runs the isorl binary with `args` and the environment variables `vars`; panics with its
 /// output unless it succeeds.

@@ -163,7 +163,7 @@ pub struct LogConfig {
     #[serde(skip_serializing_if = "is_fifty")]
     pub hessian_probes: usize,
     /// Render one greedy episode into `videos/step-<steps>.gif` at every this many log points
-    /// (CleanRL's `--capture-video`); 0: never. MinAtar and classic control. Rendering reads
+    /// (CleanRL's `--capture-video`); 0: never. Every environment with a picture. Rendering reads
     /// a separate episode and changes nothing in training.
     #[serde(skip_serializing_if = "is_zero")]
     pub video_every: usize,

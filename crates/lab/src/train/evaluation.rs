@@ -83,7 +83,8 @@ pub fn traces_of(
 }
 
 /// The evaluation episodes, one per environment; `traces` (one per episode) gets every
-/// observation acted on and every reward while its episode runs.
+/// observation acted on, the environment's picture of it where it draws itself, and every
+/// reward while its episode runs.
 fn play(
     policy: &mut dyn GreedyPolicy,
     on: &EvalEnv,
@@ -107,6 +108,7 @@ fn play(
                 if !done[i] {
                     let row = &env.observations()[i * obs_len..(i + 1) * obs_len];
                     trace.observations.push(row.to_vec());
+                    trace.frames.extend(env.render(i));
                 }
             }
         }

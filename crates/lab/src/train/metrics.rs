@@ -63,7 +63,48 @@ pub const COLUMNS: &[&str] = &[
     "hessian_condition_after",
     "hessian_trace_after",
     "hessian_seconds",
+    "reward_forward",
+    "reward_ctrl",
+    "reward_contact",
+    "reward_survive",
+    "x_velocity",
 ];
+
+/// How an episode's value of an environment's `step_info` term is taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeTerm {
+    /// The sum over the episode's steps (the reward's parts: they add up to the return).
+    Sum,
+    /// The mean over its steps (a velocity).
+    Mean,
+}
+
+/// The `step_info` terms that are columns (MuJoCo's, as its tasks name them): each log point
+/// holds the mean over the episodes that ended since the last one of each episode's value.
+pub const EPISODE_TERMS: &[(&str, EpisodeTerm)] = &[
+    ("reward_forward", EpisodeTerm::Sum),
+    ("reward_ctrl", EpisodeTerm::Sum),
+    ("reward_contact", EpisodeTerm::Sum),
+    ("reward_survive", EpisodeTerm::Sum),
+    ("x_velocity", EpisodeTerm::Mean),
+];
+
+/// An episode's value of each term that is a column, from its [`EpisodeStats`] sums.
+///
+/// [`EpisodeStats`]: isorl_envs::EpisodeStats
+pub fn episode_terms(episode: &isorl_envs::EpisodeStats) -> Vec<(&'static str, f64)> {
+    episode
+        .info_sums
+        .iter()
+        .filter_map(|(name, sum)| {
+            let &(column, how) = EPISODE_TERMS.iter().find(|(c, _)| c == name)?;
+            Some(match how {
+                EpisodeTerm::Sum => (column, *sum),
+                EpisodeTerm::Mean => (column, *sum / episode.length.max(1) as f64),
+            })
+        })
+        .collect()
+}
 
 /// Columns whose values depend on timing, not on the seed (a resumed run differs only here).
 pub const TIMING_COLUMNS: &[&str] = &["sps", "wall_seconds", "hessian_seconds"];
@@ -357,6 +398,32 @@ pub fn read_csv(path: &Path) -> Result<Vec<Row>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_episodes_reward_terms_are_its_sums_and_its_velocity_the_mean() {
+        let episode = isorl_envs::EpisodeStats {
+            env_index: 0,
+            episode_return: 9.5,
+            length: 10,
+            info_sums: vec![
+                ("reward_forward".into(), 12.0),
+                ("reward_ctrl".into(), -2.5),
+                ("x_velocity".into(), 30.0),
+                ("x_position".into(), 7.0),
+            ],
+        };
+        assert_eq!(
+            episode_terms(&episode),
+            [
+                ("reward_forward", 12.0),
+                ("reward_ctrl", -2.5),
+                ("x_velocity", 3.0)
+            ]
+        );
+        for (column, _) in EPISODE_TERMS {
+            assert!(COLUMNS.contains(column), "{column}");
+        }
+    }
 
     #[test]
     fn the_readme_documents_every_column() {

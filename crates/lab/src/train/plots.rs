@@ -1,6 +1,7 @@
 //! Learning-curve figures of run folders: return, SIGReg, feature rank, dormant trunk units,
 //! the task and regularizer gradient norms and churn against environment steps, one line per
-//! run (`curves.png` of a run, `isorl plot`).
+//! run (`curves.png` of a run, `isorl plot`); the loss landscape and MuJoCo's reward terms in
+//! rows of their own where a run has them.
 
 use std::path::Path;
 
@@ -9,56 +10,88 @@ use plotters::prelude::*;
 use super::metrics::Row;
 use crate::plot::{init_fonts, padded_range, plot_error, FONT};
 
-/// The panels: (title, column, second column drawn dashed).
-const PANELS: [(&str, &str, Option<&str>); 9] = [
-    (
-        "return (solid: training episodes, dashed: greedy eval)",
-        "episodic_return",
-        Some("eval_return"),
-    ),
-    ("SIGReg of the embedding", "sigreg", None),
-    ("feature rank", "feature_rank", None),
-    ("dormant trunk units (%)", "dormant_trunk_pct", None),
-    (
-        "gradient norm (solid: task, dashed: λ·regularizer)",
-        "grad_norm_task",
-        Some("grad_norm_reg"),
-    ),
-    (
-        "churn per update (solid: policy, dashed: embedding)",
-        "policy_churn",
-        Some("repr_churn"),
-    ),
-    // The third row, drawn when a run measured the landscape (log10 of the values).
-    (
-        "log10 Hessian condition (solid: before, dashed: after the update)",
-        "hessian_condition",
-        Some("hessian_condition_after"),
-    ),
-    (
-        "log10 Hessian (solid: λ_max, dashed: trace)",
-        "hessian_lambda_max",
-        Some("hessian_trace"),
-    ),
-    (
-        "cosine of consecutive minibatch gradients",
-        "grad_cosine",
-        None,
-    ),
+/// One panel: (title, column, second column drawn dashed).
+type Panel = (&'static str, &'static str, Option<&'static str>);
+
+/// The rows of three panels. The first two are always drawn; a later one where a run has
+/// values in its first panel's column.
+const ROWS: [[Panel; 3]; 4] = [
+    [
+        (
+            "return (solid: training episodes, dashed: greedy eval)",
+            "episodic_return",
+            Some("eval_return"),
+        ),
+        ("SIGReg of the embedding", "sigreg", None),
+        ("feature rank", "feature_rank", None),
+    ],
+    [
+        ("dormant trunk units (%)", "dormant_trunk_pct", None),
+        (
+            "gradient norm (solid: task, dashed: λ·regularizer)",
+            "grad_norm_task",
+            Some("grad_norm_reg"),
+        ),
+        (
+            "churn per update (solid: policy, dashed: embedding)",
+            "policy_churn",
+            Some("repr_churn"),
+        ),
+    ],
+    [
+        // Drawn when a run measured the landscape (log10 of the values).
+        (
+            "log10 Hessian condition (solid: before, dashed: after the update)",
+            "hessian_condition",
+            Some("hessian_condition_after"),
+        ),
+        (
+            "log10 Hessian (solid: λ_max, dashed: trace)",
+            "hessian_lambda_max",
+            Some("hessian_trace"),
+        ),
+        (
+            "cosine of consecutive minibatch gradients",
+            "grad_cosine",
+            None,
+        ),
+    ],
+    [
+        // Drawn for MuJoCo tasks: the reward's terms summed over each episode (they add up to the
+        // return), means over the episodes that ended since the last log point.
+        (
+            "reward terms per episode (solid: forward, dashed: control cost)",
+            "reward_forward",
+            Some("reward_ctrl"),
+        ),
+        (
+            "reward terms per episode (solid: survive, dashed: contact cost)",
+            "reward_survive",
+            Some("reward_contact"),
+        ),
+        ("forward velocity (m/s, episode mean)", "x_velocity", None),
+    ],
 ];
 
 /// Panels whose values are drawn as log10 (they span orders of magnitude).
 const LOG_PANELS: [&str; 2] = ["hessian_condition", "hessian_lambda_max"];
 
-/// Draws the learning-curve figure of `runs` (label, rows) to `path`: 2 × 3 panels, and a third
-/// row (the Hessian's condition number, λ_max and trace, the consecutive-gradient cosine) when
-/// a run measured the landscape.
+/// Draws the learning-curve figure of `runs` (label, rows) to `path`: 2 × 3 panels, a row of
+/// the Hessian's condition number, λ_max and trace and the consecutive-gradient cosine when a
+/// run measured the landscape, and a row of reward terms and forward velocity for MuJoCo.
 pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), String> {
     init_fonts();
-    let landscape = runs
+    let has = |column: &str| {
+        runs.iter()
+            .any(|(_, rows)| rows.iter().any(|r| r.get(column).is_finite()))
+    };
+    let drawn: Vec<Panel> = ROWS
         .iter()
-        .any(|(_, rows)| rows.iter().any(|r| r.get("hessian_lambda_max").is_finite()));
-    let rows_of_panels = if landscape { 3 } else { 2 };
+        .enumerate()
+        .filter(|(i, row)| *i < 2 || has(row[0].1))
+        .flat_map(|(_, row)| row.iter().copied())
+        .collect();
+    let rows_of_panels = drawn.len() / 3;
     let root = BitMapBackend::new(path, (1500, 410 * rows_of_panels as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(path, e))?;
     let panels = root.split_evenly((rows_of_panels, 3));
@@ -67,7 +100,7 @@ pub fn curves_figure(path: &Path, runs: &[(String, Vec<Row>)]) -> Result<(), Str
         .flat_map(|(_, rows)| rows.iter().map(|r| r.get("step")))
         .filter(|s| s.is_finite())
         .fold(1.0f64, f64::max);
-    for (area, (title, column, dashed)) in panels.iter().zip(PANELS) {
+    for (area, (title, column, dashed)) in panels.iter().zip(drawn) {
         let log = LOG_PANELS.contains(&column);
         let y = move |v: f64| if log { v.abs().log10() } else { v };
         let values: Vec<f64> = runs

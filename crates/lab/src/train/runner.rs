@@ -94,6 +94,10 @@ struct RunnerState {
     log_points_written: usize,
     episode_return_sum: f64,
     episodes: u64,
+    /// Sums over the interval's episodes of each episode's value of the `step_info` terms
+    /// that are columns (`metrics::episode_terms`; absent from older checkpoints).
+    #[serde(default)]
+    episode_terms: Vec<(String, f64)>,
     /// Sums over the interval of the agent's per-iteration metrics, by column (NaN, e.g. an
     /// undefined explained variance, is stored as `null`).
     #[serde(default, with = "nan_as_null")]
@@ -549,6 +553,13 @@ impl Session {
             for ep in self.env.drain_episodes() {
                 self.state.episode_return_sum += ep.episode_return;
                 self.state.episodes += 1;
+                for (column, value) in super::metrics::episode_terms(&ep) {
+                    let sums = &mut self.state.episode_terms;
+                    match sums.iter_mut().find(|(c, _)| c == column) {
+                        Some((_, sum)) => *sum += value,
+                        None => sums.push((column.to_string(), value)),
+                    }
+                }
             }
             let s = &mut self.state;
             for &(column, value) in &stats {
@@ -667,6 +678,9 @@ impl Session {
         };
         row.set("episodic_return", episodic);
         row.set("episodes", s.episodes as f64);
+        for (column, sum) in &s.episode_terms {
+            row.set(column, sum / s.episodes.max(1) as f64);
+        }
         for (column, sum) in &s.sums {
             if !is_last_value(column) {
                 row.set(column, sum / k);
