@@ -46,7 +46,7 @@ pub struct EpisodeStats {
 }
 
 /// Many environments stepped together.
-pub trait VecEnv {
+pub trait VecEnv: Send {
     /// Number of environments.
     fn num_envs(&self) -> usize;
     /// Observation space of one environment.
