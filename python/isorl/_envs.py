@@ -168,8 +168,18 @@ class IsorlVectorEnv(gymnasium.vector.VectorEnv):
             out = self._env.step_continuous(a)
         obs, rewards, terminated, truncated, has_final, final_obs = out
         infos: dict = {}
-        for i in np.flatnonzero(has_final):
-            infos = self._add_info(infos, {"final_obs": final_obs[i], "final_info": {}}, int(i))
+        if has_final.any():
+            # What Gymnasium's `_add_info` builds from each ended environment's
+            # {"final_obs": obs, "final_info": {}}, built at once.
+            objects = np.full(self.num_envs, None, dtype=object)
+            for j, i in enumerate(np.flatnonzero(has_final)):
+                objects[i] = final_obs[j]
+            infos = {
+                "final_obs": objects,
+                "_final_obs": has_final,
+                "final_info": {},
+                "_final_info": has_final.copy(),
+            }
         return obs, rewards.astype(np.float64), terminated, truncated, infos
 
     def episodes(self) -> list:

@@ -48,7 +48,8 @@ class VecEnv:
         npt.NDArray[np.bool_],
         npt.NDArray[np.float32],
     ]:
-        """(observations, rewards, terminated, truncated, has_final, final_observations)."""
+        """(observations, rewards, terminated, truncated, has_final, final observations of the
+        environments with has_final, in index order)."""
     def step_continuous(self, actions: npt.NDArray[np.float32]) -> tuple[
         npt.NDArray[np.float32],
         npt.NDArray[np.float32],
@@ -80,3 +81,9 @@ def diagnose_json(
     seed: int,
 ) -> str: ...
 def _panic_for_tests() -> None: ...
+def cli(args: list[str]) -> tuple[str, Optional[str], str]:
+    """Runs `isorl <args>` here: (kind, run folder of a `train`, text); kind is ok, help,
+    usage, not_found, diverged or error."""
+def evaluate_json(args: list[str]) -> tuple[str, Optional[str], str]:
+    """`isorl eval <args>`'s JSON as text: (kind, json, message)."""
+def toml_to_json(text: str) -> str: ...

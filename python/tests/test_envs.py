@@ -58,7 +58,7 @@ def run_random(env_id, n, seed, steps):
             assert rewards[i] == np.float32(r) and term[i] == te and trunc[i] == tr
             if te or tr:
                 np.testing.assert_array_equal(info["final_obs"][i], o)
-                assert info["_final_obs"][i]
+                assert info["_final_obs"][i] and info["_final_info"][i]
                 single_episodes.append((i, returns[i], lengths[i]))
                 returns[i], lengths[i] = 0.0, 0
                 o, _ = env.reset()
@@ -108,3 +108,26 @@ def test_a_rust_panic_arrives_as_a_python_exception():
     assert "provoked" in str(caught.value)
     # The interpreter goes on.
     assert isorl.make("CartPole-v1", seed=0).reset(seed=0)[0].shape == (4,)
+
+
+def test_the_step_info_is_what_gymnasiums_add_info_builds():
+    envs = isorl.make_vec("Breakout-MinAtar", 16, seed=2)
+    rng = np.random.default_rng(2)
+    checked = 0
+    for _ in range(60):
+        _, _, term, trunc, info = envs.step(rng.integers(0, 3, size=16))
+        ended = np.flatnonzero(term | trunc)
+        if len(ended) == 0:
+            assert info == {}
+            continue
+        want: dict = {}
+        for i in ended:
+            want = envs._add_info(want, {"final_obs": info["final_obs"][i], "final_info": {}}, int(i))
+        assert want.keys() == info.keys()
+        for key in ("_final_obs", "_final_info"):
+            np.testing.assert_array_equal(want[key], info[key])
+        assert want["final_info"] == info["final_info"] == {}
+        for i in range(16):
+            assert (info["final_obs"][i] is None) == (i not in ended)
+        checked += 1
+    assert checked > 5

@@ -31,18 +31,9 @@ def test_diagnose_and_sigreg_equal_the_command_line(tmp_path, isorl_bin, dtype):
         (dict(points=9, flavour="lejepa"), ["--points", "9", "--flavour", "lejepa"]),
     ]:
         cli = cli_diagnose(isorl_bin, path, *args)
-        ours = isorl.diagnose(z, **options)
-        assert ours.keys() == cli.keys()
-        # SIGReg (isorl's own arithmetic) to the bit; the spectral diagnostics, which go through
-        # faer's eigen-decomposition, to the last bits (the module's build and the binary's
-        # round differently in the last place).
-        for key in ("sigreg", "sigreg_real", "sigreg_imag", "samples", "dim"):
-            assert ours.get(key) == cli.get(key), key
-        for key, value in cli.items():
-            if isinstance(value, float):
-                assert ours[key] == pytest.approx(value, rel=1e-12, abs=1e-300), key
-            else:
-                assert ours[key] == value, key
+        # The same keys and the same values, to the bit (the module runs faer sequentially,
+        # as the binary does).
+        assert isorl.diagnose(z, **options) == cli
         assert isorl.sigreg(z, **options) == cli["sigreg"]
 
 

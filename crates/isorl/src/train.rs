@@ -79,7 +79,8 @@ pub struct EvalArgs {
     video_scale: u32,
 }
 
-pub fn run_train(args: TrainArgs) -> Result<()> {
+/// `isorl train`; returns the run folder it trained into (`None` for `--dry-run`).
+pub fn run_train(args: TrainArgs) -> Result<Option<std::path::PathBuf>> {
     let verbosity = if args.quiet {
         Verbosity::Quiet
     } else {
@@ -87,7 +88,8 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     };
     if let Some(dir) = &args.resume {
         let (dir, summary) = train::resume(dir, verbosity).map_err(|e| anyhow!(e))?;
-        return report(&dir, &summary, args.quiet);
+        report(&dir, &summary, args.quiet);
+        return Ok(Some(dir));
     }
     let source = match (&args.preset, &args.config) {
         (Some(p), None) => ConfigSource::Preset(p),
@@ -110,7 +112,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     let config = train::resolve(source, &overrides).map_err(|e| anyhow!(e))?;
     if args.dry_run {
         print!("{}", config.to_toml());
-        return Ok(());
+        return Ok(None);
     }
     let dir = runner::run_dir(&config, args.out.as_deref()).map_err(|e| anyhow!(e))?;
     if !args.quiet {
@@ -125,10 +127,11 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         );
     }
     let (dir, summary) = train::train(config, Some(&dir), verbosity).map_err(|e| anyhow!(e))?;
-    report(&dir, &summary, args.quiet)
+    report(&dir, &summary, args.quiet);
+    Ok(Some(dir))
 }
 
-fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) -> Result<()> {
+fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) {
     if !quiet {
         let final_eval = if s.final_eval_return.is_finite() {
             format!(
@@ -144,10 +147,30 @@ fn report(dir: &std::path::Path, s: &train::Summary, quiet: bool) -> Result<()> 
         );
         eprintln!("run folder: {}", dir.display());
     }
+}
+
+/// `isorl eval`: prints the evaluation ([`evaluate`]) as JSON or as one line.
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let json = evaluate(&args)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        println!(
+            "{}: greedy return {:.2} ± {:.2} over {} episodes of {} ({})",
+            args.dir.display(),
+            json["mean_return"].as_f64().unwrap_or(f64::NAN),
+            json["std_return"].as_f64().unwrap_or(f64::NAN),
+            json["episodes"],
+            json["env"].as_str().unwrap_or(""),
+            json["checkpoint"].as_str().unwrap_or("")
+        );
+    }
     Ok(())
 }
 
-pub fn run_eval(args: EvalArgs) -> Result<()> {
+/// The greedy evaluation `isorl eval` runs, as its `--json` object: `checkpoint`, `env`,
+/// `episodes`, `mean_return`, `std_return`, `returns`, `video`.
+pub fn evaluate(args: &EvalArgs) -> Result<serde_json::Value> {
     let max = train::config::limits::EPISODES;
     if args.episodes == 0 || args.episodes > max {
         return Err(anyhow!("--episodes {}: must be 1 to {max}", args.episodes));
@@ -208,29 +231,15 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let n = returns.len().max(1) as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-    if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "checkpoint": path.display().to_string(),
-                "env": config.env,
-                "episodes": returns.len(),
-                "mean_return": mean,
-                "std_return": std,
-                "returns": returns,
-                "video": video,
-            })
-        );
-    } else {
-        println!(
-            "{}: greedy return {mean:.2} ± {std:.2} over {} episodes of {} ({})",
-            args.dir.display(),
-            returns.len(),
-            config.env,
-            path.display()
-        );
-    }
-    Ok(())
+    Ok(serde_json::json!({
+        "checkpoint": path.display().to_string(),
+        "env": config.env,
+        "episodes": returns.len(),
+        "mean_return": mean,
+        "std_return": std,
+        "returns": returns,
+        "video": video,
+    }))
 }
 
 #[derive(clap::Args)]

@@ -1,6 +1,7 @@
 //! `isorl._isorl`: the native half of the Python package (python/isorl). It holds the Rust
 //! environments — one environment (`Env`) or a vector of them stepped together (`VecEnv`), with
-//! the GIL released while they step — and SIGReg with the collapse diagnostics on NumPy arrays.
+//! the GIL released while they step —, SIGReg with the collapse diagnostics on NumPy arrays, and
+//! the command line itself (`cli`, `evaluate_json`: `python -m isorl`, `isorl.train`).
 //! The Gymnasium classes, registration and argument checks are Python (python/isorl/_envs.py);
 //! this module keeps to plain values and arrays.
 //!
@@ -227,30 +228,31 @@ impl PyVecEnv {
         s
     }
 
-    /// Everything the last step left, as arrays.
+    /// Everything the last step left, as arrays; the final observations only of the
+    /// environments whose episode ended, in index order (`(k, *shape)`).
     fn results<'py>(
         &self,
         py: Python<'py>,
         env: &dyn isorl_envs::VecEnv,
     ) -> PyResult<StepResult<'py>> {
         let n = self.num_envs;
-        let obs = env.observations().to_vec();
-        let len = obs.len() / n.max(1);
-        let mut final_obs = vec![0f32; obs.len()];
+        let mut final_obs = Vec::new();
         let mut has_final = vec![false; n];
         for (i, flag) in has_final.iter_mut().enumerate() {
             if let Some(f) = env.final_observation(i) {
-                final_obs[i * len..(i + 1) * len].copy_from_slice(f);
+                final_obs.extend_from_slice(f);
                 *flag = true;
             }
         }
+        let mut final_shape = self.batch_shape();
+        final_shape[0] = has_final.iter().filter(|&&f| f).count();
         Ok((
-            shaped(py, obs, self.batch_shape())?,
+            shaped(py, env.observations().to_vec(), self.batch_shape())?,
             PyArray1::from_slice(py, env.rewards()),
             PyArray1::from_slice(py, env.terminated()),
             PyArray1::from_slice(py, env.truncated()),
             PyArray1::from_vec(py, has_final),
-            shaped(py, final_obs, self.batch_shape())?,
+            shaped(py, final_obs, final_shape)?,
         ))
     }
 }
@@ -299,7 +301,8 @@ impl PyVecEnv {
     }
 
     /// Steps with one discrete action per environment (uint32): (observations, rewards,
-    /// terminated, truncated, has_final, final_observations).
+    /// terminated, truncated, has_final, the final observations of the environments with
+    /// has_final, in index order).
     fn step_discrete<'py>(
         &self,
         py: Python<'py>,
@@ -427,6 +430,78 @@ fn diagnose_json(
     serde_json::to_string(&d).map_err(value_error)
 }
 
+/// `isorl <args>` parsed as the command line parses it; `Err((kind, text))` where clap stops
+/// (`help` for --help / --version, `usage` for bad arguments).
+fn parse(args: Vec<String>) -> Result<isorl::Cli, (&'static str, String)> {
+    use clap::error::ErrorKind;
+    use clap::Parser;
+    isorl::Cli::try_parse_from(std::iter::once("isorl".to_string()).chain(args)).map_err(|e| {
+        let kind = match e.kind() {
+            ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => "help",
+            _ => "usage",
+        };
+        (kind, e.render().to_string())
+    })
+}
+
+/// What kind of failure a command's error is, for the Python exception it becomes:
+/// `not_found` (a missing file or folder), `diverged` (training stopped on a non-finite loss
+/// or gradient), else `error`.
+fn classify(e: &anyhow::Error) -> &'static str {
+    let text = format!("{e:#}");
+    let missing = e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::NotFound)
+    });
+    if missing || text.contains("(os error 2)") || text.contains(" is not a folder") {
+        "not_found"
+    } else if text.contains("training diverged") {
+        "diverged"
+    } else {
+        "error"
+    }
+}
+
+/// Runs `isorl <args>` in this process with the GIL released: `(kind, run_dir, text)`, kind
+/// `ok` (run_dir: the folder a `train` wrote), `help` (text: what to print), `usage`,
+/// `not_found`, `diverged` or `error` (text: the message the command line prints).
+#[pyfunction]
+fn cli(py: Python<'_>, args: Vec<String>) -> (&'static str, Option<String>, String) {
+    let parsed = match parse(args) {
+        Ok(parsed) => parsed,
+        Err((kind, text)) => return (kind, None, text),
+    };
+    match py.detach(|| isorl::execute(parsed)) {
+        Ok(dir) => ("ok", dir.map(|d| d.display().to_string()), String::new()),
+        Err(e) => (classify(&e), None, format!("{e:#}")),
+    }
+}
+
+/// `isorl eval <args>`'s `--json` object as text: `(kind, json, message)` as [`cli`].
+#[pyfunction]
+fn evaluate_json(py: Python<'_>, args: Vec<String>) -> (&'static str, Option<String>, String) {
+    let parsed = match parse(std::iter::once("eval".to_string()).chain(args).collect()) {
+        Ok(parsed) => parsed,
+        Err((kind, text)) => return (kind, None, text),
+    };
+    let isorl::Command::Eval(eval) = parsed.command else {
+        unreachable!("parsed as `isorl eval`")
+    };
+    match py.detach(|| isorl::in_pool(parsed.threads, || isorl::train::evaluate(&eval))) {
+        Ok(json) => ("ok", Some(json.to_string()), String::new()),
+        Err(e) => (classify(&e), None, format!("{e:#}")),
+    }
+}
+
+/// A TOML document (a run's config.toml) as JSON text, for Pythons without `tomllib`.
+#[pyfunction]
+fn toml_to_json(text: &str) -> PyResult<String> {
+    let value: toml::Value = toml::from_str(text).map_err(value_error)?;
+    serde_json::to_string(&value).map_err(value_error)
+}
+
 /// Panics on purpose, so the tests can see a Rust panic arrive as a Python exception.
 #[pyfunction]
 fn _panic_for_tests() {
@@ -435,6 +510,12 @@ fn _panic_for_tests() {
 
 #[pymodule]
 fn _isorl(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // As the command line: the diagnostics' faer decompositions sequential, so their numbers
+    // are the binary's to the bit.
+    faer::set_global_parallelism(faer::Par::Seq);
+    m.add_function(wrap_pyfunction!(cli, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
+    m.add_function(wrap_pyfunction!(toml_to_json, m)?)?;
     m.add_function(wrap_pyfunction!(env_ids, m)?)?;
     m.add_function(wrap_pyfunction!(sigreg_grad, m)?)?;
     m.add_function(wrap_pyfunction!(diagnose_json, m)?)?;
