@@ -228,6 +228,14 @@ impl PyVecEnv {
         s
     }
 
+    /// One step with the GIL released, then its results.
+    fn step<'py>(&self, py: Python<'py>, actions: Actions<'_>) -> PyResult<StepResult<'py>> {
+        let mut env = self.lock()?;
+        let e: &mut Box<dyn isorl_envs::VecEnv> = &mut env;
+        py.detach(|| e.step(actions)).map_err(value_error)?;
+        self.results(py, env.as_ref())
+    }
+
     /// Everything the last step left, as arrays; the final observations only of the
     /// environments whose episode ended, in index order (`(k, *shape)`).
     fn results<'py>(
@@ -309,11 +317,7 @@ impl PyVecEnv {
         actions: PyReadonlyArray1<'py, u32>,
     ) -> PyResult<StepResult<'py>> {
         let a = actions.as_slice().map_err(value_error)?;
-        let mut env = self.lock()?;
-        let e: &mut Box<dyn isorl_envs::VecEnv> = &mut env;
-        py.detach(|| e.step(Actions::Discrete(a)))
-            .map_err(value_error)?;
-        self.results(py, env.as_ref())
+        self.step(py, Actions::Discrete(a))
     }
 
     /// Steps with one float32 action vector per environment, `(num_envs, action_dim)`.
@@ -323,11 +327,7 @@ impl PyVecEnv {
         actions: PyReadonlyArray2<'py, f32>,
     ) -> PyResult<StepResult<'py>> {
         let a = actions.as_slice().map_err(value_error)?;
-        let mut env = self.lock()?;
-        let e: &mut Box<dyn isorl_envs::VecEnv> = &mut env;
-        py.detach(|| e.step(Actions::Continuous(a)))
-            .map_err(value_error)?;
-        self.results(py, env.as_ref())
+        self.step(py, Actions::Continuous(a))
     }
 
     /// The episodes finished since the last call: (env_index, return, length) each.
@@ -387,12 +387,10 @@ fn sigreg_grad<'py>(
 ) -> PyResult<(f64, Bound<'py, PyArray2<f64>>)> {
     let sigreg = build_sigreg(slices, points, t_max, target, parts, flavour, seed)?;
     let phi = embeddings(&z)?;
-    let (rows, cols) = (z.shape()[0], z.shape()[1]);
-    let data: Vec<f64> = z.as_array().iter().copied().collect();
-    drop(phi);
+    let (rows, cols) = (phi.rows(), phi.cols());
     let out = py.detach(|| {
         let directions = sigreg.directions(cols, 0);
-        sigreg.evaluate_host(&data, rows, &directions)
+        sigreg.evaluate_host(phi.data(), rows, &directions)
     });
     if !out.total.is_finite() {
         return Err(value_error(
